@@ -1,0 +1,139 @@
+"""The one-variable functions a model is built from: activities f and mobilities g.
+
+In the general N-planes model (paper Eq. dymogen) a grain of species i leaves plane k at a rate
+proportional to an *activity* ``f_i(rho^i_k)`` and lands on plane k' with probability given by a
+*mobility* ``g_i(u_k')`` of the target's occupied volume fraction ``u``.  The built-in models use
+
+* the identity activity ``f(rho) = rho`` (every grain carries its own clock), and
+* the frustrated mobility ``g(u) = d0 (1-u)^p exp(-a/(1-u))`` (Eq. drho times the exclusion factor
+  ``(1-u)^p``; ``p = 1`` monodisperse, ``p = a = alpha`` for the big grains of Eq. dymo).
+
+User functions are wrapped in :class:`UserFunction`.  Every function is vectorised, is evaluated
+on the physical range [0, 1] (arguments are clipped to it, which keeps the stiff solver's trial
+states harmless) and knows its derivative, needed by the analytic Jacobian of the master equation.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["FrustratedMobility", "Function", "Identity", "UserFunction"]
+
+
+class Function:
+    """Abstract vectorised function of a density in [0, 1]."""
+
+    def __call__(self, u: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def derivative(self, u: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def log(self, u: np.ndarray) -> np.ndarray:
+        """``log self(u)``; subclasses override it where a closed form avoids underflow."""
+        with np.errstate(divide="ignore"):
+            return np.log(self(u))
+
+    def describe(self) -> dict:
+        """Parameters for run metadata."""
+        raise NotImplementedError
+
+
+@dataclass(frozen=True)
+class Identity(Function):
+    """``f(rho) = rho``: the activity of grains that each carry a rate-1 clock.
+
+    Not clipped: a round-off excursion below 0 then drives its own decay (a negative outflow),
+    and the function stays smooth for the Newton iterations of the stiff solver.
+    """
+
+    def __call__(self, u):
+        return np.asarray(u, dtype=float)
+
+    def derivative(self, u):
+        return np.ones_like(np.asarray(u, dtype=float))
+
+    def log(self, u):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.log(np.clip(np.asarray(u, dtype=float), 0.0, None))
+
+    def describe(self) -> dict:
+        return {"kind": "identity"}
+
+
+@dataclass(frozen=True)
+class FrustratedMobility(Function):
+    """``g(u) = d0 (1-u)^power exp(-alpha/(1-u))``, zero at ``u = 1`` (paper Eq. drho).
+
+    Parameters
+    ----------
+    d0 : float
+        Bare mobility ``D0 > 0``.
+    alpha : float
+        Frustration ``alpha >= 0``; ``alpha = 0`` with ``power = 1`` is simple exclusion.
+    power : float
+        Exponent of the exclusion factor ``(1-u)``; 1 for monodisperse grains and small grains,
+        ``alpha`` for big grains (``D^b = (D^s)^alpha``, what makes an entropy exist).
+    """
+
+    d0: float
+    alpha: float
+    power: float
+
+    def log(self, u):
+        hole = 1.0 - np.clip(np.asarray(u, dtype=float), 0.0, 1.0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            out = np.log(self.d0) + self.power * np.log(hole) - self.alpha / hole
+        # u = 1: no room at all (also covers power = alpha = 0, where 0 * log 0 is nan).
+        return np.where(hole > 0.0, out, -np.inf)
+
+    def __call__(self, u):
+        with np.errstate(under="ignore"):
+            return np.exp(self.log(u))
+
+    def derivative(self, u):
+        hole = 1.0 - np.clip(np.asarray(u, dtype=float), 0.0, 1.0)
+        safe = np.where(hole > 0.0, hole, 1.0)
+        slope = -self.power / safe - self.alpha / safe**2
+        with np.errstate(under="ignore", invalid="ignore"):
+            out = self(u) * slope
+        return np.where(hole > 0.0, out, 0.0)
+
+    def describe(self) -> dict:
+        return {"kind": "frustrated", "d0": self.d0, "alpha": self.alpha, "power": self.power}
+
+
+@dataclass(frozen=True, eq=False)
+class UserFunction(Function):
+    """A user-supplied vectorised function, with an optional exact derivative.
+
+    Without ``derivative_fn`` the derivative is a centred finite difference (step 1e-7, one-sided
+    at the ends of [0, 1]); supply the exact derivative for the best Jacobian.
+    """
+
+    fn: Callable[[np.ndarray], np.ndarray]
+    derivative_fn: Callable[[np.ndarray], np.ndarray] | None = None
+    name: str = "user"
+
+    def __call__(self, u):
+        u = np.clip(np.asarray(u, dtype=float), 0.0, 1.0)
+        return np.asarray(self.fn(u), dtype=float) * np.ones_like(u)
+
+    def derivative(self, u):
+        u = np.clip(np.asarray(u, dtype=float), 0.0, 1.0)
+        if self.derivative_fn is not None:
+            return np.asarray(self.derivative_fn(u), dtype=float) * np.ones_like(u)
+        h = 1e-7
+        lo = np.clip(u - h, 0.0, 1.0)
+        hi = np.clip(u + h, 0.0, 1.0)
+        return (self(hi) - self(lo)) / (hi - lo)
+
+    def describe(self) -> dict:
+        return {
+            "kind": "user",
+            "name": self.name,
+            "fn": getattr(self.fn, "__name__", repr(self.fn)),
+        }

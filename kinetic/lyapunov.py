@@ -1,0 +1,78 @@
+"""The Lyapunov functional of the N-planes model (paper Eqs. functional, functional2, temp).
+
+    F = sum_k [ sum_i gamma_i k rho^i_k - S(rho_k) ],   gamma_i = log(1/x_i),
+    dF/dt = - sum_{i,k} (A^i_k - B^i_k) log(A^i_k / B^i_k) <= 0     (term by term).
+
+The energy counts grains, not volume (physics.md: the paper's ``gamma n rho_k`` with
+``rho = rho^s + alpha rho^b`` is a typo).  At stationarity every bond has
+``dS/dE = S'_i(k+1) - S'_i(k) = gamma_i`` (Eqs. temp, temp2).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.special import xlogy
+
+from .model import Model
+
+__all__ = ["entropy_slope", "free_energy", "free_energy_rate"]
+
+
+def _density(model: Model, density) -> np.ndarray:
+    arr = np.asarray(density, dtype=float)
+    if (
+        arr.ndim >= 1
+        and arr.shape[-1] == model.n_planes
+        and (arr.ndim == 1 or arr.shape[-2] != model.n_species)
+    ):
+        arr = arr[..., None, :]
+    if arr.shape[-2:] != (model.n_species, model.n_planes):
+        raise ValueError(
+            f"density must have trailing shape (n_species, n_planes) = "
+            f"({model.n_species}, {model.n_planes}), got {np.shape(density)}"
+        )
+    return arr
+
+
+def _gamma(model: Model) -> np.ndarray:
+    if np.any(model.x == 0.0):
+        raise ValueError("x must be > 0: at x = 0 gamma = log(1/x) is infinite (use the energy)")
+    return model.gamma
+
+
+def free_energy(model: Model, density) -> np.ndarray:
+    """F of Eqs. (functional, functional2); ``density`` of shape (..., n_species, n_planes).
+
+    Returns an array of the leading shape (a float for a single profile).
+    """
+    rho = _density(model, density)
+    gamma = _gamma(model)
+    k = np.arange(model.n_planes)
+    energy = np.einsum("i,...ik,k->...", gamma, rho, k)
+    out = energy - model.entropy(rho).sum(axis=-1)
+    return out[()] if np.ndim(out) == 0 else out
+
+
+def free_energy_rate(model: Model, density) -> np.ndarray:
+    """The exact dF/dt = -sum (A - B) log(A/B) <= 0 along the master equation."""
+    rho = _density(model, density)
+    _gamma(model)
+    up, down = model.currents(np.clip(rho, 0.0, None))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        # (A - B) log(A/B) = A log A - A log B - B log A + B log B, with 0 log 0 = 0.
+        term = xlogy(up, up) - xlogy(up, down) - xlogy(down, up) + xlogy(down, down)
+    term = np.where((up == 0) & (down == 0), 0.0, term)
+    out = -term.sum(axis=(-2, -1))
+    return out[()] if np.ndim(out) == 0 else out
+
+
+def entropy_slope(model: Model, density) -> np.ndarray:
+    """dS/dE of Eq. (temp) for every bond and species: ``S'_i(k+1) - S'_i(k)``.
+
+    Returns shape (..., n_species, n_planes - 1); equals ``log(1/x_i)`` at stationarity
+    (Eq. temp2).  Bonds touching an empty plane give +inf.
+    """
+    rho = _density(model, density)
+    slope = model.log_ratio(rho)
+    with np.errstate(invalid="ignore"):
+        return np.diff(slope, axis=-1)

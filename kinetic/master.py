@@ -1,0 +1,325 @@
+"""Deterministic solver of the mean-field master equation (paper Eqs. n-plan, dymo, dymogen).
+
+The state is packed plane-major, ``y[k * S + i] = rho^i_k``, so the Jacobian is block
+tridiagonal with S x S blocks (bandwidth 2S - 1).  Both the right-hand side and the Jacobian
+are evaluated in the flux form of :mod:`kinetic.model`: the column sums of the Jacobian vanish
+identically, so implicit linear multistep methods conserve every species' mass to round-off.
+"""
+
+from __future__ import annotations
+
+import time as _time
+import warnings
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.integrate import solve_ivp
+
+from . import _validate
+from ._kernels import master_rodas
+from .functions import FrustratedMobility, Identity
+from .model import Model
+from .protocol import Protocol
+from .trajectory import Trajectory
+
+__all__ = ["ColumnTooShortWarning", "solve_master"]
+
+_METHODS = ("auto", "rodas4", "BDF", "Radau", "LSODA")
+
+
+class ColumnTooShortWarning(UserWarning):
+    """The top plane holds non-negligible mass: the column is too short for the lid to be inert."""
+
+
+class _MasterSystem:
+    """Right-hand side and sparse Jacobian of the master equation at fixed gravity."""
+
+    def __init__(self, model: Model, x: np.ndarray):
+        self.model = model
+        self.n_species = model.n_species
+        self.n_planes = model.n_planes
+        xs = np.broadcast_to(np.asarray(x, dtype=float), (self.n_species,))
+        self.x = xs.copy()
+        self.p_up = xs / (1.0 + xs)
+        self.p_down = 1.0 / (1.0 + xs)
+        self._pattern()
+
+    def unpack(self, y: np.ndarray) -> np.ndarray:
+        return y.reshape(self.n_planes, self.n_species).T
+
+    @staticmethod
+    def pack(density: np.ndarray) -> np.ndarray:
+        return np.ascontiguousarray(density.T).ravel()
+
+    def rhs(self, t: float, y: np.ndarray) -> np.ndarray:
+        return self.pack(self.model.rate_of_change(self.unpack(y), self.x))
+
+    def _pattern(self) -> None:
+        # Block (m, n) for |m - n| <= 1; within a block, entry (i, j) is d(rho^i_m)'/d(rho^j_n).
+        s, k = self.n_species, self.n_planes
+        ii, jj = np.meshgrid(np.arange(s), np.arange(s), indexing="ij")
+        rows, cols = [], []
+        for offset in (-1, 0, 1):
+            m = np.arange(max(0, -offset), min(k, k - offset))
+            rows.append((m[:, None, None] * s + ii[None]).ravel())
+            cols.append(((m + offset)[:, None, None] * s + jj[None]).ravel())
+        rows, cols = np.concatenate(rows), np.concatenate(cols)
+        shape = (s * k, s * k)
+        # Fix the CSC layout once; each Jacobian then only permutes a data vector.
+        probe = sp.csc_matrix((np.arange(1, rows.size + 1, dtype=float), (rows, cols)), shape)
+        self._order = probe.data.astype(np.int64) - 1
+        self._indices, self._indptr, self._shape = probe.indices, probe.indptr, shape
+
+    def jacobian(self, t: float, y: np.ndarray) -> sp.csc_matrix:
+        rho = self.unpack(y)
+        s = self.n_species
+        sizes = self.model.sizes
+        u = self.model.volume_fraction(rho)
+        # lower[i, j, k] = dJ^i_k / d rho^j_k, upper[i, j, k] = dJ^i_k / d rho^j_{k+1}.
+        lower = np.zeros((s, s, self.n_planes - 1))
+        upper = np.zeros((s, s, self.n_planes - 1))
+        for i, species in enumerate(self.model.species):
+            act, dact = species.activity(rho[i]), species.activity.derivative(rho[i])
+            mob, dmob = species.mobility(u), species.mobility.derivative(u)
+            pu, pd = self.p_up[i], self.p_down[i]
+            lower[i] -= pd * act[1:] * dmob[:-1] * sizes[:, None]
+            upper[i] += pu * act[:-1] * dmob[1:] * sizes[:, None]
+            lower[i, i] += pu * dact[:-1] * mob[1:]
+            upper[i, i] -= pd * dact[1:] * mob[:-1]
+        # rho_m' = J_{m-1} - J_m.
+        below = np.moveaxis(lower, -1, 0)  # block (m, m-1) for m = 1..K-1
+        diag = np.zeros((self.n_planes, s, s))
+        diag[1:] += np.moveaxis(upper, -1, 0)
+        diag[:-1] -= np.moveaxis(lower, -1, 0)
+        above = -np.moveaxis(upper, -1, 0)  # block (m, m+1) for m = 0..K-2
+        data = np.concatenate([below.ravel(), diag.ravel(), above.ravel()])
+        return sp.csc_matrix((data[self._order], self._indices, self._indptr), self._shape)
+
+
+def solve_master(
+    model: Model,
+    initial: np.ndarray,
+    times: np.ndarray,
+    *,
+    protocol: Protocol | None = None,
+    rtol: float = 1e-8,
+    atol: float = 1e-12,
+    method: str = "auto",
+    top_tolerance: float = 1e-6,
+) -> Trajectory:
+    """Integrate the master equation from ``initial`` at t = 0 and observe it at ``times``.
+
+    Parameters
+    ----------
+    model : Model
+        The N-planes model (Eq. n-plan, dymo or dymogen).
+    initial : array_like, shape (n_species, n_planes) or (n_planes,)
+        Densities at t = 0 (a 1-D array for a one-species model).
+    times : array_like
+        Strictly increasing observation times >= 0 (log-spaced from 1e-3 to 1e14 is fine).
+    protocol : Protocol, optional
+        Piecewise-constant x(t); default the model's own x.  Each segment is integrated
+        separately, so switches are exact.
+    rtol, atol : float
+        Tolerances of the stiff integrator; ``atol`` applies to densities (fractions of a plane).
+    method : {"auto", "rodas4", "BDF", "Radau", "LSODA"}
+        ``"rodas4"``: the compiled L-stable Rosenbrock integrator of
+        :mod:`kinetic._kernels.master_rodas` (built-in mobilities only; the fastest).  The scipy
+        integrators accept any model; BDF and Radau use the sparse analytic Jacobian, LSODA its
+        banded form.  ``"auto"`` (default) picks rodas4 when it applies, else BDF.
+    top_tolerance : float
+        A :class:`ColumnTooShortWarning` is issued if the top plane's occupied fraction exceeds
+        this at any observation time.
+
+    Returns
+    -------
+    Trajectory
+        ``density`` of shape (n_times, n_species, n_planes); ``stats`` holds function and
+        Jacobian evaluations, wall time and the largest relative mass error.
+    """
+    if not isinstance(model, Model):
+        raise ValueError("model must be a kinetic.Model")
+    rho0 = model.as_density(initial)
+    obs = _validate.times("times", times)
+    rtol = _validate.real("rtol", rtol, low=0.0, low_open=True, high=1.0)
+    atol = _validate.real("atol", atol, low=0.0, low_open=True)
+    if method not in _METHODS:
+        raise ValueError(f"method must be one of {_METHODS}, got {method!r}")
+    if protocol is None:
+        protocol = Protocol.constant(model.x)
+    elif not isinstance(protocol, Protocol):
+        raise ValueError("protocol must be a kinetic.Protocol or None")
+    if protocol.x_values.ndim == 2 and protocol.x_values.shape[1] != model.n_species:
+        raise ValueError(
+            f"protocol x_values must have {model.n_species} column(s), one per species"
+        )
+
+    if method == "auto":
+        method = "rodas4" if _builtin_functions(model) else "BDF"
+    elif method == "rodas4" and not _builtin_functions(model):
+        raise ValueError("method 'rodas4' needs built-in mobilities; use 'BDF' for user f, g")
+
+    start = _time.perf_counter()
+    out = np.full((obs.size, model.n_species, model.n_planes), np.nan)
+    y = _MasterSystem.pack(rho0)
+    status, counts = "success", {"nfev": 0, "njev": 0, "steps": 0, "rejected": 0}
+    filled = 0
+    if obs[0] == 0.0:
+        out[0] = rho0
+        filled = 1
+    step = _RodasStepper(model, rtol, atol) if method == "rodas4" else None
+    for t_start, t_stop, x in protocol.segments(obs[-1]):
+        if t_stop <= t_start:
+            continue
+        inside = obs[filled:]
+        inside = inside[inside <= t_stop]
+        if step is not None:
+            y, ok, message = step(y, t_start, t_stop, x, inside, out[filled:], counts)
+        else:
+            y, ok, message = _scipy_segment(
+                model, y, t_start, t_stop, x, inside, out[filled:], counts, method, rtol, atol
+            )
+        if not ok:
+            status = message
+            break
+        filled += inside.size
+
+    mass0 = rho0.sum(axis=-1)
+    done = out[:filled]
+    mass_error = (
+        float(np.max(np.abs(done.sum(axis=-1) - mass0) / np.maximum(mass0, 1e-300)))
+        if filled
+        else 0.0
+    )
+    clipped = _clip_in_place(out, model)
+    top = model.volume_fraction(done)[..., -1] if filled else np.zeros(1)
+    if np.nanmax(top, initial=0.0) > top_tolerance:
+        warnings.warn(
+            f"top plane holds volume fraction {np.nanmax(top):.3g} > top_tolerance = "
+            f"{top_tolerance:g}: the column is too short, add planes",
+            ColumnTooShortWarning,
+            stacklevel=2,
+        )
+    metadata = {
+        "solver": "master",
+        "model": model.describe(),
+        "protocol": protocol.describe(),
+        "rtol": rtol,
+        "atol": atol,
+        "method": method,
+    }
+    stats = {
+        **counts,
+        "wall_time": _time.perf_counter() - start,
+        "mass_error": mass_error,
+        "clipped": clipped,
+    }
+    return Trajectory(obs, out, model.species_names, status, metadata, stats=stats)
+
+
+def _builtin_functions(model: Model) -> bool:
+    return all(
+        isinstance(sp_.activity, Identity) and isinstance(sp_.mobility, FrustratedMobility)
+        for sp_ in model.species
+    )
+
+
+class _RodasStepper:
+    """Runs the compiled RODAS4 kernel over one protocol segment at a time."""
+
+    def __init__(self, model: Model, rtol: float, atol: float):
+        mobs = [s.mobility for s in model.species]
+        self.sizes = model.sizes.astype(float)
+        self.log_d0 = np.log([m.d0 for m in mobs])
+        self.alpha = np.array([m.alpha for m in mobs], dtype=float)
+        self.power = np.array([m.power for m in mobs], dtype=float)
+        self.rtol, self.atol = rtol, atol
+        self.n_planes, self.n_species = model.n_planes, model.n_species
+        self.h = 1e-6
+        self.max_steps = 10_000_000
+
+    def __call__(self, y, t_start, t_stop, x, inside, out, counts):
+        xs = np.broadcast_to(np.asarray(x, dtype=float), (self.n_species,))
+        state = np.ascontiguousarray(y.reshape(self.n_planes, self.n_species))
+        buffer = np.empty((inside.size, self.n_planes, self.n_species))
+        counters = np.zeros(3, dtype=np.int64)
+        self.h = min(self.h, max(t_stop - t_start, 1e-300))
+        code, n_done, self.h = master_rodas.integrate(
+            state,
+            float(t_start),
+            float(t_stop),
+            inside,
+            buffer,
+            0,
+            self.sizes,
+            xs / (1.0 + xs),
+            1.0 / (1.0 + xs),
+            self.log_d0,
+            self.alpha,
+            self.power,
+            self.rtol,
+            self.atol,
+            self.h,
+            self.max_steps,
+            counters,
+        )
+        out[:n_done] = np.transpose(buffer[:n_done], (0, 2, 1))
+        counts["steps"] += int(counters[0])
+        counts["rejected"] += int(counters[1])
+        counts["nfev"] += int(counters[2])
+        counts["njev"] += int(counters[0] + counters[1])
+        if code != master_rodas.OK:
+            reason = {1: "too many steps", 2: "step size underflow", 3: "non-finite state"}[code]
+            return state.ravel(), False, f"failed in [{t_start:.6g}, {t_stop:.6g}]: {reason}"
+        return state.ravel(), True, ""
+
+
+def _scipy_segment(model, y, t_start, t_stop, x, inside, out, counts, method, rtol, atol):
+    """One protocol segment with a scipy integrator and the sparse analytic Jacobian."""
+    system = _MasterSystem(model, x)
+    # The segment's end is always evaluated: it is the next segment's initial state.
+    t_eval = inside if inside.size and inside[-1] == t_stop else np.append(inside, t_stop)
+    band = 2 * model.n_species - 1
+    if method == "LSODA":
+        kwargs = {"lband": band, "uband": band, "jac": _banded(system.jacobian, band)}
+    else:
+        kwargs = {"jac": system.jacobian}
+    result = solve_ivp(
+        system.rhs,
+        (t_start, t_stop),
+        y,
+        method=method,
+        t_eval=t_eval,
+        rtol=rtol,
+        atol=atol,
+        **kwargs,
+    )
+    counts["nfev"] += result.nfev
+    counts["njev"] += result.njev
+    counts["steps"] += result.t.size
+    if not result.success:
+        t_fail = result.t[-1] if result.t.size else t_start
+        return y, False, f"failed at t = {t_fail:.6g}: {result.message}"
+    for j in range(inside.size):
+        out[j] = system.unpack(result.y[:, j])
+    return result.y[:, -1].copy(), True, ""
+
+
+def _banded(jac, band: int):
+    """LSODA wants the Jacobian packed as ``ab[band + i - j, j] = J[i, j]``."""
+
+    def packed(t, y):
+        mat = jac(t, y).tocoo()
+        ab = np.zeros((2 * band + 1, mat.shape[1]))
+        ab[band + mat.row - mat.col, mat.col] = mat.data
+        return ab
+
+    return packed
+
+
+def _clip_in_place(density: np.ndarray, model: Model) -> float:
+    """Remove round-off excursions below 0; return the largest one removed."""
+    with np.errstate(invalid="ignore"):
+        low = float(np.nanmax(-density, initial=0.0))
+    np.clip(density, 0.0, None, out=density)
+    return max(low, 0.0)

@@ -1,0 +1,321 @@
+"""The N-planes model as data (paper Eqs. n-plan, dymo, dymogen; flux form of physics.md).
+
+A :class:`Model` is a column of ``n_planes`` stacked planes, plane 0 at the bottom, holding one
+or more grain species.  Species i has a size ``s_i`` (sites per grain), its own gravity ratio
+``x_i = p_up/p_down``, an activity ``f_i`` and a mobility ``g_i`` of the target plane's occupied
+volume fraction ``u_k = sum_i s_i rho^i_k``.  The currents across bond (k, k+1) are
+
+    A^i_k = p_up_i   f_i(rho^i_k)     g_i(u_{k+1})      (up)
+    B^i_k = p_down_i f_i(rho^i_{k+1}) g_i(u_k)          (down)
+
+and ``d rho^i_k/dt = J^i_{k-1} - J^i_k`` with ``J = A - B`` and zero flux through the floor and
+the lid.  All three solvers (master equation, KMC, continuum) read the same model.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, replace
+from types import MappingProxyType
+
+import numpy as np
+
+from . import _validate
+from ._entropy import QuadratureEntropy, bidisperse_entropy, frustrated_entropy
+from .functions import FrustratedMobility, Function, Identity, UserFunction
+
+__all__ = ["Model", "Species"]
+
+
+@dataclass(frozen=True)
+class Species:
+    """One grain species.
+
+    Attributes
+    ----------
+    name : str
+        Label used in results (``"grain"``, ``"small"``, ``"big"``, ...).
+    size : float
+        Sites occupied by one grain (1 for monodisperse and small grains, ``alpha`` for big).
+    x : float
+        Gravity ratio ``p_up/p_down`` in [0, 1] for this species.
+    activity : Function
+        ``f_i`` of the species' own density.
+    mobility : Function
+        ``g_i`` of the total occupied volume fraction of the target plane.
+    """
+
+    name: str
+    size: float
+    x: float
+    activity: Function
+    mobility: Function
+
+    @property
+    def p_up(self) -> float:
+        return self.x / (1.0 + self.x)
+
+    @property
+    def p_down(self) -> float:
+        return 1.0 / (1.0 + self.x)
+
+    @property
+    def gamma(self) -> float:
+        """Inverse temperature ``log(1/x)`` (infinite at x = 0)."""
+        return np.inf if self.x == 0.0 else -np.log(self.x)
+
+
+@dataclass(frozen=True, eq=False)
+class Model:
+    """An N-planes model; build it with :meth:`monodisperse`, :meth:`bidisperse` or :meth:`general`.
+
+    Densities are arrays of shape ``(n_species, n_planes)``: the fraction of plane k's capacity
+    filled by species i (grains of species i per site).
+    """
+
+    n_planes: int
+    species: tuple[Species, ...]
+    kind: str
+    parameters: Mapping = field(default_factory=dict)
+    _entropy: Callable | None = field(default=None, repr=False)
+
+    # ---------------------------------------------------------------- constructors
+    @classmethod
+    def monodisperse(cls, n_planes: int, x: float, alpha: float = 1.0, d0: float = 1.0) -> Model:
+        """Eq. (n-plan): ``f = rho``, ``g = (1-rho) D(rho)``, ``D = d0 exp(-alpha/(1-rho))``.
+
+        Parameters
+        ----------
+        n_planes : int
+            Number of planes K >= 2.
+        x : float
+            ``p_up/p_down`` in [0, 1]; x = 0 allows no upward move (the rest phase of a tap).
+        alpha : float
+            Frustration ``alpha >= 0``; 0 gives the "naive" mobility D = d0 (simple exclusion).
+        d0 : float
+            Bare mobility ``d0 > 0`` (a time scale).
+        """
+        n_planes = _validate.integer("n_planes", n_planes, minimum=2)
+        x = _validate.real("x", x, low=0.0, high=1.0)
+        alpha = _validate.real("alpha", alpha, low=0.0)
+        d0 = _validate.real("d0", d0, low=0.0, low_open=True)
+        grain = Species("grain", 1.0, x, Identity(), FrustratedMobility(d0, alpha, 1.0))
+        params = {"n_planes": n_planes, "x": x, "alpha": alpha, "d0": d0}
+        return cls(n_planes, (grain,), "monodisperse", MappingProxyType(params))
+
+    @classmethod
+    def bidisperse(
+        cls, n_planes: int, x: float, alpha: float = 2.0, x_big: float | None = None
+    ) -> Model:
+        """Eq. (dymo): small grains (one site) and big grains (``alpha`` sites), in that order.
+
+        ``D^s(u) = (1-u) exp(-1/(1-u))`` and ``D^b(u) = (1-u)^alpha exp(-alpha/(1-u))`` of the
+        total volume fraction ``u = rho^s + alpha rho^b``.
+
+        Parameters
+        ----------
+        n_planes : int
+            Number of planes K >= 2.
+        x : float
+            ``p_up/p_down`` of the small grains, in [0, 1].
+        alpha : float
+            Size and frustration of the big grains, ``alpha >= 1``.
+        x_big : float, optional
+            Separate gravity ratio of the big grains in [0, 1]; default ``x``.
+        """
+        n_planes = _validate.integer("n_planes", n_planes, minimum=2)
+        x = _validate.real("x", x, low=0.0, high=1.0)
+        alpha = _validate.real("alpha", alpha, low=1.0)
+        x_big = x if x_big is None else _validate.real("x_big", x_big, low=0.0, high=1.0)
+        small = Species("small", 1.0, x, Identity(), FrustratedMobility(1.0, 1.0, 1.0))
+        big = Species("big", alpha, x_big, Identity(), FrustratedMobility(1.0, alpha, alpha))
+        params = {"n_planes": n_planes, "x": x, "alpha": alpha, "x_big": x_big}
+        return cls(n_planes, (small, big), "bidisperse", MappingProxyType(params))
+
+    @classmethod
+    def general(
+        cls,
+        n_planes: int,
+        x: float,
+        f: Callable[[np.ndarray], np.ndarray],
+        g: Callable[[np.ndarray], np.ndarray],
+        *,
+        df: Callable[[np.ndarray], np.ndarray] | None = None,
+        dg: Callable[[np.ndarray], np.ndarray] | None = None,
+    ) -> Model:
+        """Eq. (dymogen) with user-supplied vectorised ``f`` (activity) and ``g`` (mobility).
+
+        Checked on a 1001-point grid of [0, 1]: finite values, ``f >= 0`` non-decreasing with
+        ``f(0) = 0`` and ``f(1) > 0``; ``g >= 0`` non-increasing with ``g(0) > 0`` and
+        ``g(1) = 0`` (so that no plane fills beyond capacity).  ``df`` and ``dg`` are the
+        exact derivatives; without them the Jacobian uses finite differences.
+        """
+        n_planes = _validate.integer("n_planes", n_planes, minimum=2)
+        x = _validate.real("x", x, low=0.0, high=1.0)
+        f_fun = UserFunction(f, df, "f")
+        g_fun = UserFunction(g, dg, "g")
+        _check_user_functions(f_fun, g_fun)
+        grain = Species("grain", 1.0, x, f_fun, g_fun)
+        params = {
+            "n_planes": n_planes,
+            "x": x,
+            "f": getattr(f, "__name__", repr(f)),
+            "g": getattr(g, "__name__", repr(g)),
+        }
+        return cls(n_planes, (grain,), "general", MappingProxyType(params))
+
+    # ---------------------------------------------------------------- structure
+    @property
+    def n_species(self) -> int:
+        return len(self.species)
+
+    @property
+    def species_names(self) -> tuple[str, ...]:
+        return tuple(s.name for s in self.species)
+
+    @property
+    def sizes(self) -> np.ndarray:
+        return np.array([s.size for s in self.species])
+
+    @property
+    def x(self) -> np.ndarray:
+        """Gravity ratio per species, shape (n_species,)."""
+        return np.array([s.x for s in self.species])
+
+    @property
+    def gamma(self) -> np.ndarray:
+        return np.array([s.gamma for s in self.species])
+
+    def with_x(self, x: float | np.ndarray) -> Model:
+        """The same model with gravity ratio(s) ``x`` (a scalar applies to every species)."""
+        xs = np.broadcast_to(np.asarray(x, dtype=float), (self.n_species,))
+        for value in xs:
+            _validate.real("x", float(value), low=0.0, high=1.0)
+        species = tuple(replace(s, x=float(v)) for s, v in zip(self.species, xs, strict=True))
+        return replace(self, species=species)
+
+    def describe(self) -> dict:
+        """Model parameters for run metadata (JSON-serialisable)."""
+        return {
+            "kind": self.kind,
+            **dict(self.parameters),
+            "x": [float(s.x) for s in self.species] if self.n_species > 1 else self.species[0].x,
+            "species": list(self.species_names),
+        }
+
+    # ---------------------------------------------------------------- state handling
+    def as_density(self, density: object, name: str = "initial") -> np.ndarray:
+        """Validate a density array and return it with shape ``(n_species, n_planes)``.
+
+        A 1-D array is accepted for a one-species model.  Densities must be finite, >= 0, and
+        the occupied volume fraction of every plane must not exceed 1.
+        """
+        arr = np.array(density, dtype=float)
+        if arr.ndim == 1 and self.n_species == 1:
+            arr = arr[None, :]
+        if arr.shape != (self.n_species, self.n_planes):
+            raise ValueError(
+                f"{name} must have shape (n_species, n_planes) = "
+                f"({self.n_species}, {self.n_planes}), got {np.shape(density)}"
+            )
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"{name} must be finite (no NaN or inf)")
+        if np.any(arr < 0):
+            raise ValueError(f"{name} must be >= 0 on every plane")
+        volume = self.volume_fraction(arr)
+        if np.any(volume > 1.0 + 1e-12):
+            k = int(np.argmax(volume))
+            raise ValueError(
+                f"{name}: occupied volume fraction must be in [0, 1] on every plane, "
+                f"plane {k} has {volume[k]:.6g}"
+            )
+        return arr
+
+    def volume_fraction(self, density: np.ndarray) -> np.ndarray:
+        """``u_k = sum_i s_i rho^i_k``; species on axis -2."""
+        density = np.asarray(density, dtype=float)
+        return np.tensordot(self.sizes, density, axes=([0], [density.ndim - 2]))
+
+    # ---------------------------------------------------------------- kinetics
+    def currents(
+        self, density: np.ndarray, x: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Up and down currents ``(A, B)`` across the K-1 bonds, each shape ``(..., S, K-1)``."""
+        density = np.asarray(density, dtype=float)
+        xs = self.x if x is None else np.broadcast_to(np.asarray(x, float), (self.n_species,))
+        p_up = xs / (1.0 + xs)
+        p_down = 1.0 / (1.0 + xs)
+        u = self.volume_fraction(density)
+        up, down = [], []
+        for i, sp in enumerate(self.species):
+            act = sp.activity(density[..., i, :])
+            mob = sp.mobility(u)
+            up.append(p_up[i] * act[..., :-1] * mob[..., 1:])
+            down.append(p_down[i] * act[..., 1:] * mob[..., :-1])
+        return np.stack(up, axis=-2), np.stack(down, axis=-2)
+
+    def rate_of_change(self, density: np.ndarray, x: np.ndarray | None = None) -> np.ndarray:
+        """Right-hand side of the master equation, same shape as ``density``."""
+        up, down = self.currents(density, x)
+        net = up - down
+        out = np.zeros(np.shape(density))
+        out[..., :-1] -= net
+        out[..., 1:] += net
+        return out
+
+    def log_ratio(self, density: np.ndarray) -> np.ndarray:
+        """``S'_i = log(g_i(u)/f_i(rho_i))`` per species and plane (shape of ``density``)."""
+        density = np.asarray(density, dtype=float)
+        u = self.volume_fraction(density)
+        out = np.empty(density.shape)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            for i, sp in enumerate(self.species):
+                out[..., i, :] = sp.mobility.log(u) - sp.activity.log(density[..., i, :])
+        return out
+
+    def entropy(self, density: np.ndarray) -> np.ndarray:
+        """Entropy S of every plane (paper Eqs. funcmono, entropy, funcmonogen), shape (..., K)."""
+        density = np.asarray(density, dtype=float)
+        if self.kind == "monodisperse":
+            mob = self.species[0].mobility
+            return frustrated_entropy(density[..., 0, :], mob.d0, mob.alpha, mob.power)
+        if self.kind == "bidisperse":
+            return bidisperse_entropy(density[..., 0, :], density[..., 1, :], self.sizes[1])
+        return self._quadrature_entropy(density[..., 0, :])
+
+    def _quadrature_entropy(self, rho: np.ndarray) -> np.ndarray:
+        if self._entropy is None:
+            sp = self.species[0]
+
+            def log_ratio(s):
+                with np.errstate(divide="ignore"):
+                    return sp.mobility.log(s) - sp.activity.log(s)
+
+            object.__setattr__(self, "_entropy", QuadratureEntropy(log_ratio))
+        return self._entropy(rho)
+
+
+def _check_user_functions(f: UserFunction, g: UserFunction) -> None:
+    grid = np.linspace(0.0, 1.0, 1001)
+    for name, fun in (("f", f), ("g", g)):
+        try:
+            values = np.asarray(fun(grid), dtype=float)
+        except Exception as exc:  # a user function that cannot take an array
+            raise ValueError(
+                f"{name} must be a vectorised function of a NumPy array: {exc}"
+            ) from exc
+        if values.shape != grid.shape or not np.all(np.isfinite(values)):
+            raise ValueError(f"{name} must return finite values of the same shape on [0, 1]")
+        if np.any(values < 0):
+            raise ValueError(f"{name} must be >= 0 on [0, 1]")
+    fv, gv = f(grid), g(grid)
+    tol_f = 1e-12 * max(1.0, float(np.max(fv)))
+    tol_g = 1e-12 * max(1.0, float(np.max(gv)))
+    if np.any(np.diff(fv) < -tol_f):
+        raise ValueError("f must be non-decreasing on [0, 1] (activity grows with density)")
+    if np.any(np.diff(gv) > tol_g):
+        raise ValueError("g must be non-increasing on [0, 1] (mobility falls with density)")
+    if abs(fv[0]) > tol_f or fv[-1] <= 0:
+        raise ValueError("f must satisfy f(0) = 0 (an empty plane sends nothing) and f(1) > 0")
+    if abs(gv[-1]) > tol_g or gv[0] <= 0:
+        raise ValueError("g must satisfy g(1) = 0 (a full plane accepts nothing) and g(0) > 0")

@@ -1,0 +1,192 @@
+"""Exact stationary states: the minimum of the Lyapunov functional at fixed mass.
+
+One species (paper, after Eq. funcmono; physics.md "Stationary states"): detailed balance on
+every bond gives ``phi(rho_k) = phi(rho_0) x^k`` with ``phi = f/g``.  ``log phi`` is increasing,
+so with ``lambda = log phi(rho_0)`` each plane solves ``log phi(rho_k) = lambda - gamma k`` for a
+unique root, found here in the logit variable ``z = log(rho/(1-rho))`` (Newton safeguarded by
+bisection for built-in mobilities, bisection otherwise); ``lambda`` is fixed from the mass by
+Brent's method.
+
+Bidisperse (Eq. solution): ``rho^i_k = c_i x_i^k D^i(u_k)``; each plane solves
+``u = sum_i s_i c_i x_i^k D^i(u)`` (increasing left side, decreasing right side) and
+``(log c_s, log c_b)`` are fixed from the two species' masses by nested Brent iterations (the
+mass map is the gradient of a convex function, so each inner and outer problem is monotone).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import brentq
+from scipy.special import expit
+
+from . import _validate
+from .functions import FrustratedMobility, Identity
+from .model import Model
+
+__all__ = ["stationary_profile", "step_profile"]
+
+_Z_LOW, _Z_HIGH = -800.0, 80.0
+
+
+def stationary_profile(model: Model, mass: float | tuple[float, float]) -> np.ndarray:
+    """The stationary density profile of ``model`` holding ``mass``.
+
+    Parameters
+    ----------
+    model : Model
+        Any model; x must be > 0 (x = 0 has the step :func:`step_profile` as its limit).
+    mass : float or (float, float)
+        Total mass ``M = sum_k rho_k`` in planes for one species (0 < M < n_planes); for the
+        bidisperse model the pair ``(m_small, m_big)`` of grains per plane capacity, with
+        occupied volume ``m_small + alpha m_big < n_planes``.
+
+    Returns
+    -------
+    ndarray, shape (n_species, n_planes)
+    """
+    if not isinstance(model, Model):
+        raise ValueError("model must be a kinetic.Model")
+    if np.any(model.x == 0.0):
+        raise ValueError("x must be > 0 for a stationary profile; use step_profile for x = 0")
+    if model.n_species == 1:
+        total = _validate.real(
+            "mass", mass, low=0.0, high=model.n_planes, low_open=True, high_open=True
+        )
+        return _one_species(model, total)[None, :]
+    masses = np.asarray(mass, dtype=float)
+    if masses.shape != (model.n_species,):
+        raise ValueError(f"mass must be a pair (m_small, m_big) for the {model.kind} model")
+    for name, value in zip(("mass[0]", "mass[1]"), masses, strict=True):
+        _validate.real(name, float(value), low=0.0, low_open=True)
+    volume = float(model.sizes @ masses)
+    if volume >= model.n_planes:
+        raise ValueError(
+            f"mass: occupied volume m_small + alpha m_big = {volume:g} must be < n_planes = "
+            f"{model.n_planes}"
+        )
+    return _two_species(model, masses)
+
+
+def step_profile(n_planes: int, mass: float) -> np.ndarray:
+    """The x -> 0 limit theta(M - k): full planes below M, the remainder on plane floor(M)."""
+    n_planes = _validate.integer("n_planes", n_planes, minimum=1)
+    mass = _validate.real("mass", mass, low=0.0, high=n_planes)
+    k = np.arange(n_planes)
+    return np.clip(mass - k, 0.0, 1.0)[None, :]
+
+
+# ------------------------------------------------------------------ one species
+def _log_phi_and_slope(model: Model, z: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    """``log(f/g)`` at ``rho = expit(z)`` and, for built-in functions, its z-derivative."""
+    sp = model.species[0]
+    if isinstance(sp.activity, Identity) and isinstance(sp.mobility, FrustratedMobility):
+        mob = sp.mobility
+        # log f - log g = log rho - log d0 - p log(1-rho) + a/(1-rho), with 1/(1-rho) = 1 + e^z.
+        inv_hole = 1.0 + np.exp(np.minimum(z, 700.0))
+        log_rho = -np.logaddexp(0.0, -z)
+        log_hole = -np.logaddexp(0.0, z)
+        value = log_rho - np.log(mob.d0) - mob.power * log_hole + mob.alpha * inv_hole
+        rho = expit(z)
+        slope = (1.0 - rho) + mob.power * rho + mob.alpha * (inv_hole - 1.0)
+        return value, slope
+    rho = expit(z)
+    with np.errstate(divide="ignore"):
+        value = sp.activity.log(rho) - sp.mobility.log(rho)
+    return value, None
+
+
+def _invert_log_phi(model: Model, target: np.ndarray) -> np.ndarray:
+    """Solve ``log phi(rho) = target`` per plane; returns rho."""
+    lo = np.full(target.shape, _Z_LOW)
+    hi = np.full(target.shape, _Z_HIGH)
+    z = np.clip(target, _Z_LOW + 1.0, _Z_HIGH - 1.0)
+    for _ in range(200):
+        value, slope = _log_phi_and_slope(model, z)
+        resid = value - target
+        lo = np.where(resid < 0, z, lo)
+        hi = np.where(resid >= 0, z, hi)
+        if slope is not None:
+            trial = z - resid / slope
+            ok = (trial > lo) & (trial < hi)
+            z_new = np.where(ok, trial, 0.5 * (lo + hi))
+        else:
+            z_new = 0.5 * (lo + hi)
+        if np.all(np.abs(z_new - z) <= 1e-15 * np.maximum(1.0, np.abs(z))) or np.all(
+            hi - lo <= 1e-15 * np.maximum(1.0, np.abs(z))
+        ):
+            z = z_new
+            break
+        z = z_new
+    return expit(z)
+
+
+def _one_species(model: Model, mass: float) -> np.ndarray:
+    gamma = float(model.gamma[0])
+    k = np.arange(model.n_planes)
+
+    def profile(lam: float) -> np.ndarray:
+        return _invert_log_phi(model, lam - gamma * k)
+
+    def excess(lam: float) -> float:
+        return float(np.sum(profile(lam))) - mass
+
+    lo, hi = _bracket(excess, start=gamma * mass)
+    lam = brentq(excess, lo, hi, xtol=1e-13, rtol=4 * np.finfo(float).eps, maxiter=500)
+    return profile(lam)
+
+
+def _bracket(fun, start: float) -> tuple[float, float]:
+    """An interval [lo, hi] with fun(lo) < 0 < fun(hi) for an increasing fun."""
+    lo, hi, width = start - 1.0, start + 1.0, 1.0
+    for _ in range(200):
+        f_lo, f_hi = fun(lo), fun(hi)
+        if f_lo < 0.0 < f_hi:
+            return lo, hi
+        if f_lo >= 0.0:
+            lo -= width
+        if f_hi <= 0.0:
+            hi += width
+        width *= 2.0
+    raise RuntimeError("could not bracket the Lagrange multiplier of the stationary profile")
+
+
+# ------------------------------------------------------------------ two species
+def _two_species(model: Model, masses: np.ndarray) -> np.ndarray:
+    sizes = model.sizes
+    log_x = np.log(model.x)
+    k = np.arange(model.n_planes)
+    mobs = [s.mobility for s in model.species]
+
+    def profile(log_c: np.ndarray) -> np.ndarray:
+        # log a_i(k) = log s_i + log c_i + k log x_i; plane equation log u = log sum a_i g_i(u).
+        log_a = np.log(sizes)[:, None] + log_c[:, None] + k[None, :] * log_x[:, None]
+        lo = np.full(k.shape, _Z_LOW)
+        hi = np.full(k.shape, _Z_HIGH)
+        for _ in range(120):
+            z = 0.5 * (lo + hi)
+            u = expit(z)
+            log_rhs = np.logaddexp.reduce(
+                np.stack([log_a[i] + mobs[i].log(u) for i in range(len(mobs))]), axis=0
+            )
+            resid = -np.logaddexp(0.0, -z) - log_rhs
+            lo = np.where(resid < 0, z, lo)
+            hi = np.where(resid >= 0, z, hi)
+        u = expit(0.5 * (lo + hi))
+        return np.stack(
+            [np.exp(log_c[i] + k * log_x[i] + mobs[i].log(u)) for i in range(len(mobs))]
+        )
+
+    def small_excess(log_cs: float, log_cb: float) -> float:
+        return float(profile(np.array([log_cs, log_cb]))[0].sum()) - masses[0]
+
+    def solve_small(log_cb: float) -> float:
+        lo, hi = _bracket(lambda v: small_excess(v, log_cb), start=np.log(masses[0]))
+        return brentq(small_excess, lo, hi, args=(log_cb,), xtol=1e-13, maxiter=500)
+
+    def big_excess(log_cb: float) -> float:
+        log_cs = solve_small(log_cb)
+        return float(profile(np.array([log_cs, log_cb]))[1].sum()) - masses[1]
+
+    lo, hi = _bracket(big_excess, start=np.log(masses[1]))
+    log_cb = brentq(big_excess, lo, hi, xtol=1e-12, maxiter=500)
+    return profile(np.array([solve_small(log_cb), log_cb]))
