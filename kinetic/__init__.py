@@ -5,7 +5,15 @@ kinetic Monte Carlo of individual grains (:func:`simulate_kmc`) and the continuu
 (:func:`solve_continuum`), all returning a :class:`Trajectory`.
 """
 
+from .continuum import (
+    cell_centres,
+    continuum_dissipation,
+    continuum_free_energy,
+    continuum_stationary,
+    solve_continuum,
+)
 from .functions import FrustratedMobility, Identity, UserFunction
+from .kmc import counts_from_density, simulate_kmc
 from .lyapunov import entropy_slope, free_energy, free_energy_rate
 from .master import ColumnTooShortWarning, solve_master
 from .model import Model, Species
@@ -36,7 +44,12 @@ __all__ = [
     "__version__",
     "bottom_density",
     "bulk_density",
+    "cell_centres",
     "centre_of_mass",
+    "continuum_dissipation",
+    "continuum_free_energy",
+    "continuum_stationary",
+    "counts_from_density",
     "energy",
     "entropy_slope",
     "free_energy",
@@ -44,6 +57,8 @@ __all__ = [
     "lowest_planes_density",
     "mass",
     "segregation_index",
+    "simulate_kmc",
+    "solve_continuum",
     "solve_master",
     "stationary_profile",
     "step_profile",

@@ -1,7 +1,8 @@
 """Continuum limit of the N-planes model (paper Eqs. continuum1, continuum2, cahn).
 
-With ``X = eps k``, ``tau = eps^2 t / 2`` and ``p_down - p_up = eps beta / 2`` the master equation
-(Eq. dymogen) of a one-species model tends to the nonlinear drift-diffusion equation
+With ``X = eps k`` (up to the half-plane offset explained at the end), ``tau = eps^2 t / 2`` (the
+paper prints ``eps^2 k / 2``) and ``p_down - p_up = eps beta / 2``, the master equation (Eq.
+dymogen) of a one-species model tends to the nonlinear drift-diffusion equation
 
     d_tau u = d_X Phi,   Phi = beta f g + g d_X f - f d_X g = D(u) d_X mu,          (continuum1)
     D = f g,   mu = beta X - log(g/f)(u) = delta F / delta u,                       (continuum2)
@@ -28,9 +29,11 @@ Because ``log(a_j / b_j) = mu_{j+1} - mu_j`` exactly (``mu_j = beta X_j - log(g/
 
     Phi_{j+1/2} = D_{j+1/2} (mu_{j+1} - mu_j) / h,   D_{j+1/2} = (a_j - b_j) / log(a_j / b_j),
 
-a face mobility equal to the *logarithmic mean* of ``a_j`` and ``b_j``, both of which are
-``D(u(X_{j+1/2})) (1 + O(h^2))``.  So the flux is a second-order approximation of
-``beta f g + g f_X - f g_X`` (an exponentially fitted, Scharfetter-Gummel-type flux), and
+a face mobility equal to the *logarithmic mean* of ``a_j`` and ``b_j``.  Both are
+``D(u(X_{j+1/2})) (1 + O(h))`` with opposite first-order terms, so ``D_{j+1/2}`` is
+``D(u(X_{j+1/2})) (1 + O(h^2))`` and, expanding ``a_j - b_j`` about the face, the flux is a
+second-order approximation of ``beta f g + g f_X - f g_X`` (an exponentially fitted,
+Scharfetter-Gummel-type flux).  Hence
 
 * the discrete free energy ``F_h = h sum_j (beta u_j X_j - S(u_j))`` (midpoint rule) obeys
   ``dF_h/dtau = -sum_faces h D_{j+1/2} ((mu_{j+1} - mu_j)/h)^2 <= 0`` exactly (summation by parts
@@ -42,9 +45,14 @@ a face mobility equal to the *logarithmic mean* of ``a_j`` and ``b_j``, both of 
 * the sum of the right-hand side telescopes and every column of the analytic tridiagonal Jacobian
   sums to zero, so BDF/Radau conserve the mass ``h sum_j u_j`` to round-off.
 
-The scheme is the master equation itself (Eq. dymogen with ``x = exp(-beta h)``, time rescaled by
-``2 cosh(beta h / 2) / h^2``): plane k of the discrete column is cell k, whose centre is
-``X = eps (k + 1/2)``, because the floor condition ``J_{-1} = 0`` sits on the face below plane 0.
+The scheme is the master equation itself, Eq. dymogen with ``x = exp(-beta h)`` observed at
+``t = 2 cosh(beta h / 2) tau / h^2``.  Conversely the discrete model of K planes with
+``x = (1 - eps beta/2) / (1 + eps beta/2)`` is, up to O(eps^2) relative changes of gravity
+(``log(1/x) = beta eps (1 + O(eps^2))``) and of the time scale, this scheme with ``h = eps``:
+plane k is the cell ``[eps k, eps (k + 1)]``, so it sits at ``X = eps (k + 1/2)``; the floor
+condition ``J_{-1} = 0`` is the face ``X = 0`` below plane 0 and the lid ``J_{K-1} = 0`` the face
+``X = K eps``.  With that identification the discrete profiles approach the PDE at O(eps^2);
+with ``X = eps k`` only at O(eps).
 """
 
 from __future__ import annotations
@@ -249,9 +257,9 @@ def solve_continuum(
         "nlu": nlu,
         "wall_time": _time.perf_counter() - start,
         "mass_error": mass_error,
-        "clipped": max(below, above, 0.0),
-        "clipped_below": max(below, 0.0),
-        "clipped_above": max(above, 0.0),
+        "clipped": max(0.0, below, above),
+        "clipped_below": max(0.0, below),
+        "clipped_above": max(0.0, above),
         "cell_centres": scheme.centres.copy(),
     }
     return Trajectory(obs, out, model.species_names, status, metadata, stats=stats)
@@ -270,15 +278,16 @@ def continuum_free_energy(
     ----------
     model : Model
         A one-species model.
-    u : array_like, shape (n_cells,), (1, n_cells) or (..., 1, n_cells)
-        Cell values in [0, 1]; a :attr:`Trajectory.density` gives one value per time.
+    u : array_like, shape (n_cells,), (1, n_cells), (n_times, n_cells) or (..., 1, n_cells)
+        Cell values in [0, 1]; a length-1 axis -2 is the species axis (as in
+        :func:`kinetic.free_energy`), so a :attr:`Trajectory.density` gives one value per time.
     beta, height : float
         As in :func:`solve_continuum`; ``n_cells`` is ``u.shape[-1]``.
 
     Returns
     -------
     float or ndarray
-        A float for a single profile, else an array of shape ``u.shape[:-2]``.
+        A float for a single profile, else an array of the leading shape.
     """
     _check_model(model)
     beta = _validate.real("beta", beta)
@@ -310,15 +319,15 @@ def continuum_dissipation(
     ----------
     model : Model
         A one-species model.
-    u : array_like, shape (n_cells,), (1, n_cells) or (..., 1, n_cells)
-        Cell values in [0, 1].
+    u : array_like, shape (n_cells,), (1, n_cells), (n_times, n_cells) or (..., 1, n_cells)
+        Cell values in [0, 1], as in :func:`continuum_free_energy`.
     beta, height : float
         As in :func:`solve_continuum`; ``n_cells`` is ``u.shape[-1]``.
 
     Returns
     -------
     float or ndarray
-        ``<= 0``; a float for a single profile, else an array of shape ``u.shape[:-2]``.
+        ``<= 0``; a float for a single profile, else an array of the leading shape.
     """
     _check_model(model)
     beta = _validate.real("beta", beta)
@@ -360,7 +369,8 @@ def continuum_stationary(
 
     Returns
     -------
-    ndarray, shape (n_cells,)
+    ndarray, shape (1, n_cells)
+        Like :func:`kinetic.stationary_profile` and :attr:`Trajectory.final`: (species, cells).
     """
     _check_model(model)
     beta = _validate.real("beta", beta)
@@ -370,9 +380,9 @@ def continuum_stationary(
     h = height / n_cells
     centres = (np.arange(n_cells) + 0.5) * h
     if mass == 0.0:
-        return np.zeros(n_cells)
+        return np.zeros((1, n_cells))
     if mass == height:
-        return np.ones(n_cells)
+        return np.ones((1, n_cells))
     species = model.species[0]
 
     def log_ratio(s):
@@ -380,7 +390,7 @@ def continuum_stationary(
             return species.activity.log(s) - species.mobility.log(s)
 
     def profile(log_c):
-        return _invert_increasing(log_ratio, log_c - beta * centres)
+        return _invert_increasing(log_ratio, log_c - beta * centres)[None, :]
 
     def excess(log_c):
         return h * float(np.sum(profile(log_c))) - mass
@@ -439,12 +449,13 @@ def _initial_state(initial: object, centres: np.ndarray, h: float) -> np.ndarray
 
 
 def _profile(u: object) -> np.ndarray:
+    """Cell values with the species axis dropped: (n,), (1, n), (T, n) or (..., 1, n) -> (..., n).
+
+    The rule of :func:`kinetic.free_energy`: a length-1 axis -2 is the species axis, any other
+    leading axes are kept.
+    """
     arr = np.asarray(u, dtype=float)
-    if arr.ndim >= 2:
-        if arr.shape[-2] != 1:
-            raise ValueError(
-                f"u must have shape (n_cells,) or (..., 1, n_cells) (one species), got {arr.shape}"
-            )
+    if arr.ndim >= 2 and arr.shape[-2] == 1:
         arr = arr[..., 0, :]
     if arr.ndim < 1 or arr.shape[-1] < 3:
         raise ValueError(f"u must hold at least 3 cells on its last axis, got shape {arr.shape}")

@@ -145,14 +145,7 @@ def solve_master(
     atol = _validate.real("atol", atol, low=0.0, low_open=True)
     if method not in _METHODS:
         raise ValueError(f"method must be one of {_METHODS}, got {method!r}")
-    if protocol is None:
-        protocol = Protocol.constant(model.x)
-    elif not isinstance(protocol, Protocol):
-        raise ValueError("protocol must be a kinetic.Protocol or None")
-    if protocol.x_values.ndim == 2 and protocol.x_values.shape[1] != model.n_species:
-        raise ValueError(
-            f"protocol x_values must have {model.n_species} column(s), one per species"
-        )
+    protocol = Protocol.resolve(protocol, model.x, model.n_species)
 
     if method == "auto":
         method = "rodas4" if _builtin_functions(model) else "BDF"

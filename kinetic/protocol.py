@@ -115,5 +115,16 @@ class Protocol:
         ends = np.concatenate([self.switch_times, [np.inf]])
         return ends[(values == 0.0) & np.isfinite(ends)]
 
+    @classmethod
+    def resolve(cls, protocol: Protocol | None, x_default, n_species: int) -> Protocol:
+        """The protocol a solver runs: ``protocol``, or the model's constant x when None."""
+        if protocol is None:
+            return cls.constant(x_default)
+        if not isinstance(protocol, Protocol):
+            raise ValueError("protocol must be a kinetic.Protocol or None")
+        if protocol.x_values.ndim == 2 and protocol.x_values.shape[1] != n_species:
+            raise ValueError(f"protocol x_values must have {n_species} column(s), one per species")
+        return protocol
+
     def describe(self) -> dict:
         return {"switch_times": self.switch_times.tolist(), "x_values": self.x_values.tolist()}

@@ -31,6 +31,9 @@ class Trajectory:
         Per-replica densities, shape (n_replicas, n_times, n_species, n_planes).
     stats : mapping
         Solver statistics (function evaluations, events, wall time, ...).
+    tracers : mapping or None
+        Tracer observables of tracked grains (KMC with ``track_grains``): arrays of shape
+        (n_times, n_species) named ``msd``, ``mean_height`` and their ``*_sem``.
     """
 
     times: np.ndarray
@@ -41,6 +44,7 @@ class Trajectory:
     sem: np.ndarray | None = None
     replicas: np.ndarray | None = None
     stats: Mapping = field(default_factory=dict)
+    tracers: Mapping | None = None
 
     @property
     def success(self) -> bool:

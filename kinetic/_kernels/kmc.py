@@ -1,0 +1,260 @@
+"""Kinetic Monte Carlo kernels for the particle chain of physics.md.
+
+Plane j holds ``counts[j, i]`` grains of species i and ``occ[j] = sum_i size_i counts[j, i]``
+occupied sites out of L.  Species i hops from plane j to a neighbour j' at rate
+
+    act[i, counts[j, i]] * p_i * mob[i, occ[j']]
+
+with ``act[i, n] = L f_i(n/L)`` (= n for grains carrying a rate-1 clock), ``p_i`` = p_up or
+p_down and ``mob[i, u] = g_i(u/L)``, already zero where a move would overfill the target
+(``u + size_i > L``).  Both tables are built once outside the kernel, for any f, g.
+
+Two algorithms simulate the same chain:
+
+* :func:`advance_tree` - rejection-free direct method (Bortz-Kalos-Lebowitz 1975; Gillespie
+  1977).  A binary sum tree over planes holds each plane's total exit rate; selection descends
+  the tree (O(log K)), then scans the plane's 2S channels.  After a move only the planes
+  within one bond of source and target change; their leaves are recomputed from the integer
+  state and their root paths re-summed from the children.  The tree therefore never
+  accumulates floating-point drift: every node is always the float sum of its children, every
+  leaf an exact function of the integer state; a full rebuild at the start of every call
+  (every observation chunk) also recomputes every node from scratch.
+* :func:`advance_rejection` - the Metropolis-style chain itself: every grain attempts at rate 1
+  (identity activity only), picks up or down, and is accepted with probability
+  ``mob[i, occ[target]]``.  Simple, slower where acceptance is low; used for validation.
+
+All kernels are pure functions on arrays plus a ``numpy.random.Generator``; they return at
+``t_stop`` (the waiting time that crosses it is discarded, exact by memorylessness).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, nogil=True)
+def _plane_rate(j, counts, occ, act, mob, p_up, p_down):
+    n_planes, n_species = counts.shape
+    total = 0.0
+    for i in range(n_species):
+        a = act[i, counts[j, i]]
+        if a == 0.0:
+            continue
+        if j + 1 < n_planes:
+            total += a * p_up[i] * mob[i, occ[j + 1]]
+        if j > 0:
+            total += a * p_down[i] * mob[i, occ[j - 1]]
+    return total
+
+
+@njit(cache=True, nogil=True)
+def _set_leaf(tree, leaf_offset, j, value):
+    node = leaf_offset + j
+    tree[node] = value
+    node >>= 1
+    while node >= 1:
+        tree[node] = tree[2 * node] + tree[2 * node + 1]
+        node >>= 1
+
+
+@njit(cache=True, nogil=True)
+def build_tree(tree, counts, occ, act, mob, p_up, p_down):
+    """Fill the sum tree (size 2P, leaves P..P+K-1) from scratch."""
+    n_planes = counts.shape[0]
+    leaf_offset = tree.shape[0] // 2
+    tree[:] = 0.0
+    for j in range(n_planes):
+        tree[leaf_offset + j] = _plane_rate(j, counts, occ, act, mob, p_up, p_down)
+    for node in range(leaf_offset - 1, 0, -1):
+        tree[node] = tree[2 * node] + tree[2 * node + 1]
+
+
+@njit(cache=True, nogil=True)
+def _move_grain(j, target, i, counts, members, slot_of, grain_plane, rng):
+    """Move a uniformly random grain of species i from plane j to target (O(1) swap-remove)."""
+    n = counts[j, i]
+    pick = int(rng.random() * n)
+    if pick >= n:
+        pick = n - 1
+    grain = members[j, i, pick]
+    last = members[j, i, n - 1]
+    members[j, i, pick] = last
+    slot_of[last] = pick
+    m = counts[target, i]
+    members[target, i, m] = grain
+    slot_of[grain] = m
+    grain_plane[grain] = target
+
+
+@njit(cache=True, nogil=True)
+def advance_tree(
+    counts,
+    occ,
+    act,
+    mob,
+    sizes,
+    p_up,
+    p_down,
+    tree,
+    t,
+    t_stop,
+    rng,
+    track,
+    members,
+    slot_of,
+    grain_plane,
+):
+    """Run the rejection-free chain from t to t_stop; returns (t_stop, events executed).
+
+    With ``track`` the moving grain is a uniformly random member of the source plane and
+    ``members``/``slot_of``/``grain_plane`` follow every grain.
+    """
+    n_planes, n_species = counts.shape
+    leaf_offset = tree.shape[0] // 2
+    build_tree(tree, counts, occ, act, mob, p_up, p_down)
+    events = 0
+    while True:
+        total = tree[1]
+        if total <= 0.0:
+            return t_stop, events
+        t += rng.standard_exponential() / total
+        if t >= t_stop:
+            return t_stop, events
+        # Select a plane by descending the tree; a round-off miss onto an empty leaf redraws.
+        while True:
+            r = rng.random() * total
+            node = 1
+            while node < leaf_offset:
+                left = tree[2 * node]
+                if r < left:
+                    node = 2 * node
+                else:
+                    r -= left
+                    node = 2 * node + 1
+            if tree[node] > 0.0:
+                break
+        j = node - leaf_offset
+        if r >= tree[node]:
+            r = tree[node] * 0.9999999999999999
+        # Scan the plane's channels: species-major, up before down.
+        chosen = -1
+        target = -1
+        last_i = -1
+        last_target = -1
+        for i in range(n_species):
+            a = act[i, counts[j, i]]
+            if a == 0.0:
+                continue
+            if j + 1 < n_planes:
+                rate = a * p_up[i] * mob[i, occ[j + 1]]
+                if rate > 0.0:
+                    last_i, last_target = i, j + 1
+                    if r < rate:
+                        chosen, target = i, j + 1
+                        break
+                    r -= rate
+            if j > 0:
+                rate = a * p_down[i] * mob[i, occ[j - 1]]
+                if rate > 0.0:
+                    last_i, last_target = i, j - 1
+                    if r < rate:
+                        chosen, target = i, j - 1
+                        break
+                    r -= rate
+        if chosen < 0:  # round-off in the scan: the last open channel of the plane
+            chosen, target = last_i, last_target
+        if track:
+            _move_grain(j, target, chosen, counts, members, slot_of, grain_plane, rng)
+        counts[j, chosen] -= 1
+        counts[target, chosen] += 1
+        occ[j] -= sizes[chosen]
+        occ[target] += sizes[chosen]
+        events += 1
+        low = min(j, target) - 1
+        high = max(j, target) + 1
+        if low < 0:
+            low = 0
+        if high > n_planes - 1:
+            high = n_planes - 1
+        for plane in range(low, high + 1):
+            _set_leaf(
+                tree,
+                leaf_offset,
+                plane,
+                _plane_rate(plane, counts, occ, act, mob, p_up, p_down),
+            )
+
+
+@njit(cache=True, nogil=True)
+def advance_rejection(
+    counts,
+    occ,
+    mob,
+    sizes,
+    p_up,
+    p_down,
+    grain_species,
+    grain_plane,
+    t,
+    t_stop,
+    rng,
+):
+    """Run the attempt-and-accept chain from t to t_stop.
+
+    Every grain attempts at rate 1: the next attempt comes after Exp(N) and is made by a
+    uniformly random grain.  Returns (t_stop, accepted moves, attempts).
+    """
+    n_planes = counts.shape[0]
+    n_grains = grain_plane.size
+    events = 0
+    attempts = 0
+    if n_grains == 0:
+        return t_stop, events, attempts
+    rate = float(n_grains)
+    while True:
+        t += rng.standard_exponential() / rate
+        if t >= t_stop:
+            return t_stop, events, attempts
+        attempts += 1
+        grain = int(rng.random() * n_grains)
+        if grain >= n_grains:
+            grain = n_grains - 1
+        i = grain_species[grain]
+        j = grain_plane[grain]
+        if rng.random() < p_up[i]:
+            target = j + 1
+            if target >= n_planes:
+                continue
+        else:
+            target = j - 1
+            if target < 0:
+                continue
+        if rng.random() < mob[i, occ[target]]:
+            counts[j, i] -= 1
+            counts[target, i] += 1
+            occ[j] -= sizes[i]
+            occ[target] += sizes[i]
+            grain_plane[grain] = target
+            events += 1
+
+
+@njit(cache=True, nogil=True)
+def tracer_moments(grain_plane, grain_start, grain_species, n_species, out_msd, out_height):
+    """Per species: mean squared displacement and mean plane of the grains."""
+    sums = np.zeros(n_species)
+    sq = np.zeros(n_species)
+    heights = np.zeros(n_species)
+    for g in range(grain_plane.size):
+        i = grain_species[g]
+        d = grain_plane[g] - grain_start[g]
+        sums[i] += 1.0
+        sq[i] += d * d
+        heights[i] += grain_plane[g]
+    for i in range(n_species):
+        if sums[i] > 0:
+            out_msd[i] = sq[i] / sums[i]
+            out_height[i] = heights[i] / sums[i]
+        else:
+            out_msd[i] = np.nan
+            out_height[i] = np.nan

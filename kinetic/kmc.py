@@ -1,0 +1,409 @@
+"""Kinetic Monte Carlo of individual grains, run as reproducible ensembles.
+
+Simulates the particle chain of physics.md ("The particle model behind the equations"): plane
+k has ``capacity`` = L sites; every grain carries a rate-1 clock, picks up (p_up) or down
+(p_down), and is accepted with probability ``g(n_target/L)`` (the target's occupancy before
+the move); a move through the floor or the lid, or one that would overfill the target, is
+rejected.  As L grows the ensemble mean obeys the master equation (paper Eqs. n-plan, dymo,
+dymogen) in the same time unit; fluctuations shrink like L^{-1/2}, the bias of the mean like
+L^{-1}.
+
+The Python layer validates, tabulates f and g over integer occupancies, seeds one
+``SeedSequence`` child per replica and runs the compiled kernels of
+:mod:`kinetic._kernels.kmc` chunk by chunk between observation times and protocol switches.
+"""
+
+from __future__ import annotations
+
+import os
+import time as _time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import _validate
+from ._kernels import kmc as _kernel
+from .functions import Identity
+from .model import Model
+from .protocol import Protocol
+from .trajectory import Trajectory
+
+__all__ = ["ALGORITHMS", "counts_from_density", "simulate_kmc"]
+
+ALGORITHMS = ("tree", "rejection")
+
+
+def counts_from_density(model: Model, density, capacity: int) -> np.ndarray:
+    """Integer grain counts per plane from densities, preserving each species' total.
+
+    Each species gets ``round(L * sum_k rho_k)`` grains: every plane first receives
+    ``floor(L rho_k)``, and the remaining grains go one each to the planes with the largest
+    fractional parts (ties to the lower plane).  Raises ``ValueError`` if a plane then holds
+    more occupied sites than ``capacity``.
+    """
+    rho = model.as_density(density)
+    capacity = _validate.integer("capacity", capacity, minimum=1)
+    target = rho * capacity
+    counts = np.floor(target + 1e-9).astype(np.int64)
+    for i in range(model.n_species):
+        want = int(np.round(target[i].sum()))
+        missing = want - int(counts[i].sum())
+        if missing > 0:
+            frac = target[i] - counts[i]
+            order = np.lexsort((np.arange(model.n_planes), -frac))
+            counts[i, order[:missing]] += 1
+    _check_capacity(model, counts, capacity)
+    return counts
+
+
+def _check_capacity(model: Model, counts: np.ndarray, capacity: int) -> None:
+    occupied = model.sizes.astype(np.int64) @ counts
+    if np.any(occupied > capacity):
+        k = int(np.argmax(occupied))
+        raise ValueError(
+            f"capacity = {capacity} is too small for the initial state: plane {k} needs "
+            f"{int(occupied[k])} sites"
+        )
+
+
+@dataclass(frozen=True)
+class _Tables:
+    act: np.ndarray  # (S, L+1): L f_i(n/L)
+    mob: np.ndarray  # (S, L+1): g_i(u/L), zero where size_i + u > L
+    sizes: np.ndarray  # (S,) int64
+
+
+def _tables(model: Model, capacity: int) -> _Tables:
+    occupancy = np.arange(capacity + 1)
+    frac = occupancy / capacity
+    sizes = model.sizes
+    if np.any(sizes != np.round(sizes)) or np.any(sizes < 1):
+        raise ValueError(f"the KMC needs whole-site grain sizes (alpha integer), got {sizes}")
+    sizes = sizes.astype(np.int64)
+    act = np.empty((model.n_species, capacity + 1))
+    mob = np.empty((model.n_species, capacity + 1))
+    for i, sp in enumerate(model.species):
+        if isinstance(sp.activity, Identity):
+            act[i] = occupancy.astype(float)  # exactly n: one clock per grain
+        else:
+            act[i] = capacity * sp.activity(frac)
+        mob[i] = sp.mobility(frac)
+        mob[i, occupancy + sizes[i] > capacity] = 0.0
+    if not np.all(np.isfinite(act)) or np.any(act < 0):
+        raise ValueError("f must give finite rates L f(n/L) >= 0 on the occupancy grid")
+    worst = float(np.max(mob))
+    if not np.isfinite(worst) or worst > 1.0 + 1e-12:
+        raise ValueError(
+            f"mobility g(u) must be an acceptance probability <= 1 on [0, 1], max is {worst:.6g}"
+            " (for Model.monodisperse this needs d0 <= exp(alpha))"
+        )
+    return _Tables(act, np.minimum(mob, 1.0), sizes)
+
+
+def simulate_kmc(
+    model: Model,
+    initial,
+    times,
+    *,
+    capacity: int,
+    replicas: int = 1,
+    seed: int | np.random.SeedSequence | None = None,
+    workers: int | None = None,
+    algorithm: str = "tree",
+    track_grains: bool = False,
+    progress: bool = False,
+    protocol: Protocol | None = None,
+) -> Trajectory:
+    """Simulate an ensemble of independent replicas of the particle chain.
+
+    Parameters
+    ----------
+    model : Model
+        Any model with whole-site grain sizes and mobilities ``g <= 1`` (acceptance
+        probabilities).
+    initial : array_like
+        Densities (float, shape (n_species, n_planes) or (n_planes,)), turned into counts by
+        :func:`counts_from_density`, or integer counts of the same shape (integer dtype).
+    times : array_like
+        Strictly increasing observation times >= 0.
+    capacity : int
+        Sites per plane, L >= 1.
+    replicas : int
+        Number of independent replicas (>= 1).
+    seed : int, SeedSequence or None
+        Root of the randomness; replica r uses ``SeedSequence(seed).spawn(replicas)[r]``, so
+        results do not depend on ``workers``.  None draws fresh entropy (recorded in
+        ``metadata["seed_entropy"]``).
+    workers : int or None
+        Threads running replicas concurrently (the kernels release the GIL); default: all
+        cores.
+    algorithm : {"tree", "rejection"}
+        ``"tree"``: rejection-free direct method with a sum tree (the default and fastest);
+        ``"rejection"``: every grain attempts at rate 1 and is accepted with probability g
+        (identity activity only).
+    track_grains : bool
+        Follow every grain (the moving grain is a uniformly random grain of the source plane)
+        and report tracer observables per species in ``Trajectory.tracers``: ``msd`` (mean
+        square displacement in planes) and ``mean_height``, ensemble means and ``*_sem``.
+        Always available with ``algorithm="rejection"``, which moves individual grains.
+    progress : bool
+        Show a progress bar over replicas.
+    protocol : Protocol, optional
+        Piecewise-constant x(t); switches are exact (the waiting time is truncated and
+        redrawn).
+
+    Returns
+    -------
+    Trajectory
+        ``density`` the ensemble mean, ``sem`` its standard error (NaN for one replica),
+        ``replicas`` per-replica densities (counts / capacity), ``stats`` with ``events``,
+        ``attempts`` (rejection), ``wall_time`` and ``events_per_second``.
+    """
+    if not isinstance(model, Model):
+        raise ValueError("model must be a kinetic.Model")
+    capacity = _validate.integer("capacity", capacity, minimum=1)
+    replicas = _validate.integer("replicas", replicas, minimum=1)
+    obs = _validate.times("times", times)
+    if algorithm not in ALGORITHMS:
+        raise ValueError(f"algorithm must be one of {ALGORITHMS}, got {algorithm!r}")
+    if workers is not None:
+        workers = _validate.integer("workers", workers, minimum=1)
+    protocol = Protocol.resolve(protocol, model.x, model.n_species)
+    counts0 = _initial_counts(model, initial, capacity)
+    tables = _tables(model, capacity)
+    identity = all(isinstance(s.activity, Identity) for s in model.species)
+    if algorithm == "rejection" and not identity:
+        raise ValueError("algorithm 'rejection' needs the identity activity f = rho; use 'tree'")
+    if isinstance(seed, np.random.SeedSequence):
+        root = seed
+    elif seed is None or (isinstance(seed, int | np.integer) and not isinstance(seed, bool)):
+        root = np.random.SeedSequence(seed)
+    else:
+        raise ValueError(f"seed must be an int, a numpy SeedSequence or None, got {seed!r}")
+    children = root.spawn(replicas)
+    chunks = _chunks(protocol, obs, model.n_species)
+    track = bool(track_grains) or algorithm == "rejection"
+
+    def run(r: int):
+        return _run_replica(
+            model, counts0, tables, capacity, obs, chunks, children[r], algorithm, track
+        )
+
+    n_workers = min(replicas, workers or os.cpu_count() or 1)
+    start = _time.perf_counter()
+    results = _map(run, replicas, n_workers, progress)
+    wall = _time.perf_counter() - start
+
+    density = np.stack([res.counts for res in results]).astype(float) / capacity
+    density = np.moveaxis(density, -1, -2)  # (R, T, K, S) -> (R, T, S, K)
+    mean = density.mean(axis=0)
+    sem = _sem(density)
+    events = int(sum(res.events for res in results))
+    attempts = int(sum(res.attempts for res in results))
+    tracers = None
+    if track:
+        msd = np.stack([res.msd for res in results])
+        height = np.stack([res.height for res in results])
+        tracers = {
+            "msd": msd.mean(axis=0),
+            "msd_sem": _sem(msd),
+            "mean_height": height.mean(axis=0),
+            "mean_height_sem": _sem(height),
+        }
+    metadata = {
+        "solver": "kmc",
+        "model": model.describe(),
+        "protocol": protocol.describe(),
+        "capacity": capacity,
+        "replicas": replicas,
+        "algorithm": algorithm,
+        "track_grains": track,
+        "seed": None if isinstance(seed, np.random.SeedSequence) else seed,
+        "seed_entropy": str(root.entropy),
+        "seed_spawn_key": list(root.spawn_key),
+        "initial_counts": counts0.tolist(),
+    }
+    stats = {
+        "events": events,
+        "attempts": attempts,
+        "wall_time": wall,
+        "events_per_second": events / wall if wall > 0 else float("nan"),
+        "workers": n_workers,
+    }
+    return Trajectory(
+        obs,
+        mean,
+        model.species_names,
+        "success",
+        metadata,
+        sem=sem,
+        replicas=density,
+        stats=stats,
+        tracers=tracers,
+    )
+
+
+def _sem(samples: np.ndarray) -> np.ndarray:
+    if samples.shape[0] < 2:
+        return np.full(samples.shape[1:], np.nan)
+    return samples.std(axis=0, ddof=1) / np.sqrt(samples.shape[0])
+
+
+def _initial_counts(model: Model, initial, capacity: int) -> np.ndarray:
+    arr = np.asarray(initial)
+    if arr.dtype.kind in "iu":
+        counts = arr.astype(np.int64)
+        if counts.ndim == 1 and model.n_species == 1:
+            counts = counts[None, :]
+        if counts.shape != (model.n_species, model.n_planes):
+            raise ValueError(
+                f"initial counts must have shape (n_species, n_planes) = "
+                f"({model.n_species}, {model.n_planes}), got {arr.shape}"
+            )
+        if np.any(counts < 0):
+            raise ValueError("initial counts must be >= 0")
+        _check_capacity(model, counts, capacity)
+        return counts
+    return counts_from_density(model, initial, capacity)
+
+
+def _chunks(protocol: Protocol, obs: np.ndarray, n_species: int):
+    """(t_stop, p_up, p_down, observation index or -1) for every piece of the run."""
+    pieces = []
+    j = 0
+    for t_start, t_stop, x in protocol.segments(obs[-1]):
+        xs = np.broadcast_to(np.asarray(x, dtype=float), (n_species,))
+        p_up, p_down = xs / (1.0 + xs), 1.0 / (1.0 + xs)
+        while j < obs.size and obs[j] <= t_stop:
+            if obs[j] >= t_start:
+                pieces.append((float(obs[j]), p_up, p_down, j))
+            j += 1
+        if t_stop > t_start and (not pieces or pieces[-1][0] < t_stop):
+            pieces.append((float(t_stop), p_up, p_down, -1))
+    return pieces
+
+
+@dataclass
+class _ReplicaResult:
+    counts: np.ndarray  # (T, K, S)
+    events: int
+    attempts: int
+    msd: np.ndarray | None
+    height: np.ndarray | None
+
+
+def _run_replica(model, counts0, tables, capacity, obs, chunks, seed_seq, algorithm, track):
+    rng = np.random.Generator(np.random.PCG64(seed_seq))
+    n_species, n_planes = counts0.shape
+    counts = np.ascontiguousarray(counts0.T).astype(np.int64)  # (K, S)
+    occ = counts @ tables.sizes
+    if track:
+        grain_species, grain_plane = _grains(counts)
+        grain_start = grain_plane.copy()
+    else:
+        grain_species = grain_plane = np.zeros(0, dtype=np.int64)
+    if track and algorithm == "tree":
+        members, slot_of = _membership(counts, grain_plane, grain_species, capacity)
+    else:
+        members = np.zeros((1, 1, 1), dtype=np.int32)
+        slot_of = np.zeros(1, dtype=np.int32)
+    leaves = 1 << max(1, int(np.ceil(np.log2(n_planes))))
+    tree = np.zeros(2 * leaves)
+    out = np.zeros((obs.size, n_planes, n_species), dtype=np.int64)
+    msd = np.zeros((obs.size, n_species)) if track else None
+    height = np.zeros((obs.size, n_species)) if track else None
+    t = 0.0
+    events = attempts = 0
+    for t_stop, p_up, p_down, index in chunks:
+        if t_stop > t:
+            if algorithm == "tree":
+                t, moved = _kernel.advance_tree(
+                    counts,
+                    occ,
+                    tables.act,
+                    tables.mob,
+                    tables.sizes,
+                    p_up,
+                    p_down,
+                    tree,
+                    t,
+                    t_stop,
+                    rng,
+                    track,
+                    members,
+                    slot_of,
+                    grain_plane,
+                )
+                events += moved
+            else:
+                t, moved, tried = _kernel.advance_rejection(
+                    counts,
+                    occ,
+                    tables.mob,
+                    tables.sizes,
+                    p_up,
+                    p_down,
+                    grain_species,
+                    grain_plane,
+                    t,
+                    t_stop,
+                    rng,
+                )
+                events += moved
+                attempts += tried
+        if index >= 0:
+            out[index] = counts
+            if track:
+                _kernel.tracer_moments(
+                    grain_plane, grain_start, grain_species, n_species, msd[index], height[index]
+                )
+    return _ReplicaResult(out, events, attempts, msd, height)
+
+
+def _grains(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Grain ids ordered by (plane, species): their species and planes."""
+    n_planes, n_species = counts.shape
+    flat = counts.ravel()
+    planes = np.repeat(np.repeat(np.arange(n_planes), n_species), flat).astype(np.int64)
+    species = np.repeat(np.tile(np.arange(n_species), n_planes), flat).astype(np.int64)
+    return species, planes
+
+
+def _membership(counts, grain_plane, grain_species, capacity):
+    """members[j, i, :counts[j, i]] lists the grains of species i on plane j; slot_of inverts."""
+    n_planes, n_species = counts.shape
+    members = np.zeros((n_planes, n_species, capacity), dtype=np.int32)
+    flat = counts.ravel()
+    starts = np.concatenate([[0], np.cumsum(flat)[:-1]])
+    grains = np.arange(grain_plane.size)
+    slot_of = (grains - np.repeat(starts, flat)).astype(np.int32)
+    members[grain_plane, grain_species, slot_of] = grains
+    return members, slot_of
+
+
+def _map(run, replicas: int, n_workers: int, progress: bool):
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=replicas, desc="replicas", unit="replica")
+    try:
+        if n_workers == 1:
+            results = []
+            for r in range(replicas):
+                results.append(run(r))
+                if bar is not None:
+                    bar.update()
+            return results
+        with ThreadPoolExecutor(max_workers=n_workers) as pool:
+            futures = [pool.submit(run, r) for r in range(replicas)]
+            results = []
+            for fut in futures:
+                results.append(fut.result())
+                if bar is not None:
+                    bar.update()
+            return results
+    finally:
+        if bar is not None:
+            bar.close()
