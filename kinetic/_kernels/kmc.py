@@ -33,7 +33,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _plane_rate(j, counts, occ, act, mob, p_up, p_down):
     n_planes, n_species = counts.shape
     total = 0.0
@@ -48,14 +48,18 @@ def _plane_rate(j, counts, occ, act, mob, p_up, p_down):
     return total
 
 
-@njit(cache=True, nogil=True)
-def _set_leaf(tree, leaf_offset, j, value):
-    node = leaf_offset + j
-    tree[node] = value
-    node >>= 1
-    while node >= 1:
-        tree[node] = tree[2 * node] + tree[2 * node + 1]
-        node >>= 1
+@njit(cache=True, nogil=True, inline="always")
+def _refresh(tree, leaf_offset, low, high, counts, occ, act, mob, p_up, p_down):
+    """Recompute the leaves of planes low..high, then their ancestors level by level."""
+    for plane in range(low, high + 1):
+        tree[leaf_offset + plane] = _plane_rate(plane, counts, occ, act, mob, p_up, p_down)
+    first = (leaf_offset + low) >> 1
+    last = (leaf_offset + high) >> 1
+    while first >= 1:
+        for node in range(first, last + 1):
+            tree[node] = tree[2 * node] + tree[2 * node + 1]
+        first >>= 1
+        last >>= 1
 
 
 @njit(cache=True, nogil=True)
@@ -125,13 +129,11 @@ def advance_tree(
         while True:
             r = rng.random() * total
             node = 1
-            while node < leaf_offset:
+            while node < leaf_offset:  # branch-free: the comparison picks the child
                 left = tree[2 * node]
-                if r < left:
-                    node = 2 * node
-                else:
-                    r -= left
-                    node = 2 * node + 1
+                right = r >= left
+                r -= left * right
+                node = 2 * node + right
             if tree[node] > 0.0:
                 break
         j = node - leaf_offset
@@ -177,13 +179,7 @@ def advance_tree(
             low = 0
         if high > n_planes - 1:
             high = n_planes - 1
-        for plane in range(low, high + 1):
-            _set_leaf(
-                tree,
-                leaf_offset,
-                plane,
-                _plane_rate(plane, counts, occ, act, mob, p_up, p_down),
-            )
+        _refresh(tree, leaf_offset, low, high, counts, occ, act, mob, p_up, p_down)
 
 
 @njit(cache=True, nogil=True)
