@@ -32,6 +32,9 @@ from .trajectory import Trajectory
 __all__ = ["ALGORITHMS", "counts_from_density", "simulate_kmc"]
 
 ALGORITHMS = ("tree", "rejection")
+# Kernels return to Python at least every BLOCK_EVENTS events (attempts for "rejection"), so
+# long chunks can be checkpointed; fixed, so the random stream never depends on the caller.
+BLOCK_EVENTS = 1 << 22
 
 
 def counts_from_density(model: Model, density, capacity: int) -> np.ndarray:
@@ -293,72 +296,90 @@ class _ReplicaResult:
     height: np.ndarray | None
 
 
+class _Replica:
+    """One replica's complete state: advancing it in pieces gives the same numbers as in one go.
+
+    Everything the continuation depends on is here (integer state, time, position in the
+    chunk list, the generator, the tracked grains, what was observed so far), so a replica
+    can be pickled between kernel calls and resumed bit for bit.
+    """
+
+    def __init__(self, counts0, tables, capacity, n_obs, seed_seq, algorithm, track):
+        n_species, n_planes = counts0.shape
+        self.algorithm, self.track = algorithm, track
+        self.rng = np.random.Generator(np.random.PCG64(seed_seq))
+        self.counts = np.ascontiguousarray(counts0.T).astype(np.int64)  # (K, S)
+        self.occ = self.counts @ tables.sizes
+        if track:
+            self.grain_species, self.grain_plane = _grains(self.counts)
+            self.grain_start = self.grain_plane.copy()
+        else:
+            self.grain_species = self.grain_plane = np.zeros(0, dtype=np.int64)
+            self.grain_start = self.grain_plane
+        if track and algorithm == "tree":
+            self.members, self.slot_of = _membership(
+                self.counts, self.grain_plane, self.grain_species, capacity
+            )
+        else:
+            self.members = np.zeros((1, 1, 1), dtype=np.int32)
+            self.slot_of = np.zeros(1, dtype=np.int32)
+        self.tree = np.zeros(2 * (1 << max(1, int(np.ceil(np.log2(n_planes))))))
+        self.out = np.zeros((n_obs, n_planes, n_species), dtype=np.int64)
+        self.msd = np.zeros((n_obs, n_species)) if track else None
+        self.height = np.zeros((n_obs, n_species)) if track else None
+        self.t = 0.0
+        self.chunk = 0
+        self.events = 0
+        self.attempts = 0
+
+    @property
+    def done(self) -> bool:
+        return self.chunk >= self._n_chunks
+
+    def advance(self, tables, chunks, pause=None) -> None:
+        """Run chunk by chunk to the end, or until ``pause()`` returns True between calls."""
+        self._n_chunks = len(chunks)
+        while self.chunk < len(chunks):
+            t_stop, p_up, p_down, index = chunks[self.chunk]
+            while self.t < t_stop:
+                if pause is not None and pause():
+                    return
+                self._kernel(tables, t_stop, p_up, p_down)
+            if index >= 0:
+                self._observe(index)
+            self.chunk += 1
+
+    def _kernel(self, tables, t_stop, p_up, p_down) -> None:
+        if self.algorithm == "tree":
+            self.t, moved = _kernel.advance_tree(
+                self.counts, self.occ, tables.act, tables.mob, tables.sizes, p_up, p_down,
+                self.tree, self.t, t_stop, BLOCK_EVENTS, self.rng, self.track, self.members,
+                self.slot_of, self.grain_plane,
+            )  # fmt: skip
+        else:
+            self.t, moved, tried = _kernel.advance_rejection(
+                self.counts, self.occ, tables.mob, tables.sizes, p_up, p_down,
+                self.grain_species, self.grain_plane, self.t, t_stop, BLOCK_EVENTS, self.rng,
+            )  # fmt: skip
+            self.attempts += tried
+        self.events += moved
+
+    def _observe(self, index: int) -> None:
+        self.out[index] = self.counts
+        if self.track:
+            _kernel.tracer_moments(
+                self.grain_plane, self.grain_start, self.grain_species, self.counts.shape[1],
+                self.msd[index], self.height[index],
+            )  # fmt: skip
+
+    def result(self) -> _ReplicaResult:
+        return _ReplicaResult(self.out, self.events, self.attempts, self.msd, self.height)
+
+
 def _run_replica(model, counts0, tables, capacity, obs, chunks, seed_seq, algorithm, track):
-    rng = np.random.Generator(np.random.PCG64(seed_seq))
-    n_species, n_planes = counts0.shape
-    counts = np.ascontiguousarray(counts0.T).astype(np.int64)  # (K, S)
-    occ = counts @ tables.sizes
-    if track:
-        grain_species, grain_plane = _grains(counts)
-        grain_start = grain_plane.copy()
-    else:
-        grain_species = grain_plane = np.zeros(0, dtype=np.int64)
-    if track and algorithm == "tree":
-        members, slot_of = _membership(counts, grain_plane, grain_species, capacity)
-    else:
-        members = np.zeros((1, 1, 1), dtype=np.int32)
-        slot_of = np.zeros(1, dtype=np.int32)
-    leaves = 1 << max(1, int(np.ceil(np.log2(n_planes))))
-    tree = np.zeros(2 * leaves)
-    out = np.zeros((obs.size, n_planes, n_species), dtype=np.int64)
-    msd = np.zeros((obs.size, n_species)) if track else None
-    height = np.zeros((obs.size, n_species)) if track else None
-    t = 0.0
-    events = attempts = 0
-    for t_stop, p_up, p_down, index in chunks:
-        if t_stop > t:
-            if algorithm == "tree":
-                t, moved = _kernel.advance_tree(
-                    counts,
-                    occ,
-                    tables.act,
-                    tables.mob,
-                    tables.sizes,
-                    p_up,
-                    p_down,
-                    tree,
-                    t,
-                    t_stop,
-                    rng,
-                    track,
-                    members,
-                    slot_of,
-                    grain_plane,
-                )
-                events += moved
-            else:
-                t, moved, tried = _kernel.advance_rejection(
-                    counts,
-                    occ,
-                    tables.mob,
-                    tables.sizes,
-                    p_up,
-                    p_down,
-                    grain_species,
-                    grain_plane,
-                    t,
-                    t_stop,
-                    rng,
-                )
-                events += moved
-                attempts += tried
-        if index >= 0:
-            out[index] = counts
-            if track:
-                _kernel.tracer_moments(
-                    grain_plane, grain_start, grain_species, n_species, msd[index], height[index]
-                )
-    return _ReplicaResult(out, events, attempts, msd, height)
+    replica = _Replica(counts0, tables, capacity, obs.size, seed_seq, algorithm, track)
+    replica.advance(tables, chunks)
+    return replica.result()
 
 
 def _grains(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -103,28 +103,33 @@ def advance_tree(
     tree,
     t,
     t_stop,
+    max_events,
     rng,
     track,
     members,
     slot_of,
     grain_plane,
 ):
-    """Run the rejection-free chain from t to t_stop; returns (t_stop, events executed).
+    """Run the rejection-free chain from t towards t_stop; returns (t, events executed).
 
-    With ``track`` the moving grain is a uniformly random member of the source plane and
-    ``members``/``slot_of``/``grain_plane`` follow every grain.
+    Returns t = t_stop when the next waiting time crosses it, or the time of the last event
+    after ``max_events`` events (the caller continues from there: the next waiting time is
+    drawn afresh, exact by memorylessness).  With ``track`` the moving grain is a uniformly
+    random member of the source plane and ``members``/``slot_of``/``grain_plane`` follow
+    every grain.
     """
     n_planes, n_species = counts.shape
     leaf_offset = tree.shape[0] // 2
     build_tree(tree, counts, occ, act, mob, p_up, p_down)
     events = 0
-    while True:
+    while events < max_events:
         total = tree[1]
         if total <= 0.0:
             return t_stop, events
-        t += rng.standard_exponential() / total
-        if t >= t_stop:
+        dt = rng.standard_exponential() / total
+        if t + dt >= t_stop:
             return t_stop, events
+        t += dt
         # Select a plane by descending the tree; a round-off miss onto an empty leaf redraws.
         while True:
             r = rng.random() * total
@@ -180,6 +185,7 @@ def advance_tree(
         if high > n_planes - 1:
             high = n_planes - 1
         _refresh(tree, leaf_offset, low, high, counts, occ, act, mob, p_up, p_down)
+    return t, events
 
 
 @njit(cache=True, nogil=True)
@@ -194,12 +200,14 @@ def advance_rejection(
     grain_plane,
     t,
     t_stop,
+    max_events,
     rng,
 ):
-    """Run the attempt-and-accept chain from t to t_stop.
+    """Run the attempt-and-accept chain from t towards t_stop.
 
     Every grain attempts at rate 1: the next attempt comes after Exp(N) and is made by a
-    uniformly random grain.  Returns (t_stop, accepted moves, attempts).
+    uniformly random grain.  Returns (t, accepted moves, attempts); t < t_stop after
+    ``max_events`` attempts, as in :func:`advance_tree`.
     """
     n_planes = counts.shape[0]
     n_grains = grain_plane.size
@@ -208,10 +216,11 @@ def advance_rejection(
     if n_grains == 0:
         return t_stop, events, attempts
     rate = float(n_grains)
-    while True:
-        t += rng.standard_exponential() / rate
-        if t >= t_stop:
+    while attempts < max_events:
+        dt = rng.standard_exponential() / rate
+        if t + dt >= t_stop:
             return t_stop, events, attempts
+        t += dt
         attempts += 1
         grain = int(rng.random() * n_grains)
         if grain >= n_grains:
@@ -233,6 +242,7 @@ def advance_rejection(
             occ[target] += sizes[i]
             grain_plane[grain] = target
             events += 1
+    return t, events, attempts
 
 
 @njit(cache=True, nogil=True)

@@ -1,0 +1,141 @@
+"""KMC throughput: events per second of ``simulate_kmc`` against a plain NumPy Gillespie loop.
+
+Scenarios: K = 10, 100, 1e3, 1e4 planes with L = 1000 sites per plane, grains on the lowest 60%
+of the column at a low (0.3) or high (0.8) density; monodisperse and bidisperse; with and
+without grain tracking; 1 and 2 workers.  Each figure is the median of several runs; the
+machine is shared, so read ratios measured in the same run rather than absolute numbers.
+
+    python benchmarks/bench_kmc.py            # full table (a few minutes)
+    python benchmarks/bench_kmc.py --quick    # K = 100 and 1e4 only, fewer repeats
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import time
+
+import numpy as np
+
+import kinetic
+from kinetic.kmc import _tables
+
+CAPACITY = 1000
+TARGET_EVENTS = 3_000_000
+
+
+def initial_state(model: kinetic.Model, density: float) -> np.ndarray:
+    rho = np.zeros((model.n_species, model.n_planes))
+    filled = max(1, int(0.6 * model.n_planes))
+    if model.n_species == 1:
+        rho[0, :filled] = density
+    else:  # equal volume of small and big grains
+        rho[0, :filled] = density / 2
+        rho[1, :filled] = density / 2 / model.sizes[1]
+    return rho
+
+
+def events_per_second(model, rho, *, track, workers, replicas, repeats):
+    """Median events/s of simulate_kmc over ``repeats`` runs sized to ~TARGET_EVENTS."""
+    pilot = kinetic.simulate_kmc(model, rho, [1e-3], capacity=CAPACITY, seed=0)
+    rate = max(pilot.stats["events"], 1) / 1e-3  # events per unit time, one replica
+    t_end = TARGET_EVENTS / rate
+    figures = []
+    for r in range(repeats):
+        run = kinetic.simulate_kmc(
+            model,
+            rho,
+            [t_end],
+            capacity=CAPACITY,
+            replicas=replicas,
+            seed=r + 1,
+            workers=workers,
+            track_grains=track,
+        )
+        figures.append(run.stats["events"] / run.stats["wall_time"])
+    return float(np.median(figures))
+
+
+def numpy_gillespie(model, rho, n_events: int, seed: int = 0) -> float:
+    """The same chain as a straightforward NumPy direct method; returns events per second."""
+    tables = _tables(model, CAPACITY)
+    counts = kinetic.counts_from_density(model, rho, CAPACITY).T.copy()  # (K, S)
+    occ = counts @ tables.sizes
+    xs = model.x
+    p_up, p_down = xs / (1 + xs), 1 / (1 + xs)
+    rng = np.random.default_rng(seed)
+    species = np.arange(model.n_species)
+    start = time.perf_counter()
+    t = 0.0
+    for _ in range(n_events):
+        act = tables.act[species, counts]  # (K, S)
+        up = np.zeros_like(act)
+        down = np.zeros_like(act)
+        up[:-1] = act[:-1] * p_up * tables.mob[species, occ[1:, None]]
+        down[1:] = act[1:] * p_down * tables.mob[species, occ[:-1, None]]
+        rates = np.concatenate([up.ravel(), down.ravel()])
+        cumulative = np.cumsum(rates)
+        total = cumulative[-1]
+        t += rng.exponential(1 / total)
+        channel = int(np.searchsorted(cumulative, rng.random() * total, side="right"))
+        direction, index = divmod(channel, up.size)
+        j, i = divmod(index, model.n_species)
+        target = j + 1 if direction == 0 else j - 1
+        counts[j, i] -= 1
+        counts[target, i] += 1
+        occ[j] -= tables.sizes[i]
+        occ[target] += tables.sizes[i]
+    return n_events / (time.perf_counter() - start)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="fewer sizes and repeats")
+    args = parser.parse_args()
+    sizes = (100, 10_000) if args.quick else (10, 100, 1_000, 10_000)
+    repeats = 3 if args.quick else 5
+    print(
+        f"# machine: {platform.machine()}, {platform.processor() or 'cpu'}, "
+        f"python {platform.python_version()}, numba kernels (cache)"
+    )
+    print(f"# L = {CAPACITY}, ~{TARGET_EVENTS:.0e} events per run, median of {repeats} runs")
+    header = (
+        f"{'K':>6} {'model':>11} {'density':>7} {'1 worker':>11} {'tracked':>11} "
+        f"{'track cost':>10} {'2 workers':>11} {'speed-up':>8} {'numpy':>9} {'x numpy':>8}"
+    )
+    print(header)
+    # compile once outside the timings
+    warm = kinetic.Model.monodisperse(10, 0.5)
+    kinetic.simulate_kmc(warm, initial_state(warm, 0.5), [0.1], capacity=10, track_grains=True)
+    for n_planes in sizes:
+        for kind in ("mono", "bidisperse"):
+            model = (
+                kinetic.Model.monodisperse(n_planes, 0.5, alpha=1.0)
+                if kind == "mono"
+                else kinetic.Model.bidisperse(n_planes, 0.5, alpha=2.0)
+            )
+            for density in (0.3, 0.8):
+                rho = initial_state(model, density)
+                one = events_per_second(
+                    model, rho, track=False, workers=1, replicas=1, repeats=repeats
+                )
+                tracked = events_per_second(
+                    model, rho, track=True, workers=1, replicas=1, repeats=repeats
+                )
+                serial = events_per_second(
+                    model, rho, track=False, workers=1, replicas=2, repeats=repeats
+                )
+                parallel = events_per_second(
+                    model, rho, track=False, workers=2, replicas=2, repeats=repeats
+                )
+                reference = numpy_gillespie(model, rho, 2000 if n_planes <= 1000 else 300)
+                print(
+                    f"{n_planes:>6} {kind:>11} {density:>7.1f} {one:>11.3e} {tracked:>11.3e} "
+                    f"{1 - tracked / one:>10.0%} {parallel:>11.3e} {parallel / serial:>8.2f} "
+                    f"{reference:>9.2e} {one / reference:>8.0f}",
+                    flush=True,
+                )
+
+
+if __name__ == "__main__":
+    main()
