@@ -5,6 +5,7 @@ kinetic Monte Carlo of individual grains (:func:`simulate_kmc`) and the continuu
 (:func:`solve_continuum`), all returning a :class:`Trajectory`.
 """
 
+from ._ensemble import Interrupted
 from .continuum import (
     cell_centres,
     continuum_dissipation,
@@ -36,6 +37,7 @@ __all__ = [
     "ColumnTooShortWarning",
     "FrustratedMobility",
     "Identity",
+    "Interrupted",
     "Model",
     "Protocol",
     "Species",

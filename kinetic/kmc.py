@@ -15,14 +15,16 @@ The Python layer validates, tabulates f and g over integer occupancies, seeds on
 
 from __future__ import annotations
 
+import hashlib
 import os
 import time as _time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from . import _validate
+from ._ensemble import run_ensemble
 from ._kernels import kmc as _kernel
 from .functions import Identity
 from .model import Model
@@ -117,6 +119,9 @@ def simulate_kmc(
     track_grains: bool = False,
     progress: bool = False,
     protocol: Protocol | None = None,
+    checkpoint: str | Path | None = None,
+    checkpoint_interval: float = 300.0,
+    max_wall_time: float | None = None,
 ) -> Trajectory:
     """Simulate an ensemble of independent replicas of the particle chain.
 
@@ -155,13 +160,26 @@ def simulate_kmc(
     protocol : Protocol, optional
         Piecewise-constant x(t); switches are exact (the waiting time is truncated and
         redrawn).
+    checkpoint : path, optional
+        A file holding the ensemble's state: if it exists the run resumes from it (it must
+        come from the same call), and it is rewritten atomically every
+        ``checkpoint_interval`` seconds, when ``max_wall_time`` runs out and on SIGINT or
+        SIGTERM (which then raise :class:`kinetic.Interrupted`).  A resumed run gives the
+        same numbers, bit for bit, as one never interrupted.
+    checkpoint_interval : float
+        Seconds of wall clock between checkpoints.
+    max_wall_time : float, optional
+        Wall-clock budget in seconds: the run stops and returns the observations every
+        replica has reached (``status`` says how far; with more replicas than workers the
+        replicas not yet started limit that, so use ``replicas <= workers`` for budgets).
 
     Returns
     -------
     Trajectory
         ``density`` the ensemble mean, ``sem`` its standard error (NaN for one replica),
         ``replicas`` per-replica densities (counts / capacity), ``stats`` with ``events``,
-        ``attempts`` (rejection), ``wall_time`` and ``events_per_second``.
+        ``attempts`` (rejection), ``wall_time`` and ``events_per_second``.  Under a budget,
+        only the observation times reached by every replica are returned.
     """
     if not isinstance(model, Model):
         raise ValueError("model must be a kinetic.Model")
@@ -188,17 +206,37 @@ def simulate_kmc(
     chunks = _chunks(protocol, obs, model.n_species)
     track = bool(track_grains) or algorithm == "rejection"
 
-    def run(r: int):
-        return _run_replica(
-            model, counts0, tables, capacity, obs, chunks, children[r], algorithm, track
+    n_workers = min(replicas, workers or os.cpu_count() or 1)
+    fingerprint = _fingerprint(
+        model, counts0, capacity, replicas, algorithm, track, obs, protocol, root
+    )
+
+    def make(r: int) -> _Replica:
+        return _Replica(counts0, tables, capacity, chunks, obs.size, children[r], algorithm, track)
+
+    start = _time.perf_counter()
+    outcome = run_ensemble(
+        make, replicas, n_workers, progress=progress,
+        checkpoint=None if checkpoint is None else Path(checkpoint),
+        checkpoint_interval=checkpoint_interval, max_wall_time=max_wall_time,
+        fingerprint=fingerprint, n_chunks=len(chunks),
+    )  # fmt: skip
+    wall = _time.perf_counter() - start
+    results = [
+        outcome.finished[r]
+        if r in outcome.finished
+        else _partial_result(outcome.partial.get(r), model.n_planes, model.n_species)
+        for r in range(replicas)
+    ]
+    reached = min(res.observed for res in results)
+    status = "success"
+    if reached < obs.size:
+        t_reached = float(obs[reached - 1]) if reached else 0.0
+        status = (
+            f"budget: stopped after {wall:.3g} s of wall time, observed up to t = {t_reached:g}"
         )
 
-    n_workers = min(replicas, workers or os.cpu_count() or 1)
-    start = _time.perf_counter()
-    results = _map(run, replicas, n_workers, progress)
-    wall = _time.perf_counter() - start
-
-    density = np.stack([res.counts for res in results]).astype(float) / capacity
+    density = np.stack([res.counts[:reached] for res in results]).astype(float) / capacity
     density = np.moveaxis(density, -1, -2)  # (R, T, K, S) -> (R, T, S, K)
     mean = density.mean(axis=0)
     sem = _sem(density)
@@ -206,8 +244,8 @@ def simulate_kmc(
     attempts = int(sum(res.attempts for res in results))
     tracers = None
     if track:
-        msd = np.stack([res.msd for res in results])
-        height = np.stack([res.height for res in results])
+        msd = np.stack([res.msd[:reached] for res in results])
+        height = np.stack([res.height[:reached] for res in results])
         tracers = {
             "msd": msd.mean(axis=0),
             "msd_sem": _sem(msd),
@@ -235,16 +273,35 @@ def simulate_kmc(
         "workers": n_workers,
     }
     return Trajectory(
-        obs,
+        obs[:reached],
         mean,
         model.species_names,
-        "success",
+        status,
         metadata,
         sem=sem,
         replicas=density,
         stats=stats,
         tracers=tracers,
     )
+
+
+def _fingerprint(model, counts0, capacity, replicas, algorithm, track, obs, protocol, root):
+    """Digest of everything that determines the random stream of a run."""
+    parts = [
+        repr(model.describe()), counts0.tobytes(), capacity, replicas, algorithm, track,
+        obs.tobytes(), repr(protocol.describe()), repr(root.entropy), repr(root.spawn_key),
+        BLOCK_EVENTS, [s.mobility.describe() for s in model.species],
+    ]  # fmt: skip
+    return hashlib.sha256(repr(parts).encode()).hexdigest()
+
+
+def _partial_result(replica, n_planes: int, n_species: int) -> _ReplicaResult:
+    """What a paused (or never started) replica has observed so far."""
+    if replica is None:
+        empty = np.zeros((0, n_planes, n_species), dtype=np.int64)
+        none = np.zeros((0, n_species))
+        return _ReplicaResult(empty, 0, 0, none, none, observed=0)
+    return replica.result()
 
 
 def _sem(samples: np.ndarray) -> np.ndarray:
@@ -294,6 +351,7 @@ class _ReplicaResult:
     attempts: int
     msd: np.ndarray | None
     height: np.ndarray | None
+    observed: int = 0
 
 
 class _Replica:
@@ -304,9 +362,10 @@ class _Replica:
     can be pickled between kernel calls and resumed bit for bit.
     """
 
-    def __init__(self, counts0, tables, capacity, n_obs, seed_seq, algorithm, track):
+    def __init__(self, counts0, tables, capacity, chunks, n_obs, seed_seq, algorithm, track):
         n_species, n_planes = counts0.shape
         self.algorithm, self.track = algorithm, track
+        self.tables, self.chunks = tables, chunks
         self.rng = np.random.Generator(np.random.PCG64(seed_seq))
         self.counts = np.ascontiguousarray(counts0.T).astype(np.int64)  # (K, S)
         self.occ = self.counts @ tables.sizes
@@ -329,16 +388,17 @@ class _Replica:
         self.height = np.zeros((n_obs, n_species)) if track else None
         self.t = 0.0
         self.chunk = 0
+        self.observed = 0
         self.events = 0
         self.attempts = 0
 
     @property
     def done(self) -> bool:
-        return self.chunk >= self._n_chunks
+        return self.chunk >= len(self.chunks)
 
-    def advance(self, tables, chunks, pause=None) -> None:
+    def advance(self, pause=None, on_chunk=None) -> None:
         """Run chunk by chunk to the end, or until ``pause()`` returns True between calls."""
-        self._n_chunks = len(chunks)
+        tables, chunks = self.tables, self.chunks
         while self.chunk < len(chunks):
             t_stop, p_up, p_down, index = chunks[self.chunk]
             while self.t < t_stop:
@@ -348,6 +408,8 @@ class _Replica:
             if index >= 0:
                 self._observe(index)
             self.chunk += 1
+            if on_chunk is not None:
+                on_chunk()
 
     def _kernel(self, tables, t_stop, p_up, p_down) -> None:
         if self.algorithm == "tree":
@@ -366,6 +428,7 @@ class _Replica:
 
     def _observe(self, index: int) -> None:
         self.out[index] = self.counts
+        self.observed = index + 1
         if self.track:
             _kernel.tracer_moments(
                 self.grain_plane, self.grain_start, self.grain_species, self.counts.shape[1],
@@ -373,13 +436,9 @@ class _Replica:
             )  # fmt: skip
 
     def result(self) -> _ReplicaResult:
-        return _ReplicaResult(self.out, self.events, self.attempts, self.msd, self.height)
-
-
-def _run_replica(model, counts0, tables, capacity, obs, chunks, seed_seq, algorithm, track):
-    replica = _Replica(counts0, tables, capacity, obs.size, seed_seq, algorithm, track)
-    replica.advance(tables, chunks)
-    return replica.result()
+        return _ReplicaResult(
+            self.out, self.events, self.attempts, self.msd, self.height, self.observed
+        )
 
 
 def _grains(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -401,30 +460,3 @@ def _membership(counts, grain_plane, grain_species, capacity):
     slot_of = (grains - np.repeat(starts, flat)).astype(np.int32)
     members[grain_plane, grain_species, slot_of] = grains
     return members, slot_of
-
-
-def _map(run, replicas: int, n_workers: int, progress: bool):
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=replicas, desc="replicas", unit="replica")
-    try:
-        if n_workers == 1:
-            results = []
-            for r in range(replicas):
-                results.append(run(r))
-                if bar is not None:
-                    bar.update()
-            return results
-        with ThreadPoolExecutor(max_workers=n_workers) as pool:
-            futures = [pool.submit(run, r) for r in range(replicas)]
-            results = []
-            for fut in futures:
-                results.append(fut.result())
-                if bar is not None:
-                    bar.update()
-            return results
-    finally:
-        if bar is not None:
-            bar.close()

@@ -1,0 +1,162 @@
+"""Running independent replicas on worker threads, with checkpoints, budgets and signals.
+
+Replicas only pause *between* kernel calls, and the kernels return at points fixed by the
+chain alone (observation times, protocol switches, every ``BLOCK_EVENTS`` events), so a run
+that is paused, pickled and resumed draws exactly the same random numbers as one that never
+stopped: resumed results are identical bit for bit.
+"""
+
+from __future__ import annotations
+
+import pickle
+import signal
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+from ._atomic import atomic_write_bytes
+
+__all__ = ["EnsembleOutcome", "Interrupted", "run_ensemble"]
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM stopped an ensemble; ``checkpoint`` says where its state was saved."""
+
+    def __init__(self, signum: int, checkpoint: Path | None):
+        self.signum = signum
+        self.checkpoint = checkpoint
+        where = f"; state saved to {checkpoint}" if checkpoint else ""
+        super().__init__(f"interrupted by {signal.Signals(signum).name}{where}")
+
+
+class EnsembleOutcome:
+    """Per-replica results (finished) and states (paused or not started = None)."""
+
+    def __init__(self, finished: dict, partial: dict, replicas: int, reason: str | None):
+        self.finished, self.partial = finished, partial
+        self.replicas, self.reason = replicas, reason
+
+    @property
+    def complete(self) -> bool:
+        return len(self.finished) == self.replicas
+
+
+def run_ensemble(
+    make: Callable[[int], object],
+    replicas: int,
+    workers: int,
+    *,
+    progress: bool = False,
+    checkpoint: Path | None = None,
+    checkpoint_interval: float = 300.0,
+    max_wall_time: float | None = None,
+    fingerprint: str = "",
+    n_chunks: int = 1,
+) -> EnsembleOutcome:
+    """Run replicas ``make(r)`` (objects with ``advance(pause, on_chunk)``, ``done``,
+    ``result()`` and ``chunk``) to completion, or until ``max_wall_time`` seconds.
+
+    With ``checkpoint``: state is loaded from it if it exists (refusing a file from a
+    different run), saved atomically every ``checkpoint_interval`` seconds and when SIGINT or
+    SIGTERM arrives; the signal then raises :class:`Interrupted` after the save.
+    """
+    finished: dict[int, object] = {}
+    partial: dict[int, object] = {}
+    if checkpoint is not None and Path(checkpoint).is_file():
+        saved = pickle.loads(Path(checkpoint).read_bytes())
+        if saved.get("fingerprint") != fingerprint:
+            raise ValueError(
+                f"checkpoint {checkpoint} belongs to a different run (model, seed or settings "
+                "changed); delete it or run without resume"
+            )
+        finished, partial = saved["finished"], saved["partial"]
+
+    stop = threading.Event()
+    state = {"reason": None, "signum": None}
+    start = time.perf_counter()
+    deadline = {"save": start + checkpoint_interval}
+
+    def pause() -> bool:
+        if stop.is_set():
+            return True
+        now = time.perf_counter()
+        if max_wall_time is not None and now - start > max_wall_time:
+            state["reason"] = "budget"
+            stop.set()
+        elif checkpoint is not None and now > deadline["save"]:
+            state["reason"] = "interval"
+            stop.set()
+        return stop.is_set()
+
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        done_chunks = n_chunks * len(finished) + sum(p.chunk for p in partial.values())
+        bar = tqdm(total=replicas * n_chunks, initial=done_chunks, desc="kmc", unit="chunk")
+
+    def on_chunk() -> None:
+        if bar is not None:
+            bar.update()
+
+    def work(r: int):
+        if stop.is_set():
+            return r, "idle", None
+        replica = partial.pop(r, None) or make(r)
+        replica.advance(pause, on_chunk)
+        if replica.done:
+            return r, "done", replica.result()
+        return r, "paused", replica
+
+    previous = _install_handlers(stop, state)
+    try:
+        while True:
+            pending = [r for r in range(replicas) if r not in finished]
+            if not pending:
+                break
+            with ThreadPoolExecutor(max_workers=max(1, min(workers, len(pending)))) as pool:
+                for r, kind, out in pool.map(work, pending):
+                    if kind == "done":
+                        finished[r] = out
+                    elif kind == "paused":
+                        partial[r] = out
+            if not stop.is_set():
+                break
+            if checkpoint is not None:
+                blob = {"fingerprint": fingerprint, "finished": finished, "partial": partial}
+                atomic_write_bytes(checkpoint, pickle.dumps(blob, protocol=5))
+            if state["reason"] == "interval":
+                stop.clear()
+                deadline["save"] = time.perf_counter() + checkpoint_interval
+                continue
+            if state["reason"] == "signal":
+                raise Interrupted(state["signum"], checkpoint)
+            break
+    finally:
+        _restore_handlers(previous)
+        if bar is not None:
+            bar.close()
+    return EnsembleOutcome(finished, partial, replicas, state["reason"])
+
+
+def _install_handlers(stop: threading.Event, state: dict):
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def handler(signum, frame):
+        state["reason"] = "signal"
+        state["signum"] = signum
+        stop.set()
+
+    previous = {}
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        previous[signum] = signal.signal(signum, handler)
+    return previous
+
+
+def _restore_handlers(previous) -> None:
+    if previous:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)

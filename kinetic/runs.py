@@ -1,0 +1,160 @@
+"""Running a study: output directory, atomic files, metadata, resumable tasks.
+
+Every file is written to a temporary name in the same directory and renamed into place, so a
+killed run never leaves a truncated CSV.  A study is a sequence of named *tasks*; a finished
+task's outputs are recorded in ``progress.json`` and a rerun with ``resume=True`` skips it.
+Long KMC tasks checkpoint their replicas through :func:`kinetic.simulate_kmc`'s
+``checkpoint`` argument (path from :meth:`RunContext.checkpoint_path`).
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import subprocess
+import time
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from . import __version__
+from ._atomic import atomic_write_bytes, atomic_write_text
+
+__all__ = ["RunContext", "atomic_write_bytes", "atomic_write_text"]
+
+
+def _jsonable(value):
+    if isinstance(value, Mapping):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, Path):
+        return str(value)
+    return value
+
+
+def git_commit() -> str | None:
+    """The checkout's commit, when the package runs from a git checkout."""
+    here = Path(__file__).resolve().parent
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None if out.returncode == 0 else None
+
+
+class RunContext:
+    """What a study sees: its config, seeds, output directory and resumable tasks.
+
+    Parameters
+    ----------
+    study : str
+        Study name (recorded in metadata).
+    config : mapping
+        The merged configuration.
+    outdir : path
+        Output directory (created).
+    seed : int
+        Root seed of the study; tasks derive their seeds with :meth:`seed_for`.
+    smoke, resume, progress : bool
+    workers : int or None
+        Worker threads for KMC ensembles.
+    checkpoint_interval : float
+        Seconds of wall clock between KMC checkpoints.
+    """
+
+    def __init__(
+        self,
+        study: str,
+        config: Mapping,
+        outdir: str | Path,
+        *,
+        seed: int = 0,
+        smoke: bool = False,
+        resume: bool = False,
+        progress: bool = False,
+        workers: int | None = None,
+        checkpoint_interval: float = 300.0,
+    ):
+        self.study = study
+        self.config = dict(config)
+        self.outdir = Path(outdir)
+        self.outdir.mkdir(parents=True, exist_ok=True)
+        self.seed = int(seed)
+        self.smoke, self.resume, self.progress = smoke, resume, progress
+        self.workers = workers
+        self.checkpoint_interval = float(checkpoint_interval)
+        self._start = time.perf_counter()
+        self._progress_file = self.outdir / "progress.json"
+        self._done: dict[str, dict] = {}
+        if resume and self._progress_file.is_file():
+            self._done = json.loads(self._progress_file.read_text())
+        elif not resume:
+            self._progress_file.unlink(missing_ok=True)
+            for stale in self.checkpoint_dir.glob("*.pkl"):
+                stale.unlink()
+        self.info: dict = {"tasks": {}}
+        for name, record in self._done.items():
+            self.info["tasks"][name] = record
+
+    # -------------------------------------------------------------- seeds and tasks
+    def seed_for(self, *key: int | str) -> np.random.SeedSequence:
+        """A SeedSequence derived deterministically from the study seed and ``key``."""
+        words = [int.from_bytes(str(k).encode()[:8].ljust(8, b"\0"), "little") for k in key]
+        return np.random.SeedSequence(self.seed, spawn_key=tuple(words))
+
+    def done(self, task: str) -> bool:
+        """True when ``task`` completed in an earlier run that is being resumed."""
+        return task in self._done
+
+    def finish(self, task: str, **record) -> None:
+        """Mark ``task`` complete (atomically), with what it wants in the metadata."""
+        record = _jsonable(record)
+        self._done[task] = record
+        self.info["tasks"][task] = record
+        atomic_write_text(self._progress_file, json.dumps(self._done, indent=1))
+        checkpoint = self.checkpoint_path(task)
+        checkpoint.unlink(missing_ok=True)
+
+    @property
+    def checkpoint_dir(self) -> Path:
+        return self.outdir / "checkpoints"
+
+    def checkpoint_path(self, task: str) -> Path:
+        safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in task)
+        return self.checkpoint_dir / f"{safe}.pkl"
+
+    # -------------------------------------------------------------- outputs
+    def write_csv(self, name: str, frame: pd.DataFrame) -> Path:
+        """Write ``frame`` to ``outdir/name`` atomically."""
+        return atomic_write_text(self.outdir / name, frame.to_csv(index=False))
+
+    def read_csv(self, name: str) -> pd.DataFrame:
+        return pd.read_csv(self.outdir / name)
+
+    def write_meta(self, **extra) -> Path:
+        """Write ``meta.json``: config, seed, versions, git commit, wall time, task records."""
+        meta = {
+            "study": self.study,
+            "config": self.config,
+            "seed": self.seed,
+            "smoke": self.smoke,
+            "workers": self.workers,
+            "kinetic_version": __version__,
+            "git_commit": git_commit(),
+            "python": platform.python_version(),
+            "numpy": np.__version__,
+            "machine": platform.machine(),
+            "wall_time": time.perf_counter() - self._start,
+            **self.info,
+            **extra,
+        }
+        return atomic_write_text(self.outdir / "meta.json", json.dumps(_jsonable(meta), indent=1))
