@@ -132,6 +132,18 @@ class RunContext:
         safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in task)
         return self.checkpoint_dir / f"{safe}.pkl"
 
+    def kmc(self, task: str, model, initial, times, **kwargs):
+        """:func:`kinetic.simulate_kmc` for ``task``: seeded from the task name, checkpointed
+        to :meth:`checkpoint_path`, with the run's workers and progress setting."""
+        from .kmc import simulate_kmc
+
+        kwargs.setdefault("seed", self.seed_for(task))
+        return simulate_kmc(
+            model, initial, times, workers=self.workers, progress=self.progress,
+            checkpoint=self.checkpoint_path(task),
+            checkpoint_interval=self.checkpoint_interval, **kwargs,
+        )  # fmt: skip
+
     # -------------------------------------------------------------- outputs
     def write_csv(self, name: str, frame: pd.DataFrame) -> Path:
         """Write ``frame`` to ``outdir/name`` atomically."""

@@ -1,0 +1,36 @@
+"""Built-in studies: one TOML config and one module per study (installed as kinetic.experiments).
+
+Each study module defines ``DESCRIPTION`` (one line: what it shows) and ``run(ctx)`` which
+writes tidy CSV files through the :class:`kinetic.runs.RunContext`.  The figures are drawn by
+the twin module of the same name in ``analysis/`` from those CSV files alone.
+"""
+
+from __future__ import annotations
+
+import importlib
+from importlib import resources
+from pathlib import Path
+
+STUDIES = (
+    "kmc_vs_ode",
+    "compaction",
+    "segregation",
+    "lyapunov",
+    "stationary",
+    "annealing",
+    "continuum",
+)
+DEFAULT_STUDY = "kmc_vs_ode"
+
+
+def study_module(name: str):
+    """The module implementing study ``name``."""
+    if name not in STUDIES:
+        raise ValueError(f"unknown study {name!r}; built-in studies: {', '.join(STUDIES)}")
+    return importlib.import_module(f"{__name__}.{name}")
+
+
+def config_path(name: str) -> Path:
+    """The built-in TOML config of study ``name``."""
+    study_module(name)
+    return Path(str(resources.files(__name__).joinpath(f"{name}.toml")))

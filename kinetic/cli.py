@@ -1,0 +1,191 @@
+"""The ``kinetic`` command line: run built-in studies or TOML configs, list them, plot results.
+
+    kinetic run STUDY_OR_CONFIG [-o OUTDIR] [--smoke] [--resume] [--workers N] [--seed S]
+    kinetic list
+    kinetic plot OUTDIR
+
+Errors print one line naming the problem and exit with status 2; an interrupted run (Ctrl-C,
+SIGTERM) saves its checkpoints, says how to resume and exits with status 130.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import time
+from pathlib import Path
+
+__all__ = ["main"]
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="kinetic",
+        description="Granular compaction and segregation in the N-planes model "
+        "(Caglioti & Loreto): KMC, master equation and continuum PDE.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    run = sub.add_parser(
+        "run",
+        help="run a built-in study or a TOML config",
+        description="Run a study; writes CSV files, meta.json and figures.",
+    )
+    run.add_argument(
+        "study",
+        metavar="STUDY_OR_CONFIG",
+        help="a built-in study name (see 'kinetic list') or a path to a TOML file",
+    )
+    run.add_argument(
+        "-o", "--outdir", type=Path, default=None, help="output directory (default: out/STUDY)"
+    )
+    run.add_argument(
+        "--smoke", action="store_true", help="the study's small smoke size (well under a minute)"
+    )
+    run.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue an interrupted run in OUTDIR, skipping finished tasks",
+    )
+    run.add_argument(
+        "--progress",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="progress bars (default: on when stderr is a terminal)",
+    )
+    run.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="worker threads for KMC ensembles (default: all cores)",
+    )
+    run.add_argument(
+        "--seed", type=int, default=None, help="root seed (default: the config's seed, else 0)"
+    )
+    run.add_argument(
+        "--checkpoint-interval",
+        type=float,
+        default=300.0,
+        metavar="SECONDS",
+        help="wall-clock seconds between KMC checkpoints (default 300)",
+    )
+    run.add_argument("--no-plot", action="store_true", help="skip drawing the figures")
+
+    sub.add_parser(
+        "list",
+        help="list the built-in studies",
+        description="List the built-in studies, one line each.",
+    )
+
+    plot = sub.add_parser(
+        "plot",
+        help="draw the figures of a finished run",
+        description="Draw figures (PNG and PDF) from the CSVs in OUTDIR.",
+    )
+    plot.add_argument("outdir", type=Path, metavar="OUTDIR")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``kinetic`` console script; returns the exit status."""
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "list":
+            return _list()
+        if args.command == "plot":
+            return _plot(args.outdir)
+        return _run(args)
+    except KeyboardInterrupt as exc:
+        print(f"kinetic: {exc or 'interrupted'}; rerun with --resume to continue", file=sys.stderr)
+        return 130
+    except (ValueError, OSError, KeyError) as exc:
+        message = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        print(f"kinetic: error: {message}", file=sys.stderr)
+        return 2
+
+
+def _list() -> int:
+    from kinetic import experiments
+
+    width = max(len(name) for name in experiments.STUDIES)
+    for name in experiments.STUDIES:
+        print(f"{name:<{width}}  {experiments.study_module(name).DESCRIPTION}")
+    return 0
+
+
+def _resolve(study_or_config: str) -> tuple[str, Path]:
+    from kinetic import experiments
+
+    path = Path(study_or_config)
+    if path.suffix == ".toml" or path.is_file():
+        return "", path
+    return study_or_config, experiments.config_path(study_or_config)
+
+
+def _run(args) -> int:
+    from kinetic import experiments
+    from kinetic.config import load_config
+    from kinetic.runs import RunContext
+
+    name, path = _resolve(args.study)
+    config = load_config(path, smoke=args.smoke)
+    name = name or config.get("study", "")
+    if not name:
+        raise ValueError(f'{path}: the config must name its study, e.g. study = "compaction"')
+    module = experiments.study_module(name)
+    if args.workers is not None and args.workers < 1:
+        raise ValueError(f"--workers must be an integer >= 1, got {args.workers}")
+    if args.checkpoint_interval <= 0:
+        raise ValueError("--checkpoint-interval must be > 0 seconds")
+    outdir = args.outdir or Path("out") / name
+    seed = args.seed if args.seed is not None else int(config.get("seed", 0))
+    progress = sys.stderr.isatty() if args.progress is None else args.progress
+    ctx = RunContext(
+        name, config, outdir, seed=seed, smoke=args.smoke, resume=args.resume,
+        progress=progress, workers=args.workers, checkpoint_interval=args.checkpoint_interval,
+    )  # fmt: skip
+    previous = signal.signal(signal.SIGTERM, _terminate)
+    start = time.perf_counter()
+    try:
+        module.run(ctx)
+    except BaseException:
+        ctx.write_meta(complete=False)
+        raise
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    ctx.write_meta(complete=True)
+    print(f"kinetic: {name} finished in {time.perf_counter() - start:.1f} s; results in {outdir}")
+    if not args.no_plot:
+        for figure in _draw(name, outdir):
+            print(f"kinetic: wrote {figure}")
+    return 0
+
+
+def _terminate(signum, frame):
+    raise KeyboardInterrupt("terminated by SIGTERM")
+
+
+def _draw(name: str, outdir: Path) -> list[Path]:
+    import importlib
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    module = importlib.import_module(f"kinetic.analysis.{name}")
+    return module.plot(outdir)
+
+
+def _plot(outdir: Path) -> int:
+    meta = outdir / "meta.json"
+    if not meta.is_file():
+        raise ValueError(f"{outdir} holds no finished run (no meta.json)")
+    name = json.loads(meta.read_text())["study"]
+    for figure in _draw(name, outdir):
+        print(f"kinetic: wrote {figure}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
