@@ -11,9 +11,11 @@ Every fit returns parameters with standard errors from the covariance of ``curve
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pandas as pd
-from scipy.optimize import curve_fit
+from scipy.optimize import OptimizeWarning, curve_fit
 from scipy.special import expi
 
 __all__ = [
@@ -64,18 +66,24 @@ def ei_law(t, alpha, w0, rate):
 
 
 def _fit(law, t, rho, p0, bounds, names):
+    """One curve_fit; ``at_bound`` flags parameters pinned to a bound (stderr meaningless)."""
+    low, high = (np.asarray(b, dtype=float) for b in bounds)
     try:
-        popt, pcov = curve_fit(law, t, rho, p0=p0, bounds=bounds, maxfev=20000)
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", OptimizeWarning)
+            popt, pcov = curve_fit(law, t, rho, p0=p0, bounds=bounds, maxfev=20000)
         err = np.sqrt(np.clip(np.diag(pcov), 0.0, None))
         resid = float(np.sqrt(np.mean((law(t, *popt) - rho) ** 2)))
         ok = True
     except (RuntimeError, ValueError):
         popt = err = np.full(len(names), np.nan)
         resid, ok = float("nan"), False
+    scale = np.maximum(np.abs(popt), 1e-300)
+    pinned = (np.abs(popt - low) <= 1e-6 * scale) | (np.abs(popt - high) <= 1e-6 * scale)
     return [
         {"parameter": n, "value": float(v), "stderr": float(e), "rms_residual": resid,
-         "converged": ok}
-        for n, v, e in zip(names, popt, err, strict=True)
+         "converged": ok, "at_bound": bool(b)}
+        for n, v, e, b in zip(names, popt, err, pinned, strict=True)
     ]  # fmt: skip
 
 
@@ -83,7 +91,7 @@ def fit_compaction_laws(t, rho, *, alpha: float | None = None) -> pd.DataFrame:
     """Fit the Knight, KWW and single-plane Ei laws to a compaction curve rho(t).
 
     Points with t <= 0 are dropped.  Returns a tidy frame with columns
-    ``law, parameter, value, stderr, rms_residual, converged, t_min, t_max``.
+    ``law, parameter, value, stderr, rms_residual, converged, at_bound, t_min, t_max``.
     """
     t = np.asarray(t, dtype=float)
     rho = np.asarray(rho, dtype=float)
