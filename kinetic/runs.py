@@ -9,6 +9,7 @@ Long KMC tasks checkpoint their replicas through :func:`kinetic.simulate_kmc`'s
 
 from __future__ import annotations
 
+import hashlib
 import json
 import platform
 import subprocess
@@ -94,9 +95,18 @@ class RunContext:
         self.checkpoint_interval = float(checkpoint_interval)
         self._start = time.perf_counter()
         self._progress_file = self.outdir / "progress.json"
+        self._fingerprint = hashlib.sha256(
+            json.dumps(_jsonable([study, self.config, self.seed]), sort_keys=True).encode()
+        ).hexdigest()
         self._done: dict[str, dict] = {}
         if resume and self._progress_file.is_file():
-            self._done = json.loads(self._progress_file.read_text())
+            saved = json.loads(self._progress_file.read_text())
+            if saved.get("fingerprint") != self._fingerprint:
+                raise ValueError(
+                    f"{self.outdir} holds a different run (study, config or seed changed): "
+                    "run without --resume or choose another output directory"
+                )
+            self._done = saved["tasks"]
         elif not resume:
             self._progress_file.unlink(missing_ok=True)
             for stale in self.checkpoint_dir.glob("*.pkl"):
@@ -120,7 +130,8 @@ class RunContext:
         record = _jsonable(record)
         self._done[task] = record
         self.info["tasks"][task] = record
-        atomic_write_text(self._progress_file, json.dumps(self._done, indent=1))
+        state = {"fingerprint": self._fingerprint, "tasks": self._done}
+        atomic_write_text(self._progress_file, json.dumps(state, indent=1))
         checkpoint = self.checkpoint_path(task)
         checkpoint.unlink(missing_ok=True)
 

@@ -1,0 +1,121 @@
+"""The command line: listing, running, plotting, and one-line errors without tracebacks."""
+
+import json
+import subprocess
+import sys
+
+import pandas as pd
+import pytest
+
+from kinetic import experiments
+from kinetic.cli import main
+
+
+def _kinetic(*args, cwd=None):
+    return subprocess.run(
+        [sys.executable, "-m", "kinetic.cli", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        timeout=300,
+    )
+
+
+def test_list_names_every_study_with_a_description(capsys):
+    assert main(["list"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert [line.split()[0] for line in lines] == list(experiments.STUDIES)
+    assert all(len(line.split()) > 3 for line in lines)
+
+
+@pytest.mark.parametrize(
+    "args", [["--help"], ["run", "--help"], ["list", "--help"], ["plot", "--help"]]
+)
+def test_help_everywhere(args):
+    with pytest.raises(SystemExit) as exit_info:
+        main(args)
+    assert exit_info.value.code == 0
+
+
+@pytest.mark.parametrize(
+    ("content", "expected"),
+    [
+        (None, "not found"),
+        ("study = 'kmc_vs_ode'\n[model\nx = 1", "malformed TOML"),
+        ("study = 'kmc_vs_ode'\n[model]\nn_planes = 10\nx = 2.0\n[times]\nvalues=[1.0]\n", "x"),
+        ("study = 'nonsense'\n", "unknown study"),
+        ("[model]\nn_planes = 10\n", "must name its study"),
+        ("study = 'kmc_vs_ode'\n[model]\nx = 0.5\n[times]\nvalues=[1.0]\n", "n_planes"),
+    ],
+)
+def test_errors_are_one_line_and_nonzero(tmp_path, content, expected):
+    config = tmp_path / "bad.toml"
+    if content is not None:
+        config.write_text(content)
+    result = _kinetic("run", str(config), "-o", str(tmp_path / "out"), "--no-progress")
+    assert result.returncode == 2
+    assert "Traceback" not in result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("kinetic: error:"), result.stderr
+    assert expected in lines[0]
+
+
+def test_unknown_builtin_and_plot_without_run(tmp_path):
+    result = _kinetic("run", "no_such_study")
+    assert result.returncode == 2 and "unknown study" in result.stderr
+    assert "Traceback" not in result.stderr
+    result = _kinetic("plot", str(tmp_path))
+    assert result.returncode == 2 and "no finished run" in result.stderr
+
+
+def test_kmc_vs_ode_smoke_end_to_end(tmp_path):
+    assert main(["run", "kmc_vs_ode", "--smoke", "-o", str(tmp_path), "--no-progress"]) == 0
+    profiles = pd.read_csv(tmp_path / "profiles.csv")
+    assert {"time", "plane", "species", "capacity", "mean", "sem", "ode", "z"} <= set(profiles)
+    summary = pd.read_csv(tmp_path / "summary.csv")
+    # at the largest L the ensemble agrees with the ODE within a few standard errors
+    assert summary.sort_values("capacity")["max_abs_z"].iloc[-1] < 5.0
+    assert summary.sort_values("capacity")["rms_discrepancy"].is_monotonic_decreasing
+    scaling = pd.read_csv(tmp_path / "scaling.csv")
+    assert scaling["exponent"].iloc[0] < -0.3
+    meta = json.loads((tmp_path / "meta.json").read_text())
+    for key in ("config", "seed", "kinetic_version", "git_commit", "wall_time", "tasks"):
+        assert key in meta
+    assert meta["complete"] is True
+    assert all(task["events"] > 0 for task in meta["tasks"].values())
+    assert (tmp_path / "kmc_vs_ode.png").stat().st_size > 10_000
+    assert (tmp_path / "kmc_vs_ode.pdf").is_file()
+
+
+def test_same_seed_same_csv_and_seed_flag_changes_it(tmp_path):
+    args = ["run", "kmc_vs_ode", "--smoke", "--no-progress", "--no-plot"]
+    assert main([*args, "-o", str(tmp_path / "a"), "--workers", "1"]) == 0
+    assert main([*args, "-o", str(tmp_path / "b"), "--workers", "2"]) == 0
+    assert main([*args, "-o", str(tmp_path / "c"), "--seed", "5"]) == 0
+    a = (tmp_path / "a" / "profiles.csv").read_bytes()
+    assert a == (tmp_path / "b" / "profiles.csv").read_bytes()
+    assert a != (tmp_path / "c" / "profiles.csv").read_bytes()
+
+
+def test_compaction_smoke_end_to_end(tmp_path):
+    assert main(["run", "compaction", "--smoke", "-o", str(tmp_path), "--no-progress"]) == 0
+    data = pd.read_csv(tmp_path / "observables.csv")
+    assert set(data.protocol) == {"fixed_x", "x_zero", "taps"}
+    ode = data[(data.protocol == "fixed_x") & (data.solver == "ode")]
+    assert ode.time.max() / ode.time.min() >= 1e12  # at least 12 decades
+    assert ode.free_energy.diff().dropna().max() <= 1e-9  # Lyapunov: F never increases
+    x_zero = data[(data.protocol == "x_zero") & (data.solver == "ode")]
+    assert x_zero.energy.diff().dropna().max() <= 1e-9  # x = 0: only downward moves
+    assert x_zero.bottom_density.is_monotonic_increasing
+    reach = pd.read_csv(tmp_path / "kmc_reach.csv")
+    assert (reach.time_reached > 0).all()
+    fits = pd.read_csv(tmp_path / "fits.csv")
+    assert {"knight", "kww", "ei"} <= set(fits.law)
+    knight = fits[
+        (fits.protocol == "fixed_x")
+        & (fits.solver == "ode")
+        & (fits.law == "knight")
+        & (fits.observable == "bulk_density")
+    ]
+    assert knight.converged.all() and (knight.stderr >= 0).all()
+    assert (tmp_path / "compaction.png").is_file()
