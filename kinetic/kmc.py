@@ -376,12 +376,9 @@ class _Replica:
             self.grain_species = self.grain_plane = np.zeros(0, dtype=np.int64)
             self.grain_start = self.grain_plane
         if track and algorithm == "tree":
-            self.members, self.slot_of = _membership(
-                self.counts, self.grain_plane, self.grain_species, capacity
-            )
+            self.members = _membership(self.counts, self.grain_plane, self.grain_species, capacity)
         else:
             self.members = np.zeros((1, 1, 1), dtype=np.int32)
-            self.slot_of = np.zeros(1, dtype=np.int32)
         self.tree = np.zeros(2 * (1 << max(1, int(np.ceil(np.log2(n_planes))))))
         self.out = np.zeros((n_obs, n_planes, n_species), dtype=np.int64)
         self.msd = np.zeros((n_obs, n_species)) if track else None
@@ -416,7 +413,6 @@ class _Replica:
             self.t, moved = _kernel.advance_tree(
                 self.counts, self.occ, tables.act, tables.mob, tables.sizes, p_up, p_down,
                 self.tree, self.t, t_stop, BLOCK_EVENTS, self.rng, self.track, self.members,
-                self.slot_of, self.grain_plane,
             )  # fmt: skip
         else:
             self.t, moved, tried = _kernel.advance_rejection(
@@ -429,6 +425,8 @@ class _Replica:
     def _observe(self, index: int) -> None:
         self.out[index] = self.counts
         self.observed = index + 1
+        if self.track and self.algorithm == "tree":
+            _kernel.planes_from_members(self.counts, self.members, self.grain_plane)
         if self.track:
             _kernel.tracer_moments(
                 self.grain_plane, self.grain_start, self.grain_species, self.counts.shape[1],
@@ -451,7 +449,7 @@ def _grains(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _membership(counts, grain_plane, grain_species, capacity):
-    """members[j, i, :counts[j, i]] lists the grains of species i on plane j; slot_of inverts."""
+    """members[j, i, :counts[j, i]] lists the grains of species i on plane j."""
     n_planes, n_species = counts.shape
     members = np.zeros((n_planes, n_species, capacity), dtype=np.int32)
     flat = counts.ravel()
@@ -459,4 +457,4 @@ def _membership(counts, grain_plane, grain_species, capacity):
     grains = np.arange(grain_plane.size)
     slot_of = (grains - np.repeat(starts, flat)).astype(np.int32)
     members[grain_plane, grain_species, slot_of] = grains
-    return members, slot_of
+    return members

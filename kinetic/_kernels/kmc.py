@@ -74,21 +74,31 @@ def build_tree(tree, counts, occ, act, mob, p_up, p_down):
         tree[node] = tree[2 * node] + tree[2 * node + 1]
 
 
-@njit(cache=True, nogil=True)
-def _move_grain(j, target, i, counts, members, slot_of, grain_plane, rng):
-    """Move a uniformly random grain of species i from plane j to target (O(1) swap-remove)."""
+@njit(cache=True, nogil=True, inline="always")
+def _move_grain(j, target, i, counts, members, rng):
+    """Move a uniformly random grain of species i from plane j to target (O(1) swap-remove).
+
+    ``members[j, i, :counts[j, i]]`` lists the ids of plane j's grains of species i; the
+    grains' planes are read back from it only when observed (:func:`planes_from_members`),
+    which keeps the hot loop to two rows of one array.
+    """
     n = counts[j, i]
     pick = int(rng.random() * n)
     if pick >= n:
         pick = n - 1
     grain = members[j, i, pick]
-    last = members[j, i, n - 1]
-    members[j, i, pick] = last
-    slot_of[last] = pick
-    m = counts[target, i]
-    members[target, i, m] = grain
-    slot_of[grain] = m
-    grain_plane[grain] = target
+    members[j, i, pick] = members[j, i, n - 1]
+    members[target, i, counts[target, i]] = grain
+
+
+@njit(cache=True, nogil=True)
+def planes_from_members(counts, members, grain_plane):
+    """grain_plane[g] = the plane whose member list holds grain g."""
+    n_planes, n_species = counts.shape
+    for j in range(n_planes):
+        for i in range(n_species):
+            for slot in range(counts[j, i]):
+                grain_plane[members[j, i, slot]] = j
 
 
 @njit(cache=True, nogil=True)
@@ -107,16 +117,13 @@ def advance_tree(
     rng,
     track,
     members,
-    slot_of,
-    grain_plane,
 ):
     """Run the rejection-free chain from t towards t_stop; returns (t, events executed).
 
     Returns t = t_stop when the next waiting time crosses it, or the time of the last event
     after ``max_events`` events (the caller continues from there: the next waiting time is
     drawn afresh, exact by memorylessness).  With ``track`` the moving grain is a uniformly
-    random member of the source plane and ``members``/``slot_of``/``grain_plane`` follow
-    every grain.
+    random member of the source plane and ``members`` follows every grain.
     """
     n_planes, n_species = counts.shape
     leaf_offset = tree.shape[0] // 2
@@ -172,7 +179,7 @@ def advance_tree(
         if chosen < 0:  # round-off in the scan: the last open channel of the plane
             chosen, target = last_i, last_target
         if track:
-            _move_grain(j, target, chosen, counts, members, slot_of, grain_plane, rng)
+            _move_grain(j, target, chosen, counts, members, rng)
         counts[j, chosen] -= 1
         counts[target, chosen] += 1
         occ[j] -= sizes[chosen]
