@@ -41,11 +41,13 @@ from .model import Model
 from .protocol import Protocol
 
 __all__ = [
+    "ConfigError",
     "initial_from_config",
     "load_config",
     "merge",
     "model_from_config",
     "protocol_from_config",
+    "require",
     "times_from_config",
 ]
 

@@ -117,9 +117,14 @@ class RunContext:
 
     # -------------------------------------------------------------- seeds and tasks
     def seed_for(self, *key: int | str) -> np.random.SeedSequence:
-        """A SeedSequence derived deterministically from the study seed and ``key``."""
-        words = [int.from_bytes(str(k).encode()[:8].ljust(8, b"\0"), "little") for k in key]
-        return np.random.SeedSequence(self.seed, spawn_key=tuple(words))
+        """A SeedSequence derived deterministically from the study seed and ``key``.
+
+        The whole key is hashed (SHA-256) into the spawn key, so distinct keys give
+        independent streams and the same key always gives the same one.
+        """
+        digest = hashlib.sha256(repr(tuple(str(k) for k in key)).encode()).digest()
+        words = tuple(int.from_bytes(digest[i : i + 4], "little") for i in range(0, 16, 4))
+        return np.random.SeedSequence(self.seed, spawn_key=words)
 
     def done(self, task: str) -> bool:
         """True when ``task`` completed in an earlier run that is being resumed."""

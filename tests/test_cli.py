@@ -4,6 +4,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -119,3 +120,16 @@ def test_compaction_smoke_end_to_end(tmp_path):
     ]
     assert knight.converged.all() and (knight.stderr >= 0).all()
     assert (tmp_path / "compaction.png").is_file()
+
+
+def test_task_seeds_are_distinct_and_stable(tmp_path):
+    from kinetic.runs import RunContext
+
+    ctx = RunContext("kmc_vs_ode", {}, tmp_path, seed=1)
+    keys = ["kmc_L1600", "kmc_L16000", "kmc_batch0", "kmc_batch1", ("kmc", 0), ("kmc", 1)]
+    states = [ctx.seed_for(*np.atleast_1d(k)).generate_state(4).tolist() for k in keys]
+    assert len({tuple(s) for s in states}) == len(keys)
+    again = RunContext("kmc_vs_ode", {}, tmp_path, seed=1)
+    assert again.seed_for("kmc_L1600").generate_state(4).tolist() == states[0]
+    other = RunContext("kmc_vs_ode", {}, tmp_path, seed=2)
+    assert other.seed_for("kmc_L1600").generate_state(4).tolist() != states[0]

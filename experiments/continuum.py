@@ -1,0 +1,185 @@
+"""Continuum limit: master-equation profiles at several eps collapse onto the PDE.
+
+Reproduces the diffusive limit of the paper (Eqs. continuum1, continuum2, cahn).  The PDE
+
+    d_tau u = d_X (D(u) d_X mu),   D = f g,   mu = beta X - log(g/f)(u)
+
+is solved on ``0 <= X <= height`` with zero flux at the floor and the lid
+(:func:`kinetic.solve_continuum`, a fine grid of ``reference_cells`` cells).  For every eps the
+discrete model of ``K = height/eps`` planes with ``p_down - p_up = eps beta / 2``, i.e.
+``x = (1 - eps beta/2)/(1 + eps beta/2)``, is integrated with :func:`kinetic.solve_master`
+(Eq. dymogen with f = rho and the mobility of Eq. drho) from ``u0(X_k)`` and observed at
+master time ``t = 2 tau / eps^2``; plane k sits at the cell centre ``X_k = eps (k + 1/2)``
+(the floor condition is the face X = 0, the lid the face X = height), which makes the two agree
+to O(eps^2) (with ``X = eps k`` only to O(eps); see :mod:`kinetic.continuum`).
+
+Free energies.  The PDE's is ``F[u] = int (beta u X - S(u)) dX`` (Eq. continuum2), evaluated by
+:func:`kinetic.continuum_free_energy` on its grid.  The discrete Lyapunov functional
+``F_K = sum_k (gamma k rho_k - S(rho_k))`` (Eqs. functional, funcmonogen; gamma = log(1/x))
+is mapped as
+
+    F_mapped = eps F_K + gamma eps M / 2 = eps sum_k ((gamma/eps) X_k rho_k - S(rho_k)),
+
+the midpoint rule of F with ``beta`` replaced by ``gamma/eps = beta (1 + (eps beta)^2/12 +
+...)``: it differs from F[u] by O(eps^2) and, being the discrete Lyapunov functional up to the
+factor eps and a constant (M is conserved), it never increases.  Its rate is
+``dF_mapped/dtau = eps (dt/dtau) dF_K/dt = (2/eps) dF_K/dt`` (:func:`kinetic.free_energy_rate`);
+the PDE's is :func:`kinetic.continuum_dissipation` (Eq. cahn).
+
+Outputs: ``profiles.csv`` (eps, tau, X, u_discrete, u_pde: the PDE interpolated by a cubic
+spline at X_k), ``free_energy.csv`` (solver = master | pde, eps (the grid spacing for the PDE),
+tau, time (master time), F, dF_dtau, F_raw (the unmapped F_K)), ``convergence.csv`` (eps,
+n_planes, x, max_error (max of |u_discrete - u_pde| over the planes and the profile taus > 0,
+i.e. over the rows of profiles.csv), f_error (max over all taus of |F_mapped - F|), slope,
+slope_stderr, f_slope, f_slope_stderr: least-squares log-log slopes against eps).  The profile
+taus avoid tau <~ 1e-2, where the sharp initial front (width comparable to the coarsest eps)
+makes the convergence pre-asymptotic: there the error falls more slowly than eps^2 between the
+coarse grids.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+from scipy.interpolate import CubicSpline
+
+from kinetic import (
+    continuum_dissipation,
+    continuum_free_energy,
+    free_energy,
+    free_energy_rate,
+    solve_continuum,
+    solve_master,
+)
+from kinetic.config import ConfigError, model_from_config
+from kinetic.fits import loglog_slope
+from kinetic.runs import RunContext
+
+DESCRIPTION = "Master equation at several eps against the continuum PDE: profiles, F(tau), O(eps^2)"
+
+
+def initial_profile(density: float, front: float, width: float):
+    """``u0(X) = density (1 - tanh((X - front)/width)) / 2``: a smooth loose block."""
+
+    def u0(X):
+        return 0.5 * density * (1.0 - np.tanh((np.asarray(X, dtype=float) - front) / width))
+
+    return u0
+
+
+def discrete_x(eps: float, beta: float) -> float:
+    """``x = p_up/p_down`` with ``p_down - p_up = eps beta / 2`` and ``p_up + p_down = 1``."""
+    return (1.0 - 0.5 * eps * beta) / (1.0 + 0.5 * eps * beta)
+
+
+def _settings(cfg) -> dict:
+    table = cfg.get("continuum", {})
+    beta = float(table.get("beta", 1.0))
+    height = float(table.get("height", 2.0))
+    eps = sorted((float(e) for e in table.get("eps", [0.2, 0.1, 0.05])), reverse=True)
+    if height <= 0.0 or len(eps) < 2:
+        raise ConfigError("[continuum] needs height > 0 and at least two eps values")
+    for e in eps:
+        n = height / e
+        if abs(n - round(n)) > 1e-9 or round(n) < 3:
+            raise ConfigError(f"[continuum] eps = {e} must divide height = {height} (>= 3 planes)")
+        if not 0.0 < 0.5 * e * abs(beta) < 1.0:
+            raise ConfigError(f"[continuum] eps beta / 2 must be in (0, 1), got {0.5 * e * beta}")
+    cells = int(table.get("reference_cells", 2000))
+    if height / cells >= eps[-1]:
+        raise ConfigError("[continuum] reference_cells must resolve the smallest eps")
+    profile_tau = np.asarray(table.get("profile_tau", [0.0, 0.1, 1.0]), dtype=float)
+    f_tau = np.geomspace(
+        float(table.get("free_energy_tau_min", 1e-3)),
+        float(table.get("free_energy_tau_max", 10.0)),
+        int(table.get("free_energy_tau_count", 21)),
+    )
+    taus = np.unique(np.concatenate([[0.0], profile_tau, f_tau]))
+    if np.any(taus < 0.0):
+        raise ConfigError("[continuum] tau values must be >= 0")
+    return {
+        "beta": beta,
+        "height": height,
+        "eps": eps,
+        "cells": cells,
+        "profile_tau": np.unique(profile_tau),
+        "taus": taus,
+        "u0": initial_profile(
+            float(table.get("initial_density", 0.6)),
+            float(table.get("initial_front", 0.5 * height)),
+            float(table.get("initial_width", 0.1 * height)),
+        ),
+    }
+
+
+def run(ctx: RunContext) -> None:
+    """PDE reference, master equation per eps, profiles, free energies and convergence.
+
+    Parameters
+    ----------
+    ctx : RunContext
+        Reads ``[model]`` (f and g; x and n_planes are set per eps) and ``[continuum]`` (beta,
+        height, eps, reference_cells, profile_tau, free_energy_tau_min/max/count and the
+        initial block initial_density, initial_front, initial_width).
+    """
+    cfg = ctx.config
+    s = _settings(cfg)
+    beta, height, taus, u0 = s["beta"], s["height"], s["taus"], s["u0"]
+    base = model_from_config(cfg["model"])
+
+    pde = solve_continuum(
+        base, u0, taus, beta=beta, height=height, n_cells=s["cells"], rtol=1e-12, atol=1e-14
+    )
+    if not pde.success:
+        raise RuntimeError(f"continuum solver failed: {pde.status}")
+    centres = pde.stats["cell_centres"]
+    splines = [CubicSpline(centres, pde.density[i, 0]) for i in range(taus.size)]
+    f_pde = continuum_free_energy(base, pde.density, beta=beta, height=height)
+    rate_pde = continuum_dissipation(base, pde.density, beta=beta, height=height)
+    energies = [pd.DataFrame({
+        "solver": "pde", "eps": height / s["cells"], "tau": taus, "time": np.nan,
+        "F": f_pde, "dF_dtau": rate_pde, "F_raw": np.nan,
+    })]  # fmt: skip
+
+    profiles, rows = [], []
+    show = np.isin(taus, s["profile_tau"])
+    for eps in s["eps"]:
+        n_planes = round(height / eps)
+        x = discrete_x(eps, beta)
+        model = model_from_config(cfg["model"], n_planes=n_planes, x=x)
+        X = eps * (np.arange(n_planes) + 0.5)
+        master = solve_master(
+            model, u0(X), 2.0 * taus / eps**2, rtol=1e-12, atol=1e-14, top_tolerance=1.0
+        )  # the lid is part of the model: the PDE has its zero-flux face at X = height
+        if not master.success:
+            raise RuntimeError(f"master equation failed at eps = {eps}: {master.status}")
+        u = master.density[:, 0, :]
+        u_pde = np.stack([spline(X) for spline in splines])
+        for i in np.flatnonzero(show):
+            profiles.append(pd.DataFrame({
+                "eps": eps, "tau": taus[i], "X": X, "u_discrete": u[i], "u_pde": u_pde[i],
+            }))  # fmt: skip
+        gamma = float(model.gamma[0])
+        f_raw = free_energy(model, master.density)
+        f_mapped = eps * f_raw + 0.5 * gamma * eps * u.sum(axis=-1)
+        rate = (2.0 / eps) * free_energy_rate(model, master.density)
+        energies.append(pd.DataFrame({
+            "solver": "master", "eps": eps, "tau": taus, "time": master.times,
+            "F": f_mapped, "dF_dtau": rate, "F_raw": f_raw,
+        }))  # fmt: skip
+        rows.append({
+            "eps": eps,
+            "n_planes": n_planes,
+            "x": x,
+            "max_error": float(np.abs(u - u_pde)[show & (taus > 0.0)].max()),
+            "f_error": float(np.abs(f_mapped - f_pde).max()),
+        })  # fmt: skip
+    convergence = pd.DataFrame(rows)
+    slope, stderr = loglog_slope(convergence["eps"], convergence["max_error"])
+    f_slope, f_stderr = loglog_slope(convergence["eps"], convergence["f_error"])
+    convergence["slope"], convergence["slope_stderr"] = slope, stderr
+    convergence["f_slope"], convergence["f_slope_stderr"] = f_slope, f_stderr
+    ctx.write_csv("profiles.csv", pd.concat(profiles, ignore_index=True))
+    ctx.write_csv("free_energy.csv", pd.concat(energies, ignore_index=True))
+    ctx.write_csv("convergence.csv", convergence)
+    ctx.info["pde_mass_error"] = float(pde.stats["mass_error"])

@@ -1,0 +1,210 @@
+"""Stationary profiles from x = 0.9 to the step limit, against the paper's asymptotics.
+
+Reproduces the stationary-state discussion of the paper (after Eq. funcmono): the exact
+minimum of the Lyapunov functional at fixed mass M solves ``phi(rho_k) = phi(rho_0) x^k`` with
+``phi = f/g = rho / ((1-rho) D(rho))`` (:func:`kinetic.stationary_profile`); as x -> 0 it tends
+to the step ``theta(M - k)`` (:func:`kinetic.step_profile`; the paper prints ``theta(k - M)``).
+Beside it the explicit forms of Eq. (stationary) with the corrections of physics.md: with
+``lambda = log phi(rho_0)``, ``gamma = log(1/x)`` and ``M* = lambda / gamma``,
+
+    deep (k < M*):  rho_k ~ 1 - alpha / ((M* - k) gamma)      (the paper's form for alpha = 1)
+    tail (k > M*):  rho_k ~ D0 e^{-alpha} e^{(M* - k) gamma}
+
+and the tail ratio ``rho_{k+1}/rho_k``, which tends to x exactly; to first order in the tail
+density ``rho_{k+1}/(x rho_k) - 1 = (1 + alpha)(rho_k - rho_{k+1})``.
+
+Outputs: ``profiles.csv`` (x, plane, exact, deep_asymptotic, tail_asymptotic, step; the
+asymptotic columns are NaN outside their regime), ``tail_ratio.csv`` (x, plane, density,
+ratio, ratio_over_x, first_order, reference: every tail plane with rho_k <= tail_density above
+M*; ``reference`` marks the lowest one), ``summary.csv`` (per x: gamma, lambda, m_star, rho_0,
+mass_error, l1_from_step, max_from_step).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from kinetic import Model, stationary_profile, step_profile
+from kinetic.config import ConfigError, model_from_config
+from kinetic.runs import RunContext
+
+DESCRIPTION = "Stationary profiles from x = 0.9 to the step limit; asymptotics and tail ratio -> x"
+
+# Densities below this are left out of the tail ratio (subnormal numbers lose precision).
+_TINY = 1e-280
+
+
+def multiplier(model: Model, rho: np.ndarray) -> tuple[float, float]:
+    """``lambda = log phi(rho_0)`` and ``M* = lambda / gamma`` of a stationary profile.
+
+    Every plane obeys ``log phi(rho_k) = lambda - gamma k`` (detailed balance on every bond,
+    paper after Eq. funcmono); lambda is read off the best-conditioned plane, the one with the
+    largest ``rho (1 - rho)``, so that neither ``log rho`` nor ``log(1 - rho)`` loses digits.
+
+    Parameters
+    ----------
+    model : Model
+        A one-species model with x in (0, 1).
+    rho : ndarray, shape (n_planes,)
+        Its stationary profile (:func:`kinetic.stationary_profile`).
+
+    Returns
+    -------
+    lam, m_star : float
+    """
+    gamma = float(model.gamma[0])
+    k = int(np.argmax(rho * (1.0 - rho)))
+    species = model.species[0]
+    value = np.array([rho[k]])
+    log_phi = float(species.activity.log(value)[0] - species.mobility.log(value)[0])
+    lam = log_phi + gamma * k
+    return lam, lam / gamma
+
+
+def asymptotic_forms(model: Model, m_star: float) -> tuple[np.ndarray, np.ndarray]:
+    """The deep and tail forms of Eq. (stationary), corrected as in physics.md.
+
+    Parameters
+    ----------
+    model : Model
+        A monodisperse model (``alpha`` and ``d0`` are read from its parameters).
+    m_star : float
+        ``M* = lambda / gamma`` from :func:`multiplier`; the paper's M (the mass) is only its
+        leading order.
+
+    Returns
+    -------
+    deep, tail : ndarray, shape (n_planes,)
+        ``deep = 1 - alpha/((M* - k) gamma)`` where ``k < M*`` and the value is positive (the
+        leading order of ``alpha/(1 - rho) = gamma (M* - k)``), ``tail = D0 e^{-alpha}
+        e^{(M* - k) gamma}`` where ``k > M*`` (``log phi(rho) = log rho - log D0 + alpha +
+        O(rho)``); NaN elsewhere.
+    """
+    gamma = float(model.gamma[0])
+    alpha, d0 = float(model.parameters["alpha"]), float(model.parameters["d0"])
+    k = np.arange(model.n_planes, dtype=float)
+    depth = m_star - k
+    deep = np.full(k.shape, np.nan)
+    below = depth > 0
+    deep[below] = 1.0 - alpha / (depth[below] * gamma)
+    deep[deep <= 0.0] = np.nan
+    tail = np.full(k.shape, np.nan)
+    above = depth < 0
+    tail[above] = np.exp(np.log(d0) - alpha + depth[above] * gamma)
+    return deep, tail
+
+
+def tail_ratio(model: Model, rho: np.ndarray, m_star: float, tail_density: float) -> pd.DataFrame:
+    """``rho_{k+1}/rho_k`` on the tail planes (``k > M*``, ``rho_k <= tail_density``).
+
+    Parameters
+    ----------
+    model : Model
+        A monodisperse model.
+    rho : ndarray, shape (n_planes,)
+        Its stationary profile.
+    m_star : float
+        ``M*`` of the profile (:func:`multiplier`).
+    tail_density : float
+        Largest ``rho_k`` counted as tail.
+
+    Returns
+    -------
+    DataFrame
+        Columns ``x, plane, density, ratio, ratio_over_x, first_order, reference``.
+        ``first_order = (1 + alpha)(rho_k - rho_{k+1})`` is the leading deviation of
+        ``ratio / x - 1`` from zero (``log((1-rho) D(rho)) = log D0 - alpha - (1 + alpha) rho +
+        O(rho^2)``); ``reference`` marks the lowest tail plane.
+    """
+    x = float(model.x[0])
+    alpha = float(model.parameters["alpha"])
+    k = np.arange(model.n_planes - 1)
+    low, high = rho[:-1], rho[1:]
+    keep = (k > m_star) & (low <= tail_density) & (high >= _TINY) & (low >= _TINY)
+    ratio = high[keep] / low[keep]
+    frame = pd.DataFrame({
+        "x": x,
+        "plane": k[keep],
+        "density": low[keep],
+        "ratio": ratio,
+        "ratio_over_x": ratio / x,
+        "first_order": (1.0 + alpha) * (low[keep] - high[keep]),
+    })  # fmt: skip
+    frame["reference"] = frame["plane"] == frame["plane"].min()
+    return frame
+
+
+def _settings(cfg) -> dict:
+    table = cfg.get("stationary", {})
+    n_planes = int(cfg["model"]["n_planes"])
+    mass = float(table.get("mass", n_planes / 10))
+    if not 0.0 < mass < n_planes:
+        raise ConfigError(f"[stationary] mass must be in (0, n_planes = {n_planes}), got {mass}")
+    profile_x = [float(v) for v in table.get("profile_x", [0.9, 0.1, 1e-4, 1e-16])]
+    x_max = float(table.get("ratio_x_max", 0.9))
+    x_min = float(table.get("ratio_x_min", 1e-16))
+    count = int(table.get("ratio_x_count", 25))
+    if not 0.0 < x_min < x_max < 1.0 or count < 2:
+        raise ConfigError(
+            "[stationary] needs 0 < ratio_x_min < ratio_x_max < 1, ratio_x_count >= 2"
+        )
+    if any(not 0.0 < v < 1.0 for v in profile_x):
+        raise ConfigError(f"[stationary] profile_x must lie in (0, 1), got {profile_x}")
+    tail_density = float(table.get("tail_density", 1e-3))
+    if not 0.0 < tail_density < 1.0:
+        raise ConfigError(f"[stationary] tail_density must be in (0, 1), got {tail_density}")
+    ratio_x = np.geomspace(x_max, x_min, count)
+    return {
+        "mass": mass,
+        "profile_x": profile_x,
+        "all_x": sorted(set(profile_x) | set(ratio_x.tolist()), reverse=True),
+        "tail_density": tail_density,
+    }
+
+
+def run(ctx: RunContext) -> None:
+    """Exact profiles, asymptotic forms and tail ratios for every x of the config.
+
+    Parameters
+    ----------
+    ctx : RunContext
+        Reads ``[model]`` (n_planes, alpha, d0; x is swept) and ``[stationary]`` (mass,
+        profile_x, ratio_x_max, ratio_x_min, ratio_x_count, tail_density).
+    """
+    cfg = ctx.config
+    settings = _settings(cfg)
+    mass = settings["mass"]
+    profile_x = set(settings["profile_x"])
+    profiles, ratios, summary = [], [], []
+    for x in settings["all_x"]:
+        model = model_from_config(cfg["model"], x=x)
+        rho = stationary_profile(model, mass)[0]
+        step = step_profile(model.n_planes, mass)[0]
+        lam, m_star = multiplier(model, rho)
+        if x in profile_x:
+            deep, tail = asymptotic_forms(model, m_star)
+            profiles.append(pd.DataFrame({
+                "x": x,
+                "plane": np.arange(model.n_planes),
+                "exact": rho,
+                "deep_asymptotic": deep,
+                "tail_asymptotic": tail,
+                "step": step,
+            }))  # fmt: skip
+        ratios.append(tail_ratio(model, rho, m_star, settings["tail_density"]))
+        summary.append({
+            "x": x,
+            "gamma": float(model.gamma[0]),
+            "lambda": lam,
+            "m_star": m_star,
+            "rho_0": float(rho[0]),
+            "mass_error": float(rho.sum() - mass),
+            "l1_from_step": float(np.abs(rho - step).sum()),
+            "max_from_step": float(np.abs(rho - step).max()),
+        })  # fmt: skip
+    ctx.write_csv("profiles.csv", pd.concat(profiles, ignore_index=True))
+    ctx.write_csv("tail_ratio.csv", pd.concat(ratios, ignore_index=True))
+    ctx.write_csv("summary.csv", pd.DataFrame(summary))
+    ctx.info["mass"] = mass
+    ctx.info["n_planes"] = int(cfg["model"]["n_planes"])
