@@ -9,8 +9,9 @@ Brent's method.
 
 Bidisperse (Eq. solution): ``rho^i_k = c_i x_i^k D^i(u_k)``; each plane solves
 ``u = sum_i s_i c_i x_i^k D^i(u)`` (increasing left side, decreasing right side) and
-``(log c_s, log c_b)`` are fixed from the two species' masses by nested Brent iterations (the
-mass map is the gradient of a convex function, so each inner and outer problem is monotone).
+``(log c_s, log c_b)`` are fixed from the two species' masses by a damped Newton iteration with
+the exact mass Jacobian (the mass map is the gradient of a convex function, so its Jacobian is
+symmetric positive definite), with nested Brent iterations as a fallback.
 """
 
 from __future__ import annotations
@@ -152,41 +153,105 @@ def _bracket(fun, start: float) -> tuple[float, float]:
 
 # ------------------------------------------------------------------ two species
 def _two_species(model: Model, masses: np.ndarray) -> np.ndarray:
-    sizes = model.sizes
-    log_x = np.log(model.x)
-    k = np.arange(model.n_planes)
-    mobs = [s.mobility for s in model.species]
+    """Newton on (log c_s, log c_b) with the exact mass Jacobian; nested Brent as fallback."""
+    solver = _TwoSpecies(model)
+    # The plane at the top of the packing (k ~ occupied volume V) has c_i x_i^V ~ O(1).
+    volume = float(model.sizes @ masses)
+    log_c = model.gamma * volume + np.log(masses / masses.sum())
+    cap = max(2.0, float(np.max(model.gamma)) * model.n_planes / 4)
+    rho, jac = solver.profile(log_c, jacobian=True)
+    for _ in range(200):
+        resid = rho.sum(axis=1) - masses
+        if np.all(np.abs(resid) <= 1e-12 * masses):
+            return rho
+        step = np.linalg.solve(jac, -resid)
+        step *= min(1.0, cap / max(np.max(np.abs(step)), 1e-300))
+        norm = np.max(np.abs(resid) / masses)
+        for _ in range(60):  # backtrack until the relative residual falls
+            trial = log_c + step
+            rho_t, jac_t = solver.profile(trial, jacobian=True)
+            if np.max(np.abs(rho_t.sum(axis=1) - masses) / masses) < norm:
+                break
+            step *= 0.5
+        else:
+            # no step reduces the residual: round-off floor (dense, nearly full planes)
+            if norm <= 1e-9:
+                return rho
+            break
+        log_c, rho, jac = trial, rho_t, jac_t
+    return solver.nested(masses)
 
-    def profile(log_c: np.ndarray) -> np.ndarray:
-        # log a_i(k) = log s_i + log c_i + k log x_i; plane equation log u = log sum a_i g_i(u).
-        log_a = np.log(sizes)[:, None] + log_c[:, None] + k[None, :] * log_x[:, None]
-        lo = np.full(k.shape, _Z_LOW)
-        hi = np.full(k.shape, _Z_HIGH)
-        for _ in range(120):
-            z = 0.5 * (lo + hi)
+
+class _TwoSpecies:
+    """Plane-by-plane solution of ``u = sum_i s_i c_i x_i^k g_i(u)`` (Eq. solution)."""
+
+    def __init__(self, model: Model):
+        self.sizes = model.sizes
+        self.log_x = np.log(model.x)
+        self.k = np.arange(model.n_planes)
+        self.mobs = [s.mobility for s in model.species]
+
+    def _dlog_mobility(self, hole: np.ndarray) -> np.ndarray:
+        """d log g_i / du at ``1 - u = hole``."""
+        hole = np.maximum(hole, 1e-150)
+        return np.stack([-(m.power / hole + m.alpha / hole**2) for m in self.mobs])
+
+    def volume(self, log_c: np.ndarray) -> np.ndarray:
+        """logit of the occupied fraction u_k of every plane (safeguarded Newton)."""
+        log_a = np.log(self.sizes)[:, None] + log_c[:, None] + self.k * self.log_x[:, None]
+        lo = np.full(self.k.shape, _Z_LOW)
+        hi = np.full(self.k.shape, _Z_HIGH)
+        z = np.zeros(self.k.shape)
+        for _ in range(300):
             u = expit(z)
-            log_rhs = np.logaddexp.reduce(
-                np.stack([log_a[i] + mobs[i].log(u) for i in range(len(mobs))]), axis=0
-            )
+            terms = np.stack([log_a[i] + m.log(u) for i, m in enumerate(self.mobs)])
+            log_rhs = np.logaddexp.reduce(terms, axis=0)
             resid = -np.logaddexp(0.0, -z) - log_rhs
             lo = np.where(resid < 0, z, lo)
             hi = np.where(resid >= 0, z, hi)
-        u = expit(0.5 * (lo + hi))
-        return np.stack(
-            [np.exp(log_c[i] + k * log_x[i] + mobs[i].log(u)) for i in range(len(mobs))]
+            with np.errstate(invalid="ignore", over="ignore"):
+                weights = np.where(np.isfinite(terms), np.exp(terms - log_rhs), 0.0)
+                hole = expit(-z)
+                slope = hole - u * hole * np.sum(weights * self._dlog_mobility(hole), axis=0)
+                trial = z - resid / slope
+            inside = np.isfinite(trial) & (trial > lo) & (trial < hi)
+            z_new = np.where(inside, trial, 0.5 * (lo + hi))
+            if np.all(np.abs(z_new - z) <= 1e-14 * np.maximum(1.0, np.abs(z))):
+                z = z_new
+                break
+            z = z_new
+        return z
+
+    def profile(self, log_c: np.ndarray, jacobian: bool = False):
+        z = self.volume(log_c)
+        u = expit(z)
+        rho = np.stack(
+            [np.exp(log_c[i] + self.k * self.log_x[i] + m.log(u)) for i, m in enumerate(self.mobs)]
         )
+        if not jacobian:
+            return rho
+        # d rho_i / d log c_j = rho_i (delta_ij + dlog g_i(u) du/dlog c_j), with
+        # du/dlog c_j = s_j rho_j / (1 - sum_i s_i rho_i dlog g_i(u)) from the plane equation.
+        dlog = self._dlog_mobility(expit(-z))
+        denom = 1.0 - np.sum(self.sizes[:, None] * rho * dlog, axis=0)
+        du = self.sizes[:, None] * rho / denom
+        jac = np.einsum("ik,jk->ij", rho * dlog, du) + np.diag(rho.sum(axis=1))
+        return rho, jac
 
-    def small_excess(log_cs: float, log_cb: float) -> float:
-        return float(profile(np.array([log_cs, log_cb]))[0].sum()) - masses[0]
+    def nested(self, masses: np.ndarray) -> np.ndarray:
+        """Robust fallback: Brent on log c_s inside Brent on log c_b (both monotone)."""
 
-    def solve_small(log_cb: float) -> float:
-        lo, hi = _bracket(lambda v: small_excess(v, log_cb), start=np.log(masses[0]))
-        return brentq(small_excess, lo, hi, args=(log_cb,), xtol=1e-13, maxiter=500)
+        def small_excess(log_cs: float, log_cb: float) -> float:
+            return float(self.profile(np.array([log_cs, log_cb]))[0].sum()) - masses[0]
 
-    def big_excess(log_cb: float) -> float:
-        log_cs = solve_small(log_cb)
-        return float(profile(np.array([log_cs, log_cb]))[1].sum()) - masses[1]
+        def solve_small(log_cb: float) -> float:
+            lo, hi = _bracket(lambda v: small_excess(v, log_cb), start=np.log(masses[0]))
+            return brentq(small_excess, lo, hi, args=(log_cb,), xtol=1e-13, maxiter=500)
 
-    lo, hi = _bracket(big_excess, start=np.log(masses[1]))
-    log_cb = brentq(big_excess, lo, hi, xtol=1e-12, maxiter=500)
-    return profile(np.array([solve_small(log_cb), log_cb]))
+        def big_excess(log_cb: float) -> float:
+            log_cs = solve_small(log_cb)
+            return float(self.profile(np.array([log_cs, log_cb]))[1].sum()) - masses[1]
+
+        lo, hi = _bracket(big_excess, start=np.log(masses[1]))
+        log_cb = brentq(big_excess, lo, hi, xtol=1e-12, maxiter=500)
+        return self.profile(np.array([solve_small(log_cb), log_cb]))
