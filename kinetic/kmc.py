@@ -42,22 +42,16 @@ BLOCK_EVENTS = 1 << 22
 def counts_from_density(model: Model, density, capacity: int) -> np.ndarray:
     """Integer grain counts per plane from densities, preserving each species' total.
 
-    Each species gets ``round(L * sum_k rho_k)`` grains: every plane first receives
-    ``floor(L rho_k)``, and the remaining grains go one each to the planes with the largest
-    fractional parts (ties to the lower plane).  Raises ``ValueError`` if a plane then holds
-    more occupied sites than ``capacity``.
+    Cumulative rounding, plane by plane from the bottom: ``n_k = R(C_k) - R(C_{k-1})`` with
+    ``C_k = L sum_{j<=k} rho_j`` and ``R(c) = floor(c + 1/2)``.  Every count is within one grain
+    of ``L rho_k``, each species keeps ``R(L sum_k rho_k)`` grains, and the leftover grains of a
+    uniform block are spread evenly through it instead of piling up at one end.  Raises
+    ``ValueError`` if a plane then holds more occupied sites than ``capacity``.
     """
     rho = model.as_density(density)
     capacity = _validate.integer("capacity", capacity, minimum=1)
-    target = rho * capacity
-    counts = np.floor(target + 1e-9).astype(np.int64)
-    for i in range(model.n_species):
-        want = int(np.round(target[i].sum()))
-        missing = want - int(counts[i].sum())
-        if missing > 0:
-            frac = target[i] - counts[i]
-            order = np.lexsort((np.arange(model.n_planes), -frac))
-            counts[i, order[:missing]] += 1
+    cumulative = np.floor(np.cumsum(rho * capacity, axis=1) + 0.5 + 1e-9).astype(np.int64)
+    counts = np.diff(cumulative, axis=1, prepend=0)
     _check_capacity(model, counts, capacity)
     return counts
 

@@ -1,0 +1,259 @@
+"""Segregation of big grains on top of small ones in the bidisperse model (paper Fig. segfig).
+
+Big grains occupy ``alpha = 2`` sites and are more frustrated, ``D^b = (D^s)^alpha``
+(paper Eq. dymo).  The unique stationary state (Eq. solution) is
+
+    rho^b_k / rho^s_k = h0 h(rho_k),   h = D^b / D^s = (1-rho)^(alpha-1) exp(-(alpha-1)/(1-rho)),
+
+with ``rho_k = rho^s_k + alpha rho^b_k``: dense (low) planes hold small grains, dilute (high)
+planes big ones.  The study draws the paper's figure, rho^b_k and rho^s_k against rho_k, from
+three independent sources: the exact stationary profile (:func:`kinetic.stationary_profile`),
+the long-time state of the master equation (:func:`kinetic.solve_master`, Eq. dymo) and a late
+KMC ensemble; follows the segregation index ``(<k>_b - <k>_s) / (<k>_b + <k>_s + 1)`` in time
+from a mixed start; and maps its stationary sign over separate gravity ratios
+(x_small, x_big) for the two species (the "rich phase space" the paper mentions after
+Eq. solution): big grains end on top (index > 0) unless they feel a much stronger gravity.
+
+Outputs
+-------
+``profiles.csv``
+    source (stationary, ode, kmc, solution), plane, rho_total, rho_small, rho_big and their
+    ``*_sem`` (KMC only).  ``solution`` is the continuous curve of Eq. solution with the h0
+    of the stationary profile (plane empty); ``kmc`` the ensemble at its last time.
+``segregation_time.csv``
+    source (ode, kmc), time, segregation_index, sem (KMC only).
+``gravity_grid.csv``
+    x_small, x_big, segregation_index, big_on_top, centre_small, centre_big, top_volume
+    (occupied fraction of the top plane: small means the lid is irrelevant).
+``summary.csv``
+    One row: stationary, ODE and KMC indices, h0 and its spread over planes, the largest
+    deviation of the ODE's last state from the stationary profile, KMC settings.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from kinetic import Model, centre_of_mass, segregation_index, solve_master, stationary_profile
+from kinetic.config import ConfigError, initial_from_config, model_from_config, times_from_config
+from kinetic.runs import RunContext
+
+DESCRIPTION = (
+    "Bidisperse segregation (Fig. segfig): rho^b, rho^s vs rho from stationary, ODE and KMC; "
+    "index in time; sign over (x_small, x_big)"
+)
+
+
+def run(ctx: RunContext) -> None:
+    """Run the study: profiles, index in time, gravity grid (see the module docstring)."""
+    cfg = ctx.config
+    model = model_from_config(cfg["model"])
+    if model.kind != "bidisperse":
+        raise ConfigError("[model] kind must be 'bidisperse' for the segregation study")
+    rho0 = initial_from_config(model, cfg.get("initial", {}))
+    masses = rho0.sum(axis=-1)
+    times = times_from_config(cfg["times"])
+    ode_cfg = cfg.get("ode", {})
+
+    kmc_cfg = cfg.get("kmc", {})
+    kmc_times = times_from_config(kmc_cfg.get("times", {"start": 0.1, "stop": 1e5, "count": 13}))
+    times = np.union1d(times, kmc_times)  # the ODE is observed at the KMC times too
+
+    stationary = stationary_profile(model, (float(masses[0]), float(masses[1])))
+    ode = solve_master(
+        model, rho0, times, rtol=float(ode_cfg.get("rtol", 1e-10)),
+        atol=float(ode_cfg.get("atol", 1e-14)),
+    )  # fmt: skip
+    kmc_times, kmc_index, kmc_final = _kmc_ensemble(ctx, model, rho0, kmc_times)
+
+    frames = [
+        _profile_frame("stationary", model, stationary),
+        _profile_frame("ode", model, ode.final),
+        _kmc_profile_frame(model, kmc_final),
+    ]
+    h0, h0_spread = _h0(model, stationary)
+    if model.x[0] == model.x[1]:
+        frames.append(_solution_curve(model, h0, float(model.volume_fraction(stationary)[0])))
+    ctx.write_csv("profiles.csv", pd.concat(frames, ignore_index=True))
+
+    index_ode = segregation_index(ode.density)
+    n_rep = kmc_index.shape[0]
+    time_frame = pd.concat([
+        pd.DataFrame({"source": "ode", "time": times, "segregation_index": index_ode,
+                      "sem": np.nan}),
+        pd.DataFrame({"source": "kmc", "time": kmc_times,
+                      "segregation_index": kmc_index.mean(axis=0),
+                      "sem": kmc_index.std(axis=0, ddof=1) / np.sqrt(n_rep)}),
+    ], ignore_index=True)  # fmt: skip
+    ctx.write_csv("segregation_time.csv", time_frame)
+
+    ctx.write_csv("gravity_grid.csv", _gravity_grid(ctx, cfg, masses))
+
+    centre = centre_of_mass(stationary)
+    summary = {
+        "m_small": masses[0],
+        "m_big": masses[1],
+        "stationary_index": float(segregation_index(stationary)),
+        "stationary_centre_small": centre[0],
+        "stationary_centre_big": centre[1],
+        "stationary_rho0": float(model.volume_fraction(stationary)[0]),
+        "h0": h0,
+        "h0_rel_spread": h0_spread,
+        "ode_final_index": float(index_ode[-1]),
+        "ode_final_time": float(times[-1]),
+        "ode_max_abs_deviation": float(np.max(np.abs(ode.final - stationary))),
+        "kmc_final_index": float(kmc_index[:, -1].mean()),
+        "kmc_final_index_sem": float(kmc_index[:, -1].std(ddof=1) / np.sqrt(n_rep)),
+        "kmc_final_time": float(kmc_times[-1]),
+        "kmc_capacity": int(kmc_cfg.get("capacity", 100)),
+        "kmc_replicas": n_rep,
+    }
+    ctx.write_csv("summary.csv", pd.DataFrame([summary]))
+
+
+# ---------------------------------------------------------------------------- KMC
+def _kmc_ensemble(ctx: RunContext, model: Model, rho0: np.ndarray, times: np.ndarray):
+    """The KMC ensemble observed at ``times``, in resumable batches.
+
+    Returns the KMC observation times, the per-replica segregation index (replicas, times)
+    and the per-replica densities at the last time (replicas, species, planes).
+    """
+    cfg = ctx.config.get("kmc", {})
+    capacity = int(cfg.get("capacity", 100))
+    replicas = int(cfg.get("replicas", 16))
+    batches = max(1, min(int(cfg.get("batches", 1)), replicas))
+    algorithm = cfg.get("algorithm", "tree")
+    sizes = np.full(batches, replicas // batches)
+    sizes[: replicas % batches] += 1
+    first = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    index_parts, final_parts = [], []
+    for batch, (start, size) in enumerate(zip(first, sizes, strict=True)):
+        task = f"kmc_batch{batch}"
+        index_part = f"parts/kmc_index_b{batch}.csv"
+        final_part = f"parts/kmc_final_b{batch}.csv"
+        if not ctx.done(task):
+            kmc = ctx.kmc(
+                task, model, rho0, times, capacity=capacity, replicas=int(size),
+                algorithm=algorithm,
+            )  # fmt: skip
+            per_replica = kmc.replicas  # (R, T, S, K)
+            ids = start + np.arange(size)
+            index = segregation_index(per_replica)  # (R, T)
+            ctx.write_csv(index_part, pd.DataFrame({
+                "replica": np.repeat(ids, times.size),
+                "time": np.tile(kmc.times, size),
+                "segregation_index": index.ravel(),
+            }))  # fmt: skip
+            final = per_replica[:, -1]
+            ctx.write_csv(final_part, pd.DataFrame({
+                "replica": np.repeat(ids, model.n_planes),
+                "plane": np.tile(np.arange(model.n_planes), size),
+                "rho_small": final[:, 0].ravel(),
+                "rho_big": final[:, 1].ravel(),
+            }))  # fmt: skip
+            ctx.finish(
+                task, events=kmc.stats["events"], wall_time=kmc.stats["wall_time"],
+                capacity=capacity, replicas=int(size), status=kmc.status,
+            )  # fmt: skip
+        index_parts.append(ctx.read_csv(index_part))
+        final_parts.append(ctx.read_csv(final_part))
+    index = pd.concat(index_parts).pivot(
+        index="replica", columns="time", values="segregation_index"
+    )
+    final = pd.concat(final_parts).sort_values(["replica", "plane"])
+    n_rep = final["replica"].nunique()
+    final_density = np.stack([
+        final["rho_small"].to_numpy().reshape(n_rep, model.n_planes),
+        final["rho_big"].to_numpy().reshape(n_rep, model.n_planes),
+    ], axis=1)  # fmt: skip
+    if index.shape[1] != times.size:
+        raise ValueError("the KMC parts do not match [kmc.times]; rerun without --resume")
+    return times, index.to_numpy(float), final_density
+
+
+# ---------------------------------------------------------------------------- profiles
+def _profile_frame(source: str, model: Model, density: np.ndarray) -> pd.DataFrame:
+    return pd.DataFrame({
+        "source": source,
+        "plane": np.arange(model.n_planes),
+        "rho_total": model.volume_fraction(density),
+        "rho_small": density[0],
+        "rho_big": density[1],
+    })  # fmt: skip
+
+
+def _kmc_profile_frame(model: Model, final: np.ndarray) -> pd.DataFrame:
+    """Ensemble mean and sem over replicas of the last KMC profile."""
+    total = model.volume_fraction(final)  # (R, K)
+    n_rep = final.shape[0]
+    frame = _profile_frame("kmc", model, final.mean(axis=0))
+    frame["rho_total"] = total.mean(axis=0)
+    frame["rho_total_sem"] = total.std(axis=0, ddof=1) / np.sqrt(n_rep)
+    frame["rho_small_sem"] = final[:, 0].std(axis=0, ddof=1) / np.sqrt(n_rep)
+    frame["rho_big_sem"] = final[:, 1].std(axis=0, ddof=1) / np.sqrt(n_rep)
+    return frame
+
+
+def _log_h(model: Model, rho: np.ndarray) -> np.ndarray:
+    """``log h(rho) = log D^b(rho) - log D^s(rho)`` (Eq. solution)."""
+    small, big = model.species
+    with np.errstate(divide="ignore"):
+        return big.mobility.log(rho) - small.mobility.log(rho)
+
+
+def _h0(model: Model, stationary: np.ndarray) -> tuple[float, float]:
+    """h0 of Eq. solution on every plane holding grains, and its relative spread.
+
+    ``h0 = rho^b_k / (rho^s_k h(rho_k))`` must not depend on k when the two species feel the
+    same gravity; with ``x_big != x_small`` it varies like ``(x_big/x_small)^k``.
+    """
+    rho = model.volume_fraction(stationary)
+    ok = (stationary[0] > 1e-250) & (stationary[1] > 1e-250)
+    log_h0 = np.log(stationary[1, ok]) - np.log(stationary[0, ok]) - _log_h(model, rho[ok])
+    h0 = float(np.exp(np.median(log_h0)))
+    return h0, float(np.max(np.abs(np.expm1(log_h0 - np.log(h0)))))
+
+
+def _solution_curve(model: Model, h0: float, rho_max: float, n: int = 400) -> pd.DataFrame:
+    """Eq. solution as a curve: ``rho^b = rho h0 h / (1 + alpha h0 h)``, ``rho^s = rho - alpha
+    rho^b``, for rho in (0, rho_max]."""
+    alpha = float(model.sizes[1])
+    rho = np.linspace(rho_max / n, rho_max, n)
+    ratio = h0 * np.exp(_log_h(model, rho))
+    big = rho * ratio / (1.0 + alpha * ratio)
+    return pd.DataFrame({
+        "source": "solution", "plane": np.nan, "rho_total": rho,
+        "rho_small": rho - alpha * big, "rho_big": big,
+    })  # fmt: skip
+
+
+# ---------------------------------------------------------------------------- gravity grid
+def _gravity_grid(ctx: RunContext, cfg, masses: np.ndarray) -> pd.DataFrame:
+    """Stationary segregation index over separate gravity ratios, one resumable task per x_small.
+
+    The masses are those of the main run; the column height is ``[gravity_grid] n_planes``.
+    """
+    grid = cfg.get("gravity_grid", {})
+    n_planes = int(grid.get("n_planes", cfg["model"]["n_planes"]))
+    xs_small = [float(v) for v in grid.get("x_small", [0.2, 0.5, 0.8])]
+    xs_big = [float(v) for v in grid.get("x_big", [0.2, 0.5, 0.8])]
+    parts = []
+    for i, x_small in enumerate(xs_small):
+        task, part = f"grid_{i}", f"parts/gravity_grid_{i}.csv"
+        if not ctx.done(task):
+            rows = []
+            for x_big in xs_big:
+                model = model_from_config(cfg["model"], n_planes=n_planes, x=x_small, x_big=x_big)
+                profile = stationary_profile(model, (float(masses[0]), float(masses[1])))
+                index = float(segregation_index(profile))
+                centre = centre_of_mass(profile)
+                rows.append({
+                    "x_small": x_small, "x_big": x_big, "segregation_index": index,
+                    "big_on_top": index > 0, "centre_small": centre[0], "centre_big": centre[1],
+                    "top_volume": float(model.volume_fraction(profile)[-1]),
+                })  # fmt: skip
+            ctx.write_csv(part, pd.DataFrame(rows))
+            ctx.finish(task, x_small=x_small, n_planes=n_planes)
+        parts.append(ctx.read_csv(part))
+    return pd.concat(parts, ignore_index=True)
