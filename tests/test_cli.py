@@ -133,3 +133,17 @@ def test_task_seeds_are_distinct_and_stable(tmp_path):
     assert again.seed_for("kmc_L1600").generate_state(4).tolist() == states[0]
     other = RunContext("kmc_vs_ode", {}, tmp_path, seed=2)
     assert other.seed_for("kmc_L1600").generate_state(4).tolist() != states[0]
+
+
+def test_the_package_never_imports_pyplot():
+    code = (
+        "import sys, kinetic, kinetic.experiments, kinetic.runs, kinetic.config, kinetic.cli\n"
+        "from kinetic import experiments\n"
+        "[experiments.study_module(name) for name in experiments.STUDIES]\n"
+        "print('matplotlib.pyplot' in sys.modules)\n"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120
+    )
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "False"
