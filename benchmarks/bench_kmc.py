@@ -2,8 +2,11 @@
 
 Scenarios: K = 10, 100, 1e3, 1e4 planes with L = 1000 sites per plane, grains on the lowest 60%
 of the column at a low (0.3) or high (0.8) density; monodisperse and bidisperse; with and
-without grain tracking; 1 and 2 workers.  Each figure is the median of several runs; the
-machine is shared, so read ratios measured in the same run rather than absolute numbers.
+without grain tracking; 1 and 2 workers; the sum-tree algorithm (default) and, in the
+``composition`` column, composition-rejection (one worker, no tracking, its runs alternating
+with those of the ``1 worker`` tree figure; ``c/tree`` the ratio).  Each figure is the median
+of several runs; the machine is shared, so read ratios measured in the same run rather than
+absolute numbers.
 
     python benchmarks/bench_kmc.py            # full table (a few minutes)
     python benchmarks/bench_kmc.py --quick    # K = 100 and 1e4 only, fewer repeats
@@ -35,25 +38,32 @@ def initial_state(model: kinetic.Model, density: float) -> np.ndarray:
     return rho
 
 
-def events_per_second(model, rho, *, track, workers, replicas, repeats):
-    """Median events/s of simulate_kmc over ``repeats`` runs sized to ~TARGET_EVENTS."""
+def events_per_second(model, rho, *, track, workers, replicas, repeats, algorithms=("tree",)):
+    """Median events/s of simulate_kmc over ``repeats`` runs sized to ~TARGET_EVENTS.
+
+    With several ``algorithms`` their runs alternate (order reversed every repeat), so that a
+    shared machine's load drifts into all of them alike; returns one median per algorithm.
+    """
     pilot = kinetic.simulate_kmc(model, rho, [1e-3], capacity=CAPACITY, seed=0)
     rate = max(pilot.stats["events"], 1) / 1e-3  # events per unit time, one replica
     t_end = TARGET_EVENTS / rate
-    figures = []
+    figures = {algorithm: [] for algorithm in algorithms}
     for r in range(repeats):
-        run = kinetic.simulate_kmc(
-            model,
-            rho,
-            [t_end],
-            capacity=CAPACITY,
-            replicas=replicas,
-            seed=r + 1,
-            workers=workers,
-            track_grains=track,
-        )
-        figures.append(run.stats["events"] / run.stats["wall_time"])
-    return float(np.median(figures))
+        for algorithm in algorithms if r % 2 == 0 else algorithms[::-1]:
+            run = kinetic.simulate_kmc(
+                model,
+                rho,
+                [t_end],
+                capacity=CAPACITY,
+                replicas=replicas,
+                seed=r + 1,
+                workers=workers,
+                track_grains=track,
+                algorithm=algorithm,
+            )
+            figures[algorithm].append(run.stats["events"] / run.stats["wall_time"])
+    medians = [float(np.median(figures[algorithm])) for algorithm in algorithms]
+    return medians[0] if len(algorithms) == 1 else medians
 
 
 def numpy_gillespie(model, rho, n_events: int, seed: int = 0) -> float:
@@ -101,12 +111,16 @@ def main() -> None:
     print(f"# L = {CAPACITY}, ~{TARGET_EVENTS:.0e} events per run, median of {repeats} runs")
     header = (
         f"{'K':>6} {'model':>11} {'density':>7} {'1 worker':>11} {'tracked':>11} "
-        f"{'track cost':>10} {'2 workers':>11} {'speed-up':>8} {'numpy':>9} {'x numpy':>8}"
+        f"{'track cost':>10} {'2 workers':>11} {'speed-up':>8} {'numpy':>9} {'x numpy':>8} "
+        f"{'composition':>11} {'c/tree':>6}"
     )
     print(header)
     # compile once outside the timings
     warm = kinetic.Model.monodisperse(10, 0.5)
     kinetic.simulate_kmc(warm, initial_state(warm, 0.5), [0.1], capacity=10, track_grains=True)
+    kinetic.simulate_kmc(
+        warm, initial_state(warm, 0.5), [0.1], capacity=10, algorithm="composition"
+    )
     for n_planes in sizes:
         for kind in ("mono", "bidisperse"):
             model = (
@@ -116,9 +130,10 @@ def main() -> None:
             )
             for density in (0.3, 0.8):
                 rho = initial_state(model, density)
-                one = events_per_second(
-                    model, rho, track=False, workers=1, replicas=1, repeats=repeats
-                )
+                one, composition = events_per_second(
+                    model, rho, track=False, workers=1, replicas=1, repeats=repeats,
+                    algorithms=("tree", "composition"),
+                )  # fmt: skip
                 tracked = events_per_second(
                     model, rho, track=True, workers=1, replicas=1, repeats=repeats
                 )
@@ -132,7 +147,8 @@ def main() -> None:
                 print(
                     f"{n_planes:>6} {kind:>11} {density:>7.1f} {one:>11.3e} {tracked:>11.3e} "
                     f"{1 - tracked / one:>10.0%} {parallel:>11.3e} {parallel / serial:>8.2f} "
-                    f"{reference:>9.2e} {one / reference:>8.0f}",
+                    f"{reference:>9.2e} {one / reference:>8.0f} {composition:>11.3e} "
+                    f"{composition / one:>6.2f}",
                     flush=True,
                 )
 

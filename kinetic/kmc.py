@@ -10,7 +10,8 @@ L^{-1}.
 
 The Python layer validates, tabulates f and g over integer occupancies, seeds one
 ``SeedSequence`` child per replica and runs the compiled kernels of
-:mod:`kinetic._kernels.kmc` chunk by chunk between observation times and protocol switches.
+:mod:`kinetic._kernels.kmc` and :mod:`kinetic._kernels.kmc_composition` chunk by chunk
+between observation times and protocol switches.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ import numpy as np
 from . import _validate
 from ._ensemble import run_ensemble
 from ._kernels import kmc as _kernel
+from ._kernels import kmc_composition as _composition
 from .functions import Identity
 from .model import Model
 from .protocol import Protocol
@@ -33,7 +35,7 @@ from .trajectory import Trajectory
 
 __all__ = ["ALGORITHMS", "counts_from_density", "simulate_kmc"]
 
-ALGORITHMS = ("tree", "rejection")
+ALGORITHMS = ("tree", "composition", "rejection")
 # Kernels return to Python at least every BLOCK_EVENTS events (attempts for "rejection"), so
 # long chunks can be checkpointed; fixed, so the random stream never depends on the caller.
 BLOCK_EVENTS = 1 << 22
@@ -140,8 +142,18 @@ def simulate_kmc(
     workers : int or None
         Threads running replicas concurrently (the kernels release the GIL); default: all
         cores.
-    algorithm : {"tree", "rejection"}
-        ``"tree"``: rejection-free direct method with a sum tree (the default and fastest);
+    algorithm : {"tree", "composition", "rejection"}
+        ``"tree"``: rejection-free direct method with a sum tree (the default; O(log K) per
+        event, the fastest up to K ~ 100 planes).
+        ``"composition"``: composition-rejection (Slepoy, Thompson & Plimpton, J. Chem. Phys.
+        128, 205101 (2008)): planes grouped by the binary exponent of their exit rate, a
+        group picked by a short linear search, a plane inside it by rejection, O(1) per
+        event; for tall columns, K >~ 1e3 planes (about 1.1-1.5x the tree's events/s at
+        K = 1e3, 1.4-2x at 1e4, no gain at K = 100).  The same chain as ``"tree"`` (equal
+        in distribution) with a different random stream, so the two give different numbers
+        for the same seed.  Use the tree below K ~ 100, and for columns where nearly every
+        plane is jammed (rates below 2^-64 of the tables' largest land in a tail group
+        scanned linearly).
         ``"rejection"``: every grain attempts at rate 1 and is accepted with probability g
         (identity activity only).
     track_grains : bool
@@ -369,11 +381,13 @@ class _Replica:
         else:
             self.grain_species = self.grain_plane = np.zeros(0, dtype=np.int64)
             self.grain_start = self.grain_plane
-        if track and algorithm == "tree":
+        if track and algorithm in ("tree", "composition"):
             self.members = _membership(self.counts, self.grain_plane, self.grain_species, capacity)
         else:
             self.members = np.zeros((1, 1, 1), dtype=np.int32)
         self.tree = np.zeros(2 * (1 << max(1, int(np.ceil(np.log2(n_planes))))))
+        # composition-rejection work arrays (rebuilt by every kernel call; kept for reuse)
+        self.work = _composition.workspace(n_planes) if algorithm == "composition" else ()
         self.out = np.zeros((n_obs, n_planes, n_species), dtype=np.int64)
         self.msd = np.zeros((n_obs, n_species)) if track else None
         self.height = np.zeros((n_obs, n_species)) if track else None
@@ -408,6 +422,11 @@ class _Replica:
                 self.counts, self.occ, tables.act, tables.mob, tables.sizes, p_up, p_down,
                 self.tree, self.t, t_stop, BLOCK_EVENTS, self.rng, self.track, self.members,
             )  # fmt: skip
+        elif self.algorithm == "composition":
+            self.t, moved = _composition.advance_composition(
+                self.counts, self.occ, tables.act, tables.mob, tables.sizes, p_up, p_down,
+                self.t, t_stop, BLOCK_EVENTS, self.rng, self.track, self.members, *self.work,
+            )  # fmt: skip
         else:
             self.t, moved, tried = _kernel.advance_rejection(
                 self.counts, self.occ, tables.mob, tables.sizes, p_up, p_down,
@@ -419,7 +438,7 @@ class _Replica:
     def _observe(self, index: int) -> None:
         self.out[index] = self.counts
         self.observed = index + 1
-        if self.track and self.algorithm == "tree":
+        if self.track and self.algorithm in ("tree", "composition"):
             _kernel.planes_from_members(self.counts, self.members, self.grain_plane)
         if self.track:
             _kernel.tracer_moments(

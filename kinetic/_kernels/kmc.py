@@ -9,7 +9,7 @@ with ``act[i, n] = L f_i(n/L)`` (= n for grains carrying a rate-1 clock), ``p_i`
 p_down and ``mob[i, u] = g_i(u/L)``, already zero where a move would overfill the target
 (``u + size_i > L``).  Both tables are built once outside the kernel, for any f, g.
 
-Two algorithms simulate the same chain:
+Three algorithms simulate the same chain:
 
 * :func:`advance_tree` - rejection-free direct method (Bortz-Kalos-Lebowitz 1975; Gillespie
   1977).  A binary sum tree over planes holds each plane's total exit rate; selection descends
@@ -19,6 +19,9 @@ Two algorithms simulate the same chain:
   accumulates floating-point drift: every node is always the float sum of its children, every
   leaf an exact function of the integer state; a full rebuild at the start of every call
   (every observation chunk) also recomputes every node from scratch.
+* :func:`kinetic._kernels.kmc_composition.advance_composition` - composition-rejection
+  (Slepoy, Thompson & Plimpton 2008), O(1) per event; it shares :func:`_plane_rate`,
+  :func:`_pick_channel` and :func:`_move_grain` with the tree, so both run the same chain.
 * :func:`advance_rejection` - the Metropolis-style chain itself: every grain attempts at rate 1
   (identity activity only), picks up or down, and is accepted with probability
   ``mob[i, occ[target]]``.  Simple, slower where acceptance is low; used for validation.
@@ -46,6 +49,34 @@ def _plane_rate(j, counts, occ, act, mob, p_up, p_down):
         if j > 0:
             total += a * p_down[i] * mob[i, occ[j - 1]]
     return total
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _pick_channel(j, r, counts, occ, act, mob, p_up, p_down):
+    """The channel (species, target plane) of plane j that ``r``, uniform on [0, rate of j),
+    falls in: species-major, up before down, the order :func:`_plane_rate` sums them in."""
+    n_planes, n_species = counts.shape
+    last_i = -1
+    last_target = -1
+    for i in range(n_species):
+        a = act[i, counts[j, i]]
+        if a == 0.0:
+            continue
+        if j + 1 < n_planes:
+            rate = a * p_up[i] * mob[i, occ[j + 1]]
+            if rate > 0.0:
+                last_i, last_target = i, j + 1
+                if r < rate:
+                    return i, j + 1
+                r -= rate
+        if j > 0:
+            rate = a * p_down[i] * mob[i, occ[j - 1]]
+            if rate > 0.0:
+                last_i, last_target = i, j - 1
+                if r < rate:
+                    return i, j - 1
+                r -= rate
+    return last_i, last_target  # round-off in the scan: the last open channel of the plane
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -125,7 +156,7 @@ def advance_tree(
     drawn afresh, exact by memorylessness).  With ``track`` the moving grain is a uniformly
     random member of the source plane and ``members`` follows every grain.
     """
-    n_planes, n_species = counts.shape
+    n_planes = counts.shape[0]
     leaf_offset = tree.shape[0] // 2
     build_tree(tree, counts, occ, act, mob, p_up, p_down)
     events = 0
@@ -151,33 +182,7 @@ def advance_tree(
         j = node - leaf_offset
         if r >= tree[node]:
             r = tree[node] * 0.9999999999999999
-        # Scan the plane's channels: species-major, up before down.
-        chosen = -1
-        target = -1
-        last_i = -1
-        last_target = -1
-        for i in range(n_species):
-            a = act[i, counts[j, i]]
-            if a == 0.0:
-                continue
-            if j + 1 < n_planes:
-                rate = a * p_up[i] * mob[i, occ[j + 1]]
-                if rate > 0.0:
-                    last_i, last_target = i, j + 1
-                    if r < rate:
-                        chosen, target = i, j + 1
-                        break
-                    r -= rate
-            if j > 0:
-                rate = a * p_down[i] * mob[i, occ[j - 1]]
-                if rate > 0.0:
-                    last_i, last_target = i, j - 1
-                    if r < rate:
-                        chosen, target = i, j - 1
-                        break
-                    r -= rate
-        if chosen < 0:  # round-off in the scan: the last open channel of the plane
-            chosen, target = last_i, last_target
+        chosen, target = _pick_channel(j, r, counts, occ, act, mob, p_up, p_down)
         if track:
             _move_grain(j, target, chosen, counts, members, rng)
         counts[j, chosen] -= 1
