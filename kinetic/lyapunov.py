@@ -11,7 +11,6 @@ The energy counts grains, not volume (physics.md: the paper's ``gamma n rho_k`` 
 from __future__ import annotations
 
 import numpy as np
-from scipy.special import xlogy
 
 from .model import Model
 
@@ -58,10 +57,16 @@ def free_energy_rate(model: Model, density) -> np.ndarray:
     rho = _density(model, density)
     _gamma(model)
     up, down = model.currents(np.clip(rho, 0.0, None))
+    # (A - B)(log A - log B) >= 0 term by term (not the expanded A log A - ... form, whose
+    # O(A log A) pieces cancel to round-off noise of either sign near equilibrium); a bond
+    # with exactly one zero current produces entropy at an infinite rate.
+    both = (up > 0) & (down > 0)
     with np.errstate(divide="ignore", invalid="ignore"):
-        # (A - B) log(A/B) = A log A - A log B - B log A + B log B, with 0 log 0 = 0.
-        term = xlogy(up, up) - xlogy(up, down) - xlogy(down, up) + xlogy(down, down)
-    term = np.where((up == 0) & (down == 0), 0.0, term)
+        term = np.where(
+            both,
+            (up - down) * (np.log(np.where(both, up, 1.0)) - np.log(np.where(both, down, 1.0))),
+            np.where((up == 0) & (down == 0), 0.0, np.inf),
+        )
     out = -term.sum(axis=(-2, -1))
     return out[()] if np.ndim(out) == 0 else out
 

@@ -237,11 +237,13 @@ class _RodasStepper:
         buffer = np.empty((inside.size, self.n_planes, self.n_species))
         counters = np.zeros(3, dtype=np.int64)
         self.h = min(self.h, max(t_stop - t_start, 1e-300))
+        # Autonomous on a segment: integrate in time since the segment start, so steps far
+        # below the resolution of t itself (tiny steps after a switch at t ~ 1e11) stay exact.
         code, n_done, self.h = master_rodas.integrate(
             state,
-            float(t_start),
-            float(t_stop),
-            inside,
+            0.0,
+            float(t_stop - t_start),
+            inside - t_start,
             buffer,
             0,
             self.sizes,
@@ -277,21 +279,21 @@ def _scipy_segment(model, y, t_start, t_stop, x, inside, out, counts, method, rt
         kwargs = {"lband": band, "uband": band, "jac": _banded(system.jacobian, band)}
     else:
         kwargs = {"jac": system.jacobian}
-    result = solve_ivp(
+    result = solve_ivp(  # in time since the segment start, as for RODAS4
         system.rhs,
-        (t_start, t_stop),
+        (0.0, t_stop - t_start),
         y,
         method=method,
-        t_eval=t_eval,
+        t_eval=t_eval - t_start,
         rtol=rtol,
         atol=atol,
         **kwargs,
     )
     counts["nfev"] += result.nfev
     counts["njev"] += result.njev
-    counts["steps"] += result.t.size
+    counts["steps"] += len(result.t)
     if not result.success:
-        t_fail = result.t[-1] if result.t.size else t_start
+        t_fail = result.t[-1] if len(result.t) else t_start
         return y, False, f"failed at t = {t_fail:.6g}: {result.message}"
     for j in range(inside.size):
         out[j] = system.unpack(result.y[:, j])

@@ -85,6 +85,8 @@ class Protocol:
         levels = np.asarray(levels, dtype=float)
         if levels.ndim != 1 or levels.size < 2:
             raise ValueError("levels must be a 1-D sequence of at least two x values")
+        if not np.all(np.isfinite(levels)) or np.any(levels < 0) or np.any(levels > 1):
+            raise ValueError("levels must be x values in [0, 1]")
         dwell = _validate.real("dwell", dwell, low=0.0, low_open=True)
         cycles = _validate.integer("cycles", cycles, minimum=1)
         cycle = np.concatenate([levels, levels[-2:0:-1]])

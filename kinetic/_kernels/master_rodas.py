@@ -282,7 +282,7 @@ def integrate(
             target = obs_times[obs_index]
         h_try = h
         landing = False
-        if t + h_try >= target or (target - t - h_try) < 1e-12 * abs(target):
+        if t + h_try >= target or (target - t - h_try) <= 1e-3 * h_try:
             h_try = target - t
             landing = True
         if h_try <= 1e-300 or t + h_try == t:

@@ -1,0 +1,183 @@
+"""Observables of a profile (physics.md "Compaction") and the tidy frame of a Trajectory."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import kinetic
+from kinetic import (
+    Model,
+    Trajectory,
+    bottom_density,
+    bulk_density,
+    centre_of_mass,
+    energy,
+    lowest_planes_density,
+    mass,
+    segregation_index,
+    solve_master,
+    stationary_profile,
+)
+
+
+def _block(n_planes, height, density):
+    rho = np.zeros((1, n_planes))
+    rho[0, :height] = density
+    return rho
+
+
+# --------------------------------------------------------------------------- uniform block
+@pytest.mark.parametrize(("height", "density"), [(1, 0.3), (5, 0.8), (17, 0.55), (30, 1.0)])
+def test_uniform_block(height, density):
+    rho = _block(30, height, density)
+    assert bulk_density(rho) == pytest.approx(density, rel=1e-14)
+    assert bottom_density(rho) == pytest.approx(density)
+    assert energy(rho) == pytest.approx(density * height * (height - 1) / 2, rel=1e-14, abs=1e-14)
+    assert centre_of_mass(rho)[0] == pytest.approx((height - 1) / 2, abs=1e-14)
+    assert mass(rho)[0] == pytest.approx(density * height, rel=1e-14)
+    n = min(height, 10)
+    assert lowest_planes_density(rho, n=n) == pytest.approx(density)
+    if height < 30:
+        assert lowest_planes_density(rho, n=height + 1) < density
+
+
+def test_bulk_density_of_a_block_floating_above_the_floor_is_lower():
+    """rho_bulk = M/(2<k>+1) counts the empty planes below as part of the packing height."""
+    rho = np.zeros((1, 20))
+    rho[0, 4:8] = 0.8
+    assert bulk_density(rho) == pytest.approx(0.8 * 4 / (2 * 5.5 + 1))
+
+
+def test_energy_and_centre_of_mass_hand_values():
+    rho = np.array([[0.5, 0.25, 0.0, 0.125]])
+    assert energy(rho) == pytest.approx(0.25 + 3 * 0.125)
+    assert centre_of_mass(rho)[0] == pytest.approx((0.25 + 0.375) / 0.875)
+    assert lowest_planes_density(rho, n=2) == pytest.approx(0.375)
+    assert bottom_density(rho) == 0.5
+    assert energy(rho[0]) == pytest.approx(energy(rho))  # 1-D profile for one species
+
+
+def test_bidisperse_observables_count_grains_or_volume_as_asked():
+    alpha = 2.0
+    rho = np.array([[0.4, 0.2, 0.0], [0.1, 0.2, 0.3]])
+    np.testing.assert_allclose(mass(rho), [0.6, 0.6])
+    assert energy(rho) == pytest.approx(0.2 + 0.2 + 2 * 0.3)  # grains, not volume
+    np.testing.assert_allclose(centre_of_mass(rho), [0.2 / 0.6, (0.2 + 0.6) / 0.6])
+    sizes = [1.0, alpha]
+    assert bottom_density(rho, sizes=sizes) == pytest.approx(0.4 + alpha * 0.1)
+    assert bottom_density(rho) == pytest.approx(0.5)  # default weights 1
+    assert lowest_planes_density(rho, n=2, sizes=sizes) == pytest.approx((0.6 + 0.6) / 2)
+    volume = np.array([0.6, 0.6, 0.6])
+    assert bulk_density(rho, sizes=sizes) == pytest.approx(volume.sum() / (2 * 1.0 + 1))
+
+
+def test_observables_broadcast_over_a_trajectory():
+    model = Model.bidisperse(30, 0.5)
+    rho0 = np.zeros((2, 30))
+    rho0[:, :6] = [[0.3], [0.15]]
+    traj = solve_master(model, rho0, [0.0, 1.0, 10.0, 100.0])
+    d = traj.density
+    assert mass(d).shape == (4, 2)
+    assert energy(d).shape == (4,)
+    assert centre_of_mass(d).shape == (4, 2)
+    assert bulk_density(d, sizes=model.sizes).shape == (4,)
+    assert lowest_planes_density(d, n=3).shape == (4,)
+    assert segregation_index(d).shape == (4,)
+    for j in range(4):
+        assert energy(d)[j] == pytest.approx(energy(d[j]))
+        np.testing.assert_allclose(centre_of_mass(d)[j], centre_of_mass(d[j]))
+    np.testing.assert_allclose(mass(d), np.broadcast_to(rho0.sum(-1), (4, 2)), rtol=1e-12)
+
+
+# --------------------------------------------------------------------------- segregation
+def test_segregation_index_sign_and_bounds():
+    small_low = np.array([[0.5, 0.5, 0.0, 0.0], [0.0, 0.0, 0.2, 0.2]])
+    assert segregation_index(small_low) > 0
+    big_low = small_low[::-1]
+    assert segregation_index(big_low) < 0
+    assert segregation_index(big_low) == pytest.approx(-segregation_index(small_low))
+    mixed = np.array([[0.3, 0.2, 0.1, 0.0], [0.15, 0.1, 0.05, 0.0]])
+    assert segregation_index(mixed) == pytest.approx(0.0, abs=1e-15)
+    # (<k>_b - <k>_s) / (<k>_b + <k>_s + 1): here <k>_s = 0.5, <k>_b = 2.5
+    assert segregation_index(small_low) == pytest.approx(2.0 / 4.0)
+    extreme = np.zeros((2, 1000))
+    extreme[0, 0] = 1.0
+    extreme[1, -1] = 0.5
+    assert 0.99 < segregation_index(extreme) < 1.0
+
+
+def test_segregation_of_the_stationary_state_follows_relative_weight():
+    """Big grains on top for equal x; heavier big grains (x_big << x) sink."""
+    up = stationary_profile(Model.bidisperse(40, 0.5, 2.0), (3.0, 1.0))
+    assert segregation_index(up) > 0.2
+    sink = stationary_profile(Model.bidisperse(40, 0.5, 2.0, x_big=0.1), (3.0, 1.0))
+    assert segregation_index(sink) < 0
+
+
+@pytest.mark.parametrize(
+    ("call", "match"),
+    [
+        (lambda: segregation_index(np.zeros(5)), r"^density must have two species"),
+        (lambda: segregation_index(np.zeros((3, 5))), r"^density must have two species"),
+        (lambda: lowest_planes_density(np.zeros((1, 5)), n=0), r"^n must"),
+    ],
+)
+def test_observables_refuse_bad_input(call, match):
+    with pytest.raises(ValueError, match=match):
+        call()
+
+
+# --------------------------------------------------------------------------- Trajectory
+def test_to_frame_layout_and_round_trip(rng):
+    times = np.array([0.0, 0.5, 2.0])
+    density = rng.uniform(0, 1, (3, 2, 4))
+    traj = Trajectory(times, density, ("small", "big"))
+    frame = traj.to_frame()
+    assert list(frame.columns) == ["time", "plane", "species", "density"]
+    assert len(frame) == 3 * 2 * 4
+    assert frame["plane"].dtype.kind == "i"
+    cube = frame.pivot_table(index=["time", "species"], columns="plane", values="density")
+    for i, name in enumerate(("small", "big")):
+        for j, t in enumerate(times):
+            np.testing.assert_array_equal(cube.loc[(t, name)].to_numpy(), density[j, i])
+    assert set(frame["species"]) == {"small", "big"}
+    np.testing.assert_array_equal(traj.final, density[-1])
+    assert traj.n_planes == 4 and traj.success
+
+
+def test_to_frame_of_a_master_run():
+    model = Model.monodisperse(15, 0.5, 1.0)
+    rho0 = np.zeros(15)
+    rho0[:5] = 0.6
+    traj = solve_master(model, rho0, [0.0, 1.0, 10.0])
+    frame = traj.to_frame()
+    assert len(frame) == 3 * 15
+    rows = frame[(frame.time == 10.0) & (frame.species == "grain")].sort_values("plane")
+    np.testing.assert_array_equal(rows["density"].to_numpy(), traj.density[2, 0])
+    np.testing.assert_array_equal(rows["plane"].to_numpy(), np.arange(15))
+    # mass per time from the frame equals the conserved mass
+    per_time = frame.groupby("time")["density"].sum()
+    np.testing.assert_allclose(per_time.to_numpy(), 3.0, rtol=1e-12)
+
+
+def test_to_frame_with_sem_and_replicas(rng):
+    times = np.array([1.0, 2.0])
+    density = rng.uniform(0, 1, (2, 1, 3))
+    sem = rng.uniform(0, 0.1, (2, 1, 3))
+    replicas = rng.uniform(0, 1, (4, 2, 1, 3))
+    traj = Trajectory(times, density, ("grain",), sem=sem, replicas=replicas)
+    frame = traj.to_frame()
+    assert list(frame.columns) == ["time", "plane", "species", "density", "sem"]
+    np.testing.assert_array_equal(frame["sem"].to_numpy(), sem[:, 0, :].ravel())
+    full = traj.to_frame(replicas=True)
+    assert len(full) == 6 + 4 * 6
+    assert set(full["replica"]) == {-1, 0, 1, 2, 3}
+    third = full[full.replica == 2].sort_values(["time", "plane"])
+    np.testing.assert_array_equal(third["density"].to_numpy(), replicas[2, :, 0, :].ravel())
+    assert isinstance(full, pd.DataFrame)
+
+
+def test_status_and_success():
+    traj = Trajectory(np.array([1.0]), np.zeros((1, 1, 2)), ("grain",), status="failed: x")
+    assert not traj.success
+    assert kinetic.Trajectory(np.array([1.0]), np.zeros((1, 1, 2)), ("grain",)).success
