@@ -5,7 +5,7 @@ kinetic Monte Carlo of individual grains (:func:`simulate_kmc`) and the continuu
 (:func:`solve_continuum`), all returning a :class:`Trajectory`.
 """
 
-from ._ensemble import Interrupted
+from ._ensemble import Cancelled, Interrupted
 from .continuum import (
     cell_centres,
     continuum_dissipation,
@@ -34,6 +34,7 @@ from .trajectory import Trajectory
 __version__ = "0.1.0"
 
 __all__ = [
+    "Cancelled",
     "ColumnTooShortWarning",
     "FrustratedMobility",
     "Identity",

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from ._atomic import atomic_write_bytes
 
-__all__ = ["EnsembleOutcome", "Interrupted", "run_ensemble"]
+__all__ = ["Cancelled", "EnsembleOutcome", "Interrupted", "run_ensemble"]
 
 
 class Interrupted(KeyboardInterrupt):
@@ -29,6 +29,11 @@ class Interrupted(KeyboardInterrupt):
         self.checkpoint = checkpoint
         where = f"; state saved to {checkpoint}" if checkpoint else ""
         super().__init__(f"interrupted by {signal.Signals(signum).name}{where}")
+
+
+class Cancelled(RuntimeError):
+    """The ``cancel`` event of an ensemble was set from another thread; the run was abandoned
+    (after saving its checkpoint, if it has one)."""
 
 
 class EnsembleOutcome:
@@ -54,13 +59,16 @@ def run_ensemble(
     max_wall_time: float | None = None,
     fingerprint: str = "",
     n_chunks: int = 1,
+    cancel: threading.Event | None = None,
 ) -> EnsembleOutcome:
     """Run replicas ``make(r)`` (objects with ``advance(pause, on_chunk)``, ``done``,
     ``result()`` and ``chunk``) to completion, or until ``max_wall_time`` seconds.
 
     With ``checkpoint``: state is loaded from it if it exists (refusing a file from a
     different run), saved atomically every ``checkpoint_interval`` seconds and when SIGINT or
-    SIGTERM arrives; the signal then raises :class:`Interrupted` after the save.
+    SIGTERM arrives; the signal then raises :class:`Interrupted` after the save.  Setting
+    ``cancel`` (from any thread) stops the replicas at their next pause point and raises
+    :class:`Cancelled`, also after the save.
     """
     finished: dict[int, object] = {}
     partial: dict[int, object] = {}
@@ -80,6 +88,10 @@ def run_ensemble(
 
     def pause() -> bool:
         if stop.is_set():
+            return True
+        if cancel is not None and cancel.is_set():
+            state["reason"] = "cancel"
+            stop.set()
             return True
         now = time.perf_counter()
         if max_wall_time is not None and now - start > max_wall_time:
@@ -133,6 +145,8 @@ def run_ensemble(
                 continue
             if state["reason"] == "signal":
                 raise Interrupted(state["signum"], checkpoint)
+            if state["reason"] == "cancel":
+                raise Cancelled("the ensemble was cancelled")
             break
     finally:
         _restore_handlers(previous)

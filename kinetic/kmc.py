@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import threading
 import time as _time
 from dataclasses import dataclass
 from pathlib import Path
@@ -118,6 +119,7 @@ def simulate_kmc(
     checkpoint: str | Path | None = None,
     checkpoint_interval: float = 300.0,
     max_wall_time: float | None = None,
+    cancel: threading.Event | None = None,
 ) -> Trajectory:
     """Simulate an ensemble of independent replicas of the particle chain.
 
@@ -178,6 +180,10 @@ def simulate_kmc(
         Wall-clock budget in seconds: the run stops and returns the observations every
         replica has reached (``status`` says how far; with more replicas than workers the
         replicas not yet started limit that, so use ``replicas <= workers`` for budgets).
+    cancel : threading.Event, optional
+        Set it from another thread to abandon the run: the replicas stop at their next pause
+        point (at most ``BLOCK_EVENTS`` events later), the checkpoint (if any) is saved and
+        :class:`kinetic.Cancelled` is raised.
 
     Returns
     -------
@@ -196,6 +202,8 @@ def simulate_kmc(
         raise ValueError(f"algorithm must be one of {ALGORITHMS}, got {algorithm!r}")
     if workers is not None:
         workers = _validate.integer("workers", workers, minimum=1)
+    if cancel is not None and not callable(getattr(cancel, "is_set", None)):
+        raise ValueError(f"cancel must be a threading.Event or None, got {cancel!r}")
     protocol = Protocol.resolve(protocol, model.x, model.n_species)
     counts0 = _initial_counts(model, initial, capacity)
     tables = _tables(model, capacity)
@@ -225,7 +233,7 @@ def simulate_kmc(
         make, replicas, n_workers, progress=progress,
         checkpoint=None if checkpoint is None else Path(checkpoint),
         checkpoint_interval=checkpoint_interval, max_wall_time=max_wall_time,
-        fingerprint=fingerprint, n_chunks=len(chunks),
+        fingerprint=fingerprint, n_chunks=len(chunks), cancel=cancel,
     )  # fmt: skip
     wall = _time.perf_counter() - start
     results = [
