@@ -19,6 +19,7 @@ STUDIES = (
     "stationary",
     "annealing",
     "continuum",
+    "sweep",
 )
 DEFAULT_STUDY = "kmc_vs_ode"
 

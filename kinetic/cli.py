@@ -1,6 +1,7 @@
 """The ``kinetic`` command line: run built-in studies or TOML configs, list them, plot results.
 
     kinetic run STUDY_OR_CONFIG [-o OUTDIR] [--smoke] [--resume] [--workers N] [--seed S]
+                [--scheduler ADDRESS]
     kinetic list
     kinetic plot OUTDIR
 
@@ -62,6 +63,13 @@ def _parser() -> argparse.ArgumentParser:
         help="worker threads for KMC ensembles (default: all cores)",
     )
     run.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="run a sweep's tasks on the Dask cluster at ADDRESS (tcp://host:8786, or a "
+        "scheduler JSON file); default: $KINETIC_SCHEDULER, else local threads",
+    )
+    run.add_argument(
         "--seed", type=int, default=None, help="root seed (default: the config's seed, else 0)"
     )
     run.add_argument(
@@ -91,6 +99,8 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``kinetic`` console script; returns the exit status."""
     args = _parser().parse_args(argv)
+    from kinetic.sweep import SweepError
+
     try:
         if args.command == "list":
             return _list()
@@ -100,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt as exc:
         print(f"kinetic: {exc or 'interrupted'}; rerun with --resume to continue", file=sys.stderr)
         return 130
-    except (ValueError, OSError, KeyError) as exc:
+    except (ValueError, OSError, KeyError, SweepError) as exc:
         message = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         print(f"kinetic: error: {message}", file=sys.stderr)
         return 2
@@ -139,12 +149,19 @@ def _run(args) -> int:
         raise ValueError(f"--workers must be an integer >= 1, got {args.workers}")
     if args.checkpoint_interval <= 0:
         raise ValueError("--checkpoint-interval must be > 0 seconds")
+    if "sweep" in config and name != "sweep":
+        raise ValueError(f'{path}: [sweep] is read by the sweep study only (study = "sweep")')
+    if args.scheduler and "sweep" not in config:
+        raise ValueError(
+            f"--scheduler sends a sweep's tasks to a cluster, but {path} declares no [sweep]"
+        )
     outdir = args.outdir or Path("out") / name
     seed = args.seed if args.seed is not None else int(config.get("seed", 0))
     progress = sys.stderr.isatty() if args.progress is None else args.progress
     ctx = RunContext(
         name, config, outdir, seed=seed, smoke=args.smoke, resume=args.resume,
-        progress=progress, workers=args.workers, checkpoint_interval=args.checkpoint_interval,
+        progress=progress, workers=args.workers, scheduler=args.scheduler,
+        checkpoint_interval=args.checkpoint_interval,
     )  # fmt: skip
     previous = signal.signal(signal.SIGTERM, _terminate)
     start = time.perf_counter()

@@ -26,11 +26,12 @@ from ._atomic import atomic_write_bytes, atomic_write_text
 __all__ = ["RunContext", "atomic_write_bytes", "atomic_write_text"]
 
 
-def _jsonable(value):
+def jsonable(value):
+    """``value`` with mappings, sequences, arrays, NumPy scalars and paths made JSON types."""
     if isinstance(value, Mapping):
-        return {str(k): _jsonable(v) for k, v in value.items()}
+        return {str(k): jsonable(v) for k, v in value.items()}
     if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
+        return [jsonable(v) for v in value]
     if isinstance(value, np.ndarray):
         return value.tolist()
     if isinstance(value, np.generic):
@@ -67,7 +68,10 @@ class RunContext:
         Root seed of the study; tasks derive their seeds with :meth:`seed_for`.
     smoke, resume, progress : bool
     workers : int or None
-        Worker threads for KMC ensembles.
+        Worker threads for KMC ensembles (and for the local executor of sweeps).
+    scheduler : str or None
+        Dask scheduler address or scheduler file for sweeps (:func:`kinetic.executors.
+        executor_for`; None: ``$KINETIC_SCHEDULER`` or local threads).
     checkpoint_interval : float
         Seconds of wall clock between KMC checkpoints.
     """
@@ -83,6 +87,7 @@ class RunContext:
         resume: bool = False,
         progress: bool = False,
         workers: int | None = None,
+        scheduler: str | None = None,
         checkpoint_interval: float = 300.0,
     ):
         self.study = study
@@ -92,11 +97,12 @@ class RunContext:
         self.seed = int(seed)
         self.smoke, self.resume, self.progress = smoke, resume, progress
         self.workers = workers
+        self.scheduler = scheduler
         self.checkpoint_interval = float(checkpoint_interval)
         self._start = time.perf_counter()
         self._progress_file = self.outdir / "progress.json"
         self._fingerprint = hashlib.sha256(
-            json.dumps(_jsonable([study, self.config, self.seed]), sort_keys=True).encode()
+            json.dumps(jsonable([study, self.config, self.seed]), sort_keys=True).encode()
         ).hexdigest()
         self._done: dict[str, dict] = {}
         if resume and self._progress_file.is_file():
@@ -132,7 +138,7 @@ class RunContext:
 
     def finish(self, task: str, **record) -> None:
         """Mark ``task`` complete (atomically), with what it wants in the metadata."""
-        record = _jsonable(record)
+        record = jsonable(record)
         self._done[task] = record
         self.info["tasks"][task] = record
         state = {"fingerprint": self._fingerprint, "tasks": self._done}
@@ -185,4 +191,4 @@ class RunContext:
             **self.info,
             **extra,
         }
-        return atomic_write_text(self.outdir / "meta.json", json.dumps(_jsonable(meta), indent=1))
+        return atomic_write_text(self.outdir / "meta.json", json.dumps(jsonable(meta), indent=1))

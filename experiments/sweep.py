@@ -1,0 +1,125 @@
+"""Parameter sweep: a KMC ensemble at every point of a grid, against the master equation.
+
+The config's ``[sweep]`` table (see :mod:`kinetic.sweep`) declares the grid, the replicas per
+point and the replicas per task; the tasks run on the local threads or, with ``--scheduler``,
+on a Dask cluster (:mod:`kinetic.executors`).  Each point is reduced here, in this process,
+as soon as its last block arrives: its files are written atomically and the point is recorded
+as done, so an interrupted sweep resumed with ``--resume`` only runs what is missing.
+
+Outputs, per point (``points/<slug>``, slug = the swept values, e.g. ``model.x=0.3``):
+``<slug>.csv`` -- profiles: swept values, time, plane, species, mean, sem, ode, z, replicas;
+``<slug>.observables.csv`` -- per-replica observables averaged (bulk density, centre of mass
+per species, segregation index for two species): swept values, time, observable, species,
+kmc, kmc_sem, ode, z, replicas.
+At the end: ``summary.csv`` (all points' observables, in grid order) and ``points.csv`` (one
+row per point: swept values, slug, replicas, blocks, events).  Timings and which worker
+computed which block are in ``meta.json`` only, so the CSVs are identical bit for bit on any
+executor.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+
+from kinetic import solve_master
+from kinetic.executors import executor_for
+from kinetic.observables import bulk_density, centre_of_mass, segregation_index
+from kinetic.runs import RunContext
+from kinetic.sweep import PointResult, Sweep, kmc_inputs, run_sweep
+
+DESCRIPTION = "KMC ensembles over a parameter grid vs the master equation (local or Dask)"
+
+
+def point_reducer(ctx: RunContext, sweep: Sweep):
+    """The function :func:`kinetic.sweep.run_sweep` calls for each finished point: it solves
+    the master equation at the point and writes the point's two CSV files."""
+    keys = list(sweep.grid)
+
+    def reduce_point(result: PointResult) -> None:
+        point = result.point
+        model, rho0, times, protocol, _ = kmc_inputs(point.config)
+        ode = solve_master(
+            model, rho0, times, protocol=protocol, rtol=1e-10, atol=1e-14, top_tolerance=1.0
+        )
+        profiles = _profiles(result, ode.density, model.species_names)
+        observables = _observables(result.replicas, ode.density, model, times)
+        for frame in (profiles, observables):
+            for i, key in enumerate(keys):
+                frame.insert(i, key, _cell(point.values[key]))
+            frame["replicas"] = result.replicas.shape[0]
+        ctx.write_csv(f"points/{point.slug}.observables.csv", observables)
+        ctx.write_csv(f"points/{point.slug}.csv", profiles)
+
+    return reduce_point
+
+
+def run(ctx: RunContext) -> None:
+    sweep = Sweep(ctx.config)
+    keys = list(sweep.grid)
+    with executor_for(ctx.scheduler, ctx.workers) as executor:
+        run_sweep(ctx, sweep, point_reducer(ctx, sweep), executor)
+
+    summary = pd.concat(
+        [ctx.read_csv(f"points/{p.slug}.observables.csv") for p in sweep.points],
+        ignore_index=True,
+    )
+    ctx.write_csv("summary.csv", summary)
+    rows = []
+    for p in sweep.points:
+        record = ctx.info["tasks"][f"point:{p.slug}"]
+        rows.append({
+            **{key: _cell(p.values[key]) for key in keys}, "slug": p.slug,
+            "replicas": sweep.replicas, "blocks": len(sweep.block_sizes()),
+            "events": record["events"],
+        })  # fmt: skip
+    ctx.write_csv("points.csv", pd.DataFrame(rows))
+
+
+def _cell(value):
+    return json.dumps(value) if isinstance(value, list) else value
+
+
+def _profiles(result: PointResult, ode: np.ndarray, species) -> pd.DataFrame:
+    mean, sem = result.mean, result.sem
+    n_planes = mean.shape[-1]
+    index = pd.MultiIndex.from_product(
+        [result.times, list(species), np.arange(n_planes)], names=["time", "species", "plane"]
+    ).to_frame(index=False)
+    frame = index[["time", "plane", "species"]].copy()
+    frame["mean"] = mean.ravel()
+    frame["sem"] = sem.ravel()
+    frame["ode"] = ode.ravel()
+    frame["z"] = _z(frame["mean"], frame["ode"], frame["sem"])
+    return frame
+
+
+def _observables(replicas: np.ndarray, ode: np.ndarray, model, times) -> pd.DataFrame:
+    """Observables of every replica, then their mean and sem; the same of the ODE profile."""
+    names = model.species_names
+    series = [("bulk_density", "all", lambda d: bulk_density(d, model.sizes))]
+    for i, name in enumerate(names):
+        series.append(("centre_of_mass", name, lambda d, i=i: centre_of_mass(d)[..., i]))
+    if model.n_species == 2:
+        series.append(("segregation_index", "all", segregation_index))
+    n = replicas.shape[0]
+    rows = []
+    for observable, species, fn in series:
+        per_replica = fn(replicas)  # (R, T)
+        mean = per_replica.mean(axis=0)
+        sem = per_replica.std(axis=0, ddof=1) / np.sqrt(n) if n > 1 else np.full(mean.shape, np.nan)
+        exact = fn(ode)
+        for t, m, s, o in zip(times, mean, sem, exact, strict=True):
+            rows.append({"time": t, "observable": observable, "species": species, "kmc": m,
+                         "kmc_sem": s, "ode": o})  # fmt: skip
+    frame = pd.DataFrame(rows)
+    frame["z"] = _z(frame["kmc"], frame["ode"], frame["kmc_sem"])
+    return frame
+
+
+def _z(value, reference, sem):
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z = (value - reference) / sem
+    return z.where(sem > 0, 0.0)

@@ -1,0 +1,221 @@
+"""Where sweep tasks run: threads on this machine, or an existing Dask distributed cluster.
+
+Both executors take a list of :class:`kinetic.sweep.SweepTask` and hand every
+:class:`kinetic.sweep.BlockResult` back to the caller *in this process* as it completes; the
+caller writes all files, so workers need no shared file system.  Results do not depend on the
+executor, the number of workers or the order tasks finish in (each task's numbers depend only
+on its seed, and points are reduced in block order).
+
+``LocalExecutor``: a thread pool (the KMC kernels release the GIL), all cores by default,
+nothing to start.  Ctrl-C or SIGTERM stops the running tasks within one kernel call.
+
+``DaskExecutor``: connects to a running scheduler (``tcp://host:8786`` or a scheduler file),
+checks that the workers run the same kinetic, NumPy and Numba versions, registers a worker
+plugin that compiles (or loads from Numba's cache) the KMC kernels once per worker process --
+including workers that join later -- and submits one future per task.  A worker that dies
+mid-task has its tasks rescheduled by the scheduler on the remaining workers (up to
+``distributed.scheduler.allowed-failures`` times, default 3); since a recomputed task draws
+the same random numbers, nothing is lost or counted twice.  Needs ``pip install kinetic[dask]``.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from collections.abc import Callable, Iterable
+from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+from pathlib import Path
+
+from . import _validate
+from .sweep import BlockResult, SweepError, SweepTask, run_block, warm_up_kernels
+
+__all__ = ["SCHEDULER_ENV", "DaskExecutor", "LocalExecutor", "executor_for"]
+
+SCHEDULER_ENV = "KINETIC_SCHEDULER"
+
+
+def executor_for(scheduler: str | None = None, workers: int | None = None, *, timeout=30.0):
+    """The executor for a run: Dask if ``scheduler`` (or ``$KINETIC_SCHEDULER``) names one.
+
+    Parameters
+    ----------
+    scheduler : str, optional
+        Scheduler address (``tcp://10.0.0.5:8786``) or path to a scheduler JSON file.  An
+        empty string means local even when the environment variable is set.
+    workers : int, optional
+        Threads of the local executor (default: all cores); ignored with a scheduler.
+    timeout : float
+        Seconds to wait for the scheduler to answer and for a first worker to connect.
+    """
+    if scheduler is None:
+        scheduler = os.environ.get(SCHEDULER_ENV) or None
+    if scheduler:
+        return DaskExecutor(scheduler, timeout=timeout)
+    return LocalExecutor(workers)
+
+
+class _Executor:
+    """Context-manager plumbing shared by the executors."""
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class LocalExecutor(_Executor):
+    """Tasks on a pool of threads in this process.
+
+    Parameters
+    ----------
+    workers : int, optional
+        Number of threads, >= 1 (default: all cores).
+    """
+
+    kind = "local"
+    address = None
+
+    def __init__(self, workers: int | None = None):
+        if workers is not None:
+            workers = _validate.integer("workers", workers, minimum=1)
+        self.workers = int(workers or os.cpu_count() or 1)
+
+    def run(
+        self,
+        tasks: list[SweepTask],
+        on_result: Callable[[BlockResult], None],
+        *,
+        algorithms: Iterable[str] = ("tree",),
+    ) -> None:
+        """Run ``tasks``; call ``on_result`` in this thread as each one completes."""
+        warm_up_kernels(tuple(algorithms))
+        cancel = threading.Event()
+        pool = ThreadPoolExecutor(max_workers=min(self.workers, max(1, len(tasks))))
+        futures = {pool.submit(run_block, task, cancel) for task in tasks}
+        try:
+            while futures:
+                done, futures = wait(futures, return_when=FIRST_COMPLETED)
+                for future in sorted(done, key=lambda f: f.result().key):
+                    on_result(future.result())
+        except BaseException:
+            cancel.set()
+            for future in futures:
+                future.cancel()
+            raise
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _versions() -> dict:
+    import numba
+    import numpy
+
+    from . import __version__
+
+    return {"kinetic": __version__, "numpy": numpy.__version__, "numba": numba.__version__}
+
+
+class DaskExecutor(_Executor):
+    """Tasks on an existing Dask distributed cluster.
+
+    Parameters
+    ----------
+    scheduler : str
+        Scheduler address, or the path of a scheduler file (``dask scheduler
+        --scheduler-file``).
+    timeout : float
+        Seconds to wait for the scheduler and for at least one worker.
+    """
+
+    kind = "dask"
+
+    def __init__(self, scheduler: str, *, timeout: float = 30.0):
+        try:
+            import distributed
+        except ImportError:
+            raise ValueError(
+                "running on a Dask cluster needs dask[distributed]: pip install 'kinetic[dask]'"
+            ) from None
+        self.address = str(scheduler)
+        is_file = self.address.endswith(".json") or Path(self.address).is_file()
+        if is_file and not Path(self.address).is_file():
+            raise ValueError(f"scheduler file not found: {self.address}")
+        try:
+            if is_file:
+                client = distributed.Client(
+                    scheduler_file=self.address, timeout=timeout, set_as_default=False
+                )
+            else:
+                client = distributed.Client(self.address, timeout=timeout, set_as_default=False)
+        except (OSError, TimeoutError, ValueError) as exc:
+            reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise ValueError(
+                f"cannot reach the Dask scheduler at {self.address}: {reason}"
+            ) from None
+        self.client = client
+        try:
+            client.wait_for_workers(1, timeout=timeout)
+        except (TimeoutError, OSError):
+            client.close()
+            raise ValueError(
+                f"no Dask worker connected to {self.address} within {timeout:g} s; start one "
+                f"with: dask worker {self.address}"
+            ) from None
+        mine = _versions()
+        theirs = client.run(_versions)
+        for worker, versions in theirs.items():
+            if versions != mine:
+                client.close()
+                raise ValueError(
+                    f"worker {worker} runs {versions}, this client {mine}: install the same "
+                    "kinetic, numpy and numba everywhere (results would differ)"
+                )
+
+    def run(
+        self,
+        tasks: list[SweepTask],
+        on_result: Callable[[BlockResult], None],
+        *,
+        algorithms: Iterable[str] = ("tree",),
+    ) -> None:
+        """Submit ``tasks``; call ``on_result`` here as each one completes."""
+        from distributed import as_completed
+
+        from ._dask_plugin import KernelWarmup
+
+        client = self.client
+        client.register_plugin(KernelWarmup(algorithms), name=KernelWarmup.name)
+        futures = [
+            client.submit(run_block, task, key=f"kinetic-{task.fingerprint()[:16]}-{task.key}",
+                          pure=False)
+            for task in tasks
+        ]  # fmt: skip
+        try:
+            for future in as_completed(futures, loop=client.loop):
+                if future.status != "finished":
+                    raise _task_error(future)
+                on_result(future.result())
+                future.release()
+        except BaseException:
+            client.cancel(futures)
+            raise
+
+    def close(self) -> None:
+        self.client.close()
+
+
+def _task_error(future) -> Exception:
+    """The exception to raise for a task that failed on the cluster."""
+    exc = future.exception()
+    if isinstance(exc, ValueError):  # a bad parameter: the same message as a local run
+        return exc
+    if type(exc).__name__ == "KilledWorker":
+        return SweepError(
+            f"sweep task {future.key} was running on every worker that died "
+            "(distributed.scheduler.allowed-failures times); it may be crashing them"
+        )
+    return SweepError(f"sweep task {future.key} failed on the cluster: {exc!r}")

@@ -1,0 +1,488 @@
+"""Parameter sweeps: a grid of configs, each a KMC ensemble split into blocks of replicas.
+
+A study config declares a sweep in its ``[sweep]`` table::
+
+    [sweep]
+    replicas = 256          # replicas per parameter point
+    block = 32              # replicas per task (the last block of a point may be smaller)
+
+    [sweep.grid]            # cartesian product over dotted config keys
+    "model.x" = [0.3, 0.5, 0.7]
+    "model.alpha" = [1.0, 2.0]
+    "kmc.capacity" = [100, 400]
+
+Any key of any table of the config can be swept (model, initial state, times, protocol, KMC
+settings); the study seed cannot.  The work is split into *tasks*: one block of replicas of one
+parameter point.  Block ``b`` of point ``p`` draws its replicas from
+``SeedSequence(seed, spawn_key=(*H(p), b)).spawn(n_b)`` where ``H(p)`` is a SHA-256 digest of
+the point's parameter values, so a task's numbers depend only on the study seed, the point and
+the block -- not on the grid's other points, their order, the executor or the number of workers.
+Changing ``block`` changes which replicas are drawn (the numbers change, the statistics do not).
+
+:func:`run_sweep` sends the tasks to an executor (:mod:`kinetic.executors`: local threads by
+default, or a Dask cluster), saves every finished block atomically, and, when all blocks of a
+point are in, reduces them in block order -- so the result is the same bit for bit whoever
+computed them and in whatever order they finished -- and writes the point's outputs.  An
+interrupted sweep resumed with ``resume=True`` skips finished points and reuses saved blocks.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import os
+import pickle
+import socket
+import threading
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ._atomic import atomic_write_bytes
+from .config import (
+    ConfigError,
+    initial_from_config,
+    merge,
+    model_from_config,
+    protocol_from_config,
+    times_from_config,
+)
+from .runs import jsonable as _plain
+
+__all__ = [
+    "BlockResult",
+    "PointResult",
+    "Sweep",
+    "SweepError",
+    "SweepPoint",
+    "SweepTask",
+    "check_point",
+    "compiled_kernel_count",
+    "kmc_inputs",
+    "run_block",
+    "run_sweep",
+    "warm_up_kernels",
+]
+
+
+class SweepError(RuntimeError):
+    """A sweep task failed or came back inconsistent (the message says which)."""
+
+
+@dataclass(frozen=True)
+class SweepPoint:
+    """One parameter point: its swept values (dotted key -> value) and its full config."""
+
+    values: Mapping[str, Any]
+    config: Mapping[str, Any]
+
+    @property
+    def slug(self) -> str:
+        """A file-name-safe, human-readable name, e.g. ``model.x=0.3_kmc.capacity=100``."""
+        return "_".join(f"{key}={_format_value(v)}" for key, v in self.values.items())
+
+    def seed_words(self) -> tuple[int, ...]:
+        """Four 32-bit words hashed from the point's values (key order does not matter)."""
+        canonical = json.dumps(_plain(dict(self.values)), sort_keys=True)
+        digest = hashlib.sha256(canonical.encode()).digest()
+        return tuple(int.from_bytes(digest[i : i + 4], "little") for i in range(0, 16, 4))
+
+
+@dataclass(frozen=True)
+class SweepTask:
+    """One block of replicas of one point: everything a worker needs, as plain data."""
+
+    key: str  # "<slug>/b<block>"
+    config: Mapping[str, Any]
+    block: int
+    replicas: int
+    entropy: int
+    spawn_key: tuple[int, ...]
+
+    @property
+    def seed(self) -> np.random.SeedSequence:
+        return np.random.SeedSequence(self.entropy, spawn_key=self.spawn_key)
+
+    def fingerprint(self) -> str:
+        parts = [_plain(dict(self.config)), self.block, self.replicas, self.entropy]
+        return hashlib.sha256(repr([*parts, list(self.spawn_key)]).encode()).hexdigest()
+
+
+@dataclass(frozen=True)
+class BlockResult:
+    """What a task returns: per-replica densities and where and how it was computed."""
+
+    key: str
+    fingerprint: str
+    replicas: np.ndarray  # (n_replicas, n_times, n_species, n_planes)
+    events: int
+    wall_time: float
+    host: str
+    pid: int
+    worker: str
+    compiled: int  # Numba compilations that happened inside this task
+
+    def provenance(self) -> dict:
+        return {
+            "host": self.host, "pid": self.pid, "worker": self.worker,
+            "compiled": self.compiled, "replicas": int(self.replicas.shape[0]),
+            "events": self.events, "wall_time": self.wall_time,
+        }  # fmt: skip
+
+
+@dataclass(frozen=True)
+class PointResult:
+    """All blocks of one point, concatenated in block order."""
+
+    point: SweepPoint
+    times: np.ndarray
+    replicas: np.ndarray  # (n_replicas, n_times, n_species, n_planes)
+    events: int
+    blocks: Mapping[str, dict] = field(default_factory=dict)
+
+    @property
+    def mean(self) -> np.ndarray:
+        return self.replicas.mean(axis=0)
+
+    @property
+    def sem(self) -> np.ndarray:
+        n = self.replicas.shape[0]
+        if n < 2:
+            return np.full(self.replicas.shape[1:], np.nan)
+        return self.replicas.std(axis=0, ddof=1) / np.sqrt(n)
+
+
+class Sweep:
+    """The grid, replicas and blocks a config's ``[sweep]`` table declares.
+
+    Parameters
+    ----------
+    config : mapping
+        The whole study config, with a ``[sweep]`` table.
+    """
+
+    def __init__(self, config: Mapping):
+        table = config.get("sweep")
+        if not isinstance(table, Mapping):
+            raise ConfigError("the config has no [sweep] table (replicas, block, [sweep.grid])")
+        self.replicas = _positive_int(table, "replicas", default=None)
+        self.block = _positive_int(table, "block", default=self.replicas)
+        unknown = set(table) - {"replicas", "block", "grid"}
+        if unknown:
+            raise ConfigError(
+                f"[sweep] has unknown keys {sorted(unknown)}; allowed: replicas, block, grid"
+            )
+        grid = table.get("grid", {})
+        if not isinstance(grid, Mapping):
+            raise ConfigError('[sweep.grid] must be a table of "table.key" = [values]')
+        base = {k: v for k, v in config.items() if k != "sweep"}
+        self.grid: dict[str, list] = {}
+        for key, values in grid.items():
+            _check_grid_key(base, key)
+            if not isinstance(values, list) or not values:
+                raise ConfigError(f'[sweep.grid] "{key}" must be a non-empty list of values')
+            if len({json.dumps(_plain(v), sort_keys=True) for v in values}) != len(values):
+                raise ConfigError(f'[sweep.grid] "{key}" lists a value twice')
+            self.grid[key] = list(values)
+        points = []
+        for combo in itertools.product(*self.grid.values()):
+            values = dict(zip(self.grid, combo, strict=True))
+            points.append(SweepPoint(values, _with_overrides(base, values)))
+        self.points: tuple[SweepPoint, ...] = tuple(points)
+        slugs = [p.slug for p in self.points]
+        if len(set(slugs)) != len(slugs):
+            raise ConfigError(
+                "[sweep.grid] values give two points the same name; make them distinct"
+            )
+
+    def block_sizes(self) -> list[int]:
+        """Replicas in each block of a point: ``block`` each, the remainder last."""
+        full, rest = divmod(self.replicas, self.block)
+        return [self.block] * full + ([rest] if rest else [])
+
+    def tasks(self, point: SweepPoint, seed: int) -> list[SweepTask]:
+        """The tasks of ``point`` under study seed ``seed``."""
+        words = point.seed_words()
+        return [
+            SweepTask(f"{point.slug}/b{b}", point.config, b, n, int(seed), (*words, b))
+            for b, n in enumerate(self.block_sizes())
+        ]
+
+    @property
+    def n_tasks(self) -> int:
+        return len(self.points) * len(self.block_sizes())
+
+    def algorithms(self) -> set[str]:
+        return {str(p.config.get("kmc", {}).get("algorithm", "tree")) for p in self.points}
+
+    def describe(self) -> dict:
+        return {"replicas": self.replicas, "block": self.block, "grid": self.grid}
+
+
+# ------------------------------------------------------------------ the task a worker runs
+_KERNEL_MODULES = ("kinetic._kernels.kmc", "kinetic._kernels.kmc_composition")
+
+
+def compiled_kernel_count() -> int:
+    """Number of compiled (or cache-loaded) specialisations of the KMC kernels in this process."""
+    import importlib
+
+    total = 0
+    for name in _KERNEL_MODULES:
+        module = importlib.import_module(name)
+        for obj in vars(module).values():
+            overloads = getattr(obj, "overloads", None)
+            if isinstance(overloads, Mapping):
+                total += len(overloads)
+    return total
+
+
+_WARM_LOCK = threading.Lock()
+
+
+def warm_up_kernels(algorithms: Sequence[str] = ("tree",)) -> float:
+    """Compile (or load from Numba's cache) the KMC kernels of ``algorithms`` in this process.
+
+    Runs a tiny ensemble per algorithm; later tasks in the same process then compile nothing.
+    Returns the seconds it took.
+    """
+    from .kmc import ALGORITHMS, simulate_kmc
+    from .model import Model
+
+    start = time.perf_counter()
+    model = Model.monodisperse(3, 0.5, alpha=1.0)
+    with _WARM_LOCK:
+        for algorithm in sorted(set(algorithms)):
+            if algorithm not in ALGORITHMS:
+                raise ValueError(f"algorithm must be one of {ALGORITHMS}, got {algorithm!r}")
+            simulate_kmc(
+                model, np.array([4, 2, 0]), [0.5, 1.0], capacity=8, seed=0, workers=1,
+                algorithm=algorithm,
+            )  # fmt: skip
+    return time.perf_counter() - start
+
+
+def kmc_inputs(config: Mapping):
+    """(model, initial densities, times, protocol, KMC keyword arguments) of a config."""
+    model = model_from_config(config["model"])
+    rho0 = initial_from_config(model, config.get("initial", {}))
+    times = times_from_config(config["times"])
+    protocol = protocol_from_config(config.get("protocol"))
+    kmc = dict(config.get("kmc", {}))
+    if "capacity" not in kmc:
+        raise ConfigError("missing key 'capacity' in [kmc]")
+    unknown = set(kmc) - {"capacity", "algorithm"}
+    if unknown:
+        raise ConfigError(f"[kmc] has unknown keys {sorted(unknown)}; allowed: capacity, algorithm")
+    kwargs = {"capacity": kmc["capacity"], "algorithm": kmc.get("algorithm", "tree")}
+    return model, rho0, times, protocol, kwargs
+
+
+def check_point(point: SweepPoint) -> None:
+    """Refuse a point whose config the KMC would reject, naming the point (before any work)."""
+    from .kmc import ALGORITHMS, counts_from_density
+
+    try:
+        model, rho0, _, _, kwargs = kmc_inputs(point.config)
+        counts_from_density(model, rho0, kwargs["capacity"])
+        if kwargs["algorithm"] not in ALGORITHMS:
+            raise ConfigError(f"[kmc] algorithm must be one of {ALGORITHMS}")
+    except ValueError as exc:
+        raise ConfigError(f"sweep point {point.slug}: {exc}") from None
+
+
+def run_block(task: SweepTask, cancel: threading.Event | None = None) -> BlockResult:
+    """Run one task: ``task.replicas`` replicas of the point's KMC on one thread."""
+    from .kmc import simulate_kmc
+
+    before = compiled_kernel_count()
+    model, rho0, times, protocol, kwargs = kmc_inputs(task.config)
+    run = simulate_kmc(
+        model, rho0, times, replicas=task.replicas, seed=task.seed, workers=1,
+        protocol=protocol, cancel=cancel, **kwargs,
+    )  # fmt: skip
+    return BlockResult(
+        key=task.key,
+        fingerprint=task.fingerprint(),
+        replicas=run.replicas,
+        events=int(run.stats["events"]),
+        wall_time=float(run.stats["wall_time"]),
+        host=socket.gethostname(),
+        pid=os.getpid(),
+        worker=_worker_name(),
+        compiled=compiled_kernel_count() - before,
+    )
+
+
+def _worker_name() -> str:
+    import sys
+
+    if "distributed" in sys.modules:
+        try:
+            from distributed import get_worker
+
+            return str(get_worker().address)
+        except ValueError:  # not inside a Dask worker
+            pass
+    return threading.current_thread().name
+
+
+# ------------------------------------------------------------------ the driver
+def run_sweep(
+    ctx,
+    sweep: Sweep,
+    reduce_point: Callable[[PointResult], None],
+    executor,
+) -> dict:
+    """Run every task of ``sweep`` on ``executor`` and reduce each point as it completes.
+
+    Parameters
+    ----------
+    ctx : kinetic.runs.RunContext
+        The run: seed, output directory, resume state.  Point ``p`` is the task
+        ``"point:<slug>"``; finished blocks are kept in ``blocks/`` until their point is done.
+    sweep : Sweep
+    reduce_point : callable
+        Called in this process, once per point, with its :class:`PointResult` (replicas in
+        block order); it writes the point's outputs.
+    executor : kinetic.executors.LocalExecutor or DaskExecutor
+
+    Returns
+    -------
+    dict
+        A record for ``meta.json``: executor, scheduler, points, tasks, what this invocation
+        computed and reused, and per-task provenance (``computed``).
+    """
+    for point in sweep.points:
+        check_point(point)
+    block_dir = ctx.outdir / "blocks"
+    if not ctx.resume and block_dir.is_dir():
+        for stale in block_dir.rglob("*.pkl"):
+            stale.unlink()
+    record = {
+        "executor": executor.kind, "scheduler": executor.address, "points": len(sweep.points),
+        "tasks": sweep.n_tasks, "points_skipped": 0, "blocks_reused": 0, "tasks_run": 0,
+        "computed": {},
+    }  # fmt: skip
+    ctx.info["sweep"] = record
+    # points finished by an earlier (resumed) run
+    pending: dict[str, SweepTask] = {}
+    waiting: dict[str, dict[int, BlockResult]] = {}
+    by_slug = {}
+    for point in sweep.points:
+        name = f"point:{point.slug}"
+        if ctx.done(name):
+            record["points_skipped"] += 1
+            record["computed"].update(ctx.info["tasks"][name].get("blocks", {}))
+            continue
+        by_slug[point.slug] = point
+        waiting[point.slug] = {}
+        for task in sweep.tasks(point, ctx.seed):
+            saved = _load_block(block_dir, task) if ctx.resume else None
+            if saved is not None:
+                waiting[point.slug][task.block] = saved
+                record["blocks_reused"] += 1
+            else:
+                pending[task.key] = task
+    n_blocks = len(sweep.block_sizes())
+
+    def finish_point(slug: str) -> None:
+        point, blocks = by_slug[slug], waiting.pop(slug)
+        ordered = [blocks[b] for b in range(n_blocks)]
+        result = PointResult(
+            point,
+            times_from_config(point.config["times"]),
+            np.concatenate([b.replicas for b in ordered]),
+            sum(b.events for b in ordered),
+            {b.key: b.provenance() for b in ordered},
+        )
+        reduce_point(result)
+        ctx.finish(f"point:{slug}", values=dict(point.values), events=result.events,
+                   blocks=result.blocks)  # fmt: skip
+        record["computed"].update(result.blocks)
+        for task in sweep.tasks(point, ctx.seed):
+            _block_path(block_dir, task).unlink(missing_ok=True)
+
+    for slug in [s for s, blocks in waiting.items() if len(blocks) == n_blocks]:
+        finish_point(slug)
+
+    def on_result(result: BlockResult) -> None:
+        task = pending[result.key]
+        if result.fingerprint != task.fingerprint():
+            raise SweepError(f"task {task.key} came back from a different computation")
+        atomic_write_bytes(_block_path(block_dir, task), pickle.dumps(result, protocol=5))
+        record["tasks_run"] += 1
+        slug = task.key.rsplit("/", 1)[0]
+        waiting[slug][task.block] = result
+        if len(waiting[slug]) == n_blocks:
+            finish_point(slug)
+
+    if pending:
+        executor.run(list(pending.values()), on_result, algorithms=sweep.algorithms())
+    return record
+
+
+def _block_path(block_dir: Path, task: SweepTask) -> Path:
+    slug, block = task.key.rsplit("/", 1)
+    return block_dir / slug / f"{block}.pkl"
+
+
+def _load_block(block_dir: Path, task: SweepTask) -> BlockResult | None:
+    path = _block_path(block_dir, task)
+    if not path.is_file():
+        return None
+    try:
+        result = pickle.loads(path.read_bytes())
+    except (pickle.UnpicklingError, EOFError, AttributeError, ValueError):
+        return None
+    if not isinstance(result, BlockResult) or result.fingerprint != task.fingerprint():
+        return None
+    return result
+
+
+# ------------------------------------------------------------------ helpers
+def _positive_int(table: Mapping, key: str, default):
+    value = table.get(key, default)
+    if value is None:
+        raise ConfigError(f"missing key '{key}' in [sweep]")
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ConfigError(f"[sweep] {key} must be an integer >= 1, got {value!r}")
+    return value
+
+
+def _check_grid_key(base: Mapping, key: str) -> None:
+    parts = key.split(".")
+    tables = sorted(k for k, v in base.items() if isinstance(v, Mapping))
+    if len(parts) < 2 or not all(parts):
+        raise ConfigError(
+            f'[sweep.grid] key "{key}" must be "table.key" naming a config table '
+            f"({', '.join(tables)}); the seed and study cannot be swept"
+        )
+    if parts[0] not in tables:
+        raise ConfigError(
+            f'[sweep.grid] key "{key}": the config has no [{parts[0]}] table '
+            f"(tables: {', '.join(tables)})"
+        )
+
+
+def _with_overrides(base: Mapping, values: Mapping[str, Any]) -> dict:
+    overrides: dict = {}
+    for key, value in values.items():
+        *path, leaf = key.split(".")
+        node = overrides
+        for part in path:
+            node = node.setdefault(part, {})
+        node[leaf] = value
+    return merge(base, overrides)
+
+
+def _format_value(value) -> str:
+    if isinstance(value, list):
+        return ",".join(_format_value(v) for v in value)
+    text = repr(value) if isinstance(value, float) else str(value)
+    return "".join(c if c.isalnum() or c in "-+.,e" else "-" for c in text)

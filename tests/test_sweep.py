@@ -1,0 +1,475 @@
+"""Parameter sweeps (kinetic.sweep) on the local executor: grid, seeds, reduction, resume.
+
+The Dask side, with real scheduler and worker processes, is in test_sweep_cluster.py.
+"""
+
+from __future__ import annotations
+
+import copy
+import filecmp
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from kinetic.experiments import config_path, study_module
+
+import kinetic
+from kinetic.config import ConfigError, load_config
+from kinetic.executors import LocalExecutor, executor_for
+from kinetic.runs import RunContext
+from kinetic.sweep import (
+    Sweep,
+    compiled_kernel_count,
+    kmc_inputs,
+    run_block,
+    run_sweep,
+    warm_up_kernels,
+)
+
+BASE = {
+    "study": "sweep",
+    "seed": 11,
+    "model": {"kind": "monodisperse", "n_planes": 8, "x": 0.5, "alpha": 1.0},
+    "initial": {"density": 0.5, "fill": 0.5},
+    "times": {"values": [0.5, 5.0]},
+    "kmc": {"capacity": 40, "algorithm": "tree"},
+    "sweep": {"replicas": 8, "block": 4, "grid": {"model.x": [0.3, 0.6], "kmc.capacity": [30, 60]}},
+}
+
+
+def config(**sweep_changes):
+    cfg = copy.deepcopy(BASE)
+    cfg["sweep"].update(sweep_changes)
+    return cfg
+
+
+def csv_files(outdir: Path) -> list[str]:
+    return sorted(str(p.relative_to(outdir)) for p in outdir.rglob("*.csv"))
+
+
+def assert_same_csvs(a: Path, b: Path) -> None:
+    files = csv_files(a)
+    assert files == csv_files(b)
+    assert files, "no CSV written"
+    for name in files:
+        assert filecmp.cmp(a / name, b / name, shallow=False), name
+
+
+def run_study(cfg, outdir, *, workers=1, resume=False, seed=None):
+    ctx = RunContext("sweep", cfg, outdir, seed=cfg["seed"] if seed is None else seed,
+                     resume=resume, workers=workers)  # fmt: skip
+    study_module("sweep").run(ctx)
+    ctx.write_meta(complete=True)
+    return json.loads((Path(outdir) / "meta.json").read_text())
+
+
+# ------------------------------------------------------------------ grid and config errors
+def test_grid_is_the_cartesian_product_of_overrides():
+    sweep = Sweep(config())
+    assert [dict(p.values) for p in sweep.points] == [
+        {"model.x": 0.3, "kmc.capacity": 30},
+        {"model.x": 0.3, "kmc.capacity": 60},
+        {"model.x": 0.6, "kmc.capacity": 30},
+        {"model.x": 0.6, "kmc.capacity": 60},
+    ]
+    point = sweep.points[1]
+    assert point.config["model"] == {**BASE["model"], "x": 0.3}
+    assert point.config["kmc"] == {"capacity": 60, "algorithm": "tree"}
+    assert "sweep" not in point.config
+    assert point.slug == "model.x=0.3_kmc.capacity=60"
+    assert sweep.n_tasks == 4 * 2
+
+
+def test_no_grid_is_one_point():
+    cfg = config()
+    del cfg["sweep"]["grid"]
+    sweep = Sweep(cfg)
+    assert len(sweep.points) == 1 and sweep.points[0].slug == ""
+
+
+@pytest.mark.parametrize(
+    ("replicas", "block", "sizes"),
+    [(8, 4, [4, 4]), (10, 4, [4, 4, 2]), (3, 8, [3]), (5, 1, [1] * 5)],
+)
+def test_block_sizes(replicas, block, sizes):
+    sweep = Sweep(config(replicas=replicas, block=block))
+    assert sweep.block_sizes() == sizes
+    tasks = sweep.tasks(sweep.points[0], 11)
+    assert [t.replicas for t in tasks] == sizes
+    assert [t.key for t in tasks] == [f"{sweep.points[0].slug}/b{b}" for b in range(len(sizes))]
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"replicas": None}, "missing key 'replicas'"),
+        ({"replicas": 0}, "replicas must be an integer >= 1"),
+        ({"block": 2.5}, "block must be an integer >= 1"),
+        ({"grid": {"seed": [1, 2]}}, 'must be "table.key"'),
+        ({"grid": {"nosuch.x": [1]}}, "no [nosuch] table"),
+        ({"grid": {"model.x": []}}, "non-empty list"),
+        ({"grid": {"model.x": 0.3}}, "non-empty list"),
+        ({"grid": {"model.x": [0.3, 0.3]}}, "lists a value twice"),
+        ({"colour": "red"}, "unknown keys ['colour']"),
+    ],
+)
+def test_bad_sweep_tables_are_refused(change, message):
+    cfg = config(**change)
+    if cfg["sweep"].get("replicas", 1) is None:
+        del cfg["sweep"]["replicas"]
+    with pytest.raises(ConfigError, match=message.replace("[", r"\[").replace("]", r"\]")):
+        Sweep(cfg)
+
+
+def test_missing_sweep_table():
+    cfg = config()
+    del cfg["sweep"]
+    with pytest.raises(ConfigError, match=r"no \[sweep\] table"):
+        Sweep(cfg)
+
+
+@pytest.mark.parametrize(
+    ("grid", "message"),
+    [
+        ({"model.x": [0.3, 2.0]}, r"sweep point model.x=2.0: .*x"),
+        ({"kmc.capacity": [40, 0]}, r"kmc.capacity=0: capacity must be an integer >= 1"),
+        ({"kmc.algorithm": ["tree", "magic"]}, r"kmc.algorithm=magic: .*algorithm"),
+        ({"kmc.colour": ["red"]}, r"unknown keys \['colour'\]"),
+    ],
+)
+def test_bad_point_is_refused_before_any_work(tmp_path, grid, message):
+    cfg = config(grid=grid)
+    with pytest.raises(ConfigError, match=message):
+        run_study(cfg, tmp_path)
+    assert not list(tmp_path.rglob("*.pkl")) and not (tmp_path / "points").exists()
+
+
+# ------------------------------------------------------------------ seeds
+def test_task_seed_depends_on_seed_point_and_block_only():
+    sweep = Sweep(config())
+    keys = set()
+    for point in sweep.points:
+        for task in sweep.tasks(point, 11):
+            keys.add((task.entropy, task.spawn_key))
+    assert len(keys) == sweep.n_tasks  # all distinct
+
+    # the same point in another grid (other points, other key order) gets the same seeds
+    other = Sweep(config(grid={"kmc.capacity": [60, 90], "model.x": [0.6, 0.3, 0.45]}))
+    same = next(p for p in other.points if dict(p.values) == {"model.x": 0.3, "kmc.capacity": 60})
+    mine = sweep.points[1]
+    assert [(t.entropy, t.spawn_key) for t in other.tasks(same, 11)] == [
+        (t.entropy, t.spawn_key) for t in sweep.tasks(mine, 11)
+    ]
+    assert other.tasks(same, 11)[0].spawn_key != other.tasks(same, 12)[0].spawn_key or (
+        other.tasks(same, 11)[0].entropy != other.tasks(same, 12)[0].entropy
+    )
+
+
+def test_block_result_is_the_seeded_ensemble():
+    sweep = Sweep(config())
+    task = sweep.tasks(sweep.points[2], 11)[1]
+    result = run_block(task)
+    model, rho0, times, _, kwargs = kmc_inputs(task.config)
+    direct = kinetic.simulate_kmc(
+        model, rho0, times, replicas=task.replicas, seed=np.random.SeedSequence(
+            11, spawn_key=(*sweep.points[2].seed_words(), 1)), workers=1, **kwargs,
+    )  # fmt: skip
+    np.testing.assert_array_equal(result.replicas, direct.replicas)
+    assert result.events == direct.stats["events"]
+    assert result.fingerprint == task.fingerprint()
+    assert kwargs["capacity"] == 30 and model.x == 0.6
+
+
+def test_kernels_compile_once_per_process():
+    warm_up_kernels(("tree", "composition"))
+    before = compiled_kernel_count()
+    assert before > 0
+    cfg = config(grid={"kmc.algorithm": ["tree", "composition"]})
+    sweep = Sweep(cfg)
+    results = [run_block(t) for p in sweep.points for t in sweep.tasks(p, 1)]
+    assert [r.compiled for r in results] == [0] * len(results)
+    assert compiled_kernel_count() == before
+
+
+# ------------------------------------------------------------------ running sweeps locally
+def test_same_csvs_for_any_number_of_workers(tmp_path):
+    meta1 = run_study(config(), tmp_path / "w1", workers=1)
+    meta3 = run_study(config(), tmp_path / "w3", workers=3)
+    assert_same_csvs(tmp_path / "w1", tmp_path / "w3")
+    for meta in (meta1, meta3):
+        record = meta["sweep"]
+        assert record["executor"] == "local" and record["scheduler"] is None
+        assert record["points"] == 4 and record["tasks"] == 8 and record["tasks_run"] == 8
+        assert sorted(record["computed"]) == sorted(
+            t.key for p in Sweep(config()).points for t in Sweep(config()).tasks(p, 11)
+        )
+    threads = {c["worker"] for c in meta3["sweep"]["computed"].values()}
+    assert len(threads) > 1  # really ran on several threads
+    assert not list((tmp_path / "w1").rglob("*.pkl"))  # blocks removed once their point is done
+
+
+def test_point_files_reduce_the_blocks_in_order(tmp_path):
+    """The point's mean and sem are those of its blocks' replicas concatenated in order."""
+    run_study(config(), tmp_path)
+    import pandas as pd
+
+    sweep = Sweep(config())
+    point = sweep.points[3]
+    replicas = np.concatenate([run_block(t).replicas for t in sweep.tasks(point, 11)])
+    assert replicas.shape[0] == 8
+    frame = pd.read_csv(tmp_path / "points" / f"{point.slug}.csv")
+    assert list(frame.columns[:2]) == ["model.x", "kmc.capacity"]
+    assert set(frame["model.x"]) == {0.6} and set(frame["replicas"]) == {8}
+    mean = replicas.mean(axis=0)  # (T, S, K), rows ordered time, species, plane
+    sem = replicas.std(axis=0, ddof=1) / np.sqrt(8)
+    np.testing.assert_array_equal(frame["mean"].to_numpy(), mean.ravel())
+    np.testing.assert_array_equal(frame["sem"].to_numpy(), sem.ravel())
+    observables = pd.read_csv(tmp_path / "points" / f"{point.slug}.observables.csv")
+    bulk = observables[observables["observable"] == "bulk_density"]
+    per_replica = kinetic.bulk_density(replicas)
+    np.testing.assert_allclose(bulk["kmc"], per_replica.mean(axis=0), rtol=0, atol=1e-15)
+    points = pd.read_csv(tmp_path / "points.csv")
+    assert list(points["slug"]) == [p.slug for p in sweep.points]
+    summary = pd.read_csv(tmp_path / "summary.csv")
+    assert len(summary) == 4 * len(observables)
+
+
+def test_every_point_agrees_with_the_master_equation(tmp_path):
+    """KMC means vs the ODE at each point, in units of the ensemble's standard error.
+
+    With L >= 100 the O(1/L) bias is well below one sem here, so z ~ N(0, 1): a point run with
+    the wrong parameters (say the base x instead of the swept x) gives |z| in the tens.
+    """
+    cfg = copy.deepcopy(BASE)
+    cfg["kmc"]["capacity"] = 200
+    cfg["times"] = {"values": [0.3, 3.0, 30.0]}
+    cfg["sweep"] = {"replicas": 48, "block": 12,
+                    "grid": {"model.x": [0.2, 0.7], "model.alpha": [1.0, 2.0]}}  # fmt: skip
+    run_study(cfg, tmp_path, workers=2)
+    import pandas as pd
+
+    summary = pd.read_csv(tmp_path / "summary.csv")
+    z = summary["z"].to_numpy()
+    assert summary["kmc_sem"].gt(0).all()
+    assert np.max(np.abs(z)) < 4.5, summary.loc[np.argmax(np.abs(z))]
+    assert np.sqrt(np.mean(z**2)) < 1.6
+    # the points differ from each other by many sems: the grid really changed the physics
+    final = summary[(summary["observable"] == "centre_of_mass") & (summary["time"] == 30.0)]
+    assert final["kmc"].max() - final["kmc"].min() > 20 * final["kmc_sem"].max()
+
+
+class _StopAfter:
+    """A local executor that is interrupted (like Ctrl-C) after ``n`` results."""
+
+    kind, address = "local", None
+
+    def __init__(self, n):
+        self.n = n
+        self.inner = LocalExecutor(1)
+
+    def run(self, tasks, on_result, *, algorithms):
+        seen = []
+
+        def counting(result):
+            on_result(result)
+            seen.append(result.key)
+            if len(seen) == self.n:
+                raise KeyboardInterrupt("test interrupt")
+
+        self.inner.run(tasks, counting, algorithms=algorithms)
+
+
+def test_interrupted_sweep_resumes_skipping_finished_points(tmp_path):
+    cfg = config()
+    reference = tmp_path / "reference"
+    run_study(cfg, reference)
+
+    out = tmp_path / "interrupted"
+    ctx = RunContext("sweep", cfg, out, seed=11, workers=1)
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(
+            ctx, Sweep(cfg), study_module("sweep").point_reducer(ctx, Sweep(cfg)), _StopAfter(3)
+        )
+    # one point (2 blocks) finished and written, one block of the next one saved
+    assert len(list((out / "points").glob("*.observables.csv"))) == 1
+    assert len(list((out / "blocks").rglob("*.pkl"))) == 1
+
+    meta = run_study(cfg, out, resume=True)
+    record = meta["sweep"]
+    assert record["points_skipped"] == 1
+    assert record["blocks_reused"] == 1
+    assert record["tasks_run"] == record["tasks"] - 3
+    assert len(record["computed"]) == record["tasks"]
+    assert_same_csvs(reference, out)
+
+
+def test_resume_recomputes_a_corrupt_block(tmp_path):
+    cfg = config()
+    run_study(cfg, tmp_path / "reference")
+    out = tmp_path / "run"
+    ctx = RunContext("sweep", cfg, out, seed=11, workers=1)
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(
+            ctx, Sweep(cfg), study_module("sweep").point_reducer(ctx, Sweep(cfg)), _StopAfter(3)
+        )
+    (block,) = (out / "blocks").rglob("*.pkl")
+    block.write_bytes(b"not a pickle")
+    meta = run_study(cfg, out, resume=True)
+    assert meta["sweep"]["blocks_reused"] == 0
+    assert meta["sweep"]["tasks_run"] == meta["sweep"]["tasks"] - 2
+    assert_same_csvs(tmp_path / "reference", out)
+
+
+def test_rerun_without_resume_starts_over(tmp_path):
+    cfg = config()
+    run_study(cfg, tmp_path)
+    meta = run_study(cfg, tmp_path)
+    assert meta["sweep"]["points_skipped"] == 0 and meta["sweep"]["tasks_run"] == 8
+
+
+def test_interrupt_stops_running_tasks_promptly():
+    """Ctrl-C while long tasks run: the pool's threads stop within a kernel call."""
+    cfg = copy.deepcopy(BASE)
+    cfg["times"] = {"values": [1e6]}  # each block would take minutes
+    cfg["kmc"]["capacity"] = 2000
+    sweep = Sweep(cfg)
+    tasks = [t for p in sweep.points for t in sweep.tasks(p, 1)]
+    executor = LocalExecutor(2)
+    timer = threading.Timer(1.0, lambda: signal.pthread_kill(threading.main_thread().ident,
+                                                             signal.SIGINT))  # fmt: skip
+    start = time.perf_counter()
+    timer.start()
+    with pytest.raises(KeyboardInterrupt):
+        executor.run(tasks, lambda result: None, algorithms=("tree",))
+    assert time.perf_counter() - start < 15.0
+    assert threading.active_count() <= 2  # main thread (+ the finished timer)
+
+
+def test_cancel_event_stops_simulate_kmc():
+    model = kinetic.Model.monodisperse(8, 0.5)
+    rho0 = np.full(8, 0.4)
+    cancel = threading.Event()
+    threading.Timer(0.5, cancel.set).start()
+    start = time.perf_counter()
+    with pytest.raises(kinetic.Cancelled):
+        kinetic.simulate_kmc(model, rho0, [1e7], capacity=1000, seed=1, cancel=cancel)
+    assert time.perf_counter() - start < 10.0
+    with pytest.raises(ValueError, match=r"cancel must be a threading\.Event"):
+        kinetic.simulate_kmc(model, rho0, [1.0], capacity=10, cancel=True)
+
+
+# ------------------------------------------------------------------ executors and CLI
+def test_executor_choice(monkeypatch):
+    monkeypatch.delenv("KINETIC_SCHEDULER", raising=False)
+    assert isinstance(executor_for(None, 2), LocalExecutor)
+    assert executor_for(None, 2).workers == 2
+    monkeypatch.setenv("KINETIC_SCHEDULER", "")
+    assert isinstance(executor_for(None), LocalExecutor)
+    with pytest.raises(ValueError, match="workers must be an integer >= 1"):
+        LocalExecutor(0)
+
+
+def test_missing_dask_gives_install_hint(monkeypatch):
+    monkeypatch.setitem(sys.modules, "distributed", None)
+    with pytest.raises(ValueError, match=r"pip install 'kinetic\[dask\]'"):
+        executor_for("tcp://127.0.0.1:8786")
+
+
+def test_missing_scheduler_file():
+    pytest.importorskip("distributed")
+    with pytest.raises(ValueError, match="scheduler file not found"):
+        executor_for("/nonexistent/scheduler.json")
+
+
+def _cli(*args, env=None, timeout=240):
+    return subprocess.run(
+        [sys.executable, "-m", "kinetic.cli", *map(str, args)],
+        capture_output=True, text=True, timeout=timeout, env=env,
+    )  # fmt: skip
+
+
+def _write_config(path: Path, cfg) -> Path:
+    lines = []
+
+    def emit(prefix, table):
+        scalars = {k: v for k, v in table.items() if not isinstance(v, dict)}
+        if prefix:
+            lines.append(f"[{prefix}]")
+        for k, v in scalars.items():
+            lines.append(f'"{k}" = {json.dumps(v)}')
+        for k, v in table.items():
+            if isinstance(v, dict):
+                emit(f"{prefix}.{k}" if prefix else k, v)
+
+    emit("", cfg)
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_cli_errors_are_one_line(tmp_path):
+    bad = config(grid={"model.x": [0.3, 2.0]})
+    result = _cli("run", _write_config(tmp_path / "bad.toml", bad), "-o", tmp_path / "o")
+    assert result.returncode == 2
+    assert result.stderr.count("\n") == 1 and "sweep point model.x=2.0" in result.stderr
+    assert "Traceback" not in result.stderr
+
+    result = _cli("run", "stationary", "--smoke", "-o", tmp_path / "s",
+                  "--scheduler", "tcp://127.0.0.1:1")  # fmt: skip
+    assert result.returncode == 2 and "declares no [sweep]" in result.stderr
+
+    other = {**config(), "study": "stationary"}
+    result = _cli("run", _write_config(tmp_path / "other.toml", other), "-o", tmp_path / "t")
+    assert result.returncode == 2 and "read by the sweep study only" in result.stderr
+
+
+def test_cli_sigint_then_resume_matches_uninterrupted(tmp_path):
+    cfg = copy.deepcopy(BASE)
+    cfg["kmc"]["capacity"] = 400
+    cfg["times"] = {"values": [10.0, 300.0]}
+    cfg["sweep"] = {"replicas": 4, "block": 1, "grid": {"model.x": [0.2, 0.4, 0.6, 0.8]}}
+    path = _write_config(tmp_path / "sweep.toml", cfg)
+    reference = tmp_path / "reference"
+    assert _cli("run", path, "-o", reference, "--no-plot", "--workers", "2").returncode == 0
+
+    out = tmp_path / "run"
+    env = {**os.environ, "KINETIC_SCHEDULER": ""}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "kinetic.cli", "run", str(path), "-o", str(out), "--no-plot",
+         "--workers", "1"], stderr=subprocess.PIPE, text=True, env=env,
+    )  # fmt: skip
+    deadline = time.monotonic() + 120
+    while not list((out / "points").glob("*.observables.csv")):
+        assert proc.poll() is None, proc.stderr.read()
+        assert time.monotonic() < deadline
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    if proc.returncode == 0:
+        pytest.skip("the sweep finished before SIGINT arrived (machine too fast for this size)")
+    assert proc.returncode == 130, err
+    assert "--resume" in err and "Traceback" not in err
+    done = json.loads((out / "progress.json").read_text())["tasks"]
+    assert 1 <= len(done) < 4
+
+    result = _cli("run", path, "-o", out, "--no-plot", "--resume")
+    assert result.returncode == 0, result.stderr
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["sweep"]["points_skipped"] == len(done)
+    assert meta["sweep"]["tasks_run"] < meta["sweep"]["tasks"]
+    assert_same_csvs(reference, out)
+
+
+def test_smoke_study_runs_and_plots(tmp_path):
+    result = _cli("run", "sweep", "--smoke", "-o", tmp_path, "--workers", "2",
+                  env={**os.environ, "KINETIC_SCHEDULER": ""})  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    assert (tmp_path / "sweep.png").is_file() and (tmp_path / "summary.csv").is_file()
+    cfg = load_config(config_path("sweep"), smoke=True)
+    assert len(list((tmp_path / "points").glob("*.observables.csv"))) == len(Sweep(cfg).points)
