@@ -26,9 +26,8 @@ import pandas as pd
 
 from kinetic import solve_master
 from kinetic.executors import executor_for
-from kinetic.observables import bulk_density, centre_of_mass, segregation_index
 from kinetic.runs import RunContext
-from kinetic.sweep import PointResult, Sweep, kmc_inputs, run_sweep
+from kinetic.sweep import Moments, PointResult, Sweep, kmc_inputs, replica_observables, run_sweep
 
 DESCRIPTION = "KMC ensembles over a parameter grid vs the master equation (local or Dask)"
 
@@ -45,11 +44,11 @@ def point_reducer(ctx: RunContext, sweep: Sweep):
             model, rho0, times, protocol=protocol, rtol=1e-10, atol=1e-14, top_tolerance=1.0
         )
         profiles = _profiles(result, ode.density, model.species_names)
-        observables = _observables(result.replicas, ode.density, model, times)
+        observables = _observables(result, replica_observables(model, ode.density[None]), model)
         for frame in (profiles, observables):
             for i, key in enumerate(keys):
                 frame.insert(i, key, _cell(point.values[key]))
-            frame["replicas"] = result.replicas.shape[0]
+            frame["replicas"] = result.replicas
         ctx.write_csv(f"points/{point.slug}.observables.csv", observables)
         ctx.write_csv(f"points/{point.slug}.csv", profiles)
 
@@ -83,10 +82,10 @@ def _cell(value):
 
 
 def _profiles(result: PointResult, ode: np.ndarray, species) -> pd.DataFrame:
-    mean, sem = result.mean, result.sem
-    n_planes = mean.shape[-1]
+    mean, sem = result.density.mean, result.density.sem
     index = pd.MultiIndex.from_product(
-        [result.times, list(species), np.arange(n_planes)], names=["time", "species", "plane"]
+        [result.times, list(species), np.arange(mean.shape[-1])],
+        names=["time", "species", "plane"],
     ).to_frame(index=False)
     frame = index[["time", "plane", "species"]].copy()
     frame["mean"] = mean.ravel()
@@ -96,24 +95,19 @@ def _profiles(result: PointResult, ode: np.ndarray, species) -> pd.DataFrame:
     return frame
 
 
-def _observables(replicas: np.ndarray, ode: np.ndarray, model, times) -> pd.DataFrame:
-    """Observables of every replica, then their mean and sem; the same of the ODE profile."""
-    names = model.species_names
-    series = [("bulk_density", "all", lambda d: bulk_density(d, model.sizes))]
-    for i, name in enumerate(names):
-        series.append(("centre_of_mass", name, lambda d, i=i: centre_of_mass(d)[..., i]))
-    if model.n_species == 2:
-        series.append(("segregation_index", "all", segregation_index))
-    n = replicas.shape[0]
+def _observables(result: PointResult, ode: dict, model) -> pd.DataFrame:
+    """Mean and sem of the per-replica observables; the same observables of the ODE profile."""
     rows = []
-    for observable, species, fn in series:
-        per_replica = fn(replicas)  # (R, T)
-        mean = per_replica.mean(axis=0)
-        sem = per_replica.std(axis=0, ddof=1) / np.sqrt(n) if n > 1 else np.full(mean.shape, np.nan)
-        exact = fn(ode)
-        for t, m, s, o in zip(times, mean, sem, exact, strict=True):
-            rows.append({"time": t, "observable": observable, "species": species, "kmc": m,
-                         "kmc_sem": s, "ode": o})  # fmt: skip
+    for name, per_replica in result.observables.items():
+        stats = Moments.of(per_replica)
+        columns = ["all"] if per_replica.ndim == 2 else list(model.species_names)
+        for j, species in enumerate(columns):
+            pick = (lambda a: a) if per_replica.ndim == 2 else (lambda a, j=j: a[..., j])
+            values = zip(result.times, pick(stats.mean), pick(stats.sem), pick(ode[name][0]),
+                         strict=True)  # fmt: skip
+            for t, m, s, o in values:
+                rows.append({"time": t, "observable": name, "species": species, "kmc": m,
+                             "kmc_sem": s, "ode": o})  # fmt: skip
     frame = pd.DataFrame(rows)
     frame["z"] = _z(frame["kmc"], frame["ode"], frame["kmc_sem"])
     return frame

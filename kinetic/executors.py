@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import os
 import threading
+import time
 from collections.abc import Callable, Iterable
 from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from pathlib import Path
@@ -141,6 +142,7 @@ class DaskExecutor(_Executor):
                 "running on a Dask cluster needs dask[distributed]: pip install 'kinetic[dask]'"
             ) from None
         self.address = str(scheduler)
+        self.timeout = float(timeout)
         is_file = self.address.endswith(".json") or Path(self.address).is_file()
         if is_file and not Path(self.address).is_file():
             raise ValueError(f"scheduler file not found: {self.address}")
@@ -194,15 +196,40 @@ class DaskExecutor(_Executor):
                           pure=False)
             for task in tasks
         ]  # fmt: skip
+        pending = as_completed(futures, loop=client.loop)
+        no_workers_since = None
+        last_check = time.monotonic()
         try:
-            for future in as_completed(futures, loop=client.loop):
-                if future.status != "finished":
-                    raise _task_error(future)
-                on_result(future.result())
-                future.release()
+            while not pending.is_empty():
+                if not pending.has_ready():
+                    time.sleep(0.05)
+                    if time.monotonic() - last_check > 2.0:
+                        last_check = time.monotonic()
+                        no_workers_since = self._check_workers(no_workers_since)
+                    continue
+                for future in pending.next_batch(block=False):
+                    if future.status != "finished":
+                        raise _task_error(future)
+                    on_result(future.result())
+                    future.release()
         except BaseException:
             client.cancel(futures)
             raise
+
+    def _check_workers(self, since: float | None) -> float | None:
+        """Raise when no worker has been connected for ``timeout`` seconds."""
+        workers = self.client.scheduler_info(n_workers=-1).get("workers", {})
+        if workers:
+            return None
+        now = time.monotonic()
+        if since is None:
+            return now
+        if now - since > self.timeout:
+            raise SweepError(
+                f"no Dask worker connected to {self.address} for {self.timeout:g} s; "
+                "finished points are saved: start workers and rerun with --resume"
+            )
+        return since
 
     def close(self) -> None:
         self.client.close()

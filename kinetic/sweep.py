@@ -56,6 +56,7 @@ from .runs import jsonable as _plain
 
 __all__ = [
     "BlockResult",
+    "Moments",
     "PointResult",
     "Sweep",
     "SweepError",
@@ -64,6 +65,7 @@ __all__ = [
     "check_point",
     "compiled_kernel_count",
     "kmc_inputs",
+    "replica_observables",
     "run_block",
     "run_sweep",
     "warm_up_kernels",
@@ -114,12 +116,64 @@ class SweepTask:
 
 
 @dataclass(frozen=True)
+class Moments:
+    """Count, mean and sum of squared deviations of samples, combined exactly in a fixed order.
+
+    Chan, Golub & LeVeque's pairwise update; combining the same blocks in the same order gives
+    the same bits, whoever computed them.
+    """
+
+    n: int
+    mean: np.ndarray
+    m2: np.ndarray
+
+    @classmethod
+    def of(cls, samples: np.ndarray) -> Moments:
+        """Moments over axis 0 of ``samples``."""
+        mean = samples.mean(axis=0)
+        return cls(int(samples.shape[0]), mean, ((samples - mean) ** 2).sum(axis=0))
+
+    def combine(self, other: Moments) -> Moments:
+        n = self.n + other.n
+        delta = other.mean - self.mean
+        mean = self.mean + delta * (other.n / n)
+        m2 = self.m2 + other.m2 + delta**2 * (self.n * other.n / n)
+        return Moments(n, mean, m2)
+
+    @property
+    def sem(self) -> np.ndarray:
+        """Standard error of the mean (NaN for a single sample)."""
+        if self.n < 2:
+            return np.full(np.shape(self.mean), np.nan)
+        return np.sqrt(self.m2 / (self.n - 1) / self.n)
+
+
+def replica_observables(model, replicas: np.ndarray) -> dict[str, np.ndarray]:
+    """Per-replica observables of densities (R, T, S, K): arrays (R, T) or (R, T, S).
+
+    ``bulk_density`` (occupied volume, physics.md "Compaction"), ``centre_of_mass`` per
+    species and, for two species, ``segregation_index``.
+    """
+    from .observables import bulk_density, centre_of_mass, segregation_index
+
+    out = {
+        "bulk_density": bulk_density(replicas, model.sizes),
+        "centre_of_mass": centre_of_mass(replicas),
+    }
+    if model.n_species == 2:
+        out["segregation_index"] = segregation_index(replicas)
+    return out
+
+
+@dataclass(frozen=True)
 class BlockResult:
-    """What a task returns: per-replica densities and where and how it was computed."""
+    """What a task returns: the block's density moments, its per-replica observables, and
+    where and how it was computed.  Small: O(T S K), not O(replicas T S K)."""
 
     key: str
     fingerprint: str
-    replicas: np.ndarray  # (n_replicas, n_times, n_species, n_planes)
+    density: Moments  # over the block's replicas, arrays (n_times, n_species, n_planes)
+    observables: Mapping[str, np.ndarray]  # per replica: (n_replicas, n_times[, n_species])
     events: int
     wall_time: float
     host: str
@@ -130,31 +184,49 @@ class BlockResult:
     def provenance(self) -> dict:
         return {
             "host": self.host, "pid": self.pid, "worker": self.worker,
-            "compiled": self.compiled, "replicas": int(self.replicas.shape[0]),
+            "compiled": self.compiled, "replicas": self.density.n,
             "events": self.events, "wall_time": self.wall_time,
         }  # fmt: skip
 
 
 @dataclass(frozen=True)
 class PointResult:
-    """All blocks of one point, concatenated in block order."""
+    """All blocks of one point, combined in block order.
+
+    Attributes
+    ----------
+    density : Moments
+        Of the per-replica densities: ``density.mean``, ``density.sem``, shape
+        (n_times, n_species, n_planes).
+    observables : mapping
+        Per-replica observables of all blocks, concatenated in block order.
+    """
 
     point: SweepPoint
     times: np.ndarray
-    replicas: np.ndarray  # (n_replicas, n_times, n_species, n_planes)
+    density: Moments
+    observables: Mapping[str, np.ndarray]
     events: int
     blocks: Mapping[str, dict] = field(default_factory=dict)
 
     @property
-    def mean(self) -> np.ndarray:
-        return self.replicas.mean(axis=0)
+    def replicas(self) -> int:
+        return self.density.n
 
-    @property
-    def sem(self) -> np.ndarray:
-        n = self.replicas.shape[0]
-        if n < 2:
-            return np.full(self.replicas.shape[1:], np.nan)
-        return self.replicas.std(axis=0, ddof=1) / np.sqrt(n)
+    @classmethod
+    def from_blocks(cls, point: SweepPoint, blocks: Sequence[BlockResult]) -> PointResult:
+        density = blocks[0].density
+        for block in blocks[1:]:
+            density = density.combine(block.density)
+        names = blocks[0].observables
+        return cls(
+            point,
+            times_from_config(point.config["times"]),
+            density,
+            {name: np.concatenate([b.observables[name] for b in blocks]) for name in names},
+            sum(b.events for b in blocks),
+            {b.key: b.provenance() for b in blocks},
+        )
 
 
 class Sweep:
@@ -309,7 +381,8 @@ def run_block(task: SweepTask, cancel: threading.Event | None = None) -> BlockRe
     return BlockResult(
         key=task.key,
         fingerprint=task.fingerprint(),
-        replicas=run.replicas,
+        density=Moments.of(run.replicas),
+        observables=replica_observables(model, run.replicas),
         events=int(run.stats["events"]),
         wall_time=float(run.stats["wall_time"]),
         host=socket.gethostname(),
@@ -393,14 +466,7 @@ def run_sweep(
 
     def finish_point(slug: str) -> None:
         point, blocks = by_slug[slug], waiting.pop(slug)
-        ordered = [blocks[b] for b in range(n_blocks)]
-        result = PointResult(
-            point,
-            times_from_config(point.config["times"]),
-            np.concatenate([b.replicas for b in ordered]),
-            sum(b.events for b in ordered),
-            {b.key: b.provenance() for b in ordered},
-        )
+        result = PointResult.from_blocks(point, [blocks[b] for b in range(n_blocks)])
         reduce_point(result)
         ctx.finish(f"point:{slug}", values=dict(point.values), events=result.events,
                    blocks=result.blocks)  # fmt: skip

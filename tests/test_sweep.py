@@ -25,6 +25,7 @@ from kinetic.config import ConfigError, load_config
 from kinetic.executors import LocalExecutor, executor_for
 from kinetic.runs import RunContext
 from kinetic.sweep import (
+    Moments,
     Sweep,
     compiled_kernel_count,
     kmc_inputs,
@@ -177,14 +178,32 @@ def test_block_result_is_the_seeded_ensemble():
     task = sweep.tasks(sweep.points[2], 11)[1]
     result = run_block(task)
     model, rho0, times, _, kwargs = kmc_inputs(task.config)
+    seed = np.random.SeedSequence(11, spawn_key=(*sweep.points[2].seed_words(), 1))
     direct = kinetic.simulate_kmc(
-        model, rho0, times, replicas=task.replicas, seed=np.random.SeedSequence(
-            11, spawn_key=(*sweep.points[2].seed_words(), 1)), workers=1, **kwargs,
-    )  # fmt: skip
-    np.testing.assert_array_equal(result.replicas, direct.replicas)
+        model, rho0, times, replicas=task.replicas, seed=seed, workers=1, **kwargs
+    )
+    assert kwargs["capacity"] == 30 and model.x == 0.6
+    assert result.density.n == task.replicas == 4
+    np.testing.assert_allclose(result.density.mean, direct.density, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(result.density.sem, direct.sem, rtol=1e-12, atol=1e-15)
+    np.testing.assert_array_equal(
+        result.observables["bulk_density"], kinetic.bulk_density(direct.replicas)
+    )
     assert result.events == direct.stats["events"]
     assert result.fingerprint == task.fingerprint()
-    assert kwargs["capacity"] == 30 and model.x == 0.6
+
+
+@pytest.mark.parametrize("split", [[1, 9], [5, 5], [3, 3, 4], [1] * 10])
+def test_moments_combine_like_the_whole_sample(rng, split):
+    samples = rng.random((10, 3, 4))
+    parts = np.split(samples, np.cumsum(split)[:-1])
+    combined = Moments.of(parts[0])
+    for part in parts[1:]:
+        combined = combined.combine(Moments.of(part))
+    assert combined.n == 10
+    np.testing.assert_allclose(combined.mean, samples.mean(axis=0), rtol=1e-14)
+    np.testing.assert_allclose(combined.sem, samples.std(axis=0, ddof=1) / np.sqrt(10), rtol=1e-12)
+    assert np.isnan(Moments.of(samples[:1]).sem).all()
 
 
 def test_kernels_compile_once_per_process():
@@ -215,30 +234,70 @@ def test_same_csvs_for_any_number_of_workers(tmp_path):
     assert not list((tmp_path / "w1").rglob("*.pkl"))  # blocks removed once their point is done
 
 
-def test_point_files_reduce_the_blocks_in_order(tmp_path):
-    """The point's mean and sem are those of its blocks' replicas concatenated in order."""
+def test_point_files_hold_all_replicas_of_the_point(tmp_path):
+    """The point's mean and sem are those of its blocks' replicas taken together."""
     run_study(config(), tmp_path)
     import pandas as pd
 
     sweep = Sweep(config())
     point = sweep.points[3]
-    replicas = np.concatenate([run_block(t).replicas for t in sweep.tasks(point, 11)])
+    blocks = []
+    for task in sweep.tasks(point, 11):
+        model, rho0, times, _, kwargs = kmc_inputs(task.config)
+        run = kinetic.simulate_kmc(
+            model, rho0, times, replicas=task.replicas, seed=task.seed, workers=1, **kwargs
+        )
+        blocks.append(run.replicas)
+    replicas = np.concatenate(blocks)
     assert replicas.shape[0] == 8
     frame = pd.read_csv(tmp_path / "points" / f"{point.slug}.csv")
     assert list(frame.columns[:2]) == ["model.x", "kmc.capacity"]
     assert set(frame["model.x"]) == {0.6} and set(frame["replicas"]) == {8}
     mean = replicas.mean(axis=0)  # (T, S, K), rows ordered time, species, plane
     sem = replicas.std(axis=0, ddof=1) / np.sqrt(8)
-    np.testing.assert_array_equal(frame["mean"].to_numpy(), mean.ravel())
-    np.testing.assert_array_equal(frame["sem"].to_numpy(), sem.ravel())
+    np.testing.assert_allclose(frame["mean"], mean.ravel(), rtol=1e-13, atol=1e-15)
+    np.testing.assert_allclose(frame["sem"], sem.ravel(), rtol=1e-10, atol=1e-15)
     observables = pd.read_csv(tmp_path / "points" / f"{point.slug}.observables.csv")
     bulk = observables[observables["observable"] == "bulk_density"]
     per_replica = kinetic.bulk_density(replicas)
-    np.testing.assert_allclose(bulk["kmc"], per_replica.mean(axis=0), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(bulk["kmc"], per_replica.mean(axis=0), rtol=1e-13)
+    np.testing.assert_allclose(
+        bulk["kmc_sem"], per_replica.std(axis=0, ddof=1) / np.sqrt(8), rtol=1e-10
+    )
     points = pd.read_csv(tmp_path / "points.csv")
     assert list(points["slug"]) == [p.slug for p in sweep.points]
     summary = pd.read_csv(tmp_path / "summary.csv")
     assert len(summary) == 4 * len(observables)
+
+
+class _Shuffled:
+    """An executor that runs the tasks serially and returns them in a random order."""
+
+    kind, address = "local", None
+
+    def __init__(self, seed):
+        self.rng = np.random.default_rng(seed)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def run(self, tasks, on_result, *, algorithms):
+        results = [run_block(t) for t in tasks]
+        for i in self.rng.permutation(len(results)):
+            on_result(results[i])
+
+
+@pytest.mark.parametrize("order_seed", [1, 2])
+def test_completion_order_does_not_change_a_bit(tmp_path, order_seed, monkeypatch):
+    cfg = config(replicas=12, block=3)
+    run_study(cfg, tmp_path / "in_order")
+    module = study_module("sweep")
+    monkeypatch.setattr(module, "executor_for", lambda *a, **k: _Shuffled(order_seed))
+    run_study(cfg, tmp_path / "shuffled")
+    assert_same_csvs(tmp_path / "in_order", tmp_path / "shuffled")
 
 
 def test_every_point_agrees_with_the_master_equation(tmp_path):
