@@ -532,3 +532,26 @@ def test_smoke_study_runs_and_plots(tmp_path):
     assert (tmp_path / "sweep.png").is_file() and (tmp_path / "summary.csv").is_file()
     cfg = load_config(config_path("sweep"), smoke=True)
     assert len(list((tmp_path / "points").glob("*.observables.csv"))) == len(Sweep(cfg).points)
+
+
+def test_bidisperse_sweep_over_gravity_per_species(tmp_path):
+    """Sweeping the big grains' x alone: segregation index and per-species centres of mass."""
+    import pandas as pd
+
+    cfg = {
+        "study": "sweep", "seed": 3,
+        "model": {"kind": "bidisperse", "n_planes": 8, "x": 0.5, "alpha": 2.0},
+        "initial": {"small_density": 0.2, "big_density": 0.1, "fill": 0.6},
+        "times": {"values": [1.0, 20.0]},
+        "kmc": {"capacity": 120},
+        "sweep": {"replicas": 24, "block": 8, "grid": {"model.x_big": [0.1, 0.9]}},
+    }  # fmt: skip
+    run_study(cfg, tmp_path, workers=2)
+    summary = pd.read_csv(tmp_path / "summary.csv")
+    assert set(summary["observable"]) == {"bulk_density", "centre_of_mass", "segregation_index"}
+    com = summary[summary["observable"] == "centre_of_mass"]
+    assert set(com["species"]) == {"small", "big"}
+    assert np.max(np.abs(summary["z"])) < 4.5
+    final = summary[(summary["time"] == 20.0) & (summary["observable"] == "segregation_index")]
+    heavy, light = final.sort_values("model.x_big")["kmc"].to_numpy()
+    assert light - heavy > 5 * final["kmc_sem"].max()  # big grains rise when their x is larger
