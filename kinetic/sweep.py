@@ -477,7 +477,15 @@ def run_sweep(
     for slug in [s for s, blocks in waiting.items() if len(blocks) == n_blocks]:
         finish_point(slug)
 
+    bar = None
+    if ctx.progress and pending:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(pending), desc=f"sweep ({executor.kind})", unit="task")
+
     def on_result(result: BlockResult) -> None:
+        if bar is not None:
+            bar.update()
         task = pending[result.key]
         if result.fingerprint != task.fingerprint():
             raise SweepError(f"task {task.key} came back from a different computation")
@@ -488,8 +496,12 @@ def run_sweep(
         if len(waiting[slug]) == n_blocks:
             finish_point(slug)
 
-    if pending:
-        executor.run(list(pending.values()), on_result, algorithms=sweep.algorithms())
+    try:
+        if pending:
+            executor.run(list(pending.values()), on_result, algorithms=sweep.algorithms())
+    finally:
+        if bar is not None:
+            bar.close()
     return record
 
 
