@@ -13,8 +13,8 @@ per species, segregation index for two species): swept values, time, observable,
 kmc, kmc_sem, ode, z, replicas.
 At the end: ``summary.csv`` (all points' observables, in grid order) and ``points.csv`` (one
 row per point: swept values, slug, replicas, blocks, events).  Timings and which worker
-computed which block are in ``meta.json`` only, so the CSVs are identical bit for bit on any
-executor.
+computed which block are in ``points/<slug>.blocks.json`` and ``meta.json`` only, so the CSVs
+are identical bit for bit on any executor.
 """
 
 from __future__ import annotations

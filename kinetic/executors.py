@@ -190,7 +190,8 @@ class DaskExecutor(_Executor):
         from ._dask_plugin import KernelWarmup
 
         client = self.client
-        client.register_plugin(KernelWarmup(algorithms), name=KernelWarmup.name)
+        plugin = KernelWarmup(algorithms)
+        client.register_plugin(plugin, name=f"{plugin.name}-{'-'.join(plugin.algorithms)}")
         futures = [
             client.submit(run_block, task, key=f"kinetic-{task.fingerprint()[:16]}-{task.key}",
                           pure=False)

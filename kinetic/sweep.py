@@ -43,7 +43,7 @@ from typing import Any
 
 import numpy as np
 
-from ._atomic import atomic_write_bytes
+from ._atomic import atomic_write_bytes, atomic_write_text
 from .config import (
     ConfigError,
     initial_from_config,
@@ -421,8 +421,9 @@ def run_sweep(
         ``"point:<slug>"``; finished blocks are kept in ``blocks/`` until their point is done.
     sweep : Sweep
     reduce_point : callable
-        Called in this process, once per point, with its :class:`PointResult` (replicas in
-        block order); it writes the point's outputs.
+        Called in this process, once per point, with its :class:`PointResult` (blocks
+        combined in block order); it writes the point's outputs.  Which process computed each
+        block goes to ``points/<slug>.blocks.json``.
     executor : kinetic.executors.LocalExecutor or DaskExecutor
 
     Returns
@@ -451,7 +452,7 @@ def run_sweep(
         name = f"point:{point.slug}"
         if ctx.done(name):
             record["points_skipped"] += 1
-            record["computed"].update(ctx.info["tasks"][name].get("blocks", {}))
+            record["computed"].update(_read_provenance(ctx.outdir, point))
             continue
         by_slug[point.slug] = point
         waiting[point.slug] = {}
@@ -468,8 +469,9 @@ def run_sweep(
         point, blocks = by_slug[slug], waiting.pop(slug)
         result = PointResult.from_blocks(point, [blocks[b] for b in range(n_blocks)])
         reduce_point(result)
-        ctx.finish(f"point:{slug}", values=dict(point.values), events=result.events,
-                   blocks=result.blocks)  # fmt: skip
+        # which worker computed which block: beside the CSVs, not in them (not reproducible)
+        atomic_write_text(_provenance_path(ctx.outdir, point), json.dumps(result.blocks))
+        ctx.finish(f"point:{slug}", values=dict(point.values), events=result.events)
         record["computed"].update(result.blocks)
         for task in sweep.tasks(point, ctx.seed):
             _block_path(block_dir, task).unlink(missing_ok=True)
@@ -503,6 +505,18 @@ def run_sweep(
         if bar is not None:
             bar.close()
     return record
+
+
+def _provenance_path(outdir: Path, point: SweepPoint) -> Path:
+    return outdir / "points" / f"{point.slug}.blocks.json"
+
+
+def _read_provenance(outdir: Path, point: SweepPoint) -> dict:
+    path = _provenance_path(outdir, point)
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
 
 
 def _block_path(block_dir: Path, task: SweepTask) -> Path:
