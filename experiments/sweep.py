@@ -71,7 +71,7 @@ def run(ctx: RunContext) -> None:
         record = ctx.info["tasks"][f"point:{p.slug}"]
         rows.append({
             **{key: _cell(p.values[key]) for key in keys}, "slug": p.slug,
-            "replicas": sweep.replicas, "blocks": len(sweep.block_sizes()),
+            "replicas": record["replicas"], "blocks": len(sweep.block_sizes()),
             "events": record["events"],
         })  # fmt: skip
     ctx.write_csv("points.csv", pd.DataFrame(rows))

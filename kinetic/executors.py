@@ -35,7 +35,13 @@ __all__ = ["SCHEDULER_ENV", "DaskExecutor", "LocalExecutor", "executor_for"]
 SCHEDULER_ENV = "KINETIC_SCHEDULER"
 
 
-def executor_for(scheduler: str | None = None, workers: int | None = None, *, timeout=30.0):
+def executor_for(
+    scheduler: str | None = None,
+    workers: int | None = None,
+    *,
+    connect_timeout: float = 10.0,
+    worker_timeout: float = 60.0,
+):
     """The executor for a run: Dask if ``scheduler`` (or ``$KINETIC_SCHEDULER``) names one.
 
     Parameters
@@ -45,13 +51,16 @@ def executor_for(scheduler: str | None = None, workers: int | None = None, *, ti
         empty string means local even when the environment variable is set.
     workers : int, optional
         Threads of the local executor (default: all cores); ignored with a scheduler.
-    timeout : float
-        Seconds to wait for the scheduler to answer and for a first worker to connect.
+    connect_timeout, worker_timeout : float
+        Seconds to wait for the scheduler to answer, and for a worker to be connected (at the
+        start, and whenever all workers have left during a run).
     """
     if scheduler is None:
         scheduler = os.environ.get(SCHEDULER_ENV) or None
     if scheduler:
-        return DaskExecutor(scheduler, timeout=timeout)
+        return DaskExecutor(
+            scheduler, connect_timeout=connect_timeout, worker_timeout=worker_timeout
+        )
     return LocalExecutor(workers)
 
 
@@ -128,13 +137,18 @@ class DaskExecutor(_Executor):
     scheduler : str
         Scheduler address, or the path of a scheduler file (``dask scheduler
         --scheduler-file``).
-    timeout : float
-        Seconds to wait for the scheduler and for at least one worker.
+    connect_timeout : float
+        Seconds to wait for the scheduler to answer.
+    worker_timeout : float
+        Seconds to wait for at least one worker, at the start and whenever all workers have
+        left during a run (then :class:`kinetic.sweep.SweepError`; finished points are kept).
     """
 
     kind = "dask"
 
-    def __init__(self, scheduler: str, *, timeout: float = 30.0):
+    def __init__(
+        self, scheduler: str, *, connect_timeout: float = 10.0, worker_timeout: float = 60.0
+    ):
         try:
             import distributed
         except ImportError:
@@ -142,7 +156,8 @@ class DaskExecutor(_Executor):
                 "running on a Dask cluster needs dask[distributed]: pip install 'kinetic[dask]'"
             ) from None
         self.address = str(scheduler)
-        self.timeout = float(timeout)
+        self.worker_timeout = float(worker_timeout)
+        timeout = float(connect_timeout)
         is_file = self.address.endswith(".json") or Path(self.address).is_file()
         if is_file and not Path(self.address).is_file():
             raise ValueError(f"scheduler file not found: {self.address}")
@@ -160,12 +175,13 @@ class DaskExecutor(_Executor):
             ) from None
         self.client = client
         try:
-            client.wait_for_workers(1, timeout=timeout)
+            client.wait_for_workers(1, timeout=self.worker_timeout)
         except (TimeoutError, OSError):
             client.close()
             raise ValueError(
-                f"no Dask worker connected to {self.address} within {timeout:g} s; start one "
-                f"with: dask worker {self.address}"
+                f"no Dask worker connected to {self.address} within {self.worker_timeout:g} s; "
+                "start one with: "
+                f"dask worker {self.address}"
             ) from None
         mine = _versions()
         theirs = client.run(_versions)
@@ -218,16 +234,16 @@ class DaskExecutor(_Executor):
             raise
 
     def _check_workers(self, since: float | None) -> float | None:
-        """Raise when no worker has been connected for ``timeout`` seconds."""
+        """Raise when no worker has been connected for ``worker_timeout`` seconds."""
         workers = self.client.scheduler_info(n_workers=-1).get("workers", {})
         if workers:
             return None
         now = time.monotonic()
         if since is None:
             return now
-        if now - since > self.timeout:
+        if now - since > self.worker_timeout:
             raise SweepError(
-                f"no Dask worker connected to {self.address} for {self.timeout:g} s; "
+                f"no Dask worker connected to {self.address} for {self.worker_timeout:g} s; "
                 "finished points are saved: start workers and rerun with --resume"
             )
         return since

@@ -471,7 +471,10 @@ def run_sweep(
         reduce_point(result)
         # which worker computed which block: beside the CSVs, not in them (not reproducible)
         atomic_write_text(_provenance_path(ctx.outdir, point), json.dumps(result.blocks))
-        ctx.finish(f"point:{slug}", values=dict(point.values), events=result.events)
+        ctx.finish(
+            f"point:{slug}", values=dict(point.values), events=result.events,
+            replicas=result.replicas,
+        )  # fmt: skip
         record["computed"].update(result.blocks)
         for task in sweep.tasks(point, ctx.seed):
             _block_path(block_dir, task).unlink(missing_ok=True)

@@ -266,6 +266,7 @@ def test_point_files_hold_all_replicas_of_the_point(tmp_path):
     )
     points = pd.read_csv(tmp_path / "points.csv")
     assert list(points["slug"]) == [p.slug for p in sweep.points]
+    assert list(points["replicas"]) == [8] * 4 and list(points["blocks"]) == [2] * 4
     summary = pd.read_csv(tmp_path / "summary.csv")
     assert len(summary) == 4 * len(observables)
 
