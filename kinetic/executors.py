@@ -70,6 +70,10 @@ class _Executor:
     def close(self) -> None:
         pass
 
+    def workers_info(self) -> dict:
+        """What ran the tasks, for ``meta.json``."""
+        return {}
+
     def __enter__(self):
         return self
 
@@ -93,6 +97,9 @@ class LocalExecutor(_Executor):
         if workers is not None:
             workers = _validate.integer("workers", workers, minimum=1)
         self.workers = int(workers or os.cpu_count() or 1)
+
+    def workers_info(self) -> dict:
+        return {"threads": self.workers}
 
     def run(
         self,
@@ -118,6 +125,13 @@ class LocalExecutor(_Executor):
             raise
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _worker_info(dask_worker) -> dict:
+    return {
+        "pid": os.getpid(), "threads": dask_worker.state.nthreads,
+        "warmup_seconds": getattr(dask_worker, "kinetic_warmup_seconds", None),
+    }  # fmt: skip
 
 
 def _versions() -> dict:
@@ -247,6 +261,10 @@ class DaskExecutor(_Executor):
                 "finished points are saved: start workers and rerun with --resume"
             )
         return since
+
+    def workers_info(self) -> dict:
+        """Per worker: pid, threads and the seconds its kernel warm-up took."""
+        return self.client.run(_worker_info)
 
     def close(self) -> None:
         self.client.close()

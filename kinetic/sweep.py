@@ -504,6 +504,7 @@ def run_sweep(
     try:
         if pending:
             executor.run(list(pending.values()), on_result, algorithms=sweep.algorithms())
+            record["workers"] = executor.workers_info()
     finally:
         if bar is not None:
             bar.close()
