@@ -425,6 +425,8 @@ def run_sweep(
         combined in block order); it writes the point's outputs.  Which process computed each
         block goes to ``points/<slug>.blocks.json``.
     executor : kinetic.executors.LocalExecutor or DaskExecutor
+        Or any object with ``kind``, ``address`` and ``run(tasks, on_result, *,
+        algorithms)`` (optionally ``workers_info()``).
 
     Returns
     -------
@@ -504,7 +506,8 @@ def run_sweep(
     try:
         if pending:
             executor.run(list(pending.values()), on_result, algorithms=sweep.algorithms())
-            record["workers"] = executor.workers_info()
+            info = getattr(executor, "workers_info", None)
+            record["workers"] = info() if info is not None else {}
     finally:
         if bar is not None:
             bar.close()

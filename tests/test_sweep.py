@@ -505,7 +505,7 @@ def test_cli_sigint_then_resume_matches_uninterrupted(tmp_path):
          "--workers", "1"], stderr=subprocess.PIPE, text=True, env=env,
     )  # fmt: skip
     deadline = time.monotonic() + 120
-    while not list((out / "points").glob("*.observables.csv")):
+    while not (out / "progress.json").is_file():  # written when the first point is done
         assert proc.poll() is None, proc.stderr.read()
         assert time.monotonic() < deadline
         time.sleep(0.05)
