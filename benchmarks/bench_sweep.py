@@ -32,7 +32,7 @@ CONFIG = {
     "seed": 5,
     "model": {"kind": "monodisperse", "n_planes": 20, "x": 0.5, "alpha": 1.0},
     "initial": {"density": 0.5, "fill": 0.5},
-    "times": {"start": 0.1, "stop": 300.0, "count": 8},
+    "times": {"start": 0.1, "stop": 3000.0, "count": 8},
     "kmc": {"capacity": 400, "algorithm": "tree"},
     "sweep": {"replicas": 16, "block": 4, "grid": {"model.x": [0.2, 0.4, 0.6, 0.8]}},
 }
