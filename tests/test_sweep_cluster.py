@@ -471,3 +471,44 @@ def test_unreachable_scheduler(dead_scheduler_run):
     assert "127.0.0.1:1" in lines[0], lines[0]
     assert elapsed < 60, f"took {elapsed:.0f} s to give up on a dead scheduler"
     assert not list(run["out"].glob("points/*.csv"))
+
+
+def test_interrupted_client_resumes_on_the_cluster(cluster, tmp_path):
+    """Ctrl-C of `kinetic run --scheduler`: exit 130, the cluster's tasks are cancelled, and
+    `--resume` finishes the sweep with the same bytes as a local run."""
+    config = tmp_path / "slow.toml"
+    config.write_text(SLOW_CONFIG)
+    out = tmp_path / "dask"
+    proc = subprocess.Popen(
+        _command(config, out, "--scheduler", cluster.address), stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, env=_env(), cwd=tmp_path, text=True,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 120
+        while not (out / "progress.json").is_file():  # the first point is done
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "no point finished"
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGINT)
+        _, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
+    if proc.returncode == 0:
+        pytest.skip("the sweep finished before SIGINT arrived")
+    assert proc.returncode == 130, stderr
+    assert "--resume" in stderr and "Traceback" not in stderr
+    with cluster.client() as client:  # the interrupted client's tasks do not linger
+        deadline = time.monotonic() + 30
+        while any(client.processing().values()):
+            assert time.monotonic() < deadline, client.processing()
+            time.sleep(0.1)
+
+    _ok(_kinetic(config, out, "--scheduler", cluster.address, "--resume"), cluster.logs())
+    sweep = _sweep_meta(out)
+    assert sweep["points_skipped"] == 1 and sweep["tasks_run"] < sweep["tasks"]
+    _assert_replicas(out, SLOW_POINTS, SLOW_REPLICAS, SLOW_BLOCK)
+    reference = tmp_path / "local"
+    _ok(_kinetic(config, reference, "--workers", "2"))
+    _assert_same_outputs(out, reference, SLOW_POINTS)
