@@ -108,15 +108,41 @@ class FrustratedMobility(Function):
 
 @dataclass(frozen=True, eq=False)
 class UserFunction(Function):
-    """A user-supplied vectorised function, with an optional exact derivative.
+    """A user-supplied vectorised function, with an optional exact derivative and logarithm.
 
     Without ``derivative_fn`` the derivative is a centred finite difference (step 1e-7, one-sided
     at the ends of [0, 1]); supply the exact derivative for the best Jacobian.
+
+    ``log`` (used by the entropy, the Lyapunov functional and the stationary profiles) is
+    ``log_fn`` when given.  Otherwise it is ``np.log(fn(u))``, and where ``fn(u)`` is below
+    1e-300 -- e.g. ``f = r**2`` at ``r < 1e-150``, routine in the tails of stationary profiles
+    at small x -- ``fn`` is evaluated again in extended precision (``np.longdouble``, range
+    ~1e-4951 on x86-64), so the logarithm keeps its value where float64 would underflow to 0.
+    A function that cannot take longdouble arrays keeps the float64 value there.
     """
 
     fn: Callable[[np.ndarray], np.ndarray]
     derivative_fn: Callable[[np.ndarray], np.ndarray] | None = None
     name: str = "user"
+    log_fn: Callable[[np.ndarray], np.ndarray] | None = None
+
+    def log(self, u):
+        u = np.clip(np.asarray(u, dtype=float), 0.0, 1.0)
+        if self.log_fn is not None:
+            return np.asarray(self.log_fn(u), dtype=float) * np.ones_like(u)
+        value = self(u)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            out = np.log(value)
+        tiny = (value < 1e-300) & (value >= 0.0) & (u > 0.0)
+        if np.any(tiny):
+            try:
+                with np.errstate(all="ignore"):
+                    wide = np.asarray(self.fn(u[tiny].astype(np.longdouble)), dtype=np.longdouble)
+                    wide = wide * np.ones(int(tiny.sum()), dtype=np.longdouble)
+                    out[tiny] = np.log(wide).astype(float)
+            except (TypeError, ValueError):  # fn does not take longdouble: keep float64 logs
+                pass
+        return out
 
     def __call__(self, u):
         u = np.clip(np.asarray(u, dtype=float), 0.0, 1.0)

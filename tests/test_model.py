@@ -426,3 +426,36 @@ def test_model_is_frozen():
     assert isinstance(
         kinetic.Model.monodisperse(5, 0.5).species[0].mobility, kinetic.functions.Function
     )
+
+
+# --------------------------------------------------------------------------- user functions
+def test_user_function_log_survives_float64_underflow():
+    from kinetic.functions import UserFunction
+
+    square = UserFunction(lambda r: r**2)
+    u = np.array([0.0, 1e-200, 1e-170, 1e-150, 0.3])
+    expected = 2.0 * np.log(u[1:])
+    with np.errstate(divide="ignore"):
+        out = square.log(u)
+    assert out[0] == -np.inf
+    np.testing.assert_allclose(out[1:], expected, rtol=1e-14)
+    assert np.all(square(u[1:3]) == 0.0)  # the float64 values did underflow
+
+
+def test_user_function_log_fn_is_used_and_float64_only_functions_are_kept():
+    import math
+
+    from kinetic.functions import UserFunction
+
+    exact = UserFunction(lambda r: np.exp(-1.0 / r), log_fn=lambda r: -1.0 / r)
+    np.testing.assert_allclose(exact.log(np.array([1e-3, 0.5])), [-1000.0, -2.0], rtol=1e-15)
+
+    def scalar_only(r):  # math.exp refuses arrays: cannot be retried in longdouble
+        if np.asarray(r).dtype == np.longdouble:
+            raise TypeError("float64 only")
+        return np.exp(-1.0 / np.asarray(r))
+
+    plain = UserFunction(scalar_only)
+    out = plain.log(np.array([1e-3, 0.5]))
+    assert out[0] == -np.inf and out[1] == pytest.approx(-2.0, rel=1e-15)
+    assert math.isfinite(out[1])

@@ -206,13 +206,9 @@ def test_uniform_profile_at_x_equal_one():
     np.testing.assert_allclose(rho, 0.4, rtol=1e-13)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: for user functions log f is np.log(f(rho)); f = r^2 underflows below rho ~ "
-    "1e-162, so the stationary tail of a general model stops decaying there (ratio 1 instead "
-    "of sqrt(x)) and free_energy of that profile is -inf",
-)
 def test_general_stationary_tail_keeps_decaying():
+    """f = r^2 is below float64's range for rho < 1e-162; UserFunction.log then evaluates f in
+    extended precision, so the tail keeps decaying like sqrt(x) down to rho ~ 1e-200."""
     model = _general_model(100, x=1e-4)
     rho = stationary_profile(model, 3.0)[0]
     ratio = rho[1:] / rho[:-1]
