@@ -135,12 +135,29 @@ def _worker_info(dask_worker) -> dict:
 
 
 def _versions() -> dict:
+    """What must agree between the client and every worker for the numbers to agree."""
     import numba
     import numpy
 
     from . import __version__
 
-    return {"kinetic": __version__, "numpy": numpy.__version__, "numba": numba.__version__}
+    return {
+        "kinetic": __version__, "numpy": numpy.__version__, "numba": numba.__version__,
+        "code": _code_digest(),
+    }  # fmt: skip
+
+
+def _code_digest() -> str:
+    """SHA-256 (first 12 hex digits) of the package's Python sources: two installs of the same
+    version that differ in any line of code (an edited checkout, say) are told apart."""
+    import hashlib
+
+    root = Path(__file__).resolve().parent
+    digest = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        digest.update(path.relative_to(root).as_posix().encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()[:12]
 
 
 class DaskExecutor(_Executor):
@@ -204,7 +221,7 @@ class DaskExecutor(_Executor):
                 client.close()
                 raise ValueError(
                     f"worker {worker} runs {versions}, this client {mine}: install the same "
-                    "kinetic, numpy and numba everywhere (results would differ)"
+                    "kinetic (same code), numpy and numba everywhere (results would differ)"
                 )
 
     def run(

@@ -512,3 +512,18 @@ def test_interrupted_client_resumes_on_the_cluster(cluster, tmp_path):
     reference = tmp_path / "local"
     _ok(_kinetic(config, reference, "--workers", "2"))
     _assert_same_outputs(out, reference, SLOW_POINTS)
+
+
+def test_workers_with_other_code_are_refused(cluster, monkeypatch):
+    """The client compares kinetic's version and a digest of its code with every worker's."""
+    import kinetic
+    from kinetic.executors import DaskExecutor
+
+    DaskExecutor(cluster.address).close()  # the same install: accepted
+    monkeypatch.setattr(kinetic, "__version__", "0.0.0-other")
+    with pytest.raises(ValueError, match=r"install the same kinetic \(same code\)"):
+        DaskExecutor(cluster.address)
+    monkeypatch.undo()
+    monkeypatch.setattr("kinetic.executors._code_digest", lambda: "000000000000")
+    with pytest.raises(ValueError, match="'code': '000000000000'"):
+        DaskExecutor(cluster.address)
