@@ -22,6 +22,8 @@ import numpy as np
 
 __all__ = ["FrustratedMobility", "Function", "Identity", "UserFunction"]
 
+_FD_STEP = np.finfo(float).eps ** (1.0 / 3.0)  # relative step of a centred difference
+
 
 class Function:
     """Abstract vectorised function of a density in [0, 1]."""
@@ -110,8 +112,9 @@ class FrustratedMobility(Function):
 class UserFunction(Function):
     """A user-supplied vectorised function, with an optional exact derivative and logarithm.
 
-    Without ``derivative_fn`` the derivative is a centred finite difference (step 1e-7, one-sided
-    at the ends of [0, 1]); supply the exact derivative for the best Jacobian.
+    Without ``derivative_fn`` the derivative is a centred finite difference whose step is
+    relative to the distance from the nearer end of [0, 1] (see :meth:`derivative`); supply the
+    exact derivative for the best Jacobian.
 
     ``log`` (used by the entropy, the Lyapunov functional and the stationary profiles) is
     ``log_fn`` when given.  Otherwise it is ``np.log(fn(u))``, and where ``fn(u)`` is below
@@ -148,13 +151,24 @@ class UserFunction(Function):
         u = np.clip(np.asarray(u, dtype=float), 0.0, 1.0)
         return np.asarray(self.fn(u), dtype=float) * np.ones_like(u)
 
-    def derivative(self, u):
-        u = np.clip(np.asarray(u, dtype=float), 0.0, 1.0)
+    def derivative(self, u, *, floor: float = 1e-12):
+        """``fn'(u)``: ``derivative_fn`` if given, else a centred difference.
+
+        The step is ``eps^(1/3) * max(min(|u|, |1 - u|), floor)``, at least 16 ulps of ``u``:
+        relative to the distance from the nearer end of [0, 1], taken at the unclipped ``u``
+        (a state that strayed below 0 gets the slope of the clipped function it sees there).
+        A fixed step is wrong by orders of magnitude where ``fn`` is steep near an end: for
+        ``fn = u**a``, a < 1, a step 1e-7 gives ``(u + 1e-7)**(a - 1)`` on a plane holding
+        ``u << 1e-7``, and the stiff solvers' Newton iterations then diverge.  ``floor``: the
+        smallest distance resolved (the master-equation solver passes its ``atol``).
+        """
         if self.derivative_fn is not None:
+            u = np.clip(np.asarray(u, dtype=float), 0.0, 1.0)
             return np.asarray(self.derivative_fn(u), dtype=float) * np.ones_like(u)
-        h = 1e-7
-        lo = np.clip(u - h, 0.0, 1.0)
-        hi = np.clip(u + h, 0.0, 1.0)
+        u = np.asarray(u, dtype=float)
+        h = _FD_STEP * np.maximum(np.minimum(np.abs(u), np.abs(1.0 - u)), floor)
+        h = np.maximum(h, 16.0 * np.finfo(float).eps * np.abs(u))  # a few ulps of u, near 1
+        hi, lo = u + h, u - h
         return (self(hi) - self(lo)) / (hi - lo)
 
     def describe(self) -> dict:

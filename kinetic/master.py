@@ -17,7 +17,7 @@ from scipy.integrate import solve_ivp
 
 from . import _validate
 from ._kernels import master_rodas
-from .functions import FrustratedMobility, Identity
+from .functions import FrustratedMobility, Function, Identity, UserFunction
 from .model import Model
 from .protocol import Protocol
 from .trajectory import Trajectory
@@ -34,8 +34,9 @@ class ColumnTooShortWarning(UserWarning):
 class _MasterSystem:
     """Right-hand side and sparse Jacobian of the master equation at fixed gravity."""
 
-    def __init__(self, model: Model, x: np.ndarray):
+    def __init__(self, model: Model, x: np.ndarray, atol: float = 1e-12):
         self.model = model
+        self.atol = atol  # smallest density step of a finite-difference derivative
         self.n_species = model.n_species
         self.n_planes = model.n_planes
         xs = np.broadcast_to(np.asarray(x, dtype=float), (self.n_species,))
@@ -79,8 +80,8 @@ class _MasterSystem:
         lower = np.zeros((s, s, self.n_planes - 1))
         upper = np.zeros((s, s, self.n_planes - 1))
         for i, species in enumerate(self.model.species):
-            act, dact = species.activity(rho[i]), species.activity.derivative(rho[i])
-            mob, dmob = species.mobility(u), species.mobility.derivative(u)
+            act, dact = species.activity(rho[i]), self._slope(species.activity, rho[i])
+            mob, dmob = species.mobility(u), self._slope(species.mobility, u)
             pu, pd = self.p_up[i], self.p_down[i]
             lower[i] -= pd * act[1:] * dmob[:-1] * sizes[:, None]
             upper[i] += pu * act[:-1] * dmob[1:] * sizes[:, None]
@@ -94,6 +95,14 @@ class _MasterSystem:
         above = -np.moveaxis(upper, -1, 0)  # block (m, m+1) for m = 0..K-2
         data = np.concatenate([below.ravel(), diag.ravel(), above.ravel()])
         return sp.csc_matrix((data[self._order], self._indices, self._indptr), self._shape)
+
+    def _slope(self, fun: Function, u: np.ndarray) -> np.ndarray:
+        """``fun'(u)`` for the Jacobian; user functions without an exact derivative are
+        differenced down to distances ``atol`` from the ends of [0, 1]
+        (:meth:`UserFunction.derivative`)."""
+        if isinstance(fun, UserFunction):
+            return fun.derivative(u, floor=self.atol)
+        return fun.derivative(u)
 
 
 def solve_master(
@@ -271,7 +280,7 @@ class _RodasStepper:
 
 def _scipy_segment(model, y, t_start, t_stop, x, inside, out, counts, method, rtol, atol):
     """One protocol segment with a scipy integrator and the sparse analytic Jacobian."""
-    system = _MasterSystem(model, x)
+    system = _MasterSystem(model, x, atol)
     # The segment's end is always evaluated: it is the next segment's initial state.
     t_eval = inside if inside.size and inside[-1] == t_stop else np.append(inside, t_stop)
     band = 2 * model.n_species - 1

@@ -5,9 +5,11 @@ a finite-difference derivative of F along solutions, and "F never increases" by 
 over random models and initial states.
 """
 
+from datetime import timedelta
+
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 from scipy.integrate import quad
 from scipy.special import xlogy
@@ -40,12 +42,13 @@ def _physics_entropy_bi(small, big, alpha):
     )
 
 
-def _general_model(n_planes, x=0.5, a=2.0, b=1.5, c=1.0, d0=1.0):
+def _general_model(n_planes, x=0.5, a=2.0, b=1.5, c=1.0, d0=1.0, df=None):
     return Model.general(
         n_planes,
         x,
         lambda r: r**a,
         lambda r: d0 * (1 - r) ** b * np.exp(-c * r),
+        df=df,
     )
 
 
@@ -255,10 +258,12 @@ def _builtin_cases(draw):
 
 
 @st.composite
-def _general_cases(draw):
+def _general_cases(draw, a_range=(1.0, 3.0), x_min=0.01):
     n_planes = draw(st.integers(2, 8))
-    x = draw(st.floats(0.01, 0.99))
-    a, b = draw(st.floats(0.5, 3.0)), draw(st.floats(0.5, 3.0))
+    x = draw(st.floats(x_min, 0.99))
+    # f = r^a; the exponent range is split at a = 1, see test_f_never_increases_general_models
+    a = draw(st.floats(*a_range))
+    b = draw(st.floats(0.5, 3.0))
     c, d0 = draw(st.floats(0.0, 3.0)), draw(st.floats(0.2, 5.0))
     model = _general_model(n_planes, x, a, b, c, d0)
     rho = np.array(draw(st.lists(_DENSITY, min_size=n_planes, max_size=n_planes)))
@@ -294,6 +299,7 @@ def _assert_f_non_increasing(model, rho0, method):
         terms = np.where((up > 0) & (down > 0), (up - down) * (np.log(up) - np.log(down)), 0.0)
     assert np.all(terms >= 0.0)
     assert np.all(rates <= -terms.sum(axis=(-2, -1)) + noise)
+    return traj
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -303,28 +309,45 @@ def test_f_never_increases_builtin_models(case):
     _assert_f_non_increasing(model, rho0, "rodas4")
 
 
-@pytest.mark.skip(
-    reason="KNOWN ISSUE (open): for some random general f, g this property run fails and "
-    "hypothesis then shrinks for tens of minutes; not yet diagnosed (suspect the log f "
-    "underflow of test_general_entropy_is_finite_for_tiny_densities)"
-)
-@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+# No shrink phase: a failing draw is reported as drawn (small enough to read), because each
+# shrink step re-integrates and a grinding integration once made shrinking last tens of minutes.
+# The deadline flags a slow example, but hypothesis checks it only after the example returns: it
+# cannot cut an integration short, so it bounds nothing by itself.
+_GENERAL_SETTINGS = {
+    "phases": [Phase.explicit, Phase.reuse, Phase.generate],
+    "suppress_health_check": [HealthCheck.too_slow],
+}
+
+
+@settings(max_examples=20, deadline=timedelta(seconds=5), **_GENERAL_SETTINGS)
 @given(_general_cases())
 def test_f_never_increases_general_models(case):
+    """f = r^a, a in [1, 3]: ~0.2 s per draw.  a < 1 (f'(0) = inf, a non-Lipschitz right-hand
+    side) is covered by the slow run that follows and the a = 0.5 tests further below."""
     model, rho0 = case
     _assert_f_non_increasing(model, rho0, "BDF")
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: for a general model the quadrature entropy evaluates log f by np.log(f(s)); "
-    "f = r^2 underflows to 0 below rho ~ 1e-162, so S = +inf and F = -inf for a state with "
-    "such a plane (routine in stationary tails at small x, e.g. x = 1e-4, 100 planes)",
-)
+@pytest.mark.slow
+@settings(max_examples=100, deadline=timedelta(seconds=30), **_GENERAL_SETTINGS)
+@given(_general_cases(a_range=(0.5, 0.99), x_min=0.05))
+def test_f_never_increases_general_models_with_sublinear_activity(case):
+    """a in [0.5, 0.99], x >= 0.05.  KNOWN ISSUE (open) below x = 0.05: the stationary tail
+    falls like x^(k/a) (1e-4 per plane at x = 0.01, a = 0.5), below atol within two planes,
+    where f' ~ rho^(a-1) exceeds 1e6.  In 1000 draws over x in [0.01, 0.99] BDF still took
+    > 20 s on 3 and 2-20 s on 3, and on one let the top plane drift to -4e-7 (clipped from the
+    output, stats["clipped"]; F then rose by 3e-8 (1 + |F|)), all at x = 0.01."""
+    model, rho0 = case
+    _assert_f_non_increasing(model, rho0, "BDF")
+
+
 def test_general_entropy_is_finite_for_tiny_densities():
+    """f = r^2 is 0 in float64 below r ~ 1e-162: UserFunction.log re-evaluates it in extended
+    precision, so the quadrature entropy stays finite and right there."""
     model = _general_model(3, 0.5, a=2.0, b=1.5, c=1.0)
     rho = np.array([[0.3, 1e-150, 1e-170]])
-    entropy = model.entropy(rho)[0]
+    entropy = model.entropy(rho)  # one species: shape (n_planes,)
+    assert entropy.shape == (3,)
     expected = -2.0 * (xlogy(rho[0], rho[0]) - rho[0])  # the -a (rho log rho - rho) term
     assert np.all(np.isfinite(entropy))
     np.testing.assert_allclose(entropy[1:], expected[1:], rtol=1e-6)
@@ -340,6 +363,48 @@ def test_scipy_failure_returns_a_status():
     assert isinstance(traj, kinetic.Trajectory)
     if not traj.success:
         assert np.isnan(traj.density[-1]).all()
+
+
+# --------------------------------------------------------------------------- sublinear activity
+# f = r^a with a < 1 has f'(0) = inf: the outflow of a nearly empty plane, hence the stiffness of
+# the master equation, grows like a rho^(a-1) as the plane empties (a non-Lipschitz right-hand
+# side).  This draw (rounded; found by the property run above when it drew a in [0.5, 3]) made
+# BDF, Radau and LSODA grind for > 1 min (BDF: stuck near t = 1e-4 with steps of 1e-9, 2/3 of
+# its Newton iterations failing): the Jacobian's finite-difference f' used a fixed step 1e-7,
+# i.e. (rho + 1e-7)^(a-1), 23, 2300 and 3e4 times too small on the top planes (5e-11, 5e-15, ~0),
+# and the simplified Newton iteration diverges in a stiff mode whose slope it underestimates more
+# than twofold (it converges only for 0 < true/used < 2 once h |slope| >> 1).
+_SUBLINEAR = {"n_planes": 6, "x": 0.01, "a": 0.5, "b": 1.6, "c": 1.5, "d0": 3.6}
+_SUBLINEAR_START = np.array([0.831, 0.312, 0.0, 0.0, 0.0, 0.0])
+
+
+def test_jacobian_of_a_sublinear_activity_is_accurate_on_nearly_empty_planes():
+    from kinetic.master import _MasterSystem
+
+    a = _SUBLINEAR["a"]
+    params = dict(_SUBLINEAR, n_planes=5)
+    by_fd = _MasterSystem(fd := _general_model(**params), fd.x)
+    exact = _general_model(**params, df=lambda r: a * r ** (a - 1))
+    by_df = _MasterSystem(exact, exact.x)
+    y = np.array([0.6, 0.2, 1e-6, 1e-9, 1e-11])
+    # |d rho'_k / d rho_k| >= p_down f'(rho_k) g(rho_{k-1}): ~1e5 on the plane holding 1e-11
+    assert by_df.jacobian(0.0, y)[4, 4] < -1e4
+    np.testing.assert_allclose(
+        by_fd.jacobian(0.0, y).toarray(), by_df.jacobian(0.0, y).toarray(), rtol=1e-6, atol=1e-9
+    )
+
+
+@pytest.mark.parametrize("method", ["BDF", "LSODA"])
+def test_f_never_increases_for_a_sublinear_activity(method):
+    """F non-increasing (to 1e-8 (1 + |F|), 100 rtol, as in the property runs), a success status
+    and a bounded cost for an a = 0.5 activity filling empty planes.  Not Radau: with the correct
+    Jacobian it still grinds here (> 50 s, stuck near t = 7e-5 with the top plane at -2e-18,
+    astride the kink of f, flat below 0 and of infinite slope above)."""
+    model = _general_model(**_SUBLINEAR)
+    traj = _assert_f_non_increasing(model, _SUBLINEAR_START, method)
+    assert traj.stats["nfev"] < 20_000, traj.stats
+    # excursions below 0, clipped from the output, stay negligible (0 with BDF, 3e-11 with LSODA)
+    assert traj.stats["clipped"] < 1e-9
 
 
 # --------------------------------------------------------------------------- entropy slope

@@ -459,3 +459,18 @@ def test_user_function_log_fn_is_used_and_float64_only_functions_are_kept():
     out = plain.log(np.array([1e-3, 0.5]))
     assert out[0] == -np.inf and out[1] == pytest.approx(-2.0, rel=1e-15)
     assert math.isfinite(out[1])
+
+
+def test_user_function_derivative_is_accurate_near_both_ends():
+    """The finite-difference step is relative to the distance from the nearer end of [0, 1]."""
+    from kinetic.functions import UserFunction
+
+    root = UserFunction(lambda r: np.sqrt(r))
+    u = np.array([1e-11, 1e-9, 1e-6, 0.3])
+    np.testing.assert_allclose(root.derivative(u), 0.5 / np.sqrt(u), rtol=1e-8)
+    hole = UserFunction(lambda r: np.sqrt(1.0 - r))
+    near_one = 1.0 - u
+    distance = 1.0 - near_one  # exact (Sterbenz): the distance actually represented
+    np.testing.assert_allclose(hole.derivative(near_one), -0.5 / np.sqrt(distance), rtol=1e-6)
+    exact = UserFunction(lambda r: r**3, derivative_fn=lambda r: 3 * r**2)
+    np.testing.assert_array_equal(exact.derivative(u), 3 * u**2)
