@@ -142,18 +142,23 @@ class Model:
         *,
         df: Callable[[np.ndarray], np.ndarray] | None = None,
         dg: Callable[[np.ndarray], np.ndarray] | None = None,
+        log_f: Callable[[np.ndarray], np.ndarray] | None = None,
+        log_g: Callable[[np.ndarray], np.ndarray] | None = None,
     ) -> Model:
         """Eq. (dymogen) with user-supplied vectorised ``f`` (activity) and ``g`` (mobility).
 
         Checked on a 1001-point grid of [0, 1]: finite values, ``f >= 0`` non-decreasing with
         ``f(0) = 0`` and ``f(1) > 0``; ``g >= 0`` non-increasing with ``g(0) > 0`` and
         ``g(1) = 0`` (so that no plane fills beyond capacity).  ``df`` and ``dg`` are the
-        exact derivatives; without them the Jacobian uses finite differences.
+        exact derivatives; without them the Jacobian uses finite differences.  ``log_f`` and
+        ``log_g`` are exact logarithms (for the entropy, the functional and the stationary
+        profiles); without them values below 1e-300 are re-evaluated in extended precision
+        (:class:`kinetic.UserFunction`).
         """
         n_planes = _validate.integer("n_planes", n_planes, minimum=2)
         x = _validate.real("x", x, low=0.0, high=1.0)
-        f_fun = UserFunction(f, df, "f")
-        g_fun = UserFunction(g, dg, "g")
+        f_fun = UserFunction(f, df, "f", log_f)
+        g_fun = UserFunction(g, dg, "g", log_g)
         _check_user_functions(f_fun, g_fun)
         grain = Species("grain", 1.0, x, f_fun, g_fun)
         params = {

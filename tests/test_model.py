@@ -474,3 +474,21 @@ def test_user_function_derivative_is_accurate_near_both_ends():
     np.testing.assert_allclose(hole.derivative(near_one), -0.5 / np.sqrt(distance), rtol=1e-6)
     exact = UserFunction(lambda r: r**3, derivative_fn=lambda r: 3 * r**2)
     np.testing.assert_array_equal(exact.derivative(u), 3 * u**2)
+
+
+def test_general_model_uses_exact_logs_when_given():
+    """f = exp(-1/r) is below even longdouble's range at r = 1e-5 (log f = -1e5): only the
+    exact log_f gets it right there."""
+
+    def f(r):
+        return np.where(r > 0, np.exp(-1.0 / np.maximum(r, 1e-300)), 0.0)
+
+    def g(r):
+        return 1.0 - r
+
+    u = np.array([1e-5, 0.5])
+    exact = Model.general(3, 0.5, f, g, log_f=lambda r: -1.0 / r, log_g=lambda r: np.log1p(-r))
+    np.testing.assert_allclose(exact.species[0].activity.log(u), -1.0 / u, rtol=1e-15)
+    np.testing.assert_allclose(exact.species[0].mobility.log(u), np.log1p(-u), rtol=1e-15)
+    plain = Model.general(3, 0.5, f, g)
+    assert plain.species[0].activity.log(u)[0] == -np.inf
