@@ -16,7 +16,7 @@ from .continuum import (
 from .functions import FrustratedMobility, Identity, UserFunction
 from .kmc import counts_from_density, simulate_kmc
 from .lyapunov import entropy_slope, free_energy, free_energy_rate
-from .master import ColumnTooShortWarning, solve_master
+from .master import ColumnTooShortWarning, NegativeDensityWarning, solve_master
 from .model import Model, Species
 from .observables import (
     bottom_density,
@@ -40,6 +40,7 @@ __all__ = [
     "Identity",
     "Interrupted",
     "Model",
+    "NegativeDensityWarning",
     "Protocol",
     "Species",
     "Trajectory",

@@ -22,9 +22,18 @@ from .model import Model
 from .protocol import Protocol
 from .trajectory import Trajectory
 
-__all__ = ["ColumnTooShortWarning", "solve_master"]
+__all__ = ["ColumnTooShortWarning", "NegativeDensityWarning", "solve_master"]
 
 _METHODS = ("auto", "rodas4", "BDF", "Radau", "LSODA")
+
+
+class NegativeDensityWarning(UserWarning):
+    """The integrator let a density go below 0 by much more than ``atol``; it was clipped to 0
+    in the returned trajectory (``stats["clipped"]`` holds the largest excursion)."""
+
+
+#: excursions below 0 larger than this many ``atol`` (and than 1e-10) are reported
+NEGATIVE_DENSITY_TOLERANCE = 1e3
 
 
 class ColumnTooShortWarning(UserWarning):
@@ -144,7 +153,15 @@ def solve_master(
     -------
     Trajectory
         ``density`` of shape (n_times, n_species, n_planes); ``stats`` holds function and
-        Jacobian evaluations, wall time and the largest relative mass error.
+        Jacobian evaluations, wall time, the largest relative mass error and ``clipped``, the
+        largest round-off excursion below 0 removed from ``density``.
+
+    Warns
+    -----
+    NegativeDensityWarning
+        When ``clipped`` exceeds ``1000 atol`` (and 1e-10): the integration lost accuracy.
+    ColumnTooShortWarning
+        See ``top_tolerance``.
     """
     if not isinstance(model, Model):
         raise ValueError("model must be a kinetic.Model")
@@ -194,6 +211,13 @@ def solve_master(
         else 0.0
     )
     clipped = _clip_in_place(out, model)
+    if clipped > max(NEGATIVE_DENSITY_TOLERANCE * atol, 1e-10):
+        warnings.warn(
+            f"a density reached {-clipped:.3g} (atol = {atol:g}) and was clipped to 0: the "
+            f"integration lost accuracy there; tighten rtol/atol or try another method",
+            NegativeDensityWarning,
+            stacklevel=2,
+        )
     top = model.volume_fraction(done)[..., -1] if filled else np.zeros(1)
     if np.nanmax(top, initial=0.0) > top_tolerance:
         warnings.warn(

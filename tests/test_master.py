@@ -594,3 +594,17 @@ def test_solve_master_refuses_rodas_for_user_functions_and_bad_bidisperse_input(
         solve_master(
             bi, _loose_bidisperse(10, 4), [1.0], protocol=Protocol.constant([0.5, 0.5, 0.5])
         )
+
+
+def test_large_negative_excursions_are_reported():
+    """A loose integration of a sublinear user activity (f = rho^0.5: infinite slope at 0) lets
+    a nearly empty plane overshoot below 0; solve_master clips it and says so."""
+    model = kinetic.Model.general(
+        6, 0.01, lambda r: np.sqrt(r), lambda r: 3.6 * (1 - r) ** 1.6 * np.exp(-1.5 * r)
+    )
+    rho0 = np.array([0.831, 0.312, 0.0, 0.0, 0.0, 0.0])
+    times = np.logspace(-3, 3, 13)
+    with pytest.warns(kinetic.NegativeDensityWarning, match="clipped to 0"):
+        loose = kinetic.solve_master(model, rho0, times, method="BDF", rtol=1e-3, atol=1e-6)
+    assert loose.stats["clipped"] > 1e3 * 1e-6
+    assert np.all(loose.density >= 0.0)
