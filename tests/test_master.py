@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 import pytest
+from helpers import general_model, loose
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 from scipy.special import expi
@@ -23,28 +24,11 @@ LOG_TIMES = np.logspace(-3, 14, 35)
 
 
 # --------------------------------------------------------------------------- helpers
-def _loose(n_planes, filled, density=0.5):
-    rho = np.zeros(n_planes)
-    rho[:filled] = density
-    return rho
-
-
 def _loose_bidisperse(n_planes, filled, small=0.3, big=0.15):
     rho = np.zeros((2, n_planes))
     rho[0, :filled] = small
     rho[1, :filled] = big
     return rho
-
-
-def _general_model(n_planes, x=0.5):
-    return Model.general(
-        n_planes,
-        x,
-        lambda r: r**2,
-        lambda r: (1 - r) ** 1.5 * np.exp(-r),
-        df=lambda r: 2 * r,
-        dg=lambda r: -np.exp(-r) * (1.5 * np.sqrt(1 - r) + (1 - r) ** 1.5),
-    )
 
 
 def _hand_rhs_mono(rho, x, alpha, d0):
@@ -151,13 +135,13 @@ def _conservation_cases():
 def test_mass_is_conserved_and_densities_stay_physical(kind, method, protocol_name):
     protocol, times = _conservation_cases()[protocol_name]
     if kind == "mono":
-        model, rho0 = Model.monodisperse(60, 0.5, 1.0), _loose(60, 14, 0.6)
+        model, rho0 = Model.monodisperse(60, 0.5, 1.0), loose(60, 14, 0.6)
     elif kind == "bi":
         model, rho0 = Model.bidisperse(60, 0.5, 2.0), _loose_bidisperse(60, 14)
     elif kind == "bi_x_big":
         model, rho0 = Model.bidisperse(60, 0.5, 2.0, x_big=0.2), _loose_bidisperse(60, 14)
     else:
-        model, rho0 = _general_model(60), _loose(60, 14, 0.6)
+        model, rho0 = general_model(60), loose(60, 14, 0.6)
     if kind == "general" and protocol_name != "constant":
         times = times[times <= 3e3]
     traj = solve_master(model, rho0, times, protocol=protocol, method=method)
@@ -188,9 +172,9 @@ def test_solution_relaxes_towards_gravity():
 @pytest.mark.parametrize("kind", ["mono", "naive", "bi"])
 def test_methods_agree(kind):
     if kind == "mono":
-        model, rho0 = Model.monodisperse(40, 0.5, 1.0), _loose(40, 16)
+        model, rho0 = Model.monodisperse(40, 0.5, 1.0), loose(40, 16)
     elif kind == "naive":
-        model, rho0 = Model.monodisperse(40, 0.3, 0.0, 2.0), _loose(40, 24)
+        model, rho0 = Model.monodisperse(40, 0.3, 0.0, 2.0), loose(40, 24)
     else:
         model, rho0 = Model.bidisperse(30, 0.5, 2.0, x_big=0.4), _loose_bidisperse(30, 8)
     results = {
@@ -209,9 +193,9 @@ def test_methods_agree(kind):
 def test_default_tolerance_is_accurate_from_1e_minus_3_to_1e14(kind, method):
     """Default rtol/atol against a tight-tolerance run of a *different* integrator."""
     if kind == "mono":
-        model, rho0 = Model.monodisperse(40, 0.5, 1.0), _loose(40, 16)
+        model, rho0 = Model.monodisperse(40, 0.5, 1.0), loose(40, 16)
     elif kind == "strong":
-        model, rho0 = Model.monodisperse(30, 0.2, 3.0, 0.5), _loose(30, 18, 0.7)
+        model, rho0 = Model.monodisperse(30, 0.2, 3.0, 0.5), loose(30, 18, 0.7)
     else:
         model, rho0 = Model.bidisperse(30, 0.5, 2.0), _loose_bidisperse(30, 8)
     reference_method = "Radau" if method == "rodas4" else "rodas4"
@@ -225,7 +209,7 @@ def test_default_tolerance_is_accurate_from_1e_minus_3_to_1e14(kind, method):
 
 
 def test_error_shrinks_with_tolerance():
-    model, rho0 = Model.monodisperse(40, 0.5, 1.0), _loose(40, 16)
+    model, rho0 = Model.monodisperse(40, 0.5, 1.0), loose(40, 16)
     times = np.logspace(-2, 6, 12)
     ref = solve_master(model, rho0, times, method="Radau", rtol=1e-13, atol=1e-16).density
     errors = []
@@ -347,7 +331,7 @@ def test_step_protocol_matches_piecewise_hand_integration():
     """x = 0.5, then x = 0 (rest), then 0.8, then 0.3; observations on and next to switches."""
     x_model, alpha, d0 = 0.9, 1.2, 0.7  # the model's own x must be ignored under a protocol
     model = Model.monodisperse(30, x_model, alpha, d0)
-    rho0 = _loose(30, 12, 0.55)
+    rho0 = loose(30, 12, 0.55)
     switches = [10.0, 200.0, 230.0]
     xs = [0.5, 0.0, 0.8, 0.3]
     protocol = Protocol.steps(switches, xs)
@@ -368,7 +352,7 @@ def test_step_protocol_matches_piecewise_hand_integration():
 
 def test_protocol_segment_without_observations_and_zero_length_horizon():
     model = Model.monodisperse(20, 0.5, 1.0)
-    rho0 = _loose(20, 8)
+    rho0 = loose(20, 8)
     protocol = Protocol.steps([1.0, 2.0, 3.0], [0.5, 0.0, 0.9, 0.2])
     both = solve_master(model, rho0, [0.5, 5.0], protocol=protocol)
     ref = _piecewise_reference(
@@ -385,7 +369,7 @@ def test_protocol_segment_without_observations_and_zero_length_horizon():
 
 def test_taps_protocol_matches_piecewise_hand_integration():
     model = Model.monodisperse(30, 0.5, 1.0)
-    rho0 = _loose(30, 12)
+    rho0 = loose(30, 12)
     protocol = Protocol.taps(0.6, 5.0, 500.0, 4)
     obs = protocol.rest_ends()
     ref = _piecewise_reference(
@@ -443,7 +427,7 @@ def _compacted_state():
     """A column relaxed at x = 0 for 1e11: the state a late tap starts from."""
     model = Model.monodisperse(30, 0.5, 1.0)
     rest = Protocol.steps([1.0], [0.5, 0.0])
-    return model, solve_master(model, _loose(30, 12), [1e11], protocol=rest).final
+    return model, solve_master(model, loose(30, 12), [1e11], protocol=rest).final
 
 
 def test_late_switch_equals_a_fresh_start_from_the_switch_state():
@@ -466,8 +450,8 @@ def test_bdf_survives_late_protocol_switches():
     model = Model.monodisperse(30, 0.5, 1.0)
     protocol = Protocol.taps(0.5, 1.0, 1e8, 3)
     obs = protocol.rest_ends()
-    ref = solve_master(model, _loose(30, 12), obs, protocol=protocol, method="rodas4")
-    traj = solve_master(model, _loose(30, 12), obs, protocol=protocol, method="BDF")
+    ref = solve_master(model, loose(30, 12), obs, protocol=protocol, method="rodas4")
+    traj = solve_master(model, loose(30, 12), obs, protocol=protocol, method="BDF")
     assert traj.success, traj.status
     np.testing.assert_allclose(traj.density, ref.density, atol=1e-7)
 
@@ -478,8 +462,8 @@ def test_scipy_methods_survive_late_protocol_switches(method, rest):
     model = Model.monodisperse(30, 0.5, 1.0)
     protocol = Protocol.taps(0.5, 1.0, rest, 3)
     obs = protocol.rest_ends()
-    ref = solve_master(model, _loose(30, 12), obs, protocol=protocol, method="rodas4")
-    traj = solve_master(model, _loose(30, 12), obs, protocol=protocol, method=method)
+    ref = solve_master(model, loose(30, 12), obs, protocol=protocol, method="rodas4")
+    traj = solve_master(model, loose(30, 12), obs, protocol=protocol, method=method)
     assert traj.success, traj.status
     np.testing.assert_allclose(traj.density, ref.density, atol=1e-7)
 
@@ -489,7 +473,7 @@ def test_rodas_taps_after_a_very_long_rest():
     model = Model.monodisperse(30, 0.5, 1.0)
     protocol = Protocol.taps(0.5, 1.0, 1e11, 3)
     start = time.perf_counter()
-    traj = solve_master(model, _loose(30, 12), protocol.rest_ends(), protocol=protocol)
+    traj = solve_master(model, loose(30, 12), protocol.rest_ends(), protocol=protocol)
     assert traj.success, traj.status
     assert time.perf_counter() - start < 10.0
 
@@ -498,7 +482,7 @@ def test_rodas_taps_after_a_very_long_rest():
 def test_column_too_short_warning():
     model = Model.monodisperse(6, 0.9, 1.0)
     with pytest.warns(ColumnTooShortWarning, match="top plane"):
-        traj = solve_master(model, _loose(6, 5, 0.8), [1.0, 1e4])
+        traj = solve_master(model, loose(6, 5, 0.8), [1.0, 1e4])
     assert traj.success
     assert traj.density[-1, 0, -1] > 1e-6
     # bidisperse: the warning looks at the occupied volume of the top plane
@@ -508,7 +492,7 @@ def test_column_too_short_warning():
 
 def test_no_warning_for_a_tall_column():
     # filterwarnings = error: any ColumnTooShortWarning would fail this test
-    traj = solve_master(Model.monodisperse(60, 0.5, 1.0), _loose(60, 20), [1.0, 1e12])
+    traj = solve_master(Model.monodisperse(60, 0.5, 1.0), loose(60, 20), [1.0, 1e12])
     assert traj.density[:, 0, -1].max() < 1e-6
     traj = solve_master(Model.bidisperse(40, 0.5), _loose_bidisperse(40, 8), [1e12])
     assert traj.success
@@ -516,7 +500,7 @@ def test_no_warning_for_a_tall_column():
 
 def test_top_tolerance_sets_the_threshold():
     model = Model.monodisperse(8, 0.5, 1.0)
-    rho0 = _loose(8, 6, 0.6)
+    rho0 = loose(8, 6, 0.6)
     top = solve_master(model, rho0, [1e6], top_tolerance=1.0).final[0, -1]
     assert 1e-4 < top < 0.5
     solve_master(model, rho0, [1e6], top_tolerance=2 * top)  # silent
@@ -527,7 +511,7 @@ def test_top_tolerance_sets_the_threshold():
 # --------------------------------------------------------------------------- results
 def test_trajectory_contents_and_method_choice():
     model = Model.monodisperse(20, 0.5, 1.0)
-    traj = solve_master(model, _loose(20, 8), [0.0, 1.0, 10.0])
+    traj = solve_master(model, loose(20, 8), [0.0, 1.0, 10.0])
     assert traj.success and traj.status == "success"
     np.testing.assert_array_equal(traj.times, [0.0, 1.0, 10.0])
     assert traj.species == ("grain",)
@@ -535,10 +519,10 @@ def test_trajectory_contents_and_method_choice():
     assert traj.metadata["model"]["kind"] == "monodisperse"
     assert traj.stats["steps"] > 0 and traj.stats["nfev"] > 0
     assert traj.stats["mass_error"] < 1e-13
-    general = solve_master(_general_model(20), _loose(20, 8), [1.0])
+    general = solve_master(general_model(20), loose(20, 8), [1.0])
     assert general.metadata["method"] == "BDF"
     # a scalar time and a 1-D initial profile are accepted for one species
-    assert solve_master(model, _loose(20, 8), 3.0).density.shape == (1, 1, 20)
+    assert solve_master(model, loose(20, 8), 3.0).density.shape == (1, 1, 20)
 
 
 # --------------------------------------------------------------------------- bad input
@@ -573,7 +557,7 @@ BAD_CALLS = [
 def test_solve_master_refuses_bad_input(change, match):
     args = {
         "model": Model.monodisperse(20, 0.5),
-        "initial": _loose(20, 8),
+        "initial": loose(20, 8),
         "times": [1.0, 2.0],
     }
     args.update(change)
@@ -584,10 +568,10 @@ def test_solve_master_refuses_bad_input(change, match):
 
 def test_solve_master_refuses_rodas_for_user_functions_and_bad_bidisperse_input():
     with pytest.raises(ValueError, match=r"^method 'rodas4'"):
-        solve_master(_general_model(10), _loose(10, 4), [1.0], method="rodas4")
+        solve_master(general_model(10), loose(10, 4), [1.0], method="rodas4")
     bi = Model.bidisperse(10, 0.5)
     with pytest.raises(ValueError, match=r"^initial must have shape"):
-        solve_master(bi, _loose(10, 4), [1.0])
+        solve_master(bi, loose(10, 4), [1.0])
     with pytest.raises(ValueError, match=r"^initial: occupied volume"):
         solve_master(bi, _loose_bidisperse(10, 4, small=0.5, big=0.3), [1.0])
     with pytest.raises(ValueError, match=r"^protocol x_values must"):

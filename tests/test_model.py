@@ -9,6 +9,7 @@ import math
 
 import numpy as np
 import pytest
+from helpers import general_model
 
 import kinetic
 from kinetic import Model, Protocol
@@ -40,17 +41,6 @@ def _random_bidisperse(rng, n_planes, alpha, max_volume=0.95):
     volume = rng.uniform(0.05, max_volume, n_planes)
     share = rng.uniform(0.1, 0.9, n_planes)
     return np.stack([(1 - share) * volume, share * volume / alpha])
-
-
-def _general_model(n_planes=7, x=0.6):
-    return Model.general(
-        n_planes,
-        x,
-        lambda r: r**2,
-        lambda r: (1 - r) ** 1.5 * np.exp(-r),
-        df=lambda r: 2 * r,
-        dg=lambda r: -np.exp(-r) * (1.5 * np.sqrt(1 - r) + (1 - r) ** 1.5),
-    )
 
 
 def _kernel_parameters(model):
@@ -164,7 +154,7 @@ def test_model_constructors_refuse_bad_input(build, match):
 
 
 def test_general_accepts_valid_functions():
-    model = _general_model()
+    model = general_model(7, 0.6)
     assert model.kind == "general"
     rho = np.linspace(0, 1, 11)
     np.testing.assert_allclose(model.species[0].activity(rho), rho**2)
@@ -244,7 +234,7 @@ def test_rate_of_change_conserves_mass_exactly(kind, rng):
     elif kind == "bi":
         model, rho = Model.bidisperse(20, 0.7), _random_bidisperse(rng, 20, 2.0)
     else:
-        model, rho = _general_model(20), rng.uniform(0, 0.99, (1, 20))
+        model, rho = general_model(20, 0.6), rng.uniform(0, 0.99, (1, 20))
     rate = model.rate_of_change(rho)
     scale = np.abs(rate).max()
     assert scale > 0
@@ -273,7 +263,7 @@ def test_sparse_jacobian_matches_finite_differences(kind, rng):
     elif kind == "bi_x_big":
         model, rho = Model.bidisperse(7, 0.5, 3.0, 0.2), _random_bidisperse(rng, 7, 3.0, 0.9)
     else:
-        model, rho = _general_model(9), rng.uniform(0.05, 0.9, (1, 9))
+        model, rho = general_model(9, 0.6), rng.uniform(0.05, 0.9, (1, 9))
     system = _MasterSystem(model, model.x)
     y = system.pack(rho)
     analytic = system.jacobian(0.0, y).toarray()

@@ -9,6 +9,7 @@ import itertools
 
 import numpy as np
 import pytest
+from helpers import general_model, loose
 from scipy.optimize import brentq, minimize
 from scipy.special import expit
 
@@ -16,23 +17,6 @@ import kinetic
 from kinetic import Model, entropy_slope, segregation_index, solve_master, stationary_profile
 
 LONG = np.logspace(-3, 14, 18)
-
-
-def _loose(n_planes, filled, density=0.5):
-    rho = np.zeros(n_planes)
-    rho[:filled] = density
-    return rho
-
-
-def _general_model(n_planes, x=0.5):
-    return Model.general(
-        n_planes,
-        x,
-        lambda r: r**2,
-        lambda r: (1 - r) ** 1.5 * np.exp(-r),
-        df=lambda r: 2 * r,
-        dg=lambda r: -np.exp(-r) * (1.5 * np.sqrt(1 - r) + (1 - r) ** 1.5),
-    )
 
 
 def _log_phi_mono(rho, alpha, d0):
@@ -44,10 +28,10 @@ def _log_phi_mono(rho, alpha, d0):
 @pytest.mark.parametrize(
     ("name", "build", "initial"),
     [
-        ("mono", lambda: Model.monodisperse(40, 0.5, 1.0), _loose(40, 16)),
-        ("naive", lambda: Model.monodisperse(40, 0.3, 0.0, 2.0), _loose(40, 16, 0.7)),
-        ("strong", lambda: Model.monodisperse(40, 0.6, 2.5, 0.4), _loose(40, 12, 0.6)),
-        ("general", lambda: _general_model(60), _loose(60, 10, 0.6)),
+        ("mono", lambda: Model.monodisperse(40, 0.5, 1.0), loose(40, 16)),
+        ("naive", lambda: Model.monodisperse(40, 0.3, 0.0, 2.0), loose(40, 16, 0.7)),
+        ("strong", lambda: Model.monodisperse(40, 0.6, 2.5, 0.4), loose(40, 12, 0.6)),
+        ("general", lambda: general_model(60), loose(60, 10, 0.6)),
     ],
 )
 def test_long_time_ode_state_is_the_stationary_profile_one_species(name, build, initial):
@@ -92,7 +76,7 @@ def test_long_time_ode_state_is_the_stationary_profile_bidisperse(x, x_big, mass
         Model.monodisperse(60, 0.8, 0.0),
         Model.bidisperse(40, 0.5, 2.0),
         Model.bidisperse(40, 0.6, 3.0, x_big=0.4),
-        _general_model(40),
+        general_model(40),
     ],
     ids=["mono", "cold", "naive", "bi", "bi_x_big", "general"],
 )
@@ -209,7 +193,7 @@ def test_uniform_profile_at_x_equal_one():
 def test_general_stationary_tail_keeps_decaying():
     """f = r^2 is below float64's range for rho < 1e-162; UserFunction.log then evaluates f in
     extended precision, so the tail keeps decaying like sqrt(x) down to rho ~ 1e-200."""
-    model = _general_model(100, x=1e-4)
+    model = general_model(100, x=1e-4)
     rho = stationary_profile(model, 3.0)[0]
     ratio = rho[1:] / rho[:-1]
     # phi = f/g ~ rho^2 in the tail, so rho_{k+1}/rho_k -> sqrt(x)

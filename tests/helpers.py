@@ -1,0 +1,27 @@
+"""Small builders shared by the test modules (imported as ``helpers``: pytest puts tests/ on
+sys.path, as for ``reference_chain``)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from kinetic import Model
+
+
+def loose(n_planes: int, filled: int, density: float = 0.5) -> np.ndarray:
+    """A loose packing: ``density`` on the lowest ``filled`` planes, empty above."""
+    rho = np.zeros(n_planes)
+    rho[:filled] = density
+    return rho
+
+
+def general_model(n_planes: int, x: float = 0.5) -> Model:
+    """Eq. dymogen with f = r^2 and g = (1-r)^1.5 exp(-r), exact derivatives supplied."""
+    return Model.general(
+        n_planes,
+        x,
+        lambda r: r**2,
+        lambda r: (1 - r) ** 1.5 * np.exp(-r),
+        df=lambda r: 2 * r,
+        dg=lambda r: -np.exp(-r) * (1.5 * np.sqrt(1 - r) + (1 - r) ** 1.5),
+    )
