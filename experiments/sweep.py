@@ -97,18 +97,18 @@ def _profiles(result: PointResult, ode: np.ndarray, species) -> pd.DataFrame:
 
 def _observables(result: PointResult, ode: dict, model) -> pd.DataFrame:
     """Mean and sem of the per-replica observables; the same observables of the ODE profile."""
-    rows = []
+    parts = []
     for name, per_replica in result.observables.items():
-        stats = Moments.of(per_replica)
-        columns = ["all"] if per_replica.ndim == 2 else list(model.species_names)
-        for j, species in enumerate(columns):
-            pick = (lambda a: a) if per_replica.ndim == 2 else (lambda a, j=j: a[..., j])
-            values = zip(result.times, pick(stats.mean), pick(stats.sem), pick(ode[name][0]),
-                         strict=True)  # fmt: skip
-            for t, m, s, o in values:
-                rows.append({"time": t, "observable": name, "species": species, "kmc": m,
-                             "kmc_sem": s, "ode": o})  # fmt: skip
-    frame = pd.DataFrame(rows)
+        samples = per_replica.reshape(*per_replica.shape[:2], -1)  # (R, T, columns)
+        exact = ode[name].reshape(*ode[name].shape[:2], -1)[0]  # (T, columns)
+        stats = Moments.of(samples)
+        labels = ["all"] if per_replica.ndim == 2 else list(model.species_names)
+        for j, species in enumerate(labels):
+            parts.append(pd.DataFrame({
+                "time": result.times, "observable": name, "species": species,
+                "kmc": stats.mean[:, j], "kmc_sem": stats.sem[:, j], "ode": exact[:, j],
+            }))  # fmt: skip
+    frame = pd.concat(parts, ignore_index=True)
     frame["z"] = _z(frame["kmc"], frame["ode"], frame["kmc_sem"])
     return frame
 

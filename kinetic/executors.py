@@ -112,11 +112,13 @@ class LocalExecutor(_Executor):
         warm_up_kernels(tuple(algorithms))
         cancel = threading.Event()
         pool = ThreadPoolExecutor(max_workers=min(self.workers, max(1, len(tasks))))
-        futures = {pool.submit(run_block, task, cancel) for task in tasks}
+        submitted = [pool.submit(run_block, task, cancel) for task in tasks]
+        order = {future: i for i, future in enumerate(submitted)}
+        futures = set(submitted)
         try:
             while futures:
                 done, futures = wait(futures, return_when=FIRST_COMPLETED)
-                for future in sorted(done, key=lambda f: f.result().key):
+                for future in sorted(done, key=order.__getitem__):  # one worker: task order
                     on_result(future.result())
         except BaseException:
             cancel.set()

@@ -168,9 +168,10 @@ def test_task_seed_depends_on_seed_point_and_block_only():
     assert [(t.entropy, t.spawn_key) for t in other.tasks(same, 11)] == [
         (t.entropy, t.spawn_key) for t in sweep.tasks(mine, 11)
     ]
-    assert other.tasks(same, 11)[0].spawn_key != other.tasks(same, 12)[0].spawn_key or (
-        other.tasks(same, 11)[0].entropy != other.tasks(same, 12)[0].entropy
-    )
+    # the study seed is the entropy; the spawn key is the point's digest and the block
+    seeded_11, seeded_12 = other.tasks(same, 11)[0], other.tasks(same, 12)[0]
+    assert seeded_11.entropy != seeded_12.entropy
+    assert seeded_11.spawn_key == seeded_12.spawn_key == (*same.seed_words(), 0)
 
 
 def test_block_result_is_the_seeded_ensemble():
@@ -491,8 +492,9 @@ def test_cli_errors_are_one_line(tmp_path):
 
 def test_cli_sigint_then_resume_matches_uninterrupted(tmp_path):
     cfg = copy.deepcopy(BASE)
-    cfg["kmc"]["capacity"] = 400
-    cfg["times"] = {"values": [10.0, 300.0]}
+    # ~0.4 s per replica: SIGINT after the first point lands well before the last one ends
+    cfg["kmc"]["capacity"] = 2000
+    cfg["times"] = {"values": [10.0, 1000.0]}
     cfg["sweep"] = {"replicas": 4, "block": 1, "grid": {"model.x": [0.2, 0.4, 0.6, 0.8]}}
     path = _write_config(tmp_path / "sweep.toml", cfg)
     reference = tmp_path / "reference"
