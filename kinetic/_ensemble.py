@@ -122,23 +122,25 @@ def run_ensemble(
             return r, "done", replica.result()
         return r, "paused", replica
 
+    def save() -> None:
+        if checkpoint is not None:
+            blob = {"fingerprint": fingerprint, "finished": finished, "partial": partial}
+            atomic_write_bytes(checkpoint, pickle.dumps(blob, protocol=5))
+
     previous = _install_handlers(stop, state)
     try:
         while True:
             pending = [r for r in range(replicas) if r not in finished]
-            if not pending:
-                break
-            with ThreadPoolExecutor(max_workers=max(1, min(workers, len(pending)))) as pool:
-                for r, kind, out in pool.map(work, pending):
-                    if kind == "done":
-                        finished[r] = out
-                    elif kind == "paused":
-                        partial[r] = out
+            if pending:
+                with ThreadPoolExecutor(max_workers=max(1, min(workers, len(pending)))) as pool:
+                    for r, kind, out in pool.map(work, pending):
+                        if kind == "done":
+                            finished[r] = out
+                        elif kind == "paused":
+                            partial[r] = out
             if not stop.is_set():
                 break
-            if checkpoint is not None:
-                blob = {"fingerprint": fingerprint, "finished": finished, "partial": partial}
-                atomic_write_bytes(checkpoint, pickle.dumps(blob, protocol=5))
+            save()
             if state["reason"] == "interval":
                 stop.clear()
                 deadline["save"] = time.perf_counter() + checkpoint_interval
@@ -148,6 +150,9 @@ def run_ensemble(
             if state["reason"] == "cancel":
                 raise Cancelled("the ensemble was cancelled")
             break
+        if state["reason"] == "signal":  # arrived as the last replica finished: honour it
+            save()
+            raise Interrupted(state["signum"], checkpoint)
     finally:
         _restore_handlers(previous)
         if bar is not None:

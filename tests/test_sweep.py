@@ -403,6 +403,7 @@ def test_interrupt_stops_running_tasks_promptly():
     sweep = Sweep(cfg)
     tasks = [t for p in sweep.points for t in sweep.tasks(p, 1)]
     executor = LocalExecutor(2)
+    warm_up_kernels(("tree",))  # a cold Numba cache must not eat the interrupt's second
     timer = threading.Timer(1.0, lambda: signal.pthread_kill(threading.main_thread().ident,
                                                              signal.SIGINT))  # fmt: skip
     start = time.perf_counter()
@@ -492,10 +493,13 @@ def test_cli_errors_are_one_line(tmp_path):
 
 def test_cli_sigint_then_resume_matches_uninterrupted(tmp_path):
     cfg = copy.deepcopy(BASE)
-    # ~0.4 s per replica: SIGINT after the first point lands well before the last one ends
+    # ~0.25 s per replica (2.5e6 events), 6 points: the first point is reduced (its ODE solved, its
+    # files written) while the worker thread goes on, so the remaining points must take much
+    # longer than that for SIGINT, sent when the first point is recorded, to land mid-sweep
     cfg["kmc"]["capacity"] = 2000
-    cfg["times"] = {"values": [10.0, 1000.0]}
-    cfg["sweep"] = {"replicas": 4, "block": 1, "grid": {"model.x": [0.2, 0.4, 0.6, 0.8]}}
+    cfg["times"] = {"values": [10.0, 5000.0]}
+    grid = {"model.x": [0.5, 0.6, 0.7, 0.8, 0.9, 1.0]}
+    cfg["sweep"] = {"replicas": 2, "block": 1, "grid": grid}
     path = _write_config(tmp_path / "sweep.toml", cfg)
     reference = tmp_path / "reference"
     assert _cli("run", path, "-o", reference, "--no-plot", "--workers", "2").returncode == 0
@@ -518,7 +522,7 @@ def test_cli_sigint_then_resume_matches_uninterrupted(tmp_path):
     assert proc.returncode == 130, err
     assert "--resume" in err and "Traceback" not in err
     done = json.loads((out / "progress.json").read_text())["tasks"]
-    assert 1 <= len(done) < 4
+    assert 1 <= len(done) < 6
 
     result = _cli("run", path, "-o", out, "--no-plot", "--resume")
     assert result.returncode == 0, result.stderr

@@ -477,7 +477,8 @@ def test_interrupted_client_resumes_on_the_cluster(cluster, tmp_path):
     """Ctrl-C of `kinetic run --scheduler`: exit 130, the cluster's tasks are cancelled, and
     `--resume` finishes the sweep with the same bytes as a local run."""
     config = tmp_path / "slow.toml"
-    config.write_text(SLOW_CONFIG)
+    # three points: SIGINT, sent when the first is recorded, must find the others still running
+    config.write_text(SLOW_CONFIG.replace('"model.x" = [0.5, 0.6]', '"model.x" = [0.5, 0.6, 0.7]'))
     out = tmp_path / "dask"
     proc = subprocess.Popen(
         _command(config, out, "--scheduler", cluster.address), stdout=subprocess.PIPE,
@@ -507,11 +508,11 @@ def test_interrupted_client_resumes_on_the_cluster(cluster, tmp_path):
 
     _ok(_kinetic(config, out, "--scheduler", cluster.address, "--resume"), cluster.logs())
     sweep = _sweep_meta(out)
-    assert sweep["points_skipped"] == 1 and sweep["tasks_run"] < sweep["tasks"]
-    _assert_replicas(out, SLOW_POINTS, SLOW_REPLICAS, SLOW_BLOCK)
+    assert 1 <= sweep["points_skipped"] < 3 and sweep["tasks_run"] < sweep["tasks"]
+    _assert_replicas(out, 3, SLOW_REPLICAS, SLOW_BLOCK)
     reference = tmp_path / "local"
     _ok(_kinetic(config, reference, "--workers", "2"))
-    _assert_same_outputs(out, reference, SLOW_POINTS)
+    _assert_same_outputs(out, reference, 3)
 
 
 def test_workers_with_other_code_are_refused(cluster, monkeypatch):
