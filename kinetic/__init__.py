@@ -6,6 +6,7 @@ kinetic Monte Carlo of individual grains (:func:`simulate_kmc`) and the continuu
 """
 
 from ._ensemble import Cancelled, Interrupted
+from .acceleration import BondScaling
 from .continuum import (
     cell_centres,
     continuum_dissipation,
@@ -34,6 +35,7 @@ from .trajectory import Trajectory
 __version__ = "0.1.0"
 
 __all__ = [
+    "BondScaling",
     "Cancelled",
     "ColumnTooShortWarning",
     "FrustratedMobility",

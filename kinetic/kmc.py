@@ -11,7 +11,9 @@ L^{-1}.
 The Python layer validates, tabulates f and g over integer occupancies, seeds one
 ``SeedSequence`` child per replica and runs the compiled kernels of
 :mod:`kinetic._kernels.kmc` and :mod:`kinetic._kernels.kmc_composition` chunk by chunk
-between observation times and protocol switches.
+between observation times and protocol switches.  With ``acceleration`` (bond-symmetric
+rate scaling, :mod:`kinetic.acceleration`) the chunks are also cut at the stages of the
+scaling clock.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from . import _validate
 from ._ensemble import run_ensemble
 from ._kernels import kmc as _kernel
 from ._kernels import kmc_composition as _composition
+from .acceleration import BondScaling, ScalingClock, ScalingPlan, resolve_acceleration
 from .functions import Identity
 from .model import Model
 from .protocol import Protocol
@@ -87,6 +90,7 @@ def simulate_kmc(
     checkpoint_interval: float = 300.0,
     max_wall_time: float | None = None,
     cancel: threading.Event | None = None,
+    acceleration: str | BondScaling | None = None,
 ) -> Trajectory:
     """Simulate an ensemble of independent replicas of the particle chain.
 
@@ -151,13 +155,25 @@ def simulate_kmc(
         Set it from another thread to abandon the run: the replicas stop at their next pause
         point (at most ``BLOCK_EVENTS`` events later), the checkpoint (if any) is saved and
         :class:`kinetic.Cancelled` is raised.
+    acceleration : None, "bond-scaling" or BondScaling
+        None (the default): the exact chain.  ``"bond-scaling"`` (default settings) or a
+        :class:`kinetic.BondScaling`: hops across quasi-equilibrated fast bonds are slowed
+        by one factor per bond, for long runs at small x (:mod:`kinetic.acceleration`):
+        the stationary law of one-species models is kept exactly, the transient to an
+        accuracy set by ``BondScaling.margin``.  Not with ``algorithm="rejection"``.
 
     Returns
     -------
     Trajectory
         ``density`` the ensemble mean, ``sem`` its standard error (NaN for one replica),
-        ``replicas`` per-replica densities (counts / capacity), ``stats`` with ``events``,
-        ``attempts`` (rejection), ``wall_time`` and ``events_per_second``.  Under a budget,
+        ``replicas`` per-replica densities (counts / capacity), ``stats`` with ``events``
+        (executed), ``attempts`` (rejection), ``wall_time`` and ``events_per_second``.  With
+        acceleration ``stats`` also holds, per observation time, ``bond_factors`` (median
+        over replicas of each bond's factor, shape (n_times, n_planes - 1)),
+        ``scaling_min`` (smallest factor of any replica), ``scaling_median`` (median over
+        replicas of each replica's median factor) and ``scaled_bonds`` (mean number of
+        bonds with a factor < 1), and over the run ``stages`` and ``guard_trips`` (summed
+        over replicas); ``metadata["acceleration"]`` holds the settings.  Under a budget,
         only the observation times reached by every replica are returned.
     """
     if not isinstance(model, Model):
@@ -177,6 +193,12 @@ def simulate_kmc(
     identity = all(isinstance(s.activity, Identity) for s in model.species)
     if algorithm == "rejection" and not identity:
         raise ValueError("algorithm 'rejection' needs the identity activity f = rho; use 'tree'")
+    settings = resolve_acceleration(acceleration)
+    if settings is not None and algorithm == "rejection":
+        raise ValueError(
+            "acceleration is not available with algorithm 'rejection' (every grain attempts at "
+            "rate 1 whatever the scaling, so nothing is gained): use 'tree' or 'composition'"
+        )
     if isinstance(seed, np.random.SeedSequence):
         root = seed
     elif seed is None or (isinstance(seed, int | np.integer) and not isinstance(seed, bool)):
@@ -189,11 +211,14 @@ def simulate_kmc(
 
     n_workers = min(replicas, workers or os.cpu_count() or 1)
     fingerprint = _fingerprint(
-        model, counts0, capacity, replicas, algorithm, track, obs, protocol, root
+        model, counts0, capacity, replicas, algorithm, track, obs, protocol, root, settings
     )
+    plan = None if settings is None else ScalingPlan(settings, tables, capacity)
 
     def make(r: int) -> _Replica:
-        return _Replica(counts0, tables, capacity, chunks, obs.size, children[r], algorithm, track)
+        return _Replica(
+            counts0, tables, capacity, chunks, obs.size, children[r], algorithm, track, plan
+        )
 
     start = _time.perf_counter()
     outcome = run_ensemble(
@@ -233,6 +258,15 @@ def simulate_kmc(
             "mean_height": height.mean(axis=0),
             "mean_height_sem": _sem(height),
         }
+    stats = {
+        "events": events,
+        "attempts": attempts,
+        "wall_time": wall,
+        "events_per_second": events / wall if wall > 0 else float("nan"),
+        "workers": n_workers,
+    }
+    if settings is not None:
+        stats.update(_scaling_stats(results, reached, model.n_planes))
     metadata = {
         "solver": "kmc",
         "model": model.describe(),
@@ -245,13 +279,7 @@ def simulate_kmc(
         "seed_entropy": str(root.entropy),
         "seed_spawn_key": list(root.spawn_key),
         "initial_counts": counts0.tolist(),
-    }
-    stats = {
-        "events": events,
-        "attempts": attempts,
-        "wall_time": wall,
-        "events_per_second": events / wall if wall > 0 else float("nan"),
-        "workers": n_workers,
+        "acceleration": None if settings is None else settings.describe(),
     }
     return Trajectory(
         obs[:reached],
@@ -266,12 +294,15 @@ def simulate_kmc(
     )
 
 
-def _fingerprint(model, counts0, capacity, replicas, algorithm, track, obs, protocol, root):
+def _fingerprint(
+    model, counts0, capacity, replicas, algorithm, track, obs, protocol, root, settings
+):
     """Digest of everything that determines the random stream of a run."""
     parts = [
         repr(model.describe()), counts0.tobytes(), capacity, replicas, algorithm, track,
         obs.tobytes(), repr(protocol.describe()), repr(root.entropy), repr(root.spawn_key),
         BLOCK_EVENTS, [s.mobility.describe() for s in model.species],
+        None if settings is None else settings.describe(),
     ]  # fmt: skip
     return hashlib.sha256(repr(parts).encode()).hexdigest()
 
@@ -283,6 +314,22 @@ def _partial_result(replica, n_planes: int, n_species: int) -> _ReplicaResult:
         none = np.zeros((0, n_species))
         return _ReplicaResult(empty, 0, 0, none, none, observed=0)
     return replica.result()
+
+
+def _scaling_stats(results, reached: int, n_planes: int) -> dict:
+    """Ensemble summary of the bond factors at every observation time reached."""
+    none = np.ones((reached, n_planes - 1))  # a replica that never started (reached = 0)
+    factors = np.stack(
+        [none if res.bond_factors is None else res.bond_factors[:reached] for res in results]
+    )  # (R, T, K-1)
+    return {
+        "bond_factors": np.median(factors, axis=0),
+        "scaling_min": factors.min(axis=(0, 2)),
+        "scaling_median": np.median(np.median(factors, axis=2), axis=0),
+        "scaled_bonds": np.count_nonzero(factors < 1.0, axis=2).mean(axis=0),
+        "stages": int(sum(res.stages for res in results)),
+        "guard_trips": int(sum(res.trips for res in results)),
+    }
 
 
 def _sem(samples: np.ndarray) -> np.ndarray:
@@ -310,18 +357,19 @@ def _initial_counts(model: Model, initial, capacity: int) -> np.ndarray:
 
 
 def _chunks(protocol: Protocol, obs: np.ndarray, n_species: int):
-    """(t_stop, p_up, p_down, observation index or -1) for every piece of the run."""
+    """(t_stop, p_up, p_down, observation index or -1, segment, segment start) for every
+    piece of the run."""
     pieces = []
     j = 0
-    for t_start, t_stop, x in protocol.segments(obs[-1]):
+    for segment, (t_start, t_stop, x) in enumerate(protocol.segments(obs[-1])):
         xs = np.broadcast_to(np.asarray(x, dtype=float), (n_species,))
         p_up, p_down = xs / (1.0 + xs), 1.0 / (1.0 + xs)
         while j < obs.size and obs[j] <= t_stop:
             if obs[j] >= t_start:
-                pieces.append((float(obs[j]), p_up, p_down, j))
+                pieces.append((float(obs[j]), p_up, p_down, j, segment, t_start))
             j += 1
         if t_stop > t_start and (not pieces or pieces[-1][0] < t_stop):
-            pieces.append((float(t_stop), p_up, p_down, -1))
+            pieces.append((float(t_stop), p_up, p_down, -1, segment, t_start))
     return pieces
 
 
@@ -333,6 +381,9 @@ class _ReplicaResult:
     msd: np.ndarray | None
     height: np.ndarray | None
     observed: int = 0
+    bond_factors: np.ndarray | None = None  # (T, K-1) with acceleration
+    stages: int = 0
+    trips: int = 0
 
 
 class _Replica:
@@ -343,7 +394,9 @@ class _Replica:
     can be pickled between kernel calls and resumed bit for bit.
     """
 
-    def __init__(self, counts0, tables, capacity, chunks, n_obs, seed_seq, algorithm, track):
+    def __init__(
+        self, counts0, tables, capacity, chunks, n_obs, seed_seq, algorithm, track, plan=None
+    ):
         n_species, n_planes = counts0.shape
         self.algorithm, self.track = algorithm, track
         self.tables, self.chunks = tables, chunks
@@ -371,6 +424,8 @@ class _Replica:
         self.observed = 0
         self.events = 0
         self.attempts = 0
+        self.clock = None if plan is None else ScalingClock(plan, n_planes)
+        self.bond_factors = None if plan is None else np.ones((n_obs, n_planes - 1))
 
     @property
     def done(self) -> bool:
@@ -378,29 +433,50 @@ class _Replica:
 
     def advance(self, pause=None, on_chunk=None) -> None:
         """Run chunk by chunk to the end, or until ``pause()`` returns True between calls."""
-        tables, chunks = self.tables, self.chunks
+        tables, chunks, clock = self.tables, self.chunks, self.clock
         while self.chunk < len(chunks):
-            t_stop, p_up, p_down, index = chunks[self.chunk]
+            t_stop, p_up, p_down, index, segment, t_start = chunks[self.chunk]
+            if clock is not None and segment != clock.segment:
+                clock.start_segment(segment, t_start, p_up, p_down)
             while self.t < t_stop:
                 if pause is not None and pause():
                     return
-                self._kernel(tables, t_stop, p_up, p_down)
+                if clock is None:
+                    self._kernel(tables, t_stop, p_up, p_down)
+                else:
+                    self._scaled_kernel(tables, t_stop, p_up, p_down)
             if index >= 0:
                 self._observe(index)
             self.chunk += 1
             if on_chunk is not None:
                 on_chunk()
 
-    def _kernel(self, tables, t_stop, p_up, p_down) -> None:
+    def _scaled_kernel(self, tables, t_stop, p_up, p_down) -> None:
+        """One kernel call under bond scaling: up to the end of the stage at most; then the
+        next stage, or a restart of the clock if the guard tripped."""
+        clock = self.clock
+        t_call = min(t_stop, clock.stage_end)
+        tripped = self._kernel(tables, t_call, p_up, p_down, clock.kernel_state)
+        if tripped >= 0:
+            clock.trips += 1
+            clock.restart(self.t)
+        elif self.t >= clock.stage_end:
+            clock.next_stage(self.counts, self.occ)
+
+    def _kernel(self, tables, t_stop, p_up, p_down, scaling=None) -> int:
+        """One kernel call towards t_stop; returns the bond that tripped the guard or -1."""
+        tripped = -1
         if self.algorithm == "tree":
-            self.t, moved = _kernel.advance_tree(
+            self.t, moved, tripped = _kernel.advance_tree(
                 self.counts, self.occ, tables.act, tables.mob, tables.sizes, p_up, p_down,
                 self.tree, self.t, t_stop, BLOCK_EVENTS, self.rng, self.track, self.members,
+                scaling,
             )  # fmt: skip
         elif self.algorithm == "composition":
-            self.t, moved = _composition.advance_composition(
+            self.t, moved, tripped = _composition.advance_composition(
                 self.counts, self.occ, tables.act, tables.mob, tables.sizes, p_up, p_down,
-                self.t, t_stop, BLOCK_EVENTS, self.rng, self.track, self.members, *self.work,
+                self.t, t_stop, BLOCK_EVENTS, self.rng, self.track, self.members, scaling,
+                *self.work,
             )  # fmt: skip
         else:
             self.t, moved, tried = _kernel.advance_rejection(
@@ -409,10 +485,13 @@ class _Replica:
             )  # fmt: skip
             self.attempts += tried
         self.events += moved
+        return tripped
 
     def _observe(self, index: int) -> None:
         self.out[index] = self.counts
         self.observed = index + 1
+        if self.clock is not None:
+            self.bond_factors[index] = self.clock.bond
         if self.track and self.algorithm in ("tree", "composition"):
             _kernel.planes_from_members(self.counts, self.members, self.grain_plane)
         if self.track:
@@ -422,9 +501,12 @@ class _Replica:
             )  # fmt: skip
 
     def result(self) -> _ReplicaResult:
+        clock = self.clock
         return _ReplicaResult(
-            self.out, self.events, self.attempts, self.msd, self.height, self.observed
-        )
+            self.out, self.events, self.attempts, self.msd, self.height, self.observed,
+            self.bond_factors, 0 if clock is None else clock.stages,
+            0 if clock is None else clock.trips,
+        )  # fmt: skip
 
 
 def _grains(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -55,6 +55,7 @@ __all__ = [
     "exact_stationary_distribution",
     "exact_transient",
     "generator",
+    "product_law_moments",
     "reference_replicas",
     "reference_run",
     "stationary_from_generator",
@@ -376,3 +377,61 @@ def exact_stationary_distribution(model: Model, n_grains: int, capacity: int):
     probs = np.zeros(len(states))
     probs[finite] = np.exp(log_pi[finite] - log_pi[finite].max())
     return states, probs / probs.sum()
+
+
+def product_law_moments(model: Model, n_grains: int, capacity: int, *, marginals=False):
+    """Per-plane mean and variance of the grain counts under the product-form stationary law
+    of a ONE-species (size 1) model with ``n_grains`` grains, for columns far too large to
+    enumerate: ``(mean, var)``, each shape (n_planes,), and with ``marginals`` the law of
+    each plane's count, shape (n_planes, capacity + 1).
+
+    The canonical law ``pi(n) ∝ prod_j x^(j n_j) w(n_j)`` restricted to ``sum n_j = N`` is a
+    convolution over planes: with ``F_j`` the (log) weights of the planes below j and ``B_j``
+    those above, ``P(n_j = n) ∝ x^(j n) w(n) sum_m F_j(m) B_{j+1}(N - n - m)``.  Computed in
+    log space with plain loops (slow, obvious).
+    """
+    if model.n_species != 1 or integer_sizes(model)[0] != 1:
+        raise ValueError("the product form is for one species of size 1")
+    x = float(model.species[0].x)
+    if x <= 0:
+        raise ValueError("x > 0 needed (x = 0 is absorbing at the bottom)")
+    L, K, N = int(capacity), model.n_planes, int(n_grains)
+    tables = _Tables(model, L)
+    with np.errstate(divide="ignore"):
+        log_g = np.log(np.array(tables.mobility[0]))
+        log_act = np.log(np.array(tables.activity[0]))
+    log_w = np.concatenate([[0.0], np.cumsum(log_g[:L] - log_act[1 : L + 1])])
+    counts = np.arange(L + 1)
+
+    def plane(j):
+        return j * counts * math.log(x) + log_w
+
+    def convolve(a, b):
+        out = np.full(min(a.size + b.size - 1, N + 1), -np.inf)
+        for i, v in enumerate(a[: N + 1]):
+            if v == -np.inf:
+                continue
+            n = min(b.size, out.size - i)
+            out[i : i + n] = np.logaddexp(out[i : i + n], v + b[:n])
+        return out
+
+    below = [np.array([0.0])]  # below[j]: log weights of planes 0..j-1 holding m grains
+    for j in range(K):
+        below.append(convolve(below[-1], plane(j)))
+    above = [np.array([0.0])] * (K + 1)  # above[j]: planes j..K-1
+    for j in range(K - 1, -1, -1):
+        above[j] = convolve(above[j + 1], plane(j))
+    mean, var = np.zeros(K), np.zeros(K)
+    laws = np.zeros((K, L + 1))
+    for j in range(K):
+        rest = convolve(below[j], above[j + 1])  # log weight of the other planes holding m
+        log_p = np.full(L + 1, -np.inf)
+        for n in range(min(L, N) + 1):
+            if N - n < rest.size:
+                log_p[n] = plane(j)[n] + rest[N - n]
+        p = np.exp(log_p - log_p.max())
+        p /= p.sum()
+        laws[j] = p
+        mean[j] = (p * counts).sum()
+        var[j] = (p * (counts - mean[j]) ** 2).sum()
+    return (mean, var, laws) if marginals else (mean, var)

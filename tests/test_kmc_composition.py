@@ -145,11 +145,14 @@ def check_workspace(replica):
     """The work arrays after a call: blocks, groups and sums consistent with the state."""
     rate, block_of, pos, slots, start, gsum, upper, _, _ = replica.work
     tables = replica.tables
-    _, p_up, p_down, _ = replica.chunks[replica.chunk - 1]
+    _, p_up, p_down, *_ = replica.chunks[replica.chunk - 1]
     counts, occ = replica.counts, replica.occ
     n_planes = counts.shape[0]
     exact = np.array(
-        [plane_rate(j, counts, occ, tables.act, tables.mob, p_up, p_down) for j in range(n_planes)]
+        [
+            plane_rate(j, counts, occ, tables.act, tables.mob, p_up, p_down, None)
+            for j in range(n_planes)
+        ]
     )
     assert np.array_equal(rate, exact), "stored rates differ from the state's"
     assert start[0] == 0 and start[-1] == n_planes and np.all(np.diff(start) >= 0)

@@ -28,6 +28,12 @@ Three algorithms simulate the same chain:
 
 All kernels are pure functions on arrays plus a ``numpy.random.Generator``; they return at
 ``t_stop`` (the waiting time that crosses it is discarded, exact by memorylessness).
+
+The tree and composition kernels take an optional bond-scaling state (``scaling``, None for
+the exact chain): a factor per bond multiplying both directions of every hop across it
+(:mod:`kinetic._kernels.bond_scaling`).  ``scaling is None`` and ``bond is None`` are
+resolved when Numba compiles, so the exact chain runs its own specialisation with no
+factor in it.
 """
 
 from __future__ import annotations
@@ -37,7 +43,10 @@ from numba import njit
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _plane_rate(j, counts, occ, act, mob, p_up, p_down):
+def _plane_rate(j, counts, occ, act, mob, p_up, p_down, bond):
+    """Total exit rate of plane j; ``bond`` (None: the exact chain) scales both directions
+    of every hop across bond (k, k+1) by ``bond[k]``.  ``bond is None`` is resolved when
+    Numba compiles, so the exact chain runs the unscaled code, unchanged."""
     n_planes, n_species = counts.shape
     total = 0.0
     for i in range(n_species):
@@ -45,14 +54,20 @@ def _plane_rate(j, counts, occ, act, mob, p_up, p_down):
         if a == 0.0:
             continue
         if j + 1 < n_planes:
-            total += a * p_up[i] * mob[i, occ[j + 1]]
+            if bond is None:
+                total += a * p_up[i] * mob[i, occ[j + 1]]
+            else:
+                total += a * p_up[i] * mob[i, occ[j + 1]] * bond[j]
         if j > 0:
-            total += a * p_down[i] * mob[i, occ[j - 1]]
+            if bond is None:
+                total += a * p_down[i] * mob[i, occ[j - 1]]
+            else:
+                total += a * p_down[i] * mob[i, occ[j - 1]] * bond[j - 1]
     return total
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _pick_channel(j, r, counts, occ, act, mob, p_up, p_down):
+def _pick_channel(j, r, counts, occ, act, mob, p_up, p_down, bond):
     """The channel (species, target plane) of plane j that ``r``, uniform on [0, rate of j),
     falls in: species-major, up before down, the order :func:`_plane_rate` sums them in."""
     n_planes, n_species = counts.shape
@@ -63,14 +78,20 @@ def _pick_channel(j, r, counts, occ, act, mob, p_up, p_down):
         if a == 0.0:
             continue
         if j + 1 < n_planes:
-            rate = a * p_up[i] * mob[i, occ[j + 1]]
+            if bond is None:
+                rate = a * p_up[i] * mob[i, occ[j + 1]]
+            else:
+                rate = a * p_up[i] * mob[i, occ[j + 1]] * bond[j]
             if rate > 0.0:
                 last_i, last_target = i, j + 1
                 if r < rate:
                     return i, j + 1
                 r -= rate
         if j > 0:
-            rate = a * p_down[i] * mob[i, occ[j - 1]]
+            if bond is None:
+                rate = a * p_down[i] * mob[i, occ[j - 1]]
+            else:
+                rate = a * p_down[i] * mob[i, occ[j - 1]] * bond[j - 1]
             if rate > 0.0:
                 last_i, last_target = i, j - 1
                 if r < rate:
@@ -80,10 +101,60 @@ def _pick_channel(j, r, counts, occ, act, mob, p_up, p_down):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _refresh(tree, leaf_offset, low, high, counts, occ, act, mob, p_up, p_down):
+def bond_factor(k, counts, occ, sigma):
+    """Scaling factor of bond (k, k+1) for the stage table ``sigma[i, U]`` (S, 2L+1).
+
+    A function of the bond's invariants only - its occupied sites ``U = occ[k] + occ[k+1]``
+    and which species it holds - none of which a hop across the bond changes: the factor
+    multiplies a hop and its reverse alike, so detailed balance, and with it the stationary
+    law of a reversible chain, is exactly kept.  The least scaled species sets it.
+    """
+    u = occ[k] + occ[k + 1]
+    best = 0.0
+    for i in range(counts.shape[1]):
+        if counts[k, i] + counts[k + 1, i] > 0 and sigma[i, u] > best:
+            best = sigma[i, u]
+    return best if best > 0.0 else 1.0
+
+
+@njit(cache=True, nogil=True)
+def set_bond_factors(bond, counts, occ, sigma):
+    """Every bond's factor from the stage table (at the start of a stage)."""
+    for k in range(bond.size):
+        bond[k] = bond_factor(k, counts, occ, sigma)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _after_scaled_move(j, target, counts, occ, bond, sigma, fires, guard):
+    """Book-keeping of a hop j -> target under bond scaling; returns the bond whose guard
+    tripped, or -1.
+
+    The hop changes the invariants of the two neighbouring bonds only, whose factors are
+    recomputed from ``sigma`` (unless ``guard[2] != 0``: factors held fixed by the caller).
+    ``fires[0, k]`` / ``fires[1, k]`` count the up / down hops across bond k since the stage
+    began; a scaled bond (factor < 1) with at least ``guard[1]`` hops whose net transfer
+    exceeds ``guard[0]`` of them is no longer quasi-equilibrated: it trips the guard
+    (``guard[0] >= 1`` never trips).
+    """
+    b = min(j, target)
+    if guard[2] == 0.0:
+        if b > 0:
+            bond[b - 1] = bond_factor(b - 1, counts, occ, sigma)
+        if b + 1 < bond.size:
+            bond[b + 1] = bond_factor(b + 1, counts, occ, sigma)
+    fires[0 if target > j else 1, b] += 1
+    if bond[b] < 1.0:
+        n = fires[0, b] + fires[1, b]
+        if n >= guard[1] and abs(fires[0, b] - fires[1, b]) > guard[0] * n:
+            return b
+    return -1
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _refresh(tree, leaf_offset, low, high, counts, occ, act, mob, p_up, p_down, bond):
     """Recompute the leaves of planes low..high, then their ancestors level by level."""
     for plane in range(low, high + 1):
-        tree[leaf_offset + plane] = _plane_rate(plane, counts, occ, act, mob, p_up, p_down)
+        tree[leaf_offset + plane] = _plane_rate(plane, counts, occ, act, mob, p_up, p_down, bond)
     first = (leaf_offset + low) >> 1
     last = (leaf_offset + high) >> 1
     while first >= 1:
@@ -94,13 +165,13 @@ def _refresh(tree, leaf_offset, low, high, counts, occ, act, mob, p_up, p_down):
 
 
 @njit(cache=True, nogil=True)
-def build_tree(tree, counts, occ, act, mob, p_up, p_down):
+def build_tree(tree, counts, occ, act, mob, p_up, p_down, bond):
     """Fill the sum tree (size 2P, leaves P..P+K-1) from scratch."""
     n_planes = counts.shape[0]
     leaf_offset = tree.shape[0] // 2
     tree[:] = 0.0
     for j in range(n_planes):
-        tree[leaf_offset + j] = _plane_rate(j, counts, occ, act, mob, p_up, p_down)
+        tree[leaf_offset + j] = _plane_rate(j, counts, occ, act, mob, p_up, p_down, bond)
     for node in range(leaf_offset - 1, 0, -1):
         tree[node] = tree[2 * node] + tree[2 * node + 1]
 
@@ -148,25 +219,37 @@ def advance_tree(
     rng,
     track,
     members,
+    scaling,
 ):
-    """Run the rejection-free chain from t towards t_stop; returns (t, events executed).
+    """Run the rejection-free chain from t towards t_stop; returns (t, events, tripped).
 
     Returns t = t_stop when the next waiting time crosses it, or the time of the last event
     after ``max_events`` events (the caller continues from there: the next waiting time is
     drawn afresh, exact by memorylessness).  With ``track`` the moving grain is a uniformly
     random member of the source plane and ``members`` follows every grain.
+
+    ``scaling`` is None (the exact chain; ``tripped`` is then -1) or the bond-scaling state
+    ``(bond, sigma, fires, guard)`` of :func:`_after_scaled_move`: ``bond`` (K-1) holds the
+    factors of the current stage (set by :func:`set_bond_factors`), kept up to date after
+    every hop.  The call returns early, right after the hop, when a scaled bond trips the
+    guard; ``tripped`` is then that bond.
     """
+    if scaling is None:
+        bond = None
+    else:
+        bond = scaling[0]
     n_planes = counts.shape[0]
     leaf_offset = tree.shape[0] // 2
-    build_tree(tree, counts, occ, act, mob, p_up, p_down)
+    build_tree(tree, counts, occ, act, mob, p_up, p_down, bond)
     events = 0
+    tripped = -1
     while events < max_events:
         total = tree[1]
         if total <= 0.0:
-            return t_stop, events
+            return t_stop, events, tripped
         dt = rng.standard_exponential() / total
         if t + dt >= t_stop:
-            return t_stop, events
+            return t_stop, events, tripped
         t += dt
         # Select a plane by descending the tree; a round-off miss onto an empty leaf redraws.
         while True:
@@ -182,7 +265,7 @@ def advance_tree(
         j = node - leaf_offset
         if r >= tree[node]:
             r = tree[node] * 0.9999999999999999
-        chosen, target = _pick_channel(j, r, counts, occ, act, mob, p_up, p_down)
+        chosen, target = _pick_channel(j, r, counts, occ, act, mob, p_up, p_down, bond)
         if track:
             _move_grain(j, target, chosen, counts, members, rng)
         counts[j, chosen] -= 1
@@ -190,14 +273,20 @@ def advance_tree(
         occ[j] -= sizes[chosen]
         occ[target] += sizes[chosen]
         events += 1
+        if scaling is not None:
+            tripped = _after_scaled_move(
+                j, target, counts, occ, bond, scaling[1], scaling[2], scaling[3]
+            )
         low = min(j, target) - 1
         high = max(j, target) + 1
         if low < 0:
             low = 0
         if high > n_planes - 1:
             high = n_planes - 1
-        _refresh(tree, leaf_offset, low, high, counts, occ, act, mob, p_up, p_down)
-    return t, events
+        _refresh(tree, leaf_offset, low, high, counts, occ, act, mob, p_up, p_down, bond)
+        if tripped >= 0:
+            return t, events, tripped
+    return t, events, tripped
 
 
 @njit(cache=True, nogil=True)

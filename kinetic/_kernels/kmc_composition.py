@@ -59,7 +59,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .kmc import _move_grain, _pick_channel, _plane_rate
+from .kmc import _after_scaled_move, _move_grain, _pick_channel, _plane_rate
 
 WINDOW = 64  # exponent groups below the bound; rates below 2^-WINDOW of it go to the tail
 TAIL = WINDOW  # group index of the tail
@@ -175,12 +175,14 @@ def resum(rate, slots, start, gsum, order):
 
 
 @njit(cache=True, nogil=True)
-def build_blocks(counts, occ, act, mob, p_up, p_down, e_top, rate, block_of, pos, slots, start):
+def build_blocks(
+    counts, occ, act, mob, p_up, p_down, bond, e_top, rate, block_of, pos, slots, start
+):
     """Fill the blocks from scratch, each in plane order (a stable counting sort)."""
     n_planes = counts.shape[0]
     start[:] = 0
     for j in range(n_planes):
-        r = _plane_rate(j, counts, occ, act, mob, p_up, p_down)
+        r = _plane_rate(j, counts, occ, act, mob, p_up, p_down, bond)
         b = _block(r, e_top)
         rate[j] = r
         block_of[j] = b
@@ -210,6 +212,7 @@ def advance_composition(
     rng,
     track,
     members,
+    scaling,
     rate,
     block_of,
     pos,
@@ -220,23 +223,33 @@ def advance_composition(
     order,
     stats,
 ):
-    """Run the chain from t towards t_stop by composition-rejection; returns (t, events).
+    """Run the chain from t towards t_stop by composition-rejection; returns
+    (t, events, tripped).
 
     Same contract as :func:`kinetic._kernels.kmc.advance_tree`: t = t_stop when the next
     waiting time crosses it (or no move is possible), else the time of the last of
-    ``max_events`` events.  With ``track`` the moving grain is a uniformly random member of
-    the source plane and ``members`` follows every grain.  The trailing arrays come from
-    :func:`workspace`; their content on entry is irrelevant (rebuilt here).
+    ``max_events`` events, or of the hop that tripped the bond-scaling guard (``scaling``:
+    None for the exact chain, else ``(bond, sigma, fires, guard)`` as there).  With
+    ``track`` the moving grain is a uniformly random member of the source plane and
+    ``members`` follows every grain.  The trailing arrays come from :func:`workspace`; their
+    content on entry is irrelevant (rebuilt here).
     """
+    if scaling is None:
+        bond = None
+    else:
+        bond = scaling[0]
     n_planes = counts.shape[0]
     stats[STAT_CALLS] += 1
-    bound = rate_bound(act, mob, p_up, p_down)
+    tripped = -1
+    bound = rate_bound(act, mob, p_up, p_down)  # factors are <= 1: still a bound
     if bound <= 0.0:
-        return t_stop, 0
+        return t_stop, 0, tripped
     e_top = math.frexp(bound)[1]  # every plane rate is < 2^e_top
     for g in range(WINDOW):
         upper[g] = math.ldexp(1.0, e_top - g)
-    build_blocks(counts, occ, act, mob, p_up, p_down, e_top, rate, block_of, pos, slots, start)
+    build_blocks(
+        counts, occ, act, mob, p_up, p_down, bond, e_top, rate, block_of, pos, slots, start
+    )
     total = resum(rate, slots, start, gsum, order)
     err = 0.0
     trials = 0
@@ -296,7 +309,7 @@ def advance_composition(
                 r = (v - k) * bound_g  # given acceptance, uniform on [0, rate[j])
                 if r < rate[j]:
                     break
-        species, target = _pick_channel(j, r, counts, occ, act, mob, p_up, p_down)
+        species, target = _pick_channel(j, r, counts, occ, act, mob, p_up, p_down, bond)
         if track:
             _move_grain(j, target, species, counts, members, rng)
         counts[j, species] -= 1
@@ -304,11 +317,15 @@ def advance_composition(
         occ[j] -= sizes[species]
         occ[target] += sizes[species]
         events += 1
+        if scaling is not None:
+            tripped = _after_scaled_move(
+                j, target, counts, occ, bond, scaling[1], scaling[2], scaling[3]
+            )
         # Update the planes within one bond of source and target.
         low = max(min(j, target) - 1, 0)
         high = min(max(j, target) + 1, n_planes - 1)
         for plane in range(low, high + 1):
-            new = _plane_rate(plane, counts, occ, act, mob, p_up, p_down)
+            new = _plane_rate(plane, counts, occ, act, mob, p_up, p_down, bond)
             old = rate[plane]
             if new == old:
                 continue
@@ -333,7 +350,9 @@ def advance_composition(
             rate[plane] = new
             total += new - old
             err += old + new + abs(total)
+        if tripped >= 0:
+            break
     stats[STAT_TRIALS] += trials
     stats[STAT_STEPS] += steps
     stats[STAT_SHIFTS] += shifts
-    return t, events
+    return t, events, tripped

@@ -1,0 +1,247 @@
+"""Bond-symmetric rate scaling: KMC runs that follow compaction over many decades of time.
+
+Why.  In a compacting column the dilute surface planes exchange grains back and forth about
+0.4 times per grain and time unit, while the dense planes below, which set the pace of
+compaction, move a few times per decade.  The exact chain spends nearly all its events on
+the surface and stops decades before compaction does.
+
+What is scaled.  Every hop across bond (k, k+1) - up from plane k and down from plane k+1,
+of every species - is multiplied by one factor ``s_k`` in (0, 1].  The factor depends on the
+state only through what a hop across that bond cannot change: the bond's occupied sites
+``U_k = u_k + u_{k+1}`` and which species it holds.  It therefore multiplies a hop and its
+reverse alike, and for a reversible chain (one species: the monodisperse and general
+models) detailed balance - and with it the exact finite-L stationary law, the product
+measure of the particle chain - holds at every instant, whatever the factors and whenever
+they change.  Only the transient is approximated, and :attr:`BondScaling.margin` sets how
+closely.
+
+The rule.  After a quench - the start of the run, or a protocol switch - the column at age
+``a`` (time since the quench) has relaxed every mode faster than about 1/a and changes on
+the time scale ``a`` itself: compaction is logarithmic in time.  A bond much faster than
+that is slaved to the slow planes; it is slowed until, per e-fold of the age, it still
+
+* relaxes its own split ``margin`` times, and
+* makes ``margin`` times as many hops as it takes to charge a reservoir holding a fraction
+  :attr:`BondScaling.reservoir` of its grains (at most of a plane's capacity), so that it
+  passes on, close to equilibrium, the current the slow planes draw through it:
+
+    s_k = min(1, margin / (a_j Lambda(U_k))),
+    Lambda(U) = c(U) / max(V(U), reservoir * min(m, L/size)),    m = U // size
+
+``c`` is the bond's equilibrium hop rate (each way), ``V`` the variance of its split, both
+from the chain's own stationary law restricted to the two planes
+(:mod:`kinetic._kernels.bond_scaling`); ``c/V`` is a tight upper bound of the two-plane
+chain's spectral gap, its relaxation rate.  ``a_j <= a`` is the age at the start of the
+current *stage* (stage ages ``a_j = a_0 r^j``, ``r`` = :attr:`BondScaling.stage_ratio`,
+``a_0 = margin / max Lambda``, before which nothing is scaled).
+
+Why the reservoir term: the scaled bonds between the compaction front and the dilute
+surface sit in series, like resistors in front of the capacitance of the surface reservoir
+(its susceptibility, a fraction of L grains per unit of chemical potential).  Slowing them
+to their own relaxation rate alone leaves a delay of that RC ladder far longer than any one
+bond's relaxation: measured on the issue's column (K = 40, x = 0.1 and 0.18), the reservoir
+term cuts the error at equal events by 3-10x.
+
+Consequences.  Bonds that matter for the slow dynamics - ``Lambda ~ 1/a``, the compaction
+front - are never scaled, and a scaled bond stays ``margin`` times faster than them.  As the
+packing compacts ``Lambda(U_k)`` falls and the factor rises back towards 1 by itself.  Per
+e-fold of time every bond makes at most ``margin * max(V, reservoir * m)`` hops each way,
+however stiff the column, so the cost grows like ``margin * log(t)``.  The lag of the
+transient behind the exact chain falls like ``1/margin``.
+
+Protocol switches reset every factor to 1 and restart the clock (a switch is a new quench).
+A guard watches the assumption: over each stage the hops across every bond are counted up
+and down; a scaled bond with at least :attr:`BondScaling.guard_firings` hops whose net
+transfer exceeds :attr:`BondScaling.guard_imbalance` of them is not quasi-equilibrated, and
+the clock restarts as at a switch (``Trajectory.stats["guard_trips"]`` counts it).  At
+stationarity a bond's net transfer stays at its equilibrium fluctuation, far below the
+threshold; the guard is the one part of the rule that looks at the run's history.
+
+Relation to the literature: Chatterjee & Voter, J. Chem. Phys. 132, 194101 (2010) (scaling
+the rates of quasi-equilibrated fast processes, found by revisits of a superbasin); Dybeck,
+Plaisance & Neurock, J. Chem. Theory Comput. 13, 1525 (2017) (the balance test
+``|n_up - n_down| / (n_up + n_down) < delta`` over stages, fast channels scaled relative to
+the slowest non-equilibrated one); Nunez, Robie & Vlachos, J. Chem. Phys. 147, 164103 (2017)
+(rescaling from per-stage firing frequencies with a time-scale separation); Prats, Li &
+Stamatakis, J. Chem. Theory Comput. 21, 12262 (2025) (channels scaled down and back up
+within a time-scale window).  Those rules estimate time scales from noisy firing counts and
+adapt to the run's history, so they keep the stationary law only approximately.  This
+chain's stationary law is known, so here a bond's rates are computed from it, the factor is
+a function of the bond's invariants (the law is kept exactly), and the time-scale window is
+set by the age of the run.
+
+Bidisperse columns: one factor per bond, the least scaled species present setting it, each
+species' ``Lambda`` taken from a column of that species alone at the bond's occupied volume.
+Their chain is reversible only up to O(1/L), so there the stationary law is kept only to
+that order; measure the error with the margin.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from . import _validate
+from ._kernels import bond_scaling as _kernel
+from ._kernels import kmc as _kmc_kernel
+from .rates import RateTables
+
+__all__ = ["ACCELERATIONS", "BondScaling", "resolve_acceleration"]
+
+ACCELERATIONS = (None, "bond-scaling")
+
+
+@dataclass(frozen=True)
+class BondScaling:
+    """Settings of bond-symmetric rate scaling (``simulate_kmc(acceleration=...)``).
+
+    Parameters
+    ----------
+    margin : float
+        The accuracy knob, > 0: per e-fold of the run's age (time since the start or the
+        last protocol switch) a scaled bond still relaxes ``margin`` times and passes
+        ``margin`` reservoirs (see ``reservoir``), so it stays ``margin`` times faster than
+        the slowest bonds that still move.  The error of the transient falls like
+        ``1/margin``; the events per decade of time grow like ``margin``.  Check
+        convergence by running at half and at twice the margin.
+    reservoir : float
+        >= 0: the fraction of a bond's grains (at most of a plane's capacity) whose worth
+        of hops it must still make ``margin`` times per e-fold; 0 keeps only the bond's own
+        relaxation, which lets a series of scaled bonds lag behind the slow planes.
+    stage_ratio : float
+        Growth factor of the age between two updates of the factors' time dependence,
+        > 1.  Within a stage the factors use the age at its start, so they are up to this
+        factor less aggressive than the rule; a smaller ratio costs a little bookkeeping.
+    guard_imbalance : float
+        In (0, 1]: a scaled bond whose net transfer over a stage exceeds this fraction of
+        its hops (once it has ``guard_firings`` of them) is out of equilibrium and restarts
+        the clock.  1 disables the guard.
+    guard_firings : int
+        Hops across a bond, >= 1, before its balance is judged.
+    """
+
+    margin: float = 100.0
+    reservoir: float = 0.1
+    stage_ratio: float = 1.25
+    guard_imbalance: float = 0.5
+    guard_firings: int = 200
+
+    def __post_init__(self):
+        checks = {
+            "margin": lambda v: _validate.real("BondScaling.margin", v, low=0.0, low_open=True),
+            "reservoir": lambda v: _validate.real("BondScaling.reservoir", v, low=0.0),
+            "stage_ratio": lambda v: _validate.real(
+                "BondScaling.stage_ratio", v, low=1.0, low_open=True
+            ),
+            "guard_imbalance": lambda v: _validate.real(
+                "BondScaling.guard_imbalance", v, low=0.0, high=1.0, low_open=True
+            ),
+            "guard_firings": lambda v: _validate.integer("BondScaling.guard_firings", v, minimum=1),
+        }
+        for name, check in checks.items():
+            object.__setattr__(self, name, check(getattr(self, name)))
+
+    def describe(self) -> dict:
+        """The settings, for run metadata."""
+        return {"method": "bond-scaling", **asdict(self)}
+
+
+def resolve_acceleration(acceleration) -> BondScaling | None:
+    """``None`` (the exact chain), ``"bond-scaling"`` (default settings) or a
+    :class:`BondScaling`; anything else is a ``ValueError``."""
+    if acceleration is None or isinstance(acceleration, BondScaling):
+        return acceleration
+    if acceleration == "bond-scaling":
+        return BondScaling()
+    raise ValueError(
+        f"acceleration must be None, 'bond-scaling' or a kinetic.BondScaling, got {acceleration!r}"
+    )
+
+
+class ScalingPlan:
+    """What every replica of one run shares: the bonds' relaxation rates per gravity ratio.
+
+    ``rates(x)`` is ``lambda_i(U)``, shape (n_species, 2L+1), for the protocol segment with
+    gravity ratios ``x`` (computed once per distinct x and kept).
+    """
+
+    def __init__(self, settings: BondScaling, tables: RateTables, capacity: int):
+        self.settings = settings
+        self.tables = tables
+        self.capacity = capacity
+        self._rates: dict[tuple, np.ndarray] = {}
+
+    def rates(self, p_up: np.ndarray, p_down: np.ndarray) -> np.ndarray:
+        key = (tuple(np.asarray(p_up).tolist()), tuple(np.asarray(p_down).tolist()))
+        if key not in self._rates:
+            n_species = self.tables.act.shape[0]
+            out = np.zeros((n_species, 2 * self.capacity + 1))
+            for i in range(n_species):
+                _kernel.bond_relaxation_rates(
+                    self.tables.act[i], self.tables.mob[i], int(self.tables.sizes[i]),
+                    float(p_up[i]), float(p_down[i]), self.settings.reservoir, out[i],
+                )  # fmt: skip
+            self._rates[key] = out
+        return self._rates[key]
+
+
+class ScalingClock:
+    """One replica's bond-scaling state: the factors, the stage, the guard's counters.
+
+    Everything the continuation depends on is here, so a replica pickled between kernel
+    calls resumes bit for bit.  ``kernel_state`` is the tuple the kernels take.
+    """
+
+    def __init__(self, plan: ScalingPlan, n_planes: int):
+        settings = plan.settings
+        self.plan = plan
+        n_species = plan.tables.act.shape[0]
+        self.bond = np.ones(n_planes - 1)
+        self.sigma = np.ones((n_species, 2 * plan.capacity + 1))
+        self.fires = np.zeros((2, n_planes - 1), dtype=np.int64)
+        self.guard = np.array([settings.guard_imbalance, float(settings.guard_firings), 0.0])
+        self.rates = np.zeros_like(self.sigma)
+        self.first_age = math.inf
+        self.origin = 0.0
+        self.stage = -1
+        self.stage_end = math.inf
+        self.segment = -1
+        self.stages = 0
+        self.trips = 0
+
+    @property
+    def kernel_state(self) -> tuple:
+        return (self.bond, self.sigma, self.fires, self.guard)
+
+    def start_segment(self, segment: int, t_start: float, p_up, p_down) -> None:
+        """A new protocol segment (or the start of the run): new rates, the clock restarts."""
+        self.segment = segment
+        self.rates = self.plan.rates(p_up, p_down)
+        fastest = float(self.rates.max())
+        self.first_age = self.plan.settings.margin / fastest if fastest > 0 else math.inf
+        self.restart(t_start)
+
+    def restart(self, t: float) -> None:
+        """Every factor back to 1 and the age counted from t (a switch, or a guard trip)."""
+        self.origin = t
+        self.stage = -1
+        self.stage_end = t + self.first_age
+        self.sigma[:] = 1.0
+        self.bond[:] = 1.0
+        self.fires[:] = 0
+
+    def next_stage(self, counts, occ) -> None:
+        """Advance to the stage that starts at ``stage_end``: factors for its age."""
+        settings = self.plan.settings
+        self.stage += 1
+        self.stages += 1
+        ratio = settings.stage_ratio
+        age = self.first_age * ratio**self.stage
+        self.stage_end = self.origin + self.first_age * ratio ** (self.stage + 1)
+        with np.errstate(divide="ignore", over="ignore"):
+            self.sigma[:] = np.minimum(1.0, settings.margin / (age * self.rates))
+        self.sigma[self.rates <= 0.0] = 1.0
+        _kmc_kernel.set_bond_factors(self.bond, counts, occ, self.sigma)
+        self.fires[:] = 0

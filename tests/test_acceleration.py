@@ -1,0 +1,617 @@
+"""Bond-symmetric rate scaling (``simulate_kmc(acceleration=...)``, kinetic.acceleration).
+
+What is checked, and against what:
+
+* the construction: a bond's factor is unchanged by a hop across that bond, so the scaled
+  generator of a tiny column satisfies detailed balance with the product measure (checked on
+  the full generator, built from ``reference_chain``; a factor that reads one plane of the bond
+  breaks it, which shows the check has power);
+* ``acceleration=None`` is the exact chain, bit for bit: the same digest as the code before
+  scaling existed, and a scaling that never scales reproduces the exact chain's numbers;
+* the bookkeeping: settings validation, statistics, workers, checkpoint and resume, protocol
+  switches resetting the factors, the guard;
+* statistics (seeded; tolerances from the replicas' standard errors): the exact finite-L
+  stationary law is kept (product measure by convolution in ``reference_chain``), the
+  transient matches the exact chain, the long run follows the master equation to t = 1e12,
+  and the error falls as the margin grows (a fitted slope).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import math
+import pickle
+
+import numba
+import numpy as np
+import pytest
+import reference_chain as rc
+from helpers import general_model, loose
+from scipy import stats
+
+import kinetic
+from kinetic import BondScaling, Model, Protocol, simulate_kmc, solve_master
+from kinetic import kmc as kmc_module
+from kinetic._kernels import bond_scaling as scaling_kernels
+from kinetic._kernels import kmc as kmc_kernels
+from kinetic._kernels import kmc_composition as composition_kernels
+from kinetic._kernels.kmc import _plane_rate
+from kinetic.acceleration import ScalingPlan
+from kinetic.rates import rate_tables
+
+bond_factor = getattr(kmc_kernels.bond_factor, "py_func", kmc_kernels.bond_factor)
+after_move = getattr(kmc_kernels._after_scaled_move, "py_func", kmc_kernels._after_scaled_move)
+plane_rate = getattr(_plane_rate, "py_func", _plane_rate)
+FAMILY_ALPHA = 1e-3
+NEVER = BondScaling(margin=1e300)  # scales nothing: the factors stay exactly 1
+
+
+def z_threshold(n_comparisons: int) -> float:
+    """Bonferroni |z| bound for a family-wise level FAMILY_ALPHA (never below 4)."""
+    return max(4.0, float(stats.norm.isf(FAMILY_ALPHA / (2 * max(n_comparisons, 1)))))
+
+
+def two_sample_z(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """z of the difference of two ensemble means over axis 0 (independent replicas)."""
+    se = np.sqrt(a.var(axis=0, ddof=1) / a.shape[0] + b.var(axis=0, ddof=1) / b.shape[0])
+    return (a.mean(axis=0) - b.mean(axis=0)) / se
+
+
+def pooled_chi2(observed: np.ndarray, expected_prob: np.ndarray) -> float:
+    """Chi-square p-value of counts against a law; bins expected below 5 pooled together."""
+    expected = observed.sum() * expected_prob
+    assert not np.any((expected_prob < 1e-300) & (observed > 0)), "an impossible occupancy"
+    big = expected >= 5
+    obs, exp = list(observed[big]), list(expected[big])
+    if expected[~big].sum() > 0:
+        obs.append(observed[~big].sum())
+        exp.append(expected[~big].sum())
+    obs, exp = np.array(obs, float), np.array(exp)
+    if obs.size < 2:
+        return 1.0
+    return float(stats.chi2.sf(((obs - exp) ** 2 / exp).sum(), obs.size - 1))
+
+
+def lowest_planes(replicas: np.ndarray, n: int = 10) -> np.ndarray:
+    """1 - mean density of the lowest n planes per replica and time."""
+    return 1.0 - replicas[..., 0, :n].mean(axis=-1)
+
+
+# ============================================================================ settings
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("margin", 0.0), ("margin", -1.0), ("margin", float("inf")), ("margin", "100"),
+        ("reservoir", -0.1), ("stage_ratio", 1.0), ("stage_ratio", 0.5),
+        ("guard_imbalance", 0.0), ("guard_imbalance", 1.5), ("guard_firings", 0),
+        ("guard_firings", 2.5),
+    ],
+)  # fmt: skip
+def test_bad_settings_name_the_field(field, value):
+    with pytest.raises(ValueError, match=f"BondScaling.{field} must be"):
+        BondScaling(**{field: value})
+
+
+def test_bad_acceleration_arguments():
+    model = Model.monodisperse(6, 0.3)
+    rho = loose(6, 3)
+    with pytest.raises(ValueError, match="acceleration must be None, 'bond-scaling'"):
+        simulate_kmc(model, rho, [1.0], capacity=10, acceleration="fast")
+    with pytest.raises(ValueError, match="not available with algorithm 'rejection'"):
+        simulate_kmc(model, rho, [1.0], capacity=10, algorithm="rejection", acceleration=NEVER)
+
+
+def test_default_settings_are_recorded():
+    model = Model.monodisperse(6, 0.3)
+    run = simulate_kmc(model, loose(6, 3), [1.0], capacity=10, seed=1, acceleration="bond-scaling")
+    assert run.metadata["acceleration"] == {"method": "bond-scaling", **vars(BondScaling())}
+    exact = simulate_kmc(model, loose(6, 3), [1.0], capacity=10, seed=1)
+    assert exact.metadata["acceleration"] is None
+    assert "bond_factors" not in exact.stats
+
+
+# ============================================================================ construction
+def _kernel_counts(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(counts (K, S), occupied sites (K,)) in the kernels' layout from (S, K) counts."""
+    counts = np.ascontiguousarray(np.asarray(n).T).astype(np.int64)
+    return counts, counts @ np.ones(counts.shape[1], dtype=np.int64)
+
+
+@pytest.mark.parametrize("kind", ["monodisperse", "bidisperse"])
+def test_a_hop_across_a_bond_leaves_its_factor_unchanged(kind, rng):
+    """The factor reads only what the bond's own hops conserve (the property that keeps
+    detailed balance); random states, random stage tables, every feasible hop."""
+    model = Model.monodisperse(6, 0.4) if kind == "monodisperse" else Model.bidisperse(6, 0.4)
+    sizes = model.sizes.astype(np.int64)
+    capacity = 12
+    for _ in range(200):
+        n = rng.integers(0, 4, size=(model.n_species, model.n_planes))
+        if np.any(sizes @ n > capacity):
+            continue
+        sigma = rng.uniform(1e-6, 1.0, size=(model.n_species, 2 * capacity + 1))
+        counts = np.ascontiguousarray(n.T)
+        occ = counts @ sizes
+        for _, i, source, target in rc.transitions(model, n, capacity):
+            moved = counts.copy()
+            moved[source, i] -= 1
+            moved[target, i] += 1
+            k = min(source, target)
+            assert bond_factor(k, moved, moved @ sizes, sigma) == bond_factor(k, counts, occ, sigma)
+
+
+@pytest.mark.parametrize("algorithm", ["tree", "composition"])
+@pytest.mark.parametrize("kind", ["monodisperse", "bidisperse"])
+def test_kernels_keep_every_factor_and_plane_rate_current(algorithm, kind, rng):
+    """After any number of hops, in pieces of a few events, every factor is the stage table's
+    value at the current state and the kernel's stored plane rates include the factors: a
+    factor left stale by a hop next to its bond would depend on the path, not the state, and
+    break detailed balance by an amount too small for a statistical test to see."""
+    n_planes, capacity = 12, 20
+    model = (
+        Model.monodisperse(n_planes, 0.3)
+        if kind == "monodisperse"
+        else Model.bidisperse(n_planes, 0.3)
+    )
+    tables = rate_tables(model, capacity)
+    n0 = kmc_module.counts_from_density(model, np.full((model.n_species, n_planes), 0.2), capacity)
+    counts = np.ascontiguousarray(n0.T).astype(np.int64)
+    occ = counts @ tables.sizes
+    p_up, p_down = model.x / (1 + model.x), 1 / (1 + model.x)
+    sigma = rng.uniform(0.05, 1.0, size=(model.n_species, 2 * capacity + 1))
+    bond = np.ones(n_planes - 1)
+    kmc_kernels.set_bond_factors(bond, counts, occ, sigma)
+    fires = np.zeros((2, n_planes - 1), dtype=np.int64)
+    scaling = (bond, sigma, fires, np.array([1.0, 1e18, 0.0]))  # a guard that never trips
+    generator = np.random.default_rng(5)
+    members = np.zeros((1, 1, 1), dtype=np.int32)
+    tree = np.zeros(2 * 16)
+    work = composition_kernels.workspace(n_planes)
+    t, moved_total = 0.0, 0
+    for _ in range(60):
+        if algorithm == "tree":
+            t, moved, _ = kmc_kernels.advance_tree(
+                counts, occ, tables.act, tables.mob, tables.sizes, p_up, p_down, tree, t,
+                math.inf, 7, generator, False, members, scaling,
+            )  # fmt: skip
+            stored = tree[16 : 16 + n_planes]
+        else:
+            t, moved, _ = composition_kernels.advance_composition(
+                counts, occ, tables.act, tables.mob, tables.sizes, p_up, p_down, t, math.inf,
+                7, generator, False, members, scaling, *work,
+            )  # fmt: skip
+            stored = work[0]
+        moved_total += moved
+        expected = [bond_factor(k, counts, occ, sigma) for k in range(n_planes - 1)]
+        assert np.array_equal(bond, expected), "a factor is stale"
+        rates = [
+            plane_rate(j, counts, occ, tables.act, tables.mob, p_up, p_down, bond)
+            for j in range(n_planes)
+        ]
+        np.testing.assert_allclose(stored, rates, rtol=1e-12, err_msg="a plane rate is stale")
+    assert moved_total == 60 * 7 and np.all(counts.sum(axis=0) == n0.sum(axis=1))
+
+
+def _scaled_generator(model, states, capacity, factor):
+    """Generator of the chain with every hop across bond k multiplied by factor(k, state)."""
+    index = rc.state_index(states)
+    q = np.zeros((len(states), len(states)))
+    for a, state in enumerate(states):
+        for rate, i, source, target in rc.transitions(model, state, capacity):
+            new = state.copy()
+            new[i, source] -= 1
+            new[i, target] += 1
+            b = index[new.tobytes()]
+            scaled = rate * factor(min(source, target), state)
+            q[a, b] += scaled
+            q[a, a] -= scaled
+    return q
+
+
+@pytest.mark.parametrize("which", ["monodisperse", "general"])
+def test_scaled_generator_keeps_the_product_measure_exactly(which, rng):
+    """pi Q = 0 for the product measure pi, with factors from random stage tables; a factor
+    that reads plane k alone (not a bond invariant) breaks it by many orders of magnitude."""
+    model = Model.monodisperse(4, 0.4) if which == "monodisperse" else general_model(4, 0.4)
+    capacity, n_grains = 4, 7
+    states, pi = rc.exact_stationary_distribution(model, n_grains, capacity)
+    states = states[:, None, :]  # (n_states, S = 1, K)
+    sigma = rng.uniform(1e-3, 1.0, size=(1, 2 * capacity + 1))
+
+    def invariant(k, state):
+        counts, occ = _kernel_counts(state)
+        return bond_factor(k, counts, occ, sigma)
+
+    def broken(k, state):
+        return sigma[0, state[0, k]]
+
+    residual = np.abs(pi @ _scaled_generator(model, states, capacity, invariant)).max()
+    rate_scale = np.abs(np.diag(_scaled_generator(model, states, capacity, invariant))).max()
+    assert residual < 1e-13 * rate_scale
+    broken_residual = np.abs(pi @ _scaled_generator(model, states, capacity, broken)).max()
+    assert broken_residual > 1e-4 * rate_scale
+
+
+def test_scaled_plane_rates_are_the_chain_rates_times_the_bond_factors(rng):
+    model = Model.bidisperse(5, 0.3)
+    capacity = 10
+    tables = rate_tables(model, capacity)
+    n = np.array([[3, 2, 1, 0, 2], [1, 2, 0, 1, 0]])
+    counts, occ = np.ascontiguousarray(n.T), np.ascontiguousarray(n.T) @ tables.sizes
+    bond = rng.uniform(0.01, 1.0, size=model.n_planes - 1)
+    xs = model.x
+    p_up, p_down = xs / (1 + xs), 1 / (1 + xs)
+    expected = np.zeros(model.n_planes)
+    for rate, _, source, target in rc.transitions(model, n, capacity):
+        expected[source] += rate * bond[min(source, target)]
+    got = [
+        plane_rate(j, counts, occ, tables.act, tables.mob, p_up, p_down, bond)
+        for j in range(model.n_planes)
+    ]
+    np.testing.assert_allclose(got, expected, rtol=1e-12)
+
+
+def test_bond_rates_are_the_two_plane_gap_bound():
+    """c/V of a lone bond against the spectral gap of its two-plane chain (Poincare: c/V >=
+    gap, equal for one grain), and the reservoir term only ever lowers the rate."""
+    model = Model.monodisperse(4, 0.3, alpha=1.0)
+    capacity = 20
+    tables = rate_tables(model, capacity)
+    x = 0.3
+    p_up, p_down = x / (1 + x), 1 / (1 + x)
+    bare = np.zeros(2 * capacity + 1)
+    scaling_kernels.bond_relaxation_rates(tables.act[0], tables.mob[0], 1, p_up, p_down, 0.0, bare)
+    floored = np.zeros_like(bare)
+    scaling_kernels.bond_relaxation_rates(
+        tables.act[0], tables.mob[0], 1, p_up, p_down, 0.5, floored
+    )
+    act, mob = tables.act[0], tables.mob[0]
+    for m in range(1, 2 * capacity):
+        ns = np.arange(max(0, m - capacity), min(m, capacity) + 1)
+        q = np.zeros((ns.size, ns.size))
+        for a, n in enumerate(ns):
+            if a > 0:
+                q[a, a - 1] = act[n] * p_up * mob[m - n]  # a grain up: n -> n - 1
+            if a < ns.size - 1:
+                q[a, a + 1] = act[m - n] * p_down * mob[n]  # a grain down: n -> n + 1
+            q[a, a] = -q[a].sum()
+        gap = -np.sort(np.linalg.eigvals(q).real)[-2]
+        assert gap <= bare[m] * (1 + 1e-9) <= 1.3 * gap, m
+    assert bare[1] == pytest.approx(model.species[0].mobility(np.array([0.0]))[0], rel=1e-12)
+    assert np.all(floored <= bare) and np.any(floored < bare)
+    assert bare[0] == 0.0 and bare[2 * capacity] == 0.0  # nothing to relax
+
+
+# ============================================================================ exact path
+# The digest of the exact chain's numbers for a fixed battery of runs, produced by the code of
+# commit cca6e4e - before bond scaling existed - with these versions of NumPy and Numba
+# (their random streams and floating point define the bits).
+EXACT_DIGEST = "efb66df2031518be185a36a7567e85569f69a0940fe0a01e543552e0f3afebe9"
+DIGEST_VERSIONS = ("2.4.6", "0.68.1")
+
+
+def _exact_battery_digest() -> str:
+    digest = hashlib.sha256()
+    mono = Model.monodisperse(12, 0.4, alpha=1.0)
+    bi = Model.bidisperse(12, 0.4, alpha=2.0)
+    rho_b = np.zeros((2, 12))
+    rho_b[0, :8], rho_b[1, :8] = 0.3, 0.1
+    taps = Protocol.taps(0.4, 1.0, 3.0, 3)
+    for model, rho in ((mono, loose(12, 8)), (bi, rho_b)):
+        for algorithm, track, protocol in itertools.product(
+            ("tree", "composition", "rejection"), (False, True), (None, taps)
+        ):
+            run = simulate_kmc(
+                model, rho, [0.5, 2.0, 7.0, 11.5], capacity=30, replicas=3, seed=2026,
+                algorithm=algorithm, track_grains=track, protocol=protocol, workers=1,
+            )  # fmt: skip
+            digest.update(run.replicas.tobytes())
+            if run.tracers is not None:
+                digest.update(run.tracers["msd"].tobytes())
+                digest.update(run.tracers["mean_height"].tobytes())
+            digest.update(str(run.stats["events"]).encode())
+    return digest.hexdigest()
+
+
+@pytest.mark.skipif(
+    (np.__version__, numba.__version__) != DIGEST_VERSIONS,
+    reason=f"the recorded digest is for NumPy/Numba {DIGEST_VERSIONS}; other versions may "
+    "draw other bits (the never-scaling test below still runs)",
+)
+def test_exact_chain_is_bit_for_bit_what_it_was_before_scaling():
+    assert _exact_battery_digest() == EXACT_DIGEST
+
+
+@pytest.mark.parametrize("algorithm", ["tree", "composition"])
+def test_a_scaling_that_never_scales_is_the_exact_chain_bit_for_bit(algorithm):
+    model = Model.monodisperse(12, 0.3)
+    taps = Protocol.steps([30.0], [0.3, 0.6])
+    kwargs = dict(capacity=30, replicas=3, seed=5, algorithm=algorithm, track_grains=True)
+    for protocol in (None, taps):
+        exact = simulate_kmc(model, loose(12, 8), [1.0, 40.0, 1e3], protocol=protocol, **kwargs)
+        never = simulate_kmc(
+            model, loose(12, 8), [1.0, 40.0, 1e3], protocol=protocol, acceleration=NEVER,
+            **kwargs,
+        )  # fmt: skip
+        assert np.array_equal(exact.replicas, never.replicas)
+        assert np.array_equal(exact.tracers["msd"], never.tracers["msd"])
+        assert exact.stats["events"] == never.stats["events"]
+        assert np.all(never.stats["bond_factors"] == 1.0) and never.stats["stages"] == 0
+
+
+# ============================================================================ bookkeeping
+def test_statistics_of_an_accelerated_run():
+    model = Model.monodisperse(20, 0.2)
+    times = [1.0, 10.0, 1e4, 1e6]
+    run = simulate_kmc(model, loose(20, 10), times, capacity=50, replicas=3, seed=3,
+                       acceleration="bond-scaling")  # fmt: skip
+    s = run.stats
+    assert s["bond_factors"].shape == (4, 19)
+    assert s["scaling_min"].shape == s["scaling_median"].shape == s["scaled_bonds"].shape == (4,)
+    assert np.all((s["bond_factors"] > 0) & (s["bond_factors"] <= 1))
+    assert s["scaled_bonds"][0] == 0 and s["scaling_min"][0] == 1.0  # before any stage
+    assert s["scaled_bonds"][-1] > 0 and s["scaling_min"][-1] < 1e-3  # long after
+    assert np.all(s["scaling_min"] <= s["scaling_median"])
+    assert s["stages"] > 0 and s["events"] > 0 and s["guard_trips"] >= 0
+    exact_events = simulate_kmc(model, loose(20, 10), [1e5], capacity=50, seed=3).stats
+    assert s["events"] / 3 < exact_events["events"] / 3  # to 1e6 in a third of exact to 1e5
+
+
+@pytest.mark.parametrize("algorithm", ["tree", "composition"])
+def test_accelerated_runs_do_not_depend_on_workers(algorithm):
+    model = Model.monodisperse(15, 0.2)
+    kwargs = dict(capacity=40, replicas=5, seed=8, algorithm=algorithm, acceleration="bond-scaling")
+    one = simulate_kmc(model, loose(15, 8), [10.0, 1e5], workers=1, **kwargs)
+    two = simulate_kmc(model, loose(15, 8), [10.0, 1e5], workers=2, **kwargs)
+    other = simulate_kmc(model, loose(15, 8), [10.0, 1e5], workers=2, **{**kwargs, "seed": 9})
+    assert np.array_equal(one.replicas, two.replicas)
+    assert np.array_equal(one.stats["bond_factors"], two.stats["bond_factors"])
+    assert not np.array_equal(one.replicas, other.replicas)
+
+
+def test_interrupted_accelerated_run_resumes_bit_for_bit(tmp_path, monkeypatch):
+    monkeypatch.setattr(kmc_module, "BLOCK_EVENTS", 5_000)  # many pause points
+    model = Model.monodisperse(30, 0.1)
+    times = np.logspace(-1, 10, 12)
+    kwargs = dict(capacity=200, replicas=2, seed=4, workers=2, acceleration="bond-scaling",
+                  track_grains=True)  # fmt: skip
+    simulate_kmc(model, loose(30, 15), [0.1], **kwargs)  # compiled before the timing
+    full = simulate_kmc(model, loose(30, 15), times, **kwargs)
+    path = tmp_path / "run.pkl"
+    budget = 0.2 * full.stats["wall_time"]
+    cut = simulate_kmc(model, loose(30, 15), times, checkpoint=path, max_wall_time=budget,
+                       **kwargs)  # fmt: skip
+    assert cut.status.startswith("budget") and path.is_file()
+    saved = pickle.loads(path.read_bytes())
+    assert saved["partial"], "the budget must stop the run mid-way"
+    for _ in range(50):
+        resumed = simulate_kmc(model, loose(30, 15), times, checkpoint=path,
+                               max_wall_time=budget, **kwargs)  # fmt: skip
+        if resumed.success:
+            break
+    assert resumed.success
+    assert np.array_equal(resumed.replicas, full.replicas)
+    assert np.array_equal(resumed.tracers["msd"], full.tracers["msd"])
+    for key in ("events", "stages", "guard_trips"):
+        assert resumed.stats[key] == full.stats[key]
+    assert np.array_equal(resumed.stats["bond_factors"], full.stats["bond_factors"])
+    with pytest.raises(ValueError, match="belongs to a different run"):
+        simulate_kmc(model, loose(30, 15), times, checkpoint=path,
+                     **{**kwargs, "acceleration": BondScaling(margin=50.0)})  # fmt: skip
+
+
+def test_a_protocol_switch_resets_every_factor():
+    """Scaled long before a switch, all factors are 1 right after it (a new quench)."""
+    model = Model.monodisperse(20, 0.2)
+    switch = 1e6
+    protocol = Protocol.steps([switch], [0.2, 0.3])
+    times = [0.9 * switch, switch * (1 + 1e-9), 1e8]
+    run = simulate_kmc(model, loose(20, 10), times, capacity=50, replicas=4, seed=2,
+                       protocol=protocol, acceleration="bond-scaling")  # fmt: skip
+    assert run.stats["scaled_bonds"][0] > 0
+    assert np.all(run.stats["bond_factors"][1] == 1.0)
+    assert run.stats["scaled_bonds"][2] > 0
+
+
+def test_guard_bookkeeping():
+    """A hop is counted on its bond; a scaled bond trips once it has guard[1] hops whose net
+    transfer exceeds guard[0] of them; an unscaled bond, or too few hops, never trips."""
+    n_planes = 4
+    counts = np.array([[3], [2], [0], [0]], dtype=np.int64)
+    occ = counts[:, 0].copy()
+    sigma = np.full((1, 9), 0.5)
+    guard = np.array([0.5, 4.0, 0.0])
+    bond = np.array([0.5, 1.0, 0.5])
+    fires = np.zeros((2, n_planes - 1), dtype=np.int64)
+    # three down hops across bond 0 (plane 1 -> 0): counted, below the firing threshold
+    for _ in range(3):
+        assert after_move(1, 0, counts, occ, bond, sigma, fires, guard) == -1
+    assert fires[:, 0].tolist() == [0, 3]
+    assert after_move(1, 0, counts, occ, bond, sigma, fires, guard) == 0  # 4 hops, net 4
+    fires[:] = 0
+    for _ in range(4):  # bond 1 is unscaled (factor 1): never trips
+        after_move(2, 1, counts, occ, bond, sigma, fires, guard)
+    fires[:] = 0
+    bond[1] = 0.5
+    for source, target in [(1, 2), (2, 1), (1, 2), (2, 1)]:  # balanced: never trips
+        assert after_move(source, target, counts, occ, bond, sigma, fires, guard) == -1
+    # the neighbouring factors follow the stage table (guard[2] == 0); an empty bond is 1
+    assert bond[0] == 0.5 and bond[2] == 1.0
+
+
+def test_the_guard_restarts_the_clock_of_a_collapsing_column():
+    """Too small a margin scales the bonds of a column that is still collapsing; a tight
+    guard sees the net flow through them, restarts the clock and recovers the exact chain's
+    density, a disabled guard lets the lag through (many standard errors)."""
+    model = Model.monodisperse(30, 0.5)
+    rho = loose(30, 25, 0.6)
+    kwargs = dict(capacity=100, replicas=16)
+    exact = simulate_kmc(model, rho, [1e4], seed=2, **kwargs)
+    tight = BondScaling(margin=10.0, guard_imbalance=0.05, guard_firings=50)
+    guarded = simulate_kmc(model, rho, [1e4], seed=1, acceleration=tight, **kwargs)
+    off = BondScaling(margin=10.0, guard_imbalance=1.0)
+    unguarded = simulate_kmc(model, rho, [1e4], seed=1, acceleration=off, **kwargs)
+    assert guarded.stats["guard_trips"] > 0
+    assert unguarded.stats["guard_trips"] == 0
+    reference = lowest_planes(exact.replicas)
+    assert abs(two_sample_z(lowest_planes(guarded.replicas), reference)[0]) < 4
+    assert two_sample_z(lowest_planes(unguarded.replicas), reference)[0] > 8
+
+
+def test_relaxation_rates_are_shared_per_gravity_ratio():
+    model = Model.monodisperse(5, 0.3)
+    plan = ScalingPlan(BondScaling(), rate_tables(model, 10), 10)
+    up, down = np.array([0.3 / 1.3]), np.array([1 / 1.3])
+    assert plan.rates(up, down) is plan.rates(up.copy(), down.copy())
+    zero = plan.rates(np.array([0.0]), np.array([1.0]))
+    assert np.all(zero == 0.0)  # x = 0: no bond is in equilibrium, nothing is scaled
+
+
+# ============================================================================ statistics
+@pytest.mark.parametrize("which", ["monodisperse", pytest.param("general", marks=pytest.mark.slow)])
+def test_the_exact_finite_L_stationary_law_is_kept(which):
+    """K = 10, L = 10, where the finite-L law differs visibly from mean field: the accelerated
+    ensemble (default settings) matches the product law by t = 1500, when the exact chain has
+    equilibrated, and later: per-plane means and second moments within standard errors, and
+    each plane's whole occupancy law (chi-square)."""
+    model = Model.monodisperse(10, 0.5, alpha=1.0) if which == "monodisperse" else general_model(10)
+    capacity, replicas = 10, 3000
+    counts = kmc_module.counts_from_density(model, loose(10, 10, 0.3), capacity)
+    n_grains = int(counts.sum())
+    mean, var, laws = rc.product_law_moments(model, n_grains, capacity, marginals=True)
+    times = [1500.0, 1e6]
+    run = simulate_kmc(model, counts, times, capacity=capacity, replicas=replicas, seed=61,
+                       acceleration="bond-scaling")  # fmt: skip
+    n = run.replicas[:, :, 0, :] * capacity  # (R, T, K) grain counts
+    assert run.stats["scaled_bonds"][-1] > 0  # the law is kept while bonds are scaled
+    limit = z_threshold(2 * len(times) * model.n_planes)
+    z_mean = (n.mean(axis=0) - mean) / np.sqrt(var / replicas)
+    second = n**2
+    z_second = (second.mean(axis=0) - (var + mean**2)) / (
+        second.std(axis=0, ddof=1) / np.sqrt(replicas)
+    )
+    assert np.abs(z_mean).max() < limit, np.abs(z_mean).max(axis=1)
+    assert np.abs(z_second).max() < limit, np.abs(z_second).max(axis=1)
+    counts_int = np.rint(n).astype(int)
+    p_values = [
+        pooled_chi2(np.bincount(counts_int[:, t, k], minlength=capacity + 1), laws[k])
+        for t in range(len(times))
+        for k in range(model.n_planes)
+    ]
+    assert min(p_values) > FAMILY_ALPHA / len(p_values), min(p_values)
+    # power: the mean-field stationary profile is more than twice the bound away
+    mean_field = kinetic.stationary_profile(model, n_grains / capacity).reshape(-1) * capacity
+    assert np.abs((mean_field - mean) / np.sqrt(var / replicas)).max() > 2 * limit
+
+
+def test_error_falls_as_the_margin_grows():
+    """A collapsing column (x = 0.5) against the exact chain: the largest relative error of
+    1 - <rho_0..9> over t <= 1e4 falls steeply with the margin (fitted log-log slope), and at
+    the largest margin it is within the standard errors."""
+    model = Model.monodisperse(30, 0.5)
+    rho = loose(30, 25, 0.6)
+    times = np.logspace(1, 4, 7)
+    kwargs = dict(capacity=100, replicas=64)
+    exact = lowest_planes(simulate_kmc(model, rho, times, seed=71, **kwargs).replicas)
+    margins = np.array([10.0, 20.0, 40.0, 80.0])
+    errors, worst_z = [], []
+    for margin in margins:
+        run = simulate_kmc(model, rho, times, seed=72, acceleration=BondScaling(margin=margin),
+                           **kwargs)  # fmt: skip
+        fast = lowest_planes(run.replicas)
+        errors.append(np.abs(fast.mean(axis=0) / exact.mean(axis=0) - 1.0).max())
+        worst_z.append(np.abs(two_sample_z(fast, exact)).max())
+    slope = np.polyfit(np.log(margins), np.log(errors), 1)[0]
+    assert np.all(np.diff(errors) < 0), errors
+    assert slope < -1.0, (slope, errors)
+    assert worst_z[0] > 8 and worst_z[-1] < z_threshold(times.size), worst_z
+
+
+@pytest.mark.slow
+def test_transient_matches_the_exact_chain():
+    """K = 40, x = 0.18, L = 200 from the loose uniform start to t = 3e5 (the exact chain's
+    reach): two-sample z-tests, at every observation time, of the lowest planes' density, the
+    bulk density, the energy and the tracers' mean-square displacement and mean height,
+    accelerated (default settings, tree and composition) against exact."""
+    model = Model.monodisperse(40, 0.18)
+    rho = np.full(40, 0.375)
+    times = np.logspace(0, np.log10(3e5), 12)
+    kwargs = dict(capacity=200, replicas=48, track_grains=True)
+    exact = simulate_kmc(model, rho, times, seed=81, **kwargs)
+    observables = {
+        "lowest": lambda r: lowest_planes(r.replicas),
+        "bulk": lambda r: kinetic.bulk_density(r.replicas),
+        "energy": lambda r: kinetic.energy(r.replicas),
+    }
+    for algorithm, seed in (("tree", 82), ("composition", 83)):
+        fast = simulate_kmc(model, rho, times, seed=seed, algorithm=algorithm,
+                            acceleration="bond-scaling", **kwargs)  # fmt: skip
+        assert fast.stats["events"] < exact.stats["events"] / 10
+        limit = z_threshold(2 * 5 * times.size)
+        for name, observable in observables.items():
+            z = two_sample_z(observable(fast), observable(exact))
+            assert np.abs(z).max() < limit, (algorithm, name, z)
+        for name in ("msd", "mean_height"):
+            se = np.hypot(fast.tracers[f"{name}_sem"], exact.tracers[f"{name}_sem"])[:, 0]
+            z = (fast.tracers[name] - exact.tracers[name])[:, 0] / se
+            assert np.abs(z).max() < limit, (algorithm, name, z)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("x", [0.1, 0.18])
+def test_long_run_follows_the_master_equation_to_1e12(x):
+    """K = 40, M = 15, uniform start, L = 1000, through t = 1e12 with default settings.
+
+    The exact chain's own mean sits O(1/L) off the ODE (measured: about -0.65 % of
+    1 - <rho_0..9> at L = 1000 for x = 0.1, many standard errors with 32 replicas), so the
+    test removes that bias by Richardson extrapolation from L = 500 and 1000:
+    2 KMC(1000) - KMC(500) must match the ODE within the combined standard errors, for
+    1 - <rho_0..9> and the bulk density at every time in [1e6, 1e12]; and KMC(1000) itself
+    stays within 1.5 % of the ODE."""
+    model = Model.monodisperse(40, x)
+    times = np.logspace(6, 12, 13)
+    counts = {L: kmc_module.counts_from_density(model, np.full(40, 0.375), L) for L in (500, 1000)}
+    ode = solve_master(model, counts[1000] / 1000, times, rtol=1e-8, atol=1e-12, top_tolerance=1.0)
+    reference = {"lowest": lowest_planes(ode.density), "bulk": kinetic.bulk_density(ode.density)}
+    samples = {}
+    for L, seed in ((500, 91), (1000, 92)):
+        run = simulate_kmc(model, counts[L], times, capacity=L, replicas=32, seed=seed,
+                           acceleration="bond-scaling")  # fmt: skip
+        assert run.success
+        samples[L] = {
+            "lowest": lowest_planes(run.replicas),
+            "bulk": kinetic.bulk_density(run.replicas),
+        }
+    limit = z_threshold(2 * times.size)
+    for name, ref in reference.items():
+        big, small = samples[1000][name], samples[500][name]
+        mean_big, mean_small = big.mean(axis=0), small.mean(axis=0)
+        se_big = big.std(axis=0, ddof=1) / np.sqrt(big.shape[0])
+        se_small = small.std(axis=0, ddof=1) / np.sqrt(small.shape[0])
+        z = (2 * mean_big - mean_small - ref) / np.hypot(2 * se_big, se_small)
+        assert np.abs(z).max() < limit, (name, z)
+    relative = samples[1000]["lowest"].mean(axis=0) / reference["lowest"] - 1.0
+    assert np.abs(relative).max() < 0.015, relative
+
+
+@pytest.mark.slow
+def test_bidisperse_transient_matches_the_exact_chain():
+    """Big and small grains (reversible only to O(1/L), so nothing is exact by construction):
+    segregation index, bulk density and both centres of mass against the exact chain."""
+    model = Model.bidisperse(20, 0.1, alpha=2.0)
+    rho = np.zeros((2, 20))
+    rho[0, :12], rho[1, :12] = 0.3, 0.1
+    times = np.logspace(0, 6, 9)
+    kwargs = dict(capacity=100, replicas=200)
+    exact = simulate_kmc(model, rho, times, seed=101, **kwargs)
+    fast = simulate_kmc(model, rho, times, seed=102, acceleration="bond-scaling", **kwargs)
+    assert fast.stats["events"] < exact.stats["events"] / 2
+    limit = z_threshold(4 * times.size)
+    for observable in (
+        kinetic.segregation_index,
+        lambda d: kinetic.bulk_density(d, model.sizes),
+        lambda d: kinetic.centre_of_mass(d)[..., 0],
+        lambda d: kinetic.centre_of_mass(d)[..., 1],
+    ):
+        z = two_sample_z(observable(fast.replicas), observable(exact.replicas))
+        assert np.abs(z).max() < limit, z
