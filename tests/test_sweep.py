@@ -27,6 +27,7 @@ from kinetic.workflow.runs import RunContext
 from kinetic.workflow.sweep import (
     Moments,
     Sweep,
+    check_point,
     compiled_kernel_count,
     kmc_inputs,
     run_block,
@@ -216,6 +217,46 @@ def test_kernels_compile_once_per_process():
     results = [run_block(t) for p in sweep.points for t in sweep.tasks(p, 1)]
     assert [r.compiled for r in results] == [0] * len(results)
     assert compiled_kernel_count() == before
+
+
+def test_accelerated_points_are_the_accelerated_ensemble():
+    """``kmc.acceleration`` and ``kmc.bond_scaling`` settings reach simulate_kmc, and the
+    margin can be swept like any other key."""
+    cfg = config(grid={"kmc.bond_scaling.margin": [50.0, 200.0]})
+    cfg["kmc"]["acceleration"] = "bond-scaling"
+    cfg["times"] = {"values": [0.5, 5.0, 1e5]}
+    sweep = Sweep(cfg)
+    assert sweep.algorithms() == {"tree+bond-scaling"}
+    warm_up_kernels(sweep.algorithms())
+    for point, margin in zip(sweep.points, (50.0, 200.0), strict=True):
+        task = sweep.tasks(point, 11)[0]
+        result = run_block(task)
+        assert result.compiled == 0
+        model, rho0, times, _, kwargs = kmc_inputs(task.config)
+        assert kwargs["acceleration"] == kinetic.BondScaling(margin=margin)
+        direct = kinetic.simulate_kmc(
+            model, rho0, times, replicas=task.replicas, seed=task.seed, workers=1, **kwargs
+        )
+        np.testing.assert_array_equal(result.density.mean, direct.density)
+        assert result.events == direct.stats["events"]
+        assert direct.stats["scaled_bonds"][-1] > 0
+
+
+@pytest.mark.parametrize(
+    ("kmc", "message"),
+    [
+        ({"acceleration": "turbo"}, "acceleration must be 'none' or 'bond-scaling'"),
+        ({"acceleration": "bond-scaling", "bond_scaling": {"margn": 5}}, "unknown keys"),
+        ({"acceleration": "bond-scaling", "bond_scaling": {"margin": 0}}, "BondScaling.margin"),
+        ({"acceleration": "bond-scaling", "algorithm": "rejection"}, "not 'rejection'"),
+    ],
+)
+def test_bad_acceleration_settings_are_refused_before_any_work(kmc, message):
+    cfg = config()
+    cfg["kmc"].update(kmc)
+    sweep = Sweep(cfg)
+    with pytest.raises(ConfigError, match=message):
+        check_point(sweep.points[0])
 
 
 # ------------------------------------------------------------------ running sweeps locally

@@ -19,6 +19,12 @@ start = 1e-3
 stop = 1e12
 count = 61               # or: values = [ ... ]
 
+[kmc]                    # KMC settings a study reads (capacity, replicas, ...), and
+acceleration = "bond-scaling"   # "none" (default: the exact chain) or "bond-scaling"
+
+[kmc.bond_scaling]       # optional: kinetic.BondScaling fields (margin, reservoir, ...)
+margin = 100.0
+
 [protocol]               # optional; kind = "taps" | "ramp" | "steps"
 kind = "taps"
 x0 = 0.5
@@ -37,11 +43,13 @@ from pathlib import Path
 
 import numpy as np
 
+from ..acceleration import BondScaling
 from ..model import Model
 from ..protocol import Protocol
 
 __all__ = [
     "ConfigError",
+    "acceleration_from_config",
     "initial_from_config",
     "load_config",
     "merge",
@@ -156,3 +164,27 @@ def protocol_from_config(table: Mapping | None) -> Protocol | None:
             require(table, "switch_times", "protocol"), require(table, "x_values", "protocol")
         )
     raise ConfigError(f"[protocol] kind must be 'taps', 'ramp' or 'steps', got {kind!r}")
+
+
+def acceleration_from_config(table: Mapping, where: str = "kmc") -> BondScaling | None:
+    """``[kmc] acceleration`` (+ optional ``[kmc.bond_scaling]``) -> the ``acceleration``
+    argument of :func:`kinetic.simulate_kmc`: None for ``"none"`` (the default)."""
+    kind = table.get("acceleration", "none")
+    if kind not in ("none", "bond-scaling"):
+        raise ConfigError(f"[{where}] acceleration must be 'none' or 'bond-scaling', got {kind!r}")
+    settings = table.get("bond_scaling", {})
+    if not isinstance(settings, Mapping):
+        raise ConfigError(f"[{where}.bond_scaling] must be a table of BondScaling settings")
+    fields = set(BondScaling.__dataclass_fields__)
+    unknown = set(settings) - fields
+    if unknown:
+        raise ConfigError(
+            f"[{where}.bond_scaling] has unknown keys {sorted(unknown)}; allowed: "
+            f"{', '.join(sorted(fields))}"
+        )
+    if kind == "none":
+        return None
+    try:
+        return BondScaling(**settings)
+    except ValueError as exc:
+        raise ConfigError(f"[{where}.bond_scaling] {exc}") from None

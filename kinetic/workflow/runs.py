@@ -23,7 +23,7 @@ import pandas as pd
 from .. import __version__
 from .._atomic import atomic_write_bytes, atomic_write_text
 
-__all__ = ["RunContext", "atomic_write_bytes", "atomic_write_text"]
+__all__ = ["RunContext", "atomic_write_bytes", "atomic_write_text", "kmc_record"]
 
 
 def jsonable(value):
@@ -51,6 +51,29 @@ def git_commit() -> str | None:
     except (OSError, subprocess.SubprocessError):
         return None
     return out.stdout.strip() or None if out.returncode == 0 else None
+
+
+def kmc_record(run) -> dict:
+    """What ``meta.json`` keeps of a KMC run: how far it got, the events it executed, its
+    status and, with acceleration, the settings and the scaling it used at its last time."""
+    stats = run.stats
+    record = {
+        "time_reached": float(run.times[-1]) if run.times.size else 0.0,
+        "status": run.status,
+        "events": int(stats["events"]),
+        "wall_time": float(stats["wall_time"]),
+        "acceleration": run.metadata.get("acceleration"),
+    }
+    if record["acceleration"] is not None:
+        last = -1 if run.times.size else None
+        record.update(
+            stages=int(stats["stages"]),
+            guard_trips=int(stats["guard_trips"]),
+            final_scaling_min=None if last is None else float(stats["scaling_min"][last]),
+            final_scaling_median=None if last is None else float(stats["scaling_median"][last]),
+            final_scaled_bonds=None if last is None else float(stats["scaled_bonds"][last]),
+        )
+    return record
 
 
 class RunContext:

@@ -46,6 +46,7 @@ import numpy as np
 from .._atomic import atomic_write_bytes, atomic_write_text
 from .config import (
     ConfigError,
+    acceleration_from_config,
     initial_from_config,
     merge,
     model_from_config,
@@ -290,14 +291,25 @@ class Sweep:
         return len(self.points) * len(self.block_sizes())
 
     def algorithms(self) -> set[str]:
-        return {str(p.config.get("kmc", {}).get("algorithm", "tree")) for p in self.points}
+        """The kernel variants the points run: an algorithm, ``+bond-scaling`` when
+        accelerated (see :func:`warm_up_kernels`)."""
+        variants = set()
+        for point in self.points:
+            kmc = point.config.get("kmc", {})
+            suffix = "+bond-scaling" if kmc.get("acceleration") == "bond-scaling" else ""
+            variants.add(str(kmc.get("algorithm", "tree")) + suffix)
+        return variants
 
     def describe(self) -> dict:
         return {"replicas": self.replicas, "block": self.block, "grid": self.grid}
 
 
 # ------------------------------------------------------------------ the task a worker runs
-_KERNEL_MODULES = ("kinetic._kernels.kmc", "kinetic._kernels.kmc_composition")
+_KERNEL_MODULES = (
+    "kinetic._kernels.kmc",
+    "kinetic._kernels.kmc_composition",
+    "kinetic._kernels.bond_scaling",
+)
 
 
 def compiled_kernel_count() -> int:
@@ -320,21 +332,29 @@ _WARM_LOCK = threading.Lock()
 def warm_up_kernels(algorithms: Sequence[str] = ("tree",)) -> float:
     """Compile (or load from Numba's cache) the KMC kernels of ``algorithms`` in this process.
 
-    Runs a tiny ensemble per algorithm; later tasks in the same process then compile nothing.
-    Returns the seconds it took.
+    ``algorithms`` lists kernel variants: an algorithm name, or ``"<algorithm>+bond-scaling"``
+    for its accelerated specialisation.  Runs a tiny ensemble per variant (long enough for
+    the scaling to start); later tasks in the same process then compile nothing.  Returns the
+    seconds it took.
     """
+    from ..acceleration import BondScaling
     from ..kmc import ALGORITHMS, simulate_kmc
     from ..model import Model
 
     start = time.perf_counter()
     model = Model.monodisperse(3, 0.5, alpha=1.0)
     with _WARM_LOCK:
-        for algorithm in sorted(set(algorithms)):
-            if algorithm not in ALGORITHMS:
-                raise ValueError(f"algorithm must be one of {ALGORITHMS}, got {algorithm!r}")
+        for variant in sorted(set(algorithms)):
+            algorithm, _, accelerated = variant.partition("+")
+            if algorithm not in ALGORITHMS or accelerated not in ("", "bond-scaling"):
+                raise ValueError(
+                    f"algorithm must be one of {ALGORITHMS} (optionally +bond-scaling), "
+                    f"got {variant!r}"
+                )
             simulate_kmc(
-                model, np.array([4, 2, 0]), [0.5, 1.0], capacity=8, seed=0, workers=1,
+                model, np.array([4, 2, 0]), [0.5, 1.0, 100.0], capacity=8, seed=0, workers=1,
                 algorithm=algorithm,
+                acceleration=BondScaling(margin=1.0) if accelerated else None,
             )  # fmt: skip
     return time.perf_counter() - start
 
@@ -348,10 +368,17 @@ def kmc_inputs(config: Mapping):
     kmc = dict(config.get("kmc", {}))
     if "capacity" not in kmc:
         raise ConfigError("missing key 'capacity' in [kmc]")
-    unknown = set(kmc) - {"capacity", "algorithm"}
+    allowed = ("capacity", "algorithm", "acceleration", "bond_scaling")
+    unknown = set(kmc) - set(allowed)
     if unknown:
-        raise ConfigError(f"[kmc] has unknown keys {sorted(unknown)}; allowed: capacity, algorithm")
-    kwargs = {"capacity": kmc["capacity"], "algorithm": kmc.get("algorithm", "tree")}
+        raise ConfigError(
+            f"[kmc] has unknown keys {sorted(unknown)}; allowed: {', '.join(allowed)}"
+        )
+    kwargs = {
+        "capacity": kmc["capacity"],
+        "algorithm": kmc.get("algorithm", "tree"),
+        "acceleration": acceleration_from_config(kmc),
+    }
     return model, rho0, times, protocol, kwargs
 
 
@@ -364,6 +391,11 @@ def check_point(point: SweepPoint) -> None:
         counts_from_density(model, rho0, kwargs["capacity"])
         if kwargs["algorithm"] not in ALGORITHMS:
             raise ConfigError(f"[kmc] algorithm must be one of {ALGORITHMS}")
+        if kwargs["acceleration"] is not None and kwargs["algorithm"] == "rejection":
+            raise ConfigError(
+                "[kmc] acceleration 'bond-scaling' needs algorithm 'tree' or "
+                "'composition', not 'rejection'"
+            )
     except ValueError as exc:
         raise ConfigError(f"sweep point {point.slug}: {exc}") from None
 
