@@ -1,4 +1,11 @@
-"""Figure of the compaction study: rho_0, bulk density, energy and F on log-time axes; taps."""
+"""Figure of the compaction study: the KMC on the ODE's curve over fifteen decades at small x.
+
+Panels: (a) 1 - mean density of the lowest planes against time (fixed x and x = 0; ODE lines,
+exact KMC as far as its budget reached, accelerated KMC to the end, error bars one sem), (b)
+the KMC's relative deviation from the ODE there, (c) bulk density with Knight et al.'s fit,
+(d) tracer mean-square displacement and mean height of the grains, (e) energy and the Lyapunov
+functional F, (f) bulk density against the number of taps.
+"""
 
 from __future__ import annotations
 
@@ -12,31 +19,89 @@ from kinetic.fits import knight_law
 
 from ._common import save
 
-STYLE = {"fixed_x": ("C0", "fixed x"), "x_zero": ("C3", "x = 0"), "taps": ("C2", "taps")}
+COLOURS = {"fixed_x": "C0", "x_zero": "C3", "taps": "C2"}
+LABELS = {"fixed_x": "fixed x", "x_zero": "x = 0", "taps": "taps"}
+MARKERS = {"kmc": ("o", "exact KMC"), "kmc_accelerated": ("s", "accelerated KMC")}
+TIME_LABEL = "time t (attempts per grain)"
 
 
-def curve_axes(ax, data: pd.DataFrame, observable: str, protocols, clock: str = "time"):
-    """ODE lines and KMC points (error bars: one sem) of one observable against log time."""
+def _select(data: pd.DataFrame, protocol: str, solver: str) -> pd.DataFrame:
+    return data[(data.protocol == protocol) & (data.solver == solver)]
+
+
+def curve_axes(ax, data, observable, protocols, clock="time", transform=None):
+    """ODE lines and KMC points (error bars: one sem) of one observable against ``clock``.
+
+    ``transform`` maps values (and leaves sems alone: it must be a shift or a sign change).
+    """
+    transform = transform or (lambda v: v)
     for protocol in protocols:
-        colour, label = STYLE[protocol]
-        ode = data[(data.protocol == protocol) & (data.solver == "ode")]
-        kmc = data[(data.protocol == protocol) & (data.solver == "kmc")]
-        ax.plot(ode[clock], ode[observable], color=colour, lw=1.5, label=f"ODE, {label}")
-        if len(kmc):
-            sem = kmc.get(f"{observable}_sem")
+        colour = COLOURS[protocol]
+        ode = _select(data, protocol, "ode")
+        ax.plot(ode[clock], transform(ode[observable]), color=colour, lw=1.5,
+                label=f"ODE, {LABELS[protocol]}")  # fmt: skip
+        for solver, (marker, name) in MARKERS.items():
+            kmc = _select(data, protocol, solver)
+            if kmc.empty:
+                continue
             ax.errorbar(
-                kmc[clock],
-                kmc[observable],
-                yerr=sem,
-                fmt="o",
-                ms=3,
-                color=colour,
-                alpha=0.7,
-                capsize=2,
-                label=f"KMC, {label}",
-            )
-    ax.set_xscale("log")
+                kmc[clock], transform(kmc[observable]), yerr=kmc.get(f"{observable}_sem"),
+                fmt=marker, ms=3.5, color=colour, mfc="none" if solver == "kmc" else colour,
+                alpha=0.8, capsize=2, elinewidth=0.8, label=f"{name}, {LABELS[protocol]}",
+            )  # fmt: skip
+    if clock == "time":
+        ax.set_xscale("log")
     ax.legend(fontsize=7)
+    return ax
+
+
+def deviation_axes(ax, data, observable):
+    """(KMC - ODE) / ODE of ``1 - observable`` in percent at fixed x, one sem error bars."""
+    ode = _select(data, "fixed_x", "ode").set_index("time")
+    for solver, (marker, name) in MARKERS.items():
+        kmc = _select(data, "fixed_x", solver)
+        if kmc.empty:
+            continue
+        reference = 1.0 - ode.loc[kmc.time, observable].to_numpy()
+        value = 1.0 - kmc[observable].to_numpy()
+        sem = kmc[f"{observable}_sem"].to_numpy()
+        ax.errorbar(
+            kmc.time, 100 * (value - reference) / reference, yerr=100 * sem / reference,
+            fmt=marker, ms=3.5, color=COLOURS["fixed_x"], mfc="none" if solver == "kmc" else None,
+            capsize=2, elinewidth=0.8, label=name,
+        )  # fmt: skip
+    ax.axhline(0.0, color="k", lw=0.8)
+    ax.axhspan(-0.5, 0.5, color="0.85", zorder=0, label="within 0.5 %")
+    ax.set_xscale("log")
+    ax.set_xlabel(TIME_LABEL)
+    ax.set_ylabel("KMC vs ODE: relative deviation of\n1 - mean density, lowest planes (%)")
+    ax.legend(fontsize=7)
+    return ax
+
+
+def tracer_axes(ax, tracers: pd.DataFrame):
+    """Tracer mean-square displacement (left axis) and mean height (right axis) at fixed x."""
+    twin = ax.twinx()
+    for solver, (marker, name) in MARKERS.items():
+        rows = tracers[tracers.solver == solver]
+        if rows.empty:
+            continue
+        fill = "none" if solver == "kmc" else None
+        ax.errorbar(rows.time, rows.msd, yerr=rows.msd_sem, fmt=marker, ms=3, color="C4",
+                    mfc=fill, capsize=2, elinewidth=0.8, label=f"MSD, {name}")  # fmt: skip
+        twin.errorbar(rows.time, rows.mean_height, yerr=rows.mean_height_sem, fmt=marker, ms=3,
+                      color="C1", mfc=fill, capsize=2, elinewidth=0.8,
+                      label=f"mean height, {name}")  # fmt: skip
+    ode = tracers[tracers.solver == "ode"]
+    twin.plot(ode.time, ode.mean_height, color="C1", lw=1.2, label="centre of mass, ODE")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel(TIME_LABEL)
+    ax.set_ylabel("tracer mean-square displacement (planes$^2$)", color="C4")
+    twin.set_ylabel("mean height of the grains (planes)", color="C1")
+    lines, labels = ax.get_legend_handles_labels()
+    more, names = twin.get_legend_handles_labels()
+    ax.legend(lines + more, labels + names, fontsize=7, loc="upper left")
     return ax
 
 
@@ -67,25 +132,42 @@ def plot(outdir: Path) -> list[Path]:
     outdir = Path(outdir)
     data = pd.read_csv(outdir / "observables.csv")
     fits = pd.read_csv(outdir / "fits.csv")
-    fig, axes = plt.subplots(2, 2, figsize=(11, 8))
-    t = np.sort(data[data.protocol == "fixed_x"].time.unique())
-    ax = curve_axes(axes[0, 0], data, "bottom_density", ("fixed_x", "x_zero"))
-    knight_overlay(ax, fits, "fixed_x", "bottom_density", t)
-    ax.set_xlabel("time t (attempts per grain)")
-    ax.set_ylabel(r"bottom density $\rho_0$ (fraction of capacity)")
+    tracers = pd.read_csv(outdir / "tracers.csv")
+    fig, axes = plt.subplots(2, 3, figsize=(16, 9))
+    t = np.sort(_select(data, "fixed_x", "ode").time.unique())
+
+    ax = curve_axes(axes[0, 0], data, "lowest_planes_density", ("fixed_x", "x_zero"),
+                    transform=lambda v: 1.0 - v)  # fmt: skip
+    ax.set_yscale("log")
+    ax.set_xlabel(TIME_LABEL)
+    ax.set_ylabel("1 - mean density of the 10 lowest planes")
+    ax.set_title("(a) compaction over fifteen decades", fontsize=9)
+
+    ax = deviation_axes(axes[1, 0], data, "lowest_planes_density")
+    ax.set_title("(b) KMC against the ODE", fontsize=9)
+
     ax = curve_axes(axes[0, 1], data, "bulk_density", ("fixed_x", "x_zero"))
     knight_overlay(ax, fits, "fixed_x", "bulk_density", t)
-    ax.set_xlabel("time t (attempts per grain)")
+    ax.set_xlabel(TIME_LABEL)
     ax.set_ylabel(r"bulk density $M/(2\langle k\rangle+1)$")
-    ax = curve_axes(axes[1, 0], data, "energy", ("fixed_x", "x_zero"))
-    ax.set_xlabel("time t (attempts per grain)")
+    ax.set_title("(c) bulk density", fontsize=9)
+
+    ax = tracer_axes(axes[1, 1], tracers)
+    ax.set_title("(d) tracers at fixed x", fontsize=9)
+
+    ax = curve_axes(axes[0, 2], data, "energy", ("fixed_x", "x_zero"))
+    ax.set_xlabel(TIME_LABEL)
     ax.set_ylabel(r"energy $E=\sum_k k\rho_k$ (planes)")
     twin = ax.twinx()
-    fixed = data[(data.protocol == "fixed_x") & (data.solver == "ode")]
+    fixed = _select(data, "fixed_x", "ode")
     twin.plot(fixed.time, fixed.free_energy, color="k", lw=1, ls=":", label="F (ODE, fixed x)")
     twin.set_ylabel("Lyapunov functional F (dimensionless)")
     twin.legend(fontsize=7, loc="lower left")
-    ax = curve_axes(axes[1, 1], data, "bulk_density", ("taps",), clock="tap")
+    ax.set_title("(e) energy and F", fontsize=9)
+
+    ax = curve_axes(axes[1, 2], data, "bulk_density", ("taps",), clock="tap")
+    ax.set_xscale("log")
     ax.set_xlabel("number of taps")
     ax.set_ylabel("bulk density at the end of each rest")
+    ax.set_title("(f) taps", fontsize=9)
     return save(fig, outdir / "compaction")

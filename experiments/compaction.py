@@ -1,19 +1,29 @@
-"""Compaction from a loose packing (physics.md, "Compaction"; paper Eqs. n-plan, drho).
+"""Compaction from a loose packing (paper Eqs. n-plan, drho): fifteen decades at small x.
 
 Three protocols from the same loose start: fixed x, x = 0 (the relaxation phase of a tap) and
 taps (x = x0 for tau0, then x = 0 for ``rest``, observed at the end of each rest).  The ODE
-runs over the whole configured window (>= 12 decades); the KMC ensemble runs until its
-wall-clock budget is spent, and the time it reached is recorded.  Observables: bottom density
-rho_0, mean of the lowest planes, bulk density M/(2<k>+1), energy sum k rho_k and the Lyapunov
-functional F (Eq. functional; undefined at x = 0, left empty).
+(master equation) runs over the whole configured window (15 decades).  At fixed x the KMC runs
+twice: the exact chain until its wall-clock budget is spent, and the chain with bond-symmetric
+rate scaling (:class:`kinetic.BondScaling`, ``[accelerated]``) to the last time, both
+following every grain (tracer mean-square displacement and mean height).  The x = 0 and taps
+protocols run the exact chain only: at x = 0 no bond is in equilibrium and a tap is too short
+for any to be scaled, so acceleration would change nothing.  The KMC starts from whole grains
+(:func:`kinetic.counts_from_density`) and every ODE starts from exactly that state.
+
+Observables: bottom density rho_0, mean of the lowest planes, bulk density M/(2<k>+1),
+energy sum k rho_k and the Lyapunov functional F (Eq. functional; undefined at x = 0, left
+empty); for the ODE, ``mean_height`` is the centre of mass sum k rho_k / M, which the tracers'
+mean height estimates.
 
 Fits (``fits.csv``) with standard errors from ``scipy.optimize.curve_fit`` of Knight et al.'s
 law, a KWW stretched exponential and the exact single-plane Ei law (1 - rho ~ alpha/(ln t +
 ln ln t)) to rho_0(t) and to the bulk density, over t >= ``[fits] t_min``.  These laws fit the
 model only approximately; compare their residuals.
 
-Outputs: ``observables.csv`` (protocol, solver, time, tap, observable means and sems),
-``kmc_reach.csv`` (per protocol: time reached, events, wall time), ``fits.csv``.
+Outputs: ``observables.csv`` (protocol, solver = ode | kmc | kmc_accelerated, time, tap,
+observable means and sems), ``tracers.csv`` (fixed x: solver, time, msd, mean_height and their
+sems, in planes), ``kmc_reach.csv`` (per KMC run: time reached, events, wall time, status and
+the acceleration settings), ``fits.csv``.
 """
 
 from __future__ import annotations
@@ -22,21 +32,33 @@ import numpy as np
 import pandas as pd
 
 from kinetic import (
+    BondScaling,
     Protocol,
     bottom_density,
     bulk_density,
+    centre_of_mass,
+    counts_from_density,
     energy,
     free_energy,
     lowest_planes_density,
     solve_master,
 )
 from kinetic.fits import fit_compaction_laws
-from kinetic.workflow.config import initial_from_config, model_from_config, times_from_config
-from kinetic.workflow.runs import RunContext
+from kinetic.workflow.config import (
+    ConfigError,
+    initial_from_config,
+    model_from_config,
+    times_from_config,
+)
+from kinetic.workflow.runs import RunContext, kmc_record
 
-DESCRIPTION = "long compaction (fixed x, x = 0, taps): rho_0, bulk density, E, F; law fits"
+DESCRIPTION = (
+    "long compaction at small x (fixed x to t = 1e12 with accelerated KMC, x = 0, taps): "
+    "rho_0, bulk density, E, F, tracers; law fits"
+)
 
 OBSERVABLES = ("bottom_density", "lowest_planes_density", "bulk_density", "energy", "free_energy")
+TRACERS = ("msd", "mean_height")
 
 
 def observables(model, density: np.ndarray, lowest: int) -> dict[str, np.ndarray]:
@@ -67,64 +89,123 @@ def _protocols(cfg, model, times):
     }
 
 
+def _acceleration(table) -> tuple[BondScaling, int, float | None]:
+    """``[accelerated]`` -> (settings, replicas, budget in seconds or None)."""
+    table = dict(table)
+    replicas = int(table.pop("replicas", 16))
+    budget = table.pop("budget", None)
+    try:
+        settings = BondScaling(**table)
+    except TypeError:
+        fields = ", ".join(BondScaling.__dataclass_fields__)
+        raise ConfigError(
+            f"[accelerated] takes replicas, budget and BondScaling fields ({fields}); "
+            f"got {sorted(table)}"
+        ) from None
+    except ValueError as exc:
+        raise ConfigError(f"[accelerated] {exc}") from None
+    return settings, replicas, None if budget is None else float(budget)
+
+
 def run(ctx: RunContext) -> None:
     cfg = ctx.config
     model = model_from_config(cfg["model"])
-    rho0 = initial_from_config(model, cfg.get("initial", {}))
-    times = times_from_config(cfg["times"])
     kmc_cfg = cfg.get("kmc", {})
+    capacity = int(kmc_cfg.get("capacity", 1000))
+    algorithm = kmc_cfg.get("algorithm", "tree")
+    settings, fast_replicas, fast_budget = _acceleration(cfg.get("accelerated", {}))
+    # the KMC starts from whole grains; every reference starts from exactly that state
+    loose = initial_from_config(model, cfg.get("initial", {}))
+    counts = counts_from_density(model, loose, capacity)
+    rho0 = counts / capacity
+    times = times_from_config(cfg["times"])
     lowest = int(cfg.get("fits", {}).get("lowest_planes", 10))
-    frames, reach = [], []
+    runs = {  # KMC runs per protocol: solver -> simulate_kmc settings
+        "kmc": {
+            "replicas": int(kmc_cfg.get("replicas", 2)),
+            "max_wall_time": float(kmc_cfg.get("budget", 60.0)),
+        },
+        "kmc_accelerated": {
+            "replicas": fast_replicas, "max_wall_time": fast_budget, "acceleration": settings,
+        },
+    }  # fmt: skip
+    frames, tracers, reach = [], [], []
     for name, (proto_model, protocol, obs_times) in _protocols(cfg, model, times).items():
         ode = solve_master(proto_model, rho0, obs_times, protocol=protocol)
         values = observables(proto_model, ode.density, lowest)
         frame = pd.DataFrame({"protocol": name, "solver": "ode", "time": obs_times, **values})
         frames.append(_with_taps(frame, protocol))
-
-        task = f"kmc_{name}"
-        part = f"parts/kmc_{name}.csv"
-        if not ctx.done(task):
-            kmc = ctx.kmc(
-                task, proto_model, rho0, obs_times, protocol=protocol,
-                capacity=int(kmc_cfg.get("capacity", 1000)),
-                replicas=int(kmc_cfg.get("replicas", 2)),
-                algorithm=kmc_cfg.get("algorithm", "tree"),
-                max_wall_time=float(kmc_cfg.get("budget", 60.0)),
-            )  # fmt: skip
-            per_replica = observables(proto_model, kmc.replicas, lowest)
-            frame = pd.DataFrame({"protocol": name, "solver": "kmc", "time": kmc.times})
-            for key, value in per_replica.items():
-                frame[key] = value.mean(axis=0)
-                frame[f"{key}_sem"] = (
-                    value.std(axis=0, ddof=1) / np.sqrt(value.shape[0])
-                    if value.shape[0] > 1 else np.nan
+        if name == "fixed_x":
+            tracers.append(pd.DataFrame({
+                "solver": "ode", "time": obs_times,
+                "mean_height": centre_of_mass(ode.density)[:, 0],
+            }))  # fmt: skip
+        for solver, settings_for in runs.items():
+            if solver == "kmc_accelerated" and name != "fixed_x":
+                continue
+            task = f"{solver}_{name}"
+            part = f"parts/{task}.csv"
+            tracer_part = f"parts/{task}.tracers.csv"
+            track = name == "fixed_x"
+            if not ctx.done(task):
+                kmc = ctx.kmc(
+                    task, proto_model, counts, obs_times, protocol=protocol, capacity=capacity,
+                    algorithm=algorithm, track_grains=track, **settings_for,
                 )  # fmt: skip
-            ctx.write_csv(part, _with_taps(frame, protocol))
-            t_reached = float(kmc.times[-1]) if kmc.times.size else 0.0
-            ctx.finish(
-                task,
-                protocol=name,
-                time_reached=t_reached,
-                status=kmc.status,
-                events=kmc.stats["events"],
-                wall_time=kmc.stats["wall_time"],
-            )
-        frames.append(ctx.read_csv(part))
-        record = ctx.info["tasks"][task]
-        reach.append(
-            {
-                "protocol": name,
-                "time_reached": record["time_reached"],
-                "time_requested": float(obs_times[-1]),
-                "events": record["events"],
-                "wall_time": record["wall_time"],
-                "status": record["status"],
-            }
-        )
+                frame = _kmc_frame(name, solver, proto_model, kmc, lowest)
+                ctx.write_csv(part, _with_taps(frame, protocol))
+                if track:
+                    ctx.write_csv(tracer_part, _tracer_frame(solver, kmc))
+                ctx.finish(task, protocol=name, solver=solver, **kmc_record(kmc))
+            frames.append(ctx.read_csv(part))
+            if track:
+                tracers.append(ctx.read_csv(tracer_part))
+            record = ctx.info["tasks"][task]
+            reach.append(_reach_row(name, solver, record, float(obs_times[-1])))
     data = pd.concat(frames, ignore_index=True)
     ctx.write_csv("observables.csv", data)
+    ctx.write_csv("tracers.csv", pd.concat(tracers, ignore_index=True))
     ctx.write_csv("kmc_reach.csv", pd.DataFrame(reach))
     ctx.write_csv("fits.csv", _fits(data, model, float(cfg.get("fits", {}).get("t_min", 10.0))))
+
+
+def _kmc_frame(protocol: str, solver: str, model, kmc, lowest: int) -> pd.DataFrame:
+    """Ensemble means and sems of the observables of every replica."""
+    frame = pd.DataFrame({"protocol": protocol, "solver": solver, "time": kmc.times})
+    for key, value in observables(model, kmc.replicas, lowest).items():
+        frame[key] = value.mean(axis=0)
+        frame[f"{key}_sem"] = _sem(value)
+    return frame
+
+
+def _tracer_frame(solver: str, kmc) -> pd.DataFrame:
+    frame = pd.DataFrame({"solver": solver, "time": kmc.times})
+    for key in TRACERS:
+        frame[key] = kmc.tracers[key][:, 0]
+        frame[f"{key}_sem"] = kmc.tracers[f"{key}_sem"][:, 0]
+    return frame
+
+
+def _reach_row(protocol: str, solver: str, record: dict, requested: float) -> dict:
+    settings = record.get("acceleration") or {}
+    return {
+        "protocol": protocol,
+        "solver": solver,
+        "time_reached": record["time_reached"],
+        "time_requested": requested,
+        "events": record["events"],
+        "wall_time": record["wall_time"],
+        "status": record["status"],
+        "acceleration": settings.get("method", "none"),
+        **{f"bond_scaling_{k}": v for k, v in settings.items() if k != "method"},
+        "guard_trips": record.get("guard_trips", 0),
+    }
+
+
+def _sem(values: np.ndarray) -> np.ndarray:
+    if values.shape[0] < 2:
+        return np.full(values.shape[1:], np.nan)
+    return values.std(axis=0, ddof=1) / np.sqrt(values.shape[0])
 
 
 def _with_taps(frame: pd.DataFrame, protocol) -> pd.DataFrame:

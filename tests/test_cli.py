@@ -108,8 +108,25 @@ def test_compaction_smoke_end_to_end(tmp_path):
     x_zero = data[(data.protocol == "x_zero") & (data.solver == "ode")]
     assert x_zero.energy.diff().dropna().max() <= 1e-9  # x = 0: only downward moves
     assert x_zero.bottom_density.is_monotonic_increasing
-    reach = pd.read_csv(tmp_path / "kmc_reach.csv")
+    reach = pd.read_csv(tmp_path / "kmc_reach.csv").set_index(["protocol", "solver"])
     assert (reach.time_reached > 0).all()
+    # the accelerated KMC follows fixed x to the last time, the exact one stops at its budget
+    fast, exact = reach.loc[("fixed_x", "kmc_accelerated")], reach.loc[("fixed_x", "kmc")]
+    assert fast.time_reached == fast.time_requested == ode.time.max()
+    assert fast.status == "success" and fast.acceleration == "bond-scaling"
+    assert fast.bond_scaling_margin == 100.0 and exact.acceleration == "none"
+    assert exact.time_reached < fast.time_reached
+    kmc = data[(data.protocol == "fixed_x") & (data.solver == "kmc_accelerated")]
+    assert kmc.time.max() == ode.time.max() and kmc.bulk_density_sem.notna().all()
+    assert kmc.bulk_density_sem.iloc[-1] > 0  # replicas differ once grains have moved
+    tracers = pd.read_csv(tmp_path / "tracers.csv")
+    assert set(tracers.solver) == {"ode", "kmc", "kmc_accelerated"}
+    late = tracers[(tracers.solver == "kmc_accelerated")].iloc[-1]
+    assert late.time == ode.time.max() and late.msd > 1.0 and late.mean_height > 0
+    meta = json.loads((tmp_path / "meta.json").read_text())
+    record = meta["tasks"]["kmc_accelerated_fixed_x"]
+    assert record["acceleration"]["margin"] == 100.0 and record["events"] > 0
+    assert meta["tasks"]["kmc_fixed_x"]["acceleration"] is None
     fits = pd.read_csv(tmp_path / "fits.csv")
     assert {"knight", "kww", "ei"} <= set(fits.law)
     knight = fits[
