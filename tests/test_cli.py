@@ -61,6 +61,33 @@ def test_errors_are_one_line_and_nonzero(tmp_path, content, expected):
     assert expected in lines[0]
 
 
+@pytest.mark.parametrize(
+    ("option", "value"),
+    [
+        ("--seed", "-1"),
+        ("--seed", "five"),
+        ("--workers", "0"),
+        ("--checkpoint-interval", "0"),
+        ("--checkpoint-interval", "nan"),
+    ],
+)
+def test_bad_options_are_one_line_naming_the_option(capsys, option, value):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["run", "kmc_vs_ode", option, value])
+    assert exit_info.value.code == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and f"argument {option}:" in lines[0], lines
+    assert lines[0].startswith("kinetic run: error:") and value in lines[0]
+
+
+def test_usage_errors_are_one_line(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["run", "kmc_vs_ode", "--wrkers", "2"])
+    assert exit_info.value.code == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and "--wrkers" in lines[0], lines
+
+
 def test_unknown_builtin_and_plot_without_run(tmp_path):
     result = _kinetic("run", "no_such_study")
     assert result.returncode == 2 and "unknown study" in result.stderr

@@ -21,8 +21,42 @@ from pathlib import Path
 __all__ = ["main"]
 
 
+class _Parser(argparse.ArgumentParser):
+    """Usage errors in one line, naming the option (``kinetic run --help`` shows the usage)."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
+def _integer_at_least(minimum: int):
+    """An argparse type: an integer >= minimum (argparse names the option in its error)."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"expected an integer >= {minimum}, got {text!r}"
+            ) from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {value}")
+        return value
+
+    return parse
+
+
+def _positive_seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected seconds > 0, got {text!r}") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected finite seconds > 0, got {text}")
+    return value
+
+
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="kinetic",
         description="Granular compaction and segregation in the N-planes model "
         "(Caglioti & Loreto): KMC, master equation and continuum PDE.",
@@ -58,7 +92,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     run.add_argument(
         "--workers",
-        type=int,
+        type=_integer_at_least(1),
         default=None,
         help="worker threads for KMC ensembles (default: all cores)",
     )
@@ -70,11 +104,14 @@ def _parser() -> argparse.ArgumentParser:
         "scheduler JSON file); default: $KINETIC_SCHEDULER, else local threads",
     )
     run.add_argument(
-        "--seed", type=int, default=None, help="root seed (default: the config's seed, else 0)"
+        "--seed",
+        type=_integer_at_least(0),
+        default=None,
+        help="root seed, an integer >= 0 (default: the config's seed, else 0)",
     )
     run.add_argument(
         "--checkpoint-interval",
-        type=float,
+        type=_positive_seconds,
         default=300.0,
         metavar="SECONDS",
         help="wall-clock seconds between KMC checkpoints (default 300)",
