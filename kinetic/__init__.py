@@ -2,7 +2,10 @@
 
 Three solvers over one model description: the master equation (:func:`solve_master`), the
 kinetic Monte Carlo of individual grains (:func:`simulate_kmc`) and the continuum PDE
-(:func:`solve_continuum`), all returning a :class:`Trajectory`.
+(:func:`solve_continuum`), all returning a :class:`Trajectory`.  At finite plane capacity L the
+chain's exact stationary law (:func:`stationary_law`) and its system-size expansion
+(:func:`linear_noise`: covariances and the 1/L correction of the mean) say what the KMC
+should find.
 """
 
 from ._ensemble import Cancelled, Interrupted
@@ -15,6 +18,7 @@ from .continuum import (
 )
 from .functions import FrustratedMobility, Identity, UserFunction
 from .kmc import counts_from_density, simulate_kmc
+from .linear_noise import LinearNoise, linear_noise, linear_noise_stationary
 from .lyapunov import entropy_slope, free_energy, free_energy_rate
 from .master import ColumnTooShortWarning, NegativeDensityWarning, solve_master
 from .model import Model, Species
@@ -29,6 +33,7 @@ from .observables import (
 )
 from .protocol import Protocol
 from .stationary import stationary_profile, step_profile
+from .stationary_law import StationaryLaw, stationary_law
 from .trajectory import Trajectory
 
 __version__ = "0.1.0"
@@ -39,10 +44,12 @@ __all__ = [
     "FrustratedMobility",
     "Identity",
     "Interrupted",
+    "LinearNoise",
     "Model",
     "NegativeDensityWarning",
     "Protocol",
     "Species",
+    "StationaryLaw",
     "Trajectory",
     "UserFunction",
     "__version__",
@@ -58,12 +65,15 @@ __all__ = [
     "entropy_slope",
     "free_energy",
     "free_energy_rate",
+    "linear_noise",
+    "linear_noise_stationary",
     "lowest_planes_density",
     "mass",
     "segregation_index",
     "simulate_kmc",
     "solve_continuum",
     "solve_master",
+    "stationary_law",
     "stationary_profile",
     "step_profile",
 ]

@@ -1,0 +1,712 @@
+"""Linear noise and the 1/L correction of the mean: the system-size expansion of the chain.
+
+The particle chain of :func:`kinetic.simulate_kmc` is a density-dependent population process
+(Kurtz 1970; van Kampen, *Stochastic Processes in Physics and Chemistry*, ch. X): across bond
+(k, k+1) species i hops up at rate ``L A^i_k(rho)`` and down at rate ``L B^i_k(rho)``, with
+``A``, ``B`` the currents of the master equation (paper Eqs. n-plan, dymo, dymogen; see
+:mod:`kinetic.model`) evaluated at ``rho = n / L``.  This holds exactly for the rate-1 clock
+(``act(n) = n = L rho``) and for any tabulated ``L f(n/L)``; the one difference -- the KMC
+rejects a big grain's move that would overfill its target, where ``D^b`` is already below
+``L^-alpha exp(-alpha L)`` -- is exponentially small in L and ignored.  Writing
+``rho^L = phi + xi / sqrt(L) + eps / L + ...`` with ``phi`` the master-equation solution,
+``a(rho)`` its right-hand side and ``J = da/drho``:
+
+    dSigma/dt = J Sigma + Sigma J^T + Bn(phi),  Bn = sum_{i,k} (A^i_k + B^i_k) v v^T,
+    deps/dt   = J eps + (1/2) sum_{m,n} (d^2 a / d rho_m d rho_n) Sigma_mn,
+
+``v = e_{k+1,i} - e_{k,i}``, so that ``Cov(rho^L) = Sigma / L + O(L^-2)`` and
+``E[rho^L] = phi + eps / L + O(L^-2)`` (van Kampen, ch. X.2-X.4; Grima, J. Chem. Phys. 133,
+035101 (2010), the "effective mesoscopic rate equations").  A start from fixed integer counts
+has ``Sigma(0) = 0`` and ``eps(0) = 0``.
+
+Integrator.  The mean field comes from :func:`kinetic.solve_master`, on a grid of steps
+(geometric in time, refined where the mean field moves fast).  Each step ``[t0, t1]`` is taken
+by the first of three methods that applies:
+
+* exact for the Jacobian frozen at the midpoint ``J(phi((t0 + t1)/2))`` and for ``Bn`` and the
+  second-order source linear in time (an exponential integrator, second order in the step,
+  stiff-proof: the quasi-stationary fast modes are exact at any step).  In the eigenbasis
+  ``J = V diag(lambda) V^-1``
+
+      Sigma~_ab(t1) = e^{mu h} Sigma~_ab(t0) + h (phi1 - phi2)(mu h) Bn~_ab(t0)
+                      + h phi2(mu h) Bn~_ab(t1),   mu = lambda_a + lambda_b,
+
+  ``phi1(z) = (e^z - 1)/z``, ``phi2(z) = (e^z - 1 - z)/z^2``.  For one species J is
+  tridiagonal with positive off-diagonal entries, hence similar by a diagonal scaling D to a
+  symmetric tridiagonal matrix, whose eigenbasis costs one ``O(K^2)`` tridiagonal solve; the
+  step is then a handful of ``K x K`` products.  Used when the round trip through that basis
+  keeps the variances' precision (it does near equilibrium; it does not when a long uniform
+  block drifts, where D spans many orders of magnitude and the variances do not);
+* the same exact step by scaling and squaring of Taylor series (robust for any J, no
+  eigenvectors, ``O(n^3 log(h |J|))``), for up to ``_DENSE_LIMIT`` = 320 variables;
+* classical fourth-order Runge-Kutta substeps with ``h |J| <= 0.7`` (``|J|`` the largest column
+  sum), each ``O(n^2)`` with the banded J (large far-from-equilibrium columns; the rates of the
+  chain are at most 1, so ``|J|`` stays of order 1 and the substeps are not tiny).
+
+A 660-plane active column (K = 1000, loose start) to t = 100 takes ~7 s.  Planes whose volume
+fraction stays below 1e-30 throughout are left out (their densities, variances and
+corrections are below that).
+
+The stationary covariance has a closed form (:func:`linear_noise_stationary`): where every bond
+is balanced species by species, ``J = -(Bn/2) H`` with ``H`` the Hessian of the Lyapunov
+functional (paper Eqs. functional, funcmonogen), and the fixed species masses remove one
+direction each: ``Sigma = H^-1 - H^-1 C (C^T H^-1 C)^-1 C^T H^-1`` (C: one column of ones per
+species).
+"""
+
+from __future__ import annotations
+
+import time as _time
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg
+import scipy.sparse as sp
+import scipy.sparse.linalg
+
+from . import _validate
+from .functions import FrustratedMobility, Function, Identity, UserFunction
+from .kmc import _initial_counts
+from .master import _MasterSystem, solve_master
+from .model import Model
+from .stationary import stationary_profile
+
+__all__ = ["LinearNoise", "linear_noise", "linear_noise_stationary"]
+
+_ACTIVE = 1e-30  # planes below this volume fraction at every step are left out
+
+
+@dataclass(frozen=True, eq=False)
+class LinearNoise:
+    """The system-size expansion of the chain at plane capacity L, along a trajectory.
+
+    Attributes
+    ----------
+    times : ndarray, shape (n_times,)
+    mean_field : ndarray, shape (n_times, n_species, n_planes)
+        The master-equation solution ``phi`` (the L -> infinity mean).
+    correction : ndarray, shape (n_times, n_species, n_planes)
+        ``eps / L``: ``mean_field + correction`` is the chain's mean to O(L^-2).
+    covariance : ndarray, shape (n_times, n_species * n_planes, n_species * n_planes)
+        ``Sigma / L``, the covariance of the densities to O(L^-2); species-major, so
+        ``covariance.reshape(n_times, S, K, S, K)[t, i, k, j, l]`` is
+        ``Cov(rho^i_k, rho^j_l)``.
+    capacity : int
+        The plane capacity L.
+    species : tuple of str
+    stats : mapping
+        Steps, eigendecompositions of each kind, planes kept, wall time.
+    """
+
+    times: np.ndarray
+    mean_field: np.ndarray
+    correction: np.ndarray
+    covariance: np.ndarray
+    capacity: int
+    species: tuple[str, ...]
+    stats: dict = field(default_factory=dict)
+
+    @property
+    def mean(self) -> np.ndarray:
+        """``mean_field + correction``, shape (n_times, n_species, n_planes)."""
+        return self.mean_field + self.correction
+
+    @property
+    def var(self) -> np.ndarray:
+        """Variances of the densities, shape (n_times, n_species, n_planes)."""
+        n_times, s, k = self.mean_field.shape
+        return np.diagonal(self.covariance, axis1=1, axis2=2).reshape(n_times, s, k).copy()
+
+    @property
+    def std(self) -> np.ndarray:
+        """Standard deviations of the densities, shape (n_times, n_species, n_planes)."""
+        return np.sqrt(np.clip(self.var, 0.0, None))
+
+    @property
+    def neighbour_cov(self) -> np.ndarray:
+        """``Cov(rho^i_k, rho^i_{k+1})``, shape (n_times, n_species, n_planes - 1)."""
+        n_times, s, k = self.mean_field.shape
+        cov = self.covariance.reshape(n_times, s, k, s, k)
+        out = np.empty((n_times, s, k - 1))
+        for i in range(s):
+            out[:, i] = np.diagonal(cov[:, i, :, i, :], offset=1, axis1=1, axis2=2)
+        return out
+
+
+# ---------------------------------------------------------------------------- public API
+def linear_noise(
+    model: Model,
+    initial,
+    times,
+    *,
+    capacity: int,
+    steps_per_decade: int = 24,
+    max_change: float = 0.01,
+    rtol: float = 1e-10,
+    atol: float = 1e-14,
+) -> LinearNoise:
+    """Mean, 1/L correction and covariance of the chain at capacity L along a trajectory.
+
+    Parameters
+    ----------
+    model : Model
+        Any model (monodisperse, general, bidisperse).
+    initial : array_like
+        Densities (turned into counts by :func:`kinetic.counts_from_density`, exactly as
+        :func:`kinetic.simulate_kmc` does) or integer counts, shape (n_species, n_planes) or
+        (n_planes,).  The expansion starts from the counts divided by L (so it predicts the
+        KMC started from the same state): ``Sigma(0) = 0``, ``eps(0) = 0``.
+    times : array_like
+        Strictly increasing observation times >= 0.
+    capacity : int
+        Sites per plane L >= 1 (the results are exact in 1/L to the stated order).
+    steps_per_decade : int
+        Integration steps per decade of time (a geometric grid from t = 1e-3), refined further
+        where the mean field changes by more than ``max_change`` over a step.
+    max_change : float
+        Largest change of any density over one step.  The error of the covariance and the
+        correction is second order in the step (about 1e-4 relative at the defaults).
+    rtol, atol : float
+        Tolerances of the master-equation solve for the mean field.
+
+    Returns
+    -------
+    LinearNoise
+
+    Raises
+    ------
+    ValueError
+        For invalid arguments, or an initial state that does not fit in capacity L.
+    """
+    if not isinstance(model, Model):
+        raise ValueError("model must be a kinetic.Model")
+    capacity = _validate.integer("capacity", capacity, minimum=1)
+    obs = _validate.times("times", times)
+    steps_per_decade = _validate.integer("steps_per_decade", steps_per_decade, minimum=1)
+    max_change = _validate.real("max_change", max_change, low=0.0, low_open=True, high=1.0)
+    start = _time.perf_counter()
+    counts = _initial_counts(model, initial, capacity)
+    rho0 = counts / float(capacity)
+    system = _Expansion(model)
+
+    grid = _time_grid(obs, steps_per_decade)
+    for _ in range(8):
+        mids = 0.5 * (grid[1:] + grid[:-1])
+        phi, phi_mid = _mean_field(model, rho0, grid, mids, rtol, atol)
+        change = np.max(np.abs(np.diff(phi, axis=0)), axis=(1, 2))
+        split = change > max_change
+        if not np.any(split):
+            break
+        grid = np.union1d(grid, mids[split])
+    active = _active_planes(model, phi)
+    system.restrict(active)
+
+    n = system.size
+    sigma = np.zeros((n, n))
+    eps = np.zeros(n)
+    out_sigma = np.zeros((obs.size, n, n))
+    out_eps = np.zeros((obs.size, n))
+    where = {t: j for j, t in enumerate(obs)}
+    used = {"eigen": 0, "propagator": 0, "rk4": 0, "rk4_substeps": 0}
+    state = _State(sigma, eps, system.noise(system.pack(phi[0])), None)
+    state.source = system.source(system.pack(phi[0]), sigma)
+    if grid[0] in where:
+        out_sigma[where[grid[0]]] = sigma
+        out_eps[where[grid[0]]] = eps
+    for step in range(grid.size - 1):
+        t0, t1 = grid[step], grid[step + 1]
+        kind = _advance(system, state, phi[step], phi_mid[step], phi[step + 1], t1 - t0, rtol, atol)
+        used[kind if kind in used else "rk4"] += 1
+        if kind.startswith("rk4"):
+            used["rk4_substeps"] += int(kind[3:])
+        j = where.get(t1)
+        if j is not None:
+            out_sigma[j] = state.sigma
+            out_eps[j] = state.eps
+    rows = np.searchsorted(grid, obs)
+    mean_field = phi[rows]
+    correction, covariance = system.expand(out_eps, out_sigma, capacity)
+    stats = {
+        "steps": int(grid.size - 1),
+        "eigen_steps": used["eigen"],
+        "propagator_steps": used["propagator"],
+        "rk4_steps": used["rk4"],
+        "rk4_substeps": used["rk4_substeps"],
+        "planes_kept": int(active),
+        "wall_time": _time.perf_counter() - start,
+    }
+    return LinearNoise(
+        obs, mean_field, correction, covariance, capacity, model.species_names, stats
+    )
+
+
+def linear_noise_stationary(model: Model, mass, *, capacity: int) -> LinearNoise:
+    """The stationary state of the expansion in closed form (one time, ``times = [inf]``).
+
+    ``mean_field`` is :func:`kinetic.stationary_profile` at ``mass``; the covariance is
+    ``(H^-1 - H^-1 C (C^T H^-1 C)^-1 C^T H^-1) / L`` with ``H`` the Hessian of the Lyapunov
+    functional, block diagonal (``H_k = d mu_k / d rho_k``, ``mu^i = log f_i - log g_i(u)``),
+    and C the species-mass constraints; the correction solves ``J eps = -(1/2) a'' : Sigma`` at
+    zero added mass.  At fixed grain count ``N = L mass`` the exact law of the one-species chain
+    (:func:`kinetic.stationary_law`) has ``L (mean - mean_field) -> eps`` and
+    ``L^2 Var -> L Sigma``.
+
+    Parameters
+    ----------
+    model : Model
+        Any model with x > 0.
+    mass : float or (float, float)
+        As for :func:`kinetic.stationary_profile` (grains per plane capacity).
+    capacity : int
+        Plane capacity L (only scales the results).
+    """
+    if not isinstance(model, Model):
+        raise ValueError("model must be a kinetic.Model")
+    capacity = _validate.integer("capacity", capacity, minimum=1)
+    phi = stationary_profile(model, mass)
+    system = _Expansion(model)
+    system.restrict(_active_planes(model, phi[None]))
+    y = system.pack(phi)
+    sigma = system.stationary_covariance(y)
+    c = system.source(y, sigma)
+    jac = system.jacobian(y)
+    cons = system.constraints
+    border = sp.bmat([[jac, sp.csc_matrix(cons)], [sp.csc_matrix(cons.T), None]], format="csc")
+    rhs = np.concatenate([-c, np.zeros(cons.shape[1])])
+    eps = scipy.sparse.linalg.spsolve(border, rhs)[: system.size]
+    correction, covariance = system.expand(eps[None], sigma[None], capacity)
+    return LinearNoise(
+        np.array([np.inf]),
+        phi[None],
+        correction,
+        covariance,
+        capacity,
+        model.species_names,
+        {"planes_kept": system.planes},
+    )
+
+
+# ---------------------------------------------------------------------------- stepping
+_DENSE_LIMIT = 320  # up to this many variables a non-symmetrisable step uses the propagator
+_PRECISION = 1e-8  # largest relative error accepted from the eigenbasis round trip
+
+
+@dataclass
+class _State:
+    sigma: np.ndarray
+    eps: np.ndarray
+    noise: np.ndarray  # Bn at the current time
+    source: np.ndarray | None  # (1/2) a'' : Sigma at the current time
+
+
+def _advance(system, state, rho0, rho_mid, rho1, h, rtol, atol) -> str:
+    """Advance ``state`` over one step of length h; return the method used.
+
+    ``"eigen"``: the exact frozen-J exponential in the eigenbasis of the symmetrised
+    tridiagonal J (one species), when the round trip through that basis keeps the relative
+    precision ``_PRECISION`` on every variance (it does not when a long uniform block drifts:
+    the symmetrising scaling then spans many orders of magnitude while the variances do not).
+    ``"propagator"``: the same exact step by scaling and squaring, robust, ``O(n^3 log(h |J|))``,
+    for up to ``_DENSE_LIMIT`` variables.  Otherwise ``"rk4<m>"``: m classical Runge-Kutta
+    substeps of the coupled (Sigma, eps) equations with ``h |J| <= 0.7`` (where the
+    quasi-stationary fast modes are reproduced exactly and their transients decay), each
+    ``O(n^2)`` with the banded J.
+    """
+    y1 = system.pack(rho1)
+    ym = system.pack(rho_mid)
+    b_next = system.noise(y1)
+    jac = system.jacobian(ym)
+    sym = _symmetriser(jac) if system.n_species == 1 else None
+    if sym is not None and _precise(sym[2], state.sigma, state.noise, b_next, h):
+        lam, vec, inv = _eigen(*sym)
+        sigma = system.project_matrix(
+            _lyapunov_step(state.sigma, state.noise, b_next, lam, vec, inv, h)
+        )
+        c_next = system.source(y1, sigma)
+        eps = _linear_step(state.eps, state.source, c_next, lam, vec, inv, h)
+        kind = "eigen"
+    elif system.size <= _DENSE_LIMIT:
+        decay, noise, phi0, phi1 = _propagators(jac.toarray(), h, state.noise, b_next)
+        sigma = system.project_matrix(decay @ state.sigma @ decay.T + noise)
+        c_next = system.source(y1, sigma)
+        eps = decay @ state.eps + phi0 @ c_next - phi1 @ (c_next - state.source) / h
+        kind = "propagator"
+    else:
+        sigma, eps, c_next, m = _rk4_substeps(system, state, rho0, h, jac, rtol, atol)
+        kind = f"rk4{m}"
+    state.sigma = sigma
+    state.eps = system.project_vector(eps)
+    state.noise = b_next
+    state.source = c_next
+    return kind
+
+
+def _precise(log_d, sigma, b0, b1, h) -> bool:
+    """Does the round trip ``Sigma -> D Sigma D -> eigenbasis -> back`` keep every variance to
+    relative precision ``_PRECISION``?  Its error on ``Sigma_aa`` is about
+    ``eps_mach max_b(d_b^2 s_b) / d_a^2`` with ``s`` the scale of the variances over the step
+    (variances below 1e-12 of the largest need only that absolute precision)."""
+    scale = np.maximum(np.diagonal(sigma), h * np.maximum(np.diagonal(b0), np.diagonal(b1)))
+    top = float(np.max(scale))
+    if top <= 0.0:
+        return True
+    weight = 2.0 * log_d
+    big = float(np.max(weight + np.log(np.maximum(scale, 1e-300))))
+    floor = np.log(np.maximum(scale, 1e-12 * top))
+    worst = float(np.max(big - weight - floor))
+    return worst + np.log(np.finfo(float).eps) <= np.log(_PRECISION)
+
+
+def _rk4_substeps(system, state, rho0, h, jac_mid, rtol, atol):
+    """Classical RK4 on ``(Sigma, eps)`` over [0, h] with the mean field re-solved on the
+    substeps; J is banded, so each stage costs a sparse-dense product."""
+    norm = max(_gershgorin(jac_mid), _gershgorin(system.jacobian(system.pack(rho0))))
+    m = max(1, int(np.ceil(h * 2.0 * norm / 1.4)))
+    dt = h / m
+    sub = np.arange(2 * m + 1) * (0.5 * dt)
+    traj = solve_master(system.model, rho0, sub, rtol=rtol, atol=atol, top_tolerance=1.0)
+    if not traj.success:
+        raise RuntimeError(f"the master equation failed: {traj.status}")
+    ys = [system.pack(traj.density[j]) for j in range(sub.size)]
+    jacs = [system.jacobian(y).tocsr() for y in ys]
+    noises = [system.noise(y) for y in ys]
+
+    def rhs(j, sigma, eps):
+        product = jacs[j] @ sigma
+        d_sigma = product + product.T + noises[j]
+        d_eps = jacs[j] @ eps + system.source(ys[j], sigma)
+        return d_sigma, d_eps
+
+    sigma, eps = state.sigma, state.eps
+    for i in range(m):
+        a, b, c = 2 * i, 2 * i + 1, 2 * i + 2
+        k1s, k1e = rhs(a, sigma, eps)
+        k2s, k2e = rhs(b, sigma + 0.5 * dt * k1s, eps + 0.5 * dt * k1e)
+        k3s, k3e = rhs(b, sigma + 0.5 * dt * k2s, eps + 0.5 * dt * k2e)
+        k4s, k4e = rhs(c, sigma + dt * k3s, eps + dt * k3e)
+        sigma = sigma + (dt / 6.0) * (k1s + 2.0 * (k2s + k3s) + k4s)
+        eps = eps + (dt / 6.0) * (k1e + 2.0 * (k2e + k3e) + k4e)
+        sigma = system.project_matrix(sigma)
+    return sigma, eps, system.source(ys[-1], sigma), m
+
+
+def _gershgorin(jac: sp.csc_matrix) -> float:
+    """``max_j sum_i |J_ij|``, a bound on the spectral radius of J."""
+    return float(np.max(np.asarray(abs(jac).sum(axis=0)))) if jac.nnz else 0.0
+
+
+# ---------------------------------------------------------------------------- the expansion
+class _Expansion:
+    """Drift, Jacobian, noise and second-order source of the chain, plane-major packing
+    ``y[k S + i] = rho^i_k`` (that of :mod:`kinetic.master`), on the lowest ``planes``."""
+
+    def __init__(self, model: Model):
+        self.model = model
+        self.n_species = model.n_species
+        self.sizes = model.sizes.astype(float)
+        xs = model.x
+        self.p_up = xs / (1.0 + xs)
+        self.p_down = 1.0 / (1.0 + xs)
+        self.restrict(model.n_planes)
+
+    def restrict(self, planes: int) -> None:
+        self.planes = int(planes)
+        self.size = self.planes * self.n_species
+        self.sub = Model(self.planes, self.model.species, self.model.kind, self.model.parameters)
+        self.master = _MasterSystem(self.sub, self.model.x)
+        cons = np.zeros((self.size, self.n_species))
+        for i in range(self.n_species):
+            cons[i :: self.n_species, i] = 1.0
+        self.constraints = cons
+
+    def pack(self, density: np.ndarray) -> np.ndarray:
+        return np.ascontiguousarray(density[:, : self.planes].T).ravel()
+
+    def unpack(self, y: np.ndarray) -> np.ndarray:
+        return y.reshape(self.planes, self.n_species).T
+
+    def jacobian(self, y: np.ndarray) -> sp.csc_matrix:
+        return self.master.jacobian(0.0, y)
+
+    # -- noise ------------------------------------------------------------------
+    def _bond_vectors(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        up, down = self.sub.currents(self.unpack(y))  # (S, K-1)
+        rate = np.clip(up + down, 0.0, None)
+        s = self.n_species
+        lower = (np.arange(self.planes - 1)[None, :] * s + np.arange(s)[:, None]).ravel()
+        return lower, lower + s, rate.ravel()
+
+    def noise(self, y: np.ndarray) -> np.ndarray:
+        """``Bn = sum (A + B) v v^T`` as a dense matrix."""
+        lo, hi, rate = self._bond_vectors(y)
+        out = np.zeros((self.size, self.size))
+        np.add.at(out, (lo, lo), rate)
+        np.add.at(out, (hi, hi), rate)
+        np.add.at(out, (lo, hi), -rate)
+        np.add.at(out, (hi, lo), -rate)
+        return out
+
+    # -- second-order source -----------------------------------------------------
+    def source(self, y: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+        """``(1/2) sum_{m,n} d^2 a / d rho_m d rho_n Sigma_mn`` (plane-major)."""
+        s, k = self.n_species, self.planes
+        rho = self.unpack(y)
+        u = self.sub.volume_fraction(rho)
+        sizes = self.sizes
+        cov = sigma.reshape(k, s, k, s)
+        planes = np.arange(k)
+        same = cov[planes, :, planes, :]  # (K, S, S): Sigma within plane k
+        cross = cov[planes[:-1], :, planes[1:], :]  # (K-1, S, S): Sigma[(k, i), (k+1, j)]
+        var_u = np.einsum("kij,i,j->k", same, sizes, sizes)
+        rho_up_u = np.einsum("kij,j->ki", cross, sizes)  # Cov(rho^i_k, u_{k+1})
+        rho_dn_u = np.einsum("kji,j->ki", cross, sizes)  # Cov(rho^i_{k+1}, u_k)
+        half = np.zeros((s, k - 1))
+        for i, species in enumerate(self.sub.species):
+            f, df, ddf = _derivatives(species.activity, rho[i])
+            g, dg, ddg = _derivatives(species.mobility, u)
+            var_i = same[:, i, i]
+            up = (
+                0.5 * ddf[:-1] * g[1:] * var_i[:-1]
+                + df[:-1] * dg[1:] * rho_up_u[:, i]
+                + 0.5 * f[:-1] * ddg[1:] * var_u[1:]
+            )
+            down = (
+                0.5 * ddf[1:] * g[:-1] * var_i[1:]
+                + df[1:] * dg[:-1] * rho_dn_u[:, i]
+                + 0.5 * f[1:] * ddg[:-1] * var_u[:-1]
+            )
+            half[i] = self.p_up[i] * up - self.p_down[i] * down
+        out = np.zeros((s, k))
+        out[:, :-1] -= half
+        out[:, 1:] += half
+        return self.pack(out)
+
+    # -- mass conservation ------------------------------------------------------
+    def project_vector(self, v: np.ndarray) -> np.ndarray:
+        """Remove round-off along the conserved masses (each species' sum is exactly 0)."""
+        cons = self.constraints
+        return v - cons @ (cons.T @ v) / self.planes
+
+    def project_matrix(self, m: np.ndarray) -> np.ndarray:
+        cons = self.constraints
+        left = m - cons @ (cons.T @ m) / self.planes
+        out = left - (left @ cons) @ cons.T / self.planes
+        return 0.5 * (out + out.T)
+
+    # -- closed-form stationary covariance -------------------------------------
+    def stationary_covariance(self, y: np.ndarray) -> np.ndarray:
+        s, k = self.n_species, self.planes
+        rho = self.unpack(y)
+        u = self.sub.volume_fraction(rho)
+        inv = np.zeros((k, s, s))
+        # H_k = diag(f_i'/f_i) + a s^T with a_i = -g_i'/g_i(u_k); Sherman-Morrison with
+        # diag(f_i/f_i') (finite also on empty planes).
+        d = np.empty((k, s))
+        a = np.empty((k, s))
+        for i, species in enumerate(self.sub.species):
+            f, df, _ = _derivatives(species.activity, rho[i])
+            g, dg, _ = _derivatives(species.mobility, u)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                d[:, i] = np.where(df > 0, f / df, 0.0)
+                a[:, i] = np.where(g > 0, -dg / g, 0.0)
+        da = d * a  # D a
+        sd = d * self.sizes[None, :]  # s^T D
+        denom = 1.0 + np.sum(self.sizes[None, :] * da, axis=1)
+        for kk in range(k):
+            inv[kk] = np.diag(d[kk]) - np.outer(da[kk], sd[kk]) / denom[kk]
+        h_inv = scipy.linalg.block_diag(*inv)
+        h_inv = 0.5 * (h_inv + h_inv.T)
+        cons = self.constraints
+        hc = h_inv @ cons
+        gram = cons.T @ hc
+        return h_inv - hc @ np.linalg.solve(gram, hc.T)
+
+    # -- back to the public layout ------------------------------------------------
+    def expand(self, eps: np.ndarray, sigma: np.ndarray, capacity: int):
+        """Plane-major arrays on the kept planes -> species-major on every plane, over L."""
+        n_times = eps.shape[0]
+        s, k, full = self.n_species, self.planes, self.model.n_planes
+        correction = np.zeros((n_times, s, full))
+        correction[:, :, :k] = np.transpose(eps.reshape(n_times, k, s), (0, 2, 1)) / capacity
+        cov = np.zeros((n_times, s, full, s, full))
+        block = np.transpose(sigma.reshape(n_times, k, s, k, s), (0, 2, 1, 4, 3))
+        cov[:, :, :k, :, :k] = block / capacity
+        return correction, cov.reshape(n_times, s * full, s * full)
+
+
+def _symmetriser(jac: sp.csc_matrix):
+    """``(diagonal, off-diagonal, log d)`` of ``T = D J D^-1``, symmetric tridiagonal, for a
+    tridiagonal J with positive off-diagonal entries (``d_{k+1}/d_k = sqrt(J[k, k+1] /
+    J[k+1, k])``); None if J is not of that kind."""
+    diag = jac.diagonal()
+    upper = jac.diagonal(1)  # J[k, k+1]
+    lower = jac.diagonal(-1)  # J[k+1, k]
+    if diag.size < 2 or np.any(upper <= 0.0) or np.any(lower <= 0.0):
+        return None
+    log_d = np.concatenate([[0.0], np.cumsum(0.5 * (np.log(upper) - np.log(lower)))])
+    log_d -= 0.5 * (log_d.max() + log_d.min())
+    if np.max(np.abs(log_d)) > 300.0:
+        return None
+    return diag, np.sqrt(upper * lower), log_d
+
+
+def _eigen(diag, off, log_d):
+    """``(lambda, V, V^-1)`` of J from the eigenbasis Q of the symmetric T: V = D^-1 Q."""
+    lam, q = scipy.linalg.eigh_tridiagonal(diag, off)
+    d = np.exp(log_d)
+    return lam, q / d[:, None], q.T * d[None, :]
+
+
+def _propagators(jac: np.ndarray, h: float, b0: np.ndarray, b1: np.ndarray):
+    """Frozen-J propagators over a step h, by scaling and squaring (no eigenvectors needed).
+
+    Returns ``E = e^{hJ}``, the noise integral ``int_0^h e^{Jt} B(h - t) e^{J^T t} dt`` for B
+    linear from ``b0`` to ``b1``, and ``Phi0 = int_0^h e^{Jt} dt``, ``Phi1 = int_0^h t e^{Jt}
+    dt`` (for the correction: ``e(h) = E e0 + Phi0 c1 - Phi1 (c1 - c0) / h``).  A Taylor series
+    of order 14 on ``h / 2^m`` with ``|h J| / 2^m <= 1/4``, then m doublings
+    ``I0(2s) = I0(s) + E I0(s) E^T``, ``I1(2s) = I1(s) + E (I1(s) + s I0(s)) E^T``: every term
+    decays, so long stiff steps are as stable as the exponential itself.
+    """
+    n = jac.shape[0]
+    norm = float(np.max(np.sum(np.abs(jac), axis=0))) * h
+    m = max(0, int(np.ceil(np.log2(max(norm, 1e-300) / 0.25)))) if norm > 0.25 else 0
+    s = h / 2.0**m
+    delta = b1 - b0
+    eye = np.eye(n)
+    e = eye.copy()
+    phi0 = s * eye
+    phi1 = 0.5 * s * s * eye
+    i0_b1 = s * b1
+    i0_d = s * delta
+    i1_d = 0.5 * s * s * delta
+    power = eye
+    y_b1, y_d = b1, delta
+    factorial = 1.0
+    for p in range(1, 15):
+        factorial *= p
+        power = power @ jac
+        y_b1 = jac @ y_b1 + y_b1 @ jac.T
+        y_d = jac @ y_d + y_d @ jac.T
+        power = _flush(power)
+        y_b1, y_d = _flush(y_b1), _flush(y_d)
+        e = e + s**p / factorial * power
+        phi0 = phi0 + s ** (p + 1) / (factorial * (p + 1)) * power
+        phi1 = phi1 + s ** (p + 2) / (factorial * (p + 2)) * power
+        i0_b1 = i0_b1 + s ** (p + 1) / (factorial * (p + 1)) * y_b1
+        i0_d = i0_d + s ** (p + 1) / (factorial * (p + 1)) * y_d
+        i1_d = i1_d + s ** (p + 2) / (factorial * (p + 2)) * y_d
+    for _ in range(m):
+        et = e.T
+        i1_d = i1_d + e @ (i1_d + s * i0_d) @ et
+        i0_b1 = i0_b1 + e @ i0_b1 @ et
+        i0_d = i0_d + e @ i0_d @ et
+        phi1 = phi1 + e @ (phi1 + s * phi0)
+        phi0 = phi0 + e @ phi0
+        e = _flush(e @ e)
+        i1_d, i0_b1, i0_d = _flush(i1_d), _flush(i0_b1), _flush(i0_d)
+        phi1, phi0 = _flush(phi1), _flush(phi0)
+        s *= 2.0
+    noise = i0_b1 - i1_d / h
+    return e, 0.5 * (noise + noise.T), phi0, phi1
+
+
+def _flush(a: np.ndarray) -> np.ndarray:
+    """Zero the entries below 1e-250 in magnitude: subnormal numbers make matrix products
+    orders of magnitude slower, and entries this small carry nothing here."""
+    a[np.abs(a) < 1e-250] = 0.0
+    return a
+
+
+def _phi12(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``phi1 = (e^z - 1)/z`` and ``phi2 = (e^z - 1 - z)/z^2``, series for small |z|."""
+    z = np.asarray(z)
+    small = np.abs(z) < 1e-3
+    safe = np.where(small, 1.0, z)
+    em1 = np.expm1(safe)
+    phi1 = np.where(small, 1.0 + z / 2.0 + z * z / 6.0 + z**3 / 24.0, em1 / safe)
+    phi2 = np.where(
+        small, 0.5 + z / 6.0 + z * z / 24.0 + z**3 / 120.0, (em1 - safe) / (safe * safe)
+    )
+    return phi1, phi2
+
+
+def _lyapunov_step(sigma, b0, b1, lam, vec, inv, h):
+    """Exact step of ``S' = J S + S J^T + B(t)`` for frozen J and B linear in time."""
+    mu = (lam[:, None] + lam[None, :]) * h
+    phi1, phi2 = _phi12(mu)
+    decay = np.exp(np.minimum(mu.real, 700.0)) if np.isrealobj(mu) else np.exp(mu)
+    inv_t = inv.T
+    s0 = inv @ sigma @ inv_t
+    t0 = inv @ b0 @ inv_t
+    t1 = inv @ b1 @ inv_t
+    s1 = decay * s0 + h * (phi1 - phi2) * t0 + h * phi2 * t1
+    out = vec @ s1 @ vec.T
+    return out.real if np.iscomplexobj(out) else out
+
+
+def _linear_step(eps, c0, c1, lam, vec, inv, h):
+    """Exact step of ``e' = J e + c(t)`` for frozen J and c linear in time."""
+    z = lam * h
+    phi1, phi2 = _phi12(z)
+    decay = np.exp(np.minimum(z.real, 700.0)) if np.isrealobj(z) else np.exp(z)
+    e1 = decay * (inv @ eps) + h * (phi1 - phi2) * (inv @ c0) + h * phi2 * (inv @ c1)
+    out = vec @ e1
+    return out.real if np.iscomplexobj(out) else out
+
+
+# ---------------------------------------------------------------------------- helpers
+def _time_grid(obs: np.ndarray, steps_per_decade: int) -> np.ndarray:
+    t_end = float(obs[-1])
+    grid = [0.0, *obs.tolist()]
+    if t_end > 0.0:
+        first = min(1e-3, t_end)
+        n = max(2, int(np.ceil(steps_per_decade * np.log10(t_end / first))) + 1)
+        grid += np.geomspace(first, t_end, n).tolist()
+    return np.unique(np.asarray(grid))
+
+
+def _mean_field(model, rho0, grid, mids, rtol, atol):
+    every = np.union1d(grid, mids)
+    if every.size == 1:
+        return rho0[None], np.empty((0, *rho0.shape))
+    traj = solve_master(model, rho0, every, rtol=rtol, atol=atol, top_tolerance=1.0)
+    if not traj.success:
+        raise RuntimeError(f"the master equation failed: {traj.status}")
+    index = np.searchsorted(every, grid)
+    index_mid = np.searchsorted(every, mids)
+    return traj.density[index], traj.density[index_mid]
+
+
+def _active_planes(model: Model, phi: np.ndarray) -> int:
+    volume = model.volume_fraction(phi)  # (T, K)
+    busy = np.flatnonzero(np.max(volume, axis=0) >= _ACTIVE)
+    top = int(busy[-1]) + 2 if busy.size else 2  # one empty plane above the last busy one
+    return min(model.n_planes, max(2, top))
+
+
+def _derivatives(fun: Function, u: np.ndarray):
+    """``(fun, fun', fun'')`` at u: analytic for the built-in functions, differences of the
+    user's derivative (or of the function) otherwise."""
+    u = np.asarray(u, dtype=float)
+    if isinstance(fun, Identity):
+        return u.copy(), np.ones_like(u), np.zeros_like(u)
+    if isinstance(fun, FrustratedMobility):
+        value = fun(u)
+        hole = 1.0 - np.clip(u, 0.0, 1.0)
+        safe = np.where(hole > 0.0, hole, 1.0)
+        s = -(fun.power / safe + fun.alpha / safe**2)
+        ds = -(fun.power / safe**2 + 2.0 * fun.alpha / safe**3)
+        with np.errstate(under="ignore", invalid="ignore", over="ignore"):
+            first = np.where(hole > 0.0, value * s, 0.0)
+            second = np.where(hole > 0.0, value * (s * s + ds), 0.0)
+        return value, first, second
+    if isinstance(fun, UserFunction):
+        value = fun(u)
+        first = fun.derivative(u)
+        step = np.finfo(float).eps ** 0.25 * np.maximum(np.minimum(np.abs(u), np.abs(1 - u)), 1e-6)
+        if fun.derivative_fn is not None:  # (the function clips its argument to [0, 1])
+            second = (fun.derivative(u + step) - fun.derivative(u - step)) / (2.0 * step)
+        else:
+            second = (fun(u + step) - 2.0 * fun(u) + fun(u - step)) / step**2
+        return value, first, second
+    raise ValueError(f"no derivatives for {type(fun).__name__}")
