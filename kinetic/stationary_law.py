@@ -116,10 +116,11 @@ def stationary_law(
         grain count to leading order (Gaussian conditioning on the total):
         ``Var_N = v_k - v_k^2 / V``, ``Cov_N(k, k+1) = -v_k v_{k+1} / V`` with ``v_k`` the
         open-plane variances and ``V = sum_k v_k``; ``occupancy`` returns the open planes'
-        laws.  Both errors are O(1/L) in density and small against the finite-size effect
-        itself: at x = 0.5, alpha = 1, N = 3L (K = 10) or 10L (K = 100),
-        ``L max_k |mean_grand - mean_exact| = 0.02`` while ``L max_k |mean_exact - mean
-        field| = 0.37``; the variances differ by 0.33/L relative (1.7 % at L = 20).
+        laws.  Both errors are O(1/L) in density, and smaller than the finite-size effect
+        itself: at x = 0.5, alpha = 1, ``L max_k |mean_grand - mean_exact| = 0.023`` against
+        ``L max_k |mean_exact - mean field| = 0.18`` (K = 10, N = 3L) and 0.020 against 0.37
+        (K = 100, N = 10L); the variances differ by about 0.3/L relative (1.7 % at L = 20)
+        (tests/test_finite_size.py).
     occupancy : bool
         Also return ``P(n_k = n)`` for every plane (shape (1, K, L + 1)).
 
