@@ -18,7 +18,6 @@ from .continuum import (
 )
 from .functions import FrustratedMobility, Identity, UserFunction
 from .kmc import counts_from_density, simulate_kmc
-from .linear_noise import LinearNoise, linear_noise, linear_noise_stationary
 from .lyapunov import entropy_slope, free_energy, free_energy_rate
 from .master import ColumnTooShortWarning, NegativeDensityWarning, solve_master
 from .model import Model, Species
@@ -31,9 +30,10 @@ from .observables import (
     mass,
     segregation_index,
 )
+from .product_measure import StationaryLaw, stationary_law
 from .protocol import Protocol
 from .stationary import stationary_profile, step_profile
-from .stationary_law import StationaryLaw, stationary_law
+from .system_size import LinearNoise, linear_noise, linear_noise_stationary
 from .trajectory import Trajectory
 
 __version__ = "0.1.0"

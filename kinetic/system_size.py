@@ -165,7 +165,8 @@ def linear_noise(
         where the mean field changes by more than ``max_change`` over a step.
     max_change : float
         Largest change of any density over one step.  The error of the covariance and the
-        correction is second order in the step (about 1e-4 relative at the defaults).
+        correction is second order in the step, about 1e-3 of their size at the defaults
+        (tests/test_linear_noise.py measures the order).
     rtol, atol : float
         Tolerances of the master-equation solve for the mean field.
 
@@ -354,7 +355,7 @@ def _precise(log_d, sigma, b0, b1, h) -> bool:
     big = float(np.max(weight + np.log(np.maximum(scale, 1e-300))))
     floor = np.log(np.maximum(scale, 1e-12 * top))
     worst = float(np.max(big - weight - floor))
-    return worst + np.log(np.finfo(float).eps) <= np.log(_PRECISION)
+    return np.finfo(float).eps * np.exp(min(worst, 700.0)) <= _PRECISION
 
 
 def _rk4_substeps(system, state, rho0, h, jac_mid, rtol, atol):

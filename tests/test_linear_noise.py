@@ -1,0 +1,238 @@
+"""The system-size expansion of the chain (kinetic.linear_noise, linear_noise_stationary).
+
+Oracles: the exact transient law of the chain on a tiny column (the matrix exponential of its
+generator, tests/reference_chain.py), whose L (mean - ODE) and L Cov must approach the
+expansion's correction and covariance like 1/L; the closed-form stationary covariance; and KMC
+ensembles, compared with tolerances from the replicas' own standard errors.
+"""
+
+import numpy as np
+import pytest
+from helpers import general_model
+from reference_chain import exact_transient
+
+import kinetic.system_size as ln_module
+from kinetic import (
+    Model,
+    counts_from_density,
+    linear_noise,
+    linear_noise_stationary,
+    simulate_kmc,
+)
+from kinetic.fits import loglog_slope
+
+
+def _kmc_moments(kmc):
+    """Replica variances and neighbour covariances with standard errors from the replicas."""
+    x = kmc.replicas  # (R, T, S, K)
+    r = x.shape[0]
+    dev = x - x.mean(axis=0)
+    sq = dev**2
+    var = sq.sum(axis=0) / (r - 1)
+    var_se = sq.std(axis=0, ddof=1) / np.sqrt(r)
+    prod = dev[..., :-1] * dev[..., 1:]
+    cov = prod.sum(axis=0) / (r - 1)
+    cov_se = prod.std(axis=0, ddof=1) / np.sqrt(r)
+    return var, var_se, cov, cov_se
+
+
+# ---------------------------------------------------------------------------- exact oracles
+@pytest.mark.parametrize(
+    ("model", "rho0", "capacities"),
+    [
+        (Model.monodisperse(3, 0.5, 1.0), [0.8, 0.4, 0.0], [10, 20, 40, 80]),
+        (Model.bidisperse(3, 0.5, 2.0), [[0.5, 0.3, 0.0], [0.2, 0.1, 0.0]], [10, 20, 40]),
+    ],
+    ids=["mono", "bidisperse"],
+)
+def test_exact_transient_law_approaches_the_expansion_like_one_over_l(model, rho0, capacities):
+    """On a 3-plane column the exact law at t = 1 and t = 4 gives ``L (E rho - phi) -> eps``
+    and ``L Cov -> Sigma``; the fitted slope of the remaining gap in L is -1."""
+    times = [1.0, 4.0]
+    capacities = np.array(capacities)
+    mean_gap, cov_gap = [], []
+    for capacity in capacities:
+        counts = counts_from_density(model, np.array(rho0), int(capacity))
+        states, probs = exact_transient(model, counts, int(capacity), times)
+        rho = states.reshape(len(states), -1) / capacity  # species-major, as the covariance
+        mean = probs @ rho  # (T, S K)
+        dev = rho[None] - mean[:, None]
+        cov = np.einsum("ts,tsk,tsl->tkl", probs, dev, dev)
+        expansion = linear_noise(model, counts, times, capacity=int(capacity))
+        phi = expansion.mean_field.reshape(len(times), -1)
+        eps = capacity * expansion.correction.reshape(len(times), -1)
+        mean_gap.append(np.max(np.abs(capacity * (mean - phi) - eps)))
+        cov_gap.append(np.max(np.abs(capacity * (cov - expansion.covariance))))
+    # a correction to resolve, and resolved: at the largest L the gap is < 5% of it
+    size = np.max(np.abs(eps))
+    assert size > 0.01 and mean_gap[-1] < 0.05 * size
+    slope, _ = loglog_slope(capacities, np.array(mean_gap))
+    assert slope == pytest.approx(-1.0, abs=0.15)
+    slope, _ = loglog_slope(capacities, np.array(cov_gap))
+    assert slope == pytest.approx(-1.0, abs=0.15)
+
+
+@pytest.mark.parametrize(
+    ("model", "initial", "mass"),
+    [
+        (Model.monodisperse(10, 0.5, 1.0), np.r_[np.full(6, 0.5), np.zeros(4)], 3.0),
+        (general_model(8, 0.5), np.r_[np.full(4, 0.5), np.zeros(4)], 2.0),
+        (
+            Model.bidisperse(8, 0.5, 2.0),
+            np.array([np.r_[np.full(4, 0.3), np.zeros(4)], np.r_[np.full(4, 0.15), np.zeros(4)]]),
+            (1.2, 0.6),
+        ),
+    ],
+)
+def test_trajectory_relaxes_to_the_closed_form_stationary_state(model, initial, mass):
+    capacity = 20
+    traj = linear_noise(model, initial, [1.0, 1e7], capacity=capacity)
+    stat = linear_noise_stationary(model, mass, capacity=capacity)
+    np.testing.assert_allclose(traj.mean_field[-1], stat.mean_field[0], atol=1e-9)
+    scale = np.max(np.abs(stat.covariance))
+    np.testing.assert_allclose(traj.covariance[-1], stat.covariance[0], atol=1e-7 * scale)
+    scale = np.max(np.abs(stat.correction))
+    np.testing.assert_allclose(traj.correction[-1], stat.correction[0], atol=1e-6 * scale)
+    # and the transient is not already there at t = 1
+    assert np.max(np.abs(traj.covariance[0] - stat.covariance[0])) > 0.01 * scale
+
+
+def test_covariance_keeps_the_masses_and_is_positive():
+    model = Model.bidisperse(6, 0.5, 2.0)
+    initial = np.array([[0.4, 0.4, 0.4, 0, 0, 0], [0.1, 0.2, 0.1, 0, 0, 0]])
+    out = linear_noise(model, initial, [0.0, 0.5, 5.0], capacity=30)
+    assert out.covariance.shape == (3, 12, 12) and out.std.shape == (3, 2, 6)
+    assert np.all(out.covariance[0] == 0) and np.all(out.correction[0] == 0)
+    cov = out.covariance.reshape(3, 2, 6, 2, 6)
+    assert np.allclose(cov.sum(axis=(2,)), 0.0, atol=1e-14)  # each species' mass is fixed
+    assert np.allclose(out.correction.sum(axis=-1), 0.0, atol=1e-14)
+    for c in out.covariance:
+        assert np.allclose(c, c.T)
+        assert np.min(np.linalg.eigvalsh(c)) > -1e-12 * max(np.max(np.abs(c)), 1e-300)
+    np.testing.assert_allclose(out.neighbour_cov[:, 0, 0], cov[:, 0, 0, 0, 1])
+
+
+def test_the_three_steppers_agree_and_converge_at_second_order(monkeypatch):
+    """Force each stepper on one problem (mono, loose start); the frozen-Jacobian steps converge
+    at second order in the step (fitted), RK4 substeps agree with the fine solution."""
+    model = Model.monodisperse(10, 0.5, 1.0)
+    rho0 = np.r_[np.full(6, 0.5), np.zeros(4)]
+    times = [0.5, 5.0, 50.0]
+
+    def run(steps, *, stepper):
+        with monkeypatch.context() as m:
+            # the eigenbasis: always trusted (a 10-plane column is mildly non-normal) or never
+            m.setattr(ln_module, "_PRECISION", 1.0 if stepper == "eigen" else 0.0)
+            if stepper == "rk4":
+                m.setattr(ln_module, "_DENSE_LIMIT", 0)
+            out = linear_noise(
+                model, rho0, times, capacity=10, steps_per_decade=steps, max_change=1.0
+            )
+        used = {"eigen": "eigen_steps", "propagator": "propagator_steps", "rk4": "rk4_steps"}
+        assert out.stats[used[stepper]] > 0.8 * out.stats["steps"], out.stats
+        return out
+
+    reference = run(384, stepper="propagator")
+    errors = []
+    steps = np.array([24, 48, 96])
+    for n in steps:
+        out = run(int(n), stepper="propagator")
+        errors.append(np.max(np.abs(out.covariance - reference.covariance)))
+    slope, _ = loglog_slope(steps, np.array(errors))
+    assert slope == pytest.approx(-2.0, abs=0.3)
+    assert errors[0] < 2e-3 * np.max(np.abs(reference.covariance))  # the default grid
+    for stepper in ("eigen", "rk4"):
+        out = run(48, stepper=stepper)
+        scale = np.max(np.abs(reference.covariance))
+        assert np.max(np.abs(out.covariance - reference.covariance)) < 2e-3 * scale
+        scale = np.max(np.abs(reference.correction))
+        assert np.max(np.abs(out.correction - reference.correction)) < 5e-3 * scale
+
+
+# ---------------------------------------------------------------------------- against the KMC
+@pytest.mark.parametrize(
+    ("model", "initial", "capacity", "replicas"),
+    [
+        (Model.monodisperse(10, 0.5, 1.0), np.full(10, 0.3), 25, 3000),
+        (Model.monodisperse(10, 0.5, 1.0), np.full(10, 0.3), 100, 3000),
+        (
+            Model.bidisperse(8, 0.5, 2.0),
+            np.array([np.r_[np.full(4, 0.3), np.zeros(4)], np.r_[np.full(4, 0.15), np.zeros(4)]]),
+            40,
+            2000,
+        ),
+    ],
+)
+def test_covariance_matches_kmc_replicas(model, initial, capacity, replicas):
+    """Variances and neighbour covariances of the replicas within 4.5 of their standard errors
+    of the expansion's, on every plane holding at least 2 grains on average."""
+    times = [2.0, 20.0]
+    theory = linear_noise(model, initial, times, capacity=capacity)
+    kmc = simulate_kmc(model, initial, times, capacity=capacity, replicas=replicas, seed=7)
+    var, var_se, cov, cov_se = _kmc_moments(kmc)
+    busy = theory.mean_field * capacity >= 2.0
+    z = (var - theory.var)[busy] / var_se[busy]
+    assert np.max(np.abs(z)) < 4.5, z
+    pair = busy[..., :-1] & busy[..., 1:]
+    z = (cov - theory.neighbour_cov)[pair] / cov_se[pair]
+    assert np.max(np.abs(z)) < 4.5, z
+    assert np.mean(theory.neighbour_cov[pair] < 0) > 0.5  # anticorrelated neighbours
+
+
+def _mean_z_scores(model, initial, capacity, replicas, seed):
+    times = [20.0]
+    theory = linear_noise(model, initial, times, capacity=capacity)
+    kmc = simulate_kmc(model, initial, times, capacity=capacity, replicas=replicas, seed=seed)
+    busy = kmc.sem > 0
+    z_ode = ((kmc.density - theory.mean_field) / np.where(busy, kmc.sem, 1))[busy]
+    z_corrected = ((kmc.density - theory.mean) / np.where(busy, kmc.sem, 1))[busy]
+    return np.max(np.abs(z_ode)), np.max(np.abs(z_corrected))
+
+
+def test_corrected_mean_matches_kmc_where_the_ode_does_not():
+    z_ode, z_corrected = _mean_z_scores(
+        Model.monodisperse(10, 0.5, 1.0), np.full(10, 0.3), 10, 8000, 3
+    )
+    assert z_ode > 4.5
+    assert z_corrected < 4.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "model", [Model.monodisperse(10, 0.5, 1.0), general_model(10, 0.5)], ids=["mono", "general"]
+)
+def test_corrected_mean_matches_large_kmc_ensembles(model):
+    """The issue's case: K = 10, x = 0.5, rho = 0.3, t = 20, L = 20, 40000 replicas."""
+    z_ode, z_corrected = _mean_z_scores(model, np.full(10, 0.3), 20, 40000, 11)
+    assert z_ode > 8.0
+    assert z_corrected < 4.0
+
+
+# ---------------------------------------------------------------------------- bad input
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"initial": np.array([3, 0, 0, 0, 0])}, "capacity = 2 is too small"),
+        ({"initial": np.array([-1, 0, 0, 0, 0])}, "initial counts must be >= 0"),
+        ({"capacity": 2.5}, "capacity must be an integer"),
+        ({"capacity": 0}, "capacity must be an integer >= 1"),
+        ({"times": [2.0, 1.0]}, "times must be strictly increasing"),
+        ({"steps_per_decade": 0}, "steps_per_decade must be an integer >= 1"),
+        ({"max_change": 0.0}, "max_change must be"),
+        ({"initial": np.full(4, 0.1)}, "initial must have shape"),
+    ],
+)
+def test_bad_input_names_the_parameter(kwargs, match):
+    args = {"initial": np.array([2, 1, 0, 0, 0]), "times": [1.0], "capacity": 2, **kwargs}
+    model = Model.monodisperse(5, 0.5, 1.0)
+    with pytest.raises(ValueError, match=match):
+        linear_noise(model, args.pop("initial"), args.pop("times"), **args)
+
+
+def test_stationary_bad_input():
+    with pytest.raises(ValueError, match="mass"):
+        linear_noise_stationary(Model.monodisperse(5, 0.5, 1.0), 6.0, capacity=10)
+    with pytest.raises(ValueError, match="capacity"):
+        linear_noise_stationary(Model.monodisperse(5, 0.5, 1.0), 2.0, capacity=-1)
+    with pytest.raises(ValueError, match="model must be"):
+        linear_noise(None, [0.1], [1.0], capacity=3)
