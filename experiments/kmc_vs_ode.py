@@ -1,12 +1,23 @@
-"""KMC ensembles against the mean-field master equation (physics.md, "The particle model").
+"""KMC ensembles against the mean-field master equation and its finite-L theory.
 
-For each plane capacity L the ensemble mean of the particle chain is compared with the ODE
-plane by plane: z = (mean - ode) / sem.  The discrepancy shrinks with L (noise ~ L^{-1/2},
-bias ~ L^{-1}); its fitted exponent is written to ``scaling.csv``.
+For each plane capacity L the ensemble mean of the particle chain is compared plane by plane
+with the ODE, ``z = (mean - ode) / sem``, and with the ODE plus its 1/L correction from the
+system-size expansion (:func:`kinetic.linear_noise`, started from the KMC's own integer
+counts), ``z_corrected``.  The replicas' spread is compared with the linear-noise standard
+deviation (``scaled_std = sqrt(L) std`` against ``theory_scaled_std``).  The ODE's discrepancy
+shrinks with L (noise ~ L^{-1/2}, bias ~ L^{-1}); its fitted exponent is written to
+``scaling.csv``.  A ``[fluctuations]`` part samples the stationary state and compares its
+variances and neighbour covariances with the exact finite-L law (:func:`kinetic.stationary_law`)
+and the closed-form Gaussian limit (:func:`kinetic.linear_noise_stationary`).
 
-Outputs: ``profiles.csv`` (time, plane, species, capacity, mean, sem, ode, z),
-``summary.csv`` (per L: max |z|, rms z, rms discrepancy, events, wall time),
-``scaling.csv`` (fitted exponent of the rms discrepancy with its standard error).
+Outputs: ``profiles.csv`` (time, plane, species, capacity, mean, sem, std, ode, z,
+mean_field, correction, corrected, z_corrected, scaled_std, theory_scaled_std, scaled_bias,
+scaled_bias_sem, scaled_correction); ``summary.csv`` (per L: max |z|, rms z, rms discrepancy,
+the same against the corrected mean, the largest |z| of the replicas' standard deviations
+against linear noise with a Gaussian standard error on planes holding >= 2 grains on average,
+events, wall time); ``scaling.csv`` (fitted exponents of the rms discrepancies); with
+``[fluctuations]``, ``fluctuations.csv`` (capacity, plane, quantity = var | neighbour_cov, all
+times L: exact, grand, linear_noise, kmc, kmc_se).
 """
 
 from __future__ import annotations
@@ -14,12 +25,26 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from kinetic import solve_master
+from kinetic import (
+    linear_noise,
+    linear_noise_stationary,
+    solve_master,
+    stationary_law,
+)
 from kinetic.fits import loglog_slope
+from kinetic.kmc import counts_from_density
 from kinetic.workflow.config import initial_from_config, model_from_config, times_from_config
 from kinetic.workflow.runs import RunContext
 
-DESCRIPTION = "KMC ensemble means vs the master equation for several L; z-scores and 1/L scaling"
+DESCRIPTION = (
+    "KMC ensembles vs the master equation, its 1/L correction and linear noise for several L; "
+    "z-scores, 1/L scaling, stationary fluctuations"
+)
+
+
+def _tidy(values: np.ndarray) -> np.ndarray:
+    """(n_times, n_species, n_planes) -> the row order of Trajectory.to_frame()."""
+    return np.transpose(values, (1, 0, 2)).ravel()
 
 
 def run(ctx: RunContext) -> None:
@@ -44,6 +69,8 @@ def run(ctx: RunContext) -> None:
             )
             frame = kmc.to_frame().rename(columns={"density": "mean"})
             frame.insert(3, "capacity", capacity)
+            spread = kmc.replicas.std(axis=0, ddof=1) if replicas > 1 else np.zeros_like(kmc.sem)
+            frame["std"] = _tidy(spread)
             ctx.write_csv(part, frame)
             ctx.finish(
                 task,
@@ -52,30 +79,108 @@ def run(ctx: RunContext) -> None:
                 capacity=capacity,
                 replicas=replicas,
             )
-        parts.append(ctx.read_csv(part))
+        frame = ctx.read_csv(part)
+        theory = linear_noise(model, rho0, times, capacity=capacity)
+        frame["mean_field"] = _tidy(theory.mean_field)
+        frame["correction"] = _tidy(theory.correction)
+        frame["theory_std"] = _tidy(theory.std)
+        parts.append(frame)
     profiles = pd.concat(parts, ignore_index=True).merge(
         ode_frame, on=["time", "plane", "species"], how="left"
     )
+    profiles["corrected"] = profiles["mean_field"] + profiles["correction"]
+    busy = profiles["sem"] > 0
     with np.errstate(divide="ignore", invalid="ignore"):
         z = (profiles["mean"] - profiles["ode"]) / profiles["sem"]
-    profiles["z"] = z.where(profiles["sem"] > 0, 0.0)
-    ctx.write_csv("profiles.csv", profiles)
+        z_corrected = (profiles["mean"] - profiles["corrected"]) / profiles["sem"]
+        # standard error of a Gaussian sample's standard deviation, sigma / sqrt(2 (R - 1))
+        std_se = profiles["theory_std"] / np.sqrt(2.0 * max(replicas - 1, 1))
+        z_std = (profiles["std"] - profiles["theory_std"]) / std_se
+    profiles["z"] = z.where(busy, 0.0)
+    profiles["z_corrected"] = z_corrected.where(busy, 0.0)
+    root = np.sqrt(profiles["capacity"])
+    profiles["scaled_std"] = root * profiles["std"]
+    profiles["theory_scaled_std"] = root * profiles["theory_std"]
+    profiles["scaled_bias"] = profiles["capacity"] * (profiles["mean"] - profiles["ode"])
+    profiles["scaled_bias_sem"] = profiles["capacity"] * profiles["sem"]
+    profiles["scaled_correction"] = profiles["capacity"] * (profiles["corrected"] - profiles["ode"])
+    ctx.write_csv("profiles.csv", profiles.drop(columns=["theory_std"]))
 
     rows = []
     for capacity, group in profiles.groupby("capacity"):
         record = ctx.info["tasks"][f"kmc_L{capacity}"]
+        # the spread is compared where a plane holds a few grains on average
+        spread = group[group["mean_field"] * capacity >= 2.0]
+        spread_z = z_std[spread.index]
         rows.append({
             "capacity": capacity,
             "max_abs_z": float(group["z"].abs().max()),
             "rms_z": float(np.sqrt(np.mean(group["z"] ** 2))),
             "rms_discrepancy": float(np.sqrt(np.mean((group["mean"] - group["ode"]) ** 2))),
+            "max_abs_z_corrected": float(group["z_corrected"].abs().max()),
+            "rms_z_corrected": float(np.sqrt(np.mean(group["z_corrected"] ** 2))),
+            "rms_discrepancy_corrected": float(
+                np.sqrt(np.mean((group["mean"] - group["corrected"]) ** 2))
+            ),
+            "max_abs_z_std": float(spread_z.abs().max()) if len(spread) else np.nan,
             "events": record["events"],
             "wall_time": record["wall_time"],
         })  # fmt: skip
     summary = pd.DataFrame(rows)
     ctx.write_csv("summary.csv", summary)
     if len(summary) >= 2:
-        slope, stderr = loglog_slope(summary["capacity"], summary["rms_discrepancy"])
-        ctx.write_csv("scaling.csv", pd.DataFrame(
-            [{"quantity": "rms_discrepancy", "exponent": slope, "exponent_sem": stderr}]
-        ))  # fmt: skip
+        fits = []
+        for quantity in ("rms_discrepancy", "rms_discrepancy_corrected"):
+            slope, stderr = loglog_slope(summary["capacity"], summary[quantity])
+            fits.append({"quantity": quantity, "exponent": slope, "exponent_sem": stderr})
+        ctx.write_csv("scaling.csv", pd.DataFrame(fits))
+
+    if "fluctuations" in cfg and model.n_species == 1:
+        _fluctuations(ctx, model, rho0, cfg["fluctuations"], algorithm)
+
+
+def _fluctuations(ctx: RunContext, model, rho0, table, algorithm) -> None:
+    """Stationary variances and neighbour covariances: exact law, linear noise, KMC."""
+    capacities = [int(c) for c in table.get("capacities", [25, 100])]
+    replicas = int(table.get("replicas", 200))
+    times = np.asarray(table.get("times", [2000.0, 4000.0]), dtype=float)
+    parts = []
+    for capacity in capacities:
+        counts = counts_from_density(model, rho0, capacity)
+        grains = int(counts.sum())
+        task = f"fluctuations_L{capacity}"
+        part = f"parts/fluctuations_L{capacity}.csv"
+        if not ctx.done(task):
+            kmc = ctx.kmc(
+                task, model, counts, times, capacity=capacity, replicas=replicas,
+                algorithm=algorithm,
+            )  # fmt: skip
+            # the observation times are far apart against the relaxation time: pool them
+            samples = kmc.replicas[:, :, 0, :].reshape(-1, model.n_planes)
+            dev = samples - samples.mean(axis=0)
+            frames = []
+            for quantity, values in (("var", dev**2), ("neighbour_cov", dev[:, :-1] * dev[:, 1:])):
+                frames.append(pd.DataFrame({
+                    "capacity": capacity,
+                    "plane": np.arange(values.shape[1]),
+                    "quantity": quantity,
+                    "kmc": capacity * values.sum(axis=0) / (len(values) - 1),
+                    "kmc_se": capacity * values.std(axis=0, ddof=1) / np.sqrt(len(values)),
+                }))  # fmt: skip
+            ctx.write_csv(part, pd.concat(frames, ignore_index=True))
+            ctx.finish(task, events=kmc.stats["events"], wall_time=kmc.stats["wall_time"])
+        frame = ctx.read_csv(part)
+        exact = stationary_law(model, grains, capacity)
+        grand = stationary_law(model, grains, capacity, ensemble="grand")
+        gauss = linear_noise_stationary(model, grains / capacity, capacity=capacity)
+        is_var = frame["quantity"] == "var"
+        planes = frame["plane"].to_numpy()
+        for column, var, cov in (
+            ("exact", exact.var[0], exact.neighbour_cov[0]),
+            ("grand", grand.var[0], grand.neighbour_cov[0]),
+            ("linear_noise", gauss.var[0, 0], gauss.neighbour_cov[0, 0]),
+        ):
+            frame[column] = capacity * np.where(is_var, var[planes], np.append(cov, np.nan)[planes])
+        parts.append(frame)
+    columns = ["capacity", "plane", "quantity", "exact", "grand", "linear_noise", "kmc", "kmc_se"]
+    ctx.write_csv("fluctuations.csv", pd.concat(parts, ignore_index=True)[columns])
