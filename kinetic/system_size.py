@@ -43,9 +43,11 @@ by the first of three methods that applies:
   sum), each ``O(n^2)`` with the banded J (large far-from-equilibrium columns; the rates of the
   chain are at most 1, so ``|J|`` stays of order 1 and the substeps are not tiny).
 
-A 660-plane active column (K = 1000, loose start) to t = 100 takes ~7 s.  Planes whose volume
-fraction stays below 1e-30 throughout are left out (their densities, variances and
-corrections are below that).
+Planes whose volume fraction stays below 1e-12 throughout (the scale of the mean-field
+solve's absolute tolerance) are left out: their densities, variances and corrections are
+below that.  Costs (K = 1000, one core): a loose start to t = 100 takes seconds; long runs of
+large columns far from equilibrium (a jammed bottom under a dilute top: the eigenbasis loses
+precision) fall back to the RK4 substeps, whose cost grows linearly with time.
 
 The stationary covariance has a closed form (:func:`linear_noise_stationary`): where every bond
 is balanced species by species, ``J = -(Bn/2) H`` with ``H`` the Hessian of the Lyapunov
@@ -60,6 +62,7 @@ import time as _time
 from dataclasses import dataclass, field
 
 import numpy as np
+import pandas as pd
 import scipy.linalg
 import scipy.sparse as sp
 import scipy.sparse.linalg
@@ -73,7 +76,7 @@ from .stationary import stationary_profile
 
 __all__ = ["LinearNoise", "linear_noise", "linear_noise_stationary"]
 
-_ACTIVE = 1e-30  # planes below this volume fraction at every step are left out
+_ACTIVE = 1e-12  # planes below this volume fraction at every step are left out
 
 
 @dataclass(frozen=True, eq=False)
@@ -121,6 +124,26 @@ class LinearNoise:
     def std(self) -> np.ndarray:
         """Standard deviations of the densities, shape (n_times, n_species, n_planes)."""
         return np.sqrt(np.clip(self.var, 0.0, None))
+
+    def to_frame(self) -> pd.DataFrame:
+        """Tidy long frame: ``time, plane, species, mean_field, correction, mean, std``."""
+        n_times, _, k = self.mean_field.shape
+        mean, std = self.mean, self.std
+        blocks = [
+            pd.DataFrame(
+                {
+                    "time": np.repeat(self.times, k),
+                    "plane": np.tile(np.arange(k), n_times),
+                    "species": name,
+                    "mean_field": self.mean_field[:, i].ravel(),
+                    "correction": self.correction[:, i].ravel(),
+                    "mean": mean[:, i].ravel(),
+                    "std": std[:, i].ravel(),
+                }
+            )
+            for i, name in enumerate(self.species)
+        ]
+        return pd.concat(blocks, ignore_index=True)
 
     @property
     def neighbour_cov(self) -> np.ndarray:
@@ -289,7 +312,8 @@ def linear_noise_stationary(model: Model, mass, *, capacity: int) -> LinearNoise
 
 # ---------------------------------------------------------------------------- stepping
 _DENSE_LIMIT = 320  # up to this many variables a non-symmetrisable step uses the propagator
-_PRECISION = 1e-8  # largest relative error accepted from the eigenbasis round trip
+_PRECISION = 1e-4  # largest (worst-case) relative error accepted from the eigenbasis round trip
+_CHEAP_SUBSTEPS = 8  # above _DENSE_LIMIT, this many RK4 substeps cost less than an eigenbasis
 
 
 @dataclass
@@ -311,13 +335,16 @@ def _advance(system, state, rho0, rho_mid, rho1, h, rtol, atol) -> str:
     for up to ``_DENSE_LIMIT`` variables.  Otherwise ``"rk4<m>"``: m classical Runge-Kutta
     substeps of the coupled (Sigma, eps) equations with ``h |J| <= 0.7`` (where the
     quasi-stationary fast modes are reproduced exactly and their transients decay), each
-    ``O(n^2)`` with the banded J.
+    ``O(n^2)`` with the banded J; above ``_DENSE_LIMIT`` variables they are also preferred
+    whenever at most ``_CHEAP_SUBSTEPS`` of them do (they then cost less than an eigenbasis).
     """
     y1 = system.pack(rho1)
     ym = system.pack(rho_mid)
     b_next = system.noise(y1)
     jac = system.jacobian(ym)
-    sym = _symmetriser(jac) if system.n_species == 1 else None
+    substeps = _rk4_count(system, jac, rho0, h)
+    cheap = system.size > _DENSE_LIMIT and substeps <= _CHEAP_SUBSTEPS
+    sym = None if cheap or system.n_species != 1 else _symmetriser(jac)
     if sym is not None and _precise(sym[2], state.sigma, state.noise, b_next, h):
         lam, vec, inv = _eigen(*sym)
         sigma = system.project_matrix(
@@ -326,14 +353,14 @@ def _advance(system, state, rho0, rho_mid, rho1, h, rtol, atol) -> str:
         c_next = system.source(y1, sigma)
         eps = _linear_step(state.eps, state.source, c_next, lam, vec, inv, h)
         kind = "eigen"
-    elif system.size <= _DENSE_LIMIT:
+    elif system.size <= _DENSE_LIMIT and not cheap:
         decay, noise, phi0, phi1 = _propagators(jac.toarray(), h, state.noise, b_next)
         sigma = system.project_matrix(decay @ state.sigma @ decay.T + noise)
         c_next = system.source(y1, sigma)
         eps = decay @ state.eps + phi0 @ c_next - phi1 @ (c_next - state.source) / h
         kind = "propagator"
     else:
-        sigma, eps, c_next, m = _rk4_substeps(system, state, rho0, h, jac, rtol, atol)
+        sigma, eps, c_next, m = _rk4_substeps(system, state, rho0, h, substeps, rtol, atol)
         kind = f"rk4{m}"
     state.sigma = sigma
     state.eps = system.project_vector(eps)
@@ -346,23 +373,28 @@ def _precise(log_d, sigma, b0, b1, h) -> bool:
     """Does the round trip ``Sigma -> D Sigma D -> eigenbasis -> back`` keep every variance to
     relative precision ``_PRECISION``?  Its error on ``Sigma_aa`` is about
     ``eps_mach max_b(d_b^2 s_b) / d_a^2`` with ``s`` the scale of the variances over the step
-    (variances below 1e-12 of the largest need only that absolute precision)."""
+    (variances below 1e-3 of the largest need only that absolute precision)."""
     scale = np.maximum(np.diagonal(sigma), h * np.maximum(np.diagonal(b0), np.diagonal(b1)))
     top = float(np.max(scale))
     if top <= 0.0:
         return True
     weight = 2.0 * log_d
     big = float(np.max(weight + np.log(np.maximum(scale, 1e-300))))
-    floor = np.log(np.maximum(scale, 1e-12 * top))
+    floor = np.log(np.maximum(scale, 1e-3 * top))
     worst = float(np.max(big - weight - floor))
     return np.finfo(float).eps * np.exp(min(worst, 700.0)) <= _PRECISION
 
 
-def _rk4_substeps(system, state, rho0, h, jac_mid, rtol, atol):
-    """Classical RK4 on ``(Sigma, eps)`` over [0, h] with the mean field re-solved on the
-    substeps; J is banded, so each stage costs a sparse-dense product."""
+def _rk4_count(system, jac_mid, rho0, h) -> int:
+    """Substeps for RK4 over h: ``dt |L| <= 1.4`` with ``|L| <= 2 |J|`` the Lyapunov
+    operator's bound (RK4's amplification is then <= 0.3 on the fastest modes)."""
     norm = max(_gershgorin(jac_mid), _gershgorin(system.jacobian(system.pack(rho0))))
-    m = max(1, int(np.ceil(h * 2.0 * norm / 1.4)))
+    return max(1, int(np.ceil(h * 2.0 * norm / 1.4)))
+
+
+def _rk4_substeps(system, state, rho0, h, m, rtol, atol):
+    """Classical RK4 on ``(Sigma, eps)`` over [0, h] in m substeps, with the mean field
+    re-solved on them; J is banded, so each stage costs a sparse-dense product."""
     dt = h / m
     sub = np.arange(2 * m + 1) * (0.5 * dt)
     traj = solve_master(system.model, rho0, sub, rtol=rtol, atol=atol, top_tolerance=1.0)

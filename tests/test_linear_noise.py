@@ -110,6 +110,11 @@ def test_covariance_keeps_the_masses_and_is_positive():
         assert np.allclose(c, c.T)
         assert np.min(np.linalg.eigvalsh(c)) > -1e-12 * max(np.max(np.abs(c)), 1e-300)
     np.testing.assert_allclose(out.neighbour_cov[:, 0, 0], cov[:, 0, 0, 0, 1])
+    frame = out.to_frame()
+    assert len(frame) == 3 * 2 * 6
+    big = frame[(frame.species == "big") & (frame.time == 5.0)]
+    np.testing.assert_allclose(big["std"], out.std[2, 1])
+    np.testing.assert_allclose(big["mean"], out.mean_field[2, 1] + out.correction[2, 1])
 
 
 def test_the_three_steppers_agree_and_converge_at_second_order(monkeypatch):
