@@ -109,8 +109,9 @@ def stationary_law(
         ``"canonical"`` (default): the exact law at fixed N.  Cost: two passes of cumulative
         convolutions over planes plus the marginals and the neighbour pairs, at most
         ``~5 K N L`` multiply-adds (in practice less: only occupancies within ~1e-280 of the
-        most probable ones are visited), memory ``2 K (N + 1)`` floats; K N L = 1e9 takes
-        seconds.
+        most probable ones are visited), memory ``2 K (N + 1)`` floats.  On one core
+        K N L = 1e9 takes 0.1 s (K = 100, L = 1000, N = 1e4, x = 0.5) to 1.1 s (the same at
+        x = 1, where every plane's law is broad); 5e9 at x = 1 takes 3.3 s.
         ``"grand"``: independent planes ``P_k(n) ∝ w_k(n) z^n`` with z fixing the mean grain
         count at N; cost K L per Newton step.  The variances are then corrected for the fixed
         grain count to leading order (Gaussian conditioning on the total):
