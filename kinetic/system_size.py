@@ -21,7 +21,8 @@ has ``Sigma(0) = 0`` and ``eps(0) = 0``.
 
 Integrator.  The mean field comes from :func:`kinetic.solve_master`, on a grid of steps
 (geometric in time, refined where the mean field moves fast).  Each step ``[t0, t1]`` is taken
-by the first of three methods that applies:
+by the first of three methods that applies (except that above 320 variables the RK4 substeps
+come first whenever at most 8 of them cover the step: they are then the cheapest):
 
 * exact for the Jacobian frozen at the midpoint ``J(phi((t0 + t1)/2))`` and for ``Bn`` and the
   second-order source linear in time (an exponential integrator, second order in the step,
@@ -45,9 +46,12 @@ by the first of three methods that applies:
 
 Planes whose volume fraction stays below 1e-12 throughout (the scale of the mean-field
 solve's absolute tolerance) are left out: their densities, variances and corrections are
-below that.  Costs (K = 1000, one core): a loose start to t = 100 takes seconds; long runs of
-large columns far from equilibrium (a jammed bottom under a dilute top: the eigenbasis loses
-precision) fall back to the RK4 substeps, whose cost grows linearly with time.
+below that.  Costs (K = 1000, one core, single-threaded BLAS): a loose start (600 planes at
+0.5) to t = 100 takes 6 s, all 1000 planes at 0.6 10 s, the relaxation of a stationary column
+after a jump x = 0.5 -> 0.55 to t = 1e4 4 s (eigenbasis steps at long times).  Long runs of
+large columns with planes jammed near rho = 1 under a dilute top (where the eigenbasis loses
+precision) fall back to the RK4 substeps, whose cost grows linearly with time (~1 min to
+t = 1e4).
 
 The stationary covariance has a closed form (:func:`linear_noise_stationary`): where every bond
 is balanced species by species, ``J = -(Bn/2) H`` with ``H`` the Hessian of the Lyapunov
