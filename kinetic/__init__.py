@@ -2,7 +2,10 @@
 
 Three solvers over one model description: the master equation (:func:`solve_master`), the
 kinetic Monte Carlo of individual grains (:func:`simulate_kmc`) and the continuum PDE
-(:func:`solve_continuum`), all returning a :class:`Trajectory`.
+(:func:`solve_continuum`), all returning a :class:`Trajectory`.  At finite plane capacity L the
+chain's exact stationary law (:func:`stationary_law`) and its system-size expansion
+(:func:`linear_noise`: covariances and the 1/L correction of the mean) say what the KMC
+should find.
 """
 
 from ._ensemble import Cancelled, Interrupted
@@ -28,8 +31,10 @@ from .observables import (
     mass,
     segregation_index,
 )
+from .product_measure import StationaryLaw, stationary_law
 from .protocol import Protocol
 from .stationary import stationary_profile, step_profile
+from .system_size import LinearNoise, linear_noise, linear_noise_stationary
 from .trajectory import Trajectory
 
 __version__ = "0.1.0"
@@ -41,10 +46,12 @@ __all__ = [
     "FrustratedMobility",
     "Identity",
     "Interrupted",
+    "LinearNoise",
     "Model",
     "NegativeDensityWarning",
     "Protocol",
     "Species",
+    "StationaryLaw",
     "Trajectory",
     "UserFunction",
     "__version__",
@@ -60,12 +67,15 @@ __all__ = [
     "entropy_slope",
     "free_energy",
     "free_energy_rate",
+    "linear_noise",
+    "linear_noise_stationary",
     "lowest_planes_density",
     "mass",
     "segregation_index",
     "simulate_kmc",
     "solve_continuum",
     "solve_master",
+    "stationary_law",
     "stationary_profile",
     "step_profile",
 ]
