@@ -128,6 +128,13 @@ def knight_overlay(ax, fits: pd.DataFrame, protocol: str, observable: str, t: np
     return ax
 
 
+def _capacity(outdir: Path) -> str:
+    """The plane capacity L of the KMC runs, from kmc_reach.csv ("?" if it does not say)."""
+    reach = pd.read_csv(outdir / "kmc_reach.csv")
+    values = reach["capacity"].unique() if "capacity" in reach else []
+    return str(int(values[0])) if len(values) == 1 else "?"
+
+
 def plot(outdir: Path) -> list[Path]:
     outdir = Path(outdir)
     data = pd.read_csv(outdir / "observables.csv")
@@ -144,7 +151,9 @@ def plot(outdir: Path) -> list[Path]:
     ax.set_title("(a) compaction over fifteen decades", fontsize=9)
 
     ax = deviation_axes(axes[1, 0], data, "lowest_planes_density")
-    ax.set_title("(b) KMC against the ODE", fontsize=9)
+    capacity = _capacity(outdir)
+    ax.set_title(f"(b) KMC (L = {capacity}) against the ODE; the exact chain's own finite-L"
+                 " bias is O(1/L)", fontsize=9)  # fmt: skip
 
     ax = curve_axes(axes[0, 1], data, "bulk_density", ("fixed_x", "x_zero"))
     knight_overlay(ax, fits, "fixed_x", "bulk_density", t)

@@ -22,8 +22,8 @@ model only approximately; compare their residuals.
 
 Outputs: ``observables.csv`` (protocol, solver = ode | kmc | kmc_accelerated, time, tap,
 observable means and sems), ``tracers.csv`` (fixed x: solver, time, msd, mean_height and their
-sems, in planes), ``kmc_reach.csv`` (per KMC run: time reached, events, wall time, status and
-the acceleration settings), ``fits.csv``.
+sems, in planes), ``kmc_reach.csv`` (per KMC run: plane capacity, replicas, time requested and
+reached, status, events, wall time in s, and the acceleration settings), ``fits.csv``.
 """
 
 from __future__ import annotations
@@ -161,7 +161,8 @@ def run(ctx: RunContext) -> None:
             if track:
                 tracers.append(ctx.read_csv(tracer_part))
             record = ctx.info["tasks"][task]
-            reach.append(_reach_row(name, solver, record, float(obs_times[-1])))
+            reach.append(_reach_row(name, solver, record, float(obs_times[-1]), capacity,
+                                    settings_for["replicas"]))  # fmt: skip
     data = pd.concat(frames, ignore_index=True)
     ctx.write_csv("observables.csv", data)
     ctx.write_csv("tracers.csv", pd.concat(tracers, ignore_index=True))
@@ -186,13 +187,17 @@ def _tracer_frame(solver: str, kmc) -> pd.DataFrame:
     return frame
 
 
-def _reach_row(protocol: str, solver: str, record: dict, requested: float) -> dict:
+def _reach_row(
+    protocol: str, solver: str, record: dict, requested: float, capacity: int, replicas: int
+) -> dict:
     settings = record.get("acceleration") or {}
     return {
         "protocol": protocol,
         "solver": solver,
-        "time_reached": record["time_reached"],
+        "capacity": capacity,
+        "replicas": replicas,
         "time_requested": requested,
+        "time_reached": record["time_reached"],
         "events": record["events"],
         "wall_time": record["wall_time"],
         "status": record["status"],
