@@ -63,7 +63,9 @@ class Protocol:
     def taps(cls, x0: float, tau0: float, rest: float, n_taps: int) -> Protocol:
         """``n_taps`` taps: x = x0 for ``tau0``, then x = 0 (relaxation) for ``rest``; x = 0 after.
 
-        Observe at :meth:`rest_ends` to sample the state at the end of each rest.
+        Observe at :meth:`rest_ends` to sample the state at the end of each rest: ``n_taps``
+        times, ``(tau0 + rest) * (1, ..., n_taps)`` (the last rest is a segment of its own,
+        followed by x = 0 for ever).
         """
         x0 = _validate.real("x0", x0, low=0.0, high=1.0)
         tau0 = _validate.real("tau0", tau0, low=0.0, low_open=True)
@@ -71,8 +73,8 @@ class Protocol:
         n_taps = _validate.integer("n_taps", n_taps, minimum=1)
         period = tau0 + rest
         starts = period * np.arange(n_taps)
-        switches = np.ravel(np.column_stack([starts + tau0, starts + period]))[:-1]
-        values = np.tile([x0, 0.0], n_taps)
+        switches = np.ravel(np.column_stack([starts + tau0, starts + period]))
+        values = np.concatenate([np.tile([x0, 0.0], n_taps), [0.0]])
         return cls(switches, values)
 
     @classmethod

@@ -129,6 +129,10 @@ def test_compaction_smoke_end_to_end(tmp_path):
     assert main(["run", "compaction", "--smoke", "-o", str(tmp_path), "--no-progress"]) == 0
     data = pd.read_csv(tmp_path / "observables.csv")
     assert set(data.protocol) == {"fixed_x", "x_zero", "taps"}
+    taps = data[data.protocol == "taps"]  # one row per tap: the smoke size has 60 taps
+    assert taps[taps.solver == "ode"].tap.tolist() == list(range(1, 61))
+    kmc_taps = taps[taps.solver == "kmc"].tap.tolist()  # as far as its budget reached
+    assert kmc_taps == list(range(1, len(kmc_taps) + 1))
     ode = data[(data.protocol == "fixed_x") & (data.solver == "ode")]
     assert ode.time.max() / ode.time.min() >= 1e12  # at least 12 decades
     assert ode.free_energy.diff().dropna().max() <= 1e-9  # Lyapunov: F never increases

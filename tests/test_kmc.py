@@ -62,13 +62,16 @@ def test_tap_protocol_matches_master_equation():
     model = Model.monodisperse(10, 0.5, alpha=1.0)
     rho0 = _loose_start(10, 5)
     taps = Protocol.taps(x0=0.6, tau0=2.0, rest=3.0, n_taps=3)
-    times = taps.rest_ends()
+    rest_ends = taps.rest_ends()
+    assert rest_ends.size == 3
+    times = np.sort(np.concatenate([rest_ends - 3.0, rest_ends]))  # each rest's start and end
     ode = _ode(model, rho0, times, protocol=taps)
     kmc = simulate_kmc(model, rho0, times, capacity=2000, replicas=48, seed=8, protocol=taps)
     z = _z_scores(kmc, ode)
     assert np.max(np.abs(z)) < 4.5, np.max(np.abs(z))
-    # the x = 0 rests really are rests: no grain ever reaches a plane it could only climb to
-    assert np.all(kmc.replicas[..., 9] == 0)
+    # the x = 0 rests really are rests: in every replica grains only move down during them
+    energy = kinetic.energy(kmc.replicas)  # (replicas, times)
+    assert np.all(energy[:, 1::2] < energy[:, 0::2])
 
 
 def test_discrepancy_with_master_equation_shrinks_with_capacity():

@@ -337,9 +337,9 @@ def test_compiled_block_thomas_solves_shift_minus_jacobian(kind, rng):
 # --------------------------------------------------------------------------- protocols
 def test_protocol_taps_layout():
     p = Protocol.taps(0.4, 2.0, 10.0, 3)
-    np.testing.assert_allclose(p.switch_times, [2, 12, 14, 24, 26])
-    np.testing.assert_allclose(p.x_values, [0.4, 0, 0.4, 0, 0.4, 0])
-    np.testing.assert_allclose(p.rest_ends(), [12, 24])  # the last rest never ends
+    np.testing.assert_allclose(p.switch_times, [2, 12, 14, 24, 26, 36])
+    np.testing.assert_allclose(p.x_values, [0.4, 0, 0.4, 0, 0.4, 0, 0])
+    np.testing.assert_allclose(p.rest_ends(), [12, 24, 36])  # one per tap, the last included
     assert p.x_at(0.0) == 0.4 and p.x_at(1.999) == 0.4
     assert p.x_at(2.0) == 0.0  # right-continuous
     assert p.x_at(1e9) == 0.0
