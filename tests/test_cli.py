@@ -88,6 +88,70 @@ def test_usage_errors_are_one_line(capsys):
     assert len(lines) == 1 and "--wrkers" in lines[0], lines
 
 
+def _snapshot(folder):
+    """Every file under folder: relative path -> (bytes, mtime)."""
+    return {
+        str(p.relative_to(folder)): (p.read_bytes(), p.stat().st_mtime_ns)
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
+
+
+def test_a_folder_holding_another_run_is_refused_and_left_untouched(tmp_path):
+    out = tmp_path / "run"
+    quick = ["--smoke", "-o", str(out), "--no-progress", "--no-plot"]
+    assert main(["run", "kmc_vs_ode", *quick]) == 0
+    before = _snapshot(out)
+    for other in (["run", "lyapunov", *quick], ["run", "kmc_vs_ode", *quick, "--seed", "3"]):
+        result = _kinetic(*other)
+        assert result.returncode == 2 and "Traceback" not in result.stderr
+        lines = result.stderr.strip().splitlines()
+        assert len(lines) == 1 and "holds a finished smoke 'kmc_vs_ode' run" in lines[0], lines
+        assert "--overwrite" in lines[0]
+        assert _snapshot(out) == before  # byte for byte, not even rewritten
+    assert main(["run", "kmc_vs_ode", *quick]) == 0  # the same run again is allowed
+    # --overwrite removes the old results first: nothing of the old run survives
+    assert main(["run", "lyapunov", *quick, "--overwrite"]) == 0
+    assert json.loads((out / "meta.json").read_text())["study"] == "lyapunov"
+    assert not (out / "profiles.csv").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]  # no leftovers beside it
+
+
+def test_a_folder_that_holds_no_run_is_never_used(tmp_path):
+    (tmp_path / "notes.txt").write_text("my thesis")
+    args = ["run", "kmc_vs_ode", "--smoke", "-o", str(tmp_path), "--no-progress"]
+    for extra in ([], ["--overwrite"]):
+        result = _kinetic(*args, *extra)
+        assert result.returncode == 2 and "holds no kinetic run" in result.stderr
+    assert [p.name for p in tmp_path.iterdir()] == ["notes.txt"]
+    result = _kinetic(*args, "--resume", "--overwrite")
+    assert result.returncode == 2 and "not both" in result.stderr
+
+
+def test_a_run_refused_by_validation_creates_nothing(tmp_path):
+    config = tmp_path / "bad.toml"
+    config.write_text(
+        "study = 'kmc_vs_ode'\n[model]\nn_planes = 10\nx = 2.0\n[times]\nvalues=[1.0]\n"
+    )
+    result = _kinetic("run", str(config), "-o", str(tmp_path / "out"), "--no-progress")
+    assert result.returncode == 2 and "x must be" in result.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_plot_of_an_unfinished_run_says_so_in_one_line(tmp_path):
+    assert main(["run", "kmc_vs_ode", "--smoke", "-o", str(tmp_path), "--no-progress"]) == 0
+    meta = json.loads((tmp_path / "meta.json").read_text())
+    (tmp_path / "meta.json").write_text(json.dumps({**meta, "complete": False}))
+    result = _kinetic("plot", str(tmp_path))
+    lines = result.stderr.strip().splitlines()
+    assert result.returncode == 2 and len(lines) == 1 and "unfinished" in lines[0], lines
+    (tmp_path / "meta.json").write_text(json.dumps(meta))
+    (tmp_path / "profiles.csv").unlink()
+    result = _kinetic("plot", str(tmp_path))
+    lines = result.stderr.strip().splitlines()
+    assert result.returncode == 2 and len(lines) == 1 and "missing profiles.csv" in lines[0], lines
+
+
 def test_unknown_builtin_and_plot_without_run(tmp_path):
     result = _kinetic("run", "no_such_study")
     assert result.returncode == 2 and "unknown study" in result.stderr

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import shutil
 import signal
 import sys
 import time
@@ -116,6 +118,11 @@ def _parser() -> argparse.ArgumentParser:
         metavar="SECONDS",
         help="wall-clock seconds between KMC checkpoints (default 300)",
     )
+    run.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace the results of another run in OUTDIR (they are removed first)",
+    )
     run.add_argument("--no-plot", action="store_true", help="skip drawing the figures")
 
     sub.add_parser(
@@ -174,7 +181,7 @@ def _resolve(study_or_config: str) -> tuple[str, Path]:
 def _run(args) -> int:
     from kinetic import experiments
     from kinetic.workflow.config import load_config
-    from kinetic.workflow.runs import RunContext
+    from kinetic.workflow.runs import RunContext, run_fingerprint
 
     name, path = _resolve(args.study)
     config = load_config(path, smoke=args.smoke)
@@ -195,6 +202,9 @@ def _run(args) -> int:
     outdir = args.outdir or Path("out") / name
     seed = args.seed if args.seed is not None else int(config.get("seed", 0))
     progress = sys.stderr.isatty() if args.progress is None else args.progress
+    if args.resume and args.overwrite:
+        raise ValueError("--resume continues the run in OUTDIR, --overwrite replaces it: not both")
+    created = _prepare_outdir(outdir, name, run_fingerprint(name, config, seed), args)
     ctx = RunContext(
         name, config, outdir, seed=seed, smoke=args.smoke, resume=args.resume,
         progress=progress, workers=args.workers, scheduler=args.scheduler,
@@ -204,6 +214,12 @@ def _run(args) -> int:
     start = time.perf_counter()
     try:
         module.run(ctx)
+    except (ValueError, KeyError) as exc:
+        if created and not ctx.info["tasks"] and not any(ctx.checkpoint_dir.glob("*.pkl")):
+            shutil.rmtree(outdir, ignore_errors=True)  # invalid input: leave nothing behind
+        else:
+            ctx.write_meta(complete=False, error=str(exc))
+        raise
     except BaseException:
         ctx.write_meta(complete=False)
         raise
@@ -215,6 +231,64 @@ def _run(args) -> int:
         for figure in _draw(name, outdir):
             print(f"kinetic: wrote {figure}")
     return 0
+
+
+def _prepare_outdir(outdir: Path, study: str, fingerprint: str, args) -> bool:
+    """Refuse to mix runs in one folder; returns True when the folder is new.
+
+    A folder holding another run (another study, config or seed) is refused unless
+    ``--overwrite`` (its contents are then moved aside and deleted before the run starts, so
+    a crash leaves the old run or the new one, never a mix); the same run may be continued
+    with ``--resume`` or run again.  A non-empty folder that holds no run is never touched.
+    """
+    if not outdir.exists():
+        return True
+    if not outdir.is_dir():
+        raise ValueError(f"-o {outdir}: exists and is not a directory")
+    if not any(outdir.iterdir()):
+        return False
+    meta, progress = outdir / "meta.json", outdir / "progress.json"
+    if not (meta.is_file() or progress.is_file()):
+        raise ValueError(
+            f"-o {outdir}: the folder is not empty and holds no kinetic run; choose another"
+        )
+    there = _describe_run(meta, progress)
+    if there["fingerprint"] == fingerprint or args.resume:
+        return False  # the same run again, or --resume (which checks the run itself)
+    if not args.overwrite:
+        raise ValueError(
+            f"-o {outdir} holds {there['what']}; choose another folder, or pass --overwrite "
+            "to replace it"
+        )
+    trash = outdir.with_name(f".{outdir.name}.replaced-{os.getpid()}")
+    os.replace(outdir, trash)
+    shutil.rmtree(trash, ignore_errors=True)
+    return True
+
+
+def _describe_run(meta: Path, progress: Path) -> dict:
+    """The fingerprint of the run in a folder and a few words on what it is."""
+    from kinetic.workflow.runs import run_fingerprint
+
+    info: dict = {}
+    if meta.is_file():
+        try:
+            info = json.loads(meta.read_text())
+        except (OSError, ValueError):
+            info = {}
+    fingerprint = info.get("fingerprint")
+    if fingerprint is None and {"study", "config", "seed"} <= set(info):
+        fingerprint = run_fingerprint(info["study"], info["config"], info["seed"])
+    if fingerprint is None and progress.is_file():
+        try:
+            fingerprint = json.loads(progress.read_text()).get("fingerprint")
+        except (OSError, ValueError):
+            fingerprint = None
+    study = info.get("study", "unknown")
+    state = "a finished" if info.get("complete") else "an unfinished"
+    smoke = " smoke" if info.get("smoke") else ""
+    seed = f", seed {info['seed']}" if "seed" in info else ""
+    return {"fingerprint": fingerprint, "what": f"{state}{smoke} '{study}' run{seed}"}
 
 
 def _terminate(signum, frame):
@@ -235,8 +309,19 @@ def _plot(outdir: Path) -> int:
     meta = outdir / "meta.json"
     if not meta.is_file():
         raise ValueError(f"{outdir} holds no finished run (no meta.json)")
-    name = json.loads(meta.read_text())["study"]
-    for figure in _draw(name, outdir):
+    info = json.loads(meta.read_text())
+    name = info["study"]
+    if not info.get("complete", False):
+        raise ValueError(
+            f"{outdir} holds an unfinished '{name}' run; finish it with "
+            f"'kinetic run ... -o {outdir} --resume', then plot"
+        )
+    try:
+        figures = _draw(name, outdir)
+    except FileNotFoundError as exc:
+        missing = Path(exc.filename).name if exc.filename else "a file"
+        raise ValueError(f"{outdir}: the '{name}' run is missing {missing}") from None
+    for figure in figures:
         print(f"kinetic: wrote {figure}")
     return 0
 

@@ -23,7 +23,7 @@ import pandas as pd
 from .. import __version__
 from .._atomic import atomic_write_bytes, atomic_write_text
 
-__all__ = ["RunContext", "atomic_write_bytes", "atomic_write_text", "kmc_record"]
+__all__ = ["RunContext", "atomic_write_bytes", "atomic_write_text", "kmc_record", "run_fingerprint"]
 
 
 def jsonable(value):
@@ -76,6 +76,12 @@ def kmc_record(run) -> dict:
     return record
 
 
+def run_fingerprint(study: str, config: Mapping, seed: int) -> str:
+    """What makes two runs the same run: the study, its whole config and the seed."""
+    text = json.dumps(jsonable([study, dict(config), int(seed)]), sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
 class RunContext:
     """What a study sees: its config, seeds, output directory and resumable tasks.
 
@@ -124,9 +130,7 @@ class RunContext:
         self.checkpoint_interval = float(checkpoint_interval)
         self._start = time.perf_counter()
         self._progress_file = self.outdir / "progress.json"
-        self._fingerprint = hashlib.sha256(
-            json.dumps(jsonable([study, self.config, self.seed]), sort_keys=True).encode()
-        ).hexdigest()
+        self._fingerprint = run_fingerprint(study, self.config, self.seed)
         self._done: dict[str, dict] = {}
         if resume and self._progress_file.is_file():
             saved = json.loads(self._progress_file.read_text())
@@ -201,6 +205,7 @@ class RunContext:
         """Write ``meta.json``: config, seed, versions, git commit, wall time, task records."""
         meta = {
             "study": self.study,
+            "fingerprint": self._fingerprint,
             "config": self.config,
             "seed": self.seed,
             "smoke": self.smoke,
