@@ -106,6 +106,7 @@ def test_interrupted_run_resumes_bit_for_bit(tmp_path, reference, signum):
     assert "--resume" in stderr and "Traceback" not in stderr
     meta = json.loads((out / "meta.json").read_text())
     assert meta["complete"] is False
+    assert [x["outcome"] for x in meta["sessions"]] == ["interrupted"] and not meta["resumed"]
     assert "kmc_L50" in json.loads((out / "progress.json").read_text())["tasks"]  # kept
     assert (out / BIG_TASK).is_file()
     resumed = _start(config, out, "--resume")
@@ -113,7 +114,14 @@ def test_interrupted_run_resumes_bit_for_bit(tmp_path, reference, signum):
     assert resumed.returncode == 0, stderr
     _same_results(out, reference)
     assert not (out / BIG_TASK).exists()  # a finished task drops its checkpoint
-    assert json.loads((out / "meta.json").read_text())["complete"] is True
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["complete"] is True and meta["resumed"] is True
+    # provenance: both sessions, their total wall time, the command and the stack
+    assert [x["outcome"] for x in meta["sessions"]] == ["interrupted", "complete"]
+    assert meta["wall_time"] == pytest.approx(sum(x["wall_time"] for x in meta["sessions"]))
+    assert meta["sessions"][0]["wall_time"] > 0 and "--resume" in meta["command"]
+    assert set(meta["versions"]) == {"kinetic", "python", "numpy", "scipy", "numba", "pandas"}
+    assert all(meta["versions"].values()) and meta["machine"]["cores"] >= 1
 
 
 def test_killed_run_leaves_no_truncated_csv_and_resumes(tmp_path, reference):

@@ -218,10 +218,13 @@ def _run(args) -> int:
         if created and not ctx.info["tasks"] and not any(ctx.checkpoint_dir.glob("*.pkl")):
             shutil.rmtree(outdir, ignore_errors=True)  # invalid input: leave nothing behind
         else:
-            ctx.write_meta(complete=False, error=str(exc))
+            ctx.write_meta(complete=False, outcome="failed", error=str(exc))
         raise
-    except BaseException:
-        ctx.write_meta(complete=False)
+    except KeyboardInterrupt:
+        ctx.write_meta(complete=False, outcome="interrupted")
+        raise
+    except BaseException as exc:
+        ctx.write_meta(complete=False, outcome="failed", error=str(exc) or type(exc).__name__)
         raise
     finally:
         signal.signal(signal.SIGTERM, previous)

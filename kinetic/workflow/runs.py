@@ -53,6 +53,42 @@ def git_commit() -> str | None:
     return out.stdout.strip() or None if out.returncode == 0 else None
 
 
+def environment() -> dict:
+    """Versions of the stack and what the machine is, for meta.json."""
+    import importlib.metadata
+    import os
+    import sys
+
+    versions = {"kinetic": __version__, "python": platform.python_version()}
+    for package in ("numpy", "scipy", "numba", "pandas"):
+        try:
+            versions[package] = importlib.metadata.version(package)
+        except importlib.metadata.PackageNotFoundError:
+            versions[package] = None
+    return {
+        "versions": versions,
+        "machine": {
+            "architecture": platform.machine(),
+            "cpu": _cpu_model(),
+            "cores": os.cpu_count(),
+            "system": platform.platform(),
+            "host": platform.node(),
+        },
+        "command": list(sys.argv),
+    }
+
+
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as cpuinfo:
+            for line in cpuinfo:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
 def kmc_record(run) -> dict:
     """What ``meta.json`` keeps of a KMC run: how far it got, the events it executed, its
     status and, with acceleration, the settings and the scaling it used at its last time."""
@@ -147,6 +183,17 @@ class RunContext:
         self.info: dict = {"tasks": {}}
         for name, record in self._done.items():
             self.info["tasks"][name] = record
+        # earlier sessions of a resumed run (each with its start, wall time and outcome)
+        self._sessions: list[dict] = []
+        meta = self.outdir / "meta.json"
+        if resume and meta.is_file():
+            try:
+                earlier = json.loads(meta.read_text())
+            except (OSError, ValueError):
+                earlier = {}
+            if earlier.get("fingerprint") == self._fingerprint:
+                self._sessions = list(earlier.get("sessions", []))
+        self._started = time.strftime("%Y-%m-%dT%H:%M:%S%z")
 
     # -------------------------------------------------------------- seeds and tasks
     def seed_for(self, *key: int | str) -> np.random.SeedSequence:
@@ -202,7 +249,14 @@ class RunContext:
         return pd.read_csv(self.outdir / name)
 
     def write_meta(self, **extra) -> Path:
-        """Write ``meta.json``: config, seed, versions, git commit, wall time, task records."""
+        """Write ``meta.json``: config, seed, versions, machine, command line, git commit, the
+        sessions of the run (each start, wall time and outcome: complete, interrupted or
+        failed; a resumed run lists every earlier session), the cumulative wall time and the
+        task records."""
+        wall = time.perf_counter() - self._start
+        outcome = "complete" if extra.get("complete") else extra.get("outcome", "interrupted")
+        session = {"started": self._started, "wall_time": wall, "outcome": outcome}
+        sessions = [*self._sessions, session]
         meta = {
             "study": self.study,
             "fingerprint": self._fingerprint,
@@ -214,8 +268,10 @@ class RunContext:
             "git_commit": git_commit(),
             "python": platform.python_version(),
             "numpy": np.__version__,
-            "machine": platform.machine(),
-            "wall_time": time.perf_counter() - self._start,
+            "wall_time": sum(float(x.get("wall_time", 0.0)) for x in sessions),
+            "resumed": len(sessions) > 1,
+            "sessions": sessions,
+            **environment(),
             **self.info,
             **extra,
         }
