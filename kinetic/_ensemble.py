@@ -39,9 +39,12 @@ class Cancelled(RuntimeError):
 class EnsembleOutcome:
     """Per-replica results (finished) and states (paused or not started = None)."""
 
-    def __init__(self, finished: dict, partial: dict, replicas: int, reason: str | None):
+    def __init__(
+        self, finished: dict, partial: dict, replicas: int, reason: str | None, spent: float
+    ):
         self.finished, self.partial = finished, partial
         self.replicas, self.reason = replicas, reason
+        self.spent = spent  # wall seconds over every session of the run, this one included
 
     @property
     def complete(self) -> bool:
@@ -62,7 +65,9 @@ def run_ensemble(
     cancel: threading.Event | None = None,
 ) -> EnsembleOutcome:
     """Run replicas ``make(r)`` (objects with ``advance(pause, on_chunk)``, ``done``,
-    ``result()`` and ``chunk``) to completion, or until ``max_wall_time`` seconds.
+    ``result()`` and ``chunk``) to completion, or until ``max_wall_time`` seconds in all: the
+    wall time spent before an interruption is stored in the checkpoint and counts against the
+    budget of the resumed run.
 
     With ``checkpoint``: state is loaded from it if it exists (refusing a file from a
     different run), saved atomically every ``checkpoint_interval`` seconds and when SIGINT or
@@ -72,6 +77,7 @@ def run_ensemble(
     """
     finished: dict[int, object] = {}
     partial: dict[int, object] = {}
+    spent_before = 0.0
     if checkpoint is not None and Path(checkpoint).is_file():
         saved = pickle.loads(Path(checkpoint).read_bytes())
         if saved.get("fingerprint") != fingerprint:
@@ -80,6 +86,7 @@ def run_ensemble(
                 "changed); delete it or run without resume"
             )
         finished, partial = saved["finished"], saved["partial"]
+        spent_before = float(saved.get("spent", 0.0))
 
     stop = threading.Event()
     state = {"reason": None, "signum": None}
@@ -94,7 +101,7 @@ def run_ensemble(
             stop.set()
             return True
         now = time.perf_counter()
-        if max_wall_time is not None and now - start > max_wall_time:
+        if max_wall_time is not None and spent_before + now - start > max_wall_time:
             state["reason"] = "budget"
             stop.set()
         elif checkpoint is not None and now > deadline["save"]:
@@ -124,7 +131,11 @@ def run_ensemble(
 
     def save() -> None:
         if checkpoint is not None:
-            blob = {"fingerprint": fingerprint, "finished": finished, "partial": partial}
+            spent = spent_before + time.perf_counter() - start
+            blob = {
+                "fingerprint": fingerprint, "finished": finished, "partial": partial,
+                "spent": spent,
+            }  # fmt: skip
             atomic_write_bytes(checkpoint, pickle.dumps(blob, protocol=5))
 
     previous = _install_handlers(stop, state)
@@ -157,7 +168,8 @@ def run_ensemble(
         _restore_handlers(previous)
         if bar is not None:
             bar.close()
-    return EnsembleOutcome(finished, partial, replicas, state["reason"])
+    spent = spent_before + time.perf_counter() - start
+    return EnsembleOutcome(finished, partial, replicas, state["reason"], spent)
 
 
 def _install_handlers(stop: threading.Event, state: dict):

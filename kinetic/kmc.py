@@ -151,6 +151,8 @@ def simulate_kmc(
         Wall-clock budget in seconds: the run stops and returns the observations every
         replica has reached (``status`` says how far; with more replicas than workers the
         replicas not yet started limit that, so use ``replicas <= workers`` for budgets).
+        With ``checkpoint`` the budget is for the whole run: the time spent before an
+        interruption is stored in the checkpoint and counts when the run resumes.
     cancel : threading.Event, optional
         Set it from another thread to abandon the run: the replicas stop at their next pause
         point (at most ``BLOCK_EVENTS`` events later), the checkpoint (if any) is saved and
@@ -167,7 +169,9 @@ def simulate_kmc(
     Trajectory
         ``density`` the ensemble mean, ``sem`` its standard error (NaN for one replica),
         ``replicas`` per-replica densities (counts / capacity), ``stats`` with ``events``
-        (executed), ``attempts`` (rejection), ``wall_time`` and ``events_per_second``.  With
+        (executed), ``attempts`` (rejection), ``wall_time`` (this call),
+        ``wall_time_total`` (every session of a checkpointed run) and
+        ``events_per_second``.  With
         acceleration ``stats`` also holds, per observation time, ``bond_factors`` (median
         over replicas of each bond's factor, shape (n_times, n_planes - 1)),
         ``scaling_min`` (smallest factor of any replica), ``scaling_median`` (median over
@@ -239,7 +243,8 @@ def simulate_kmc(
     if reached < obs.size:
         t_reached = float(obs[reached - 1]) if reached else 0.0
         status = (
-            f"budget: stopped after {wall:.3g} s of wall time, observed up to t = {t_reached:g}"
+            f"budget: stopped after {outcome.spent:.3g} s of wall time, observed up to "
+            f"t = {t_reached:g}"
         )
 
     density = np.stack([res.counts[:reached] for res in results]).astype(float) / capacity
@@ -262,6 +267,7 @@ def simulate_kmc(
         "events": events,
         "attempts": attempts,
         "wall_time": wall,
+        "wall_time_total": outcome.spent,
         "events_per_second": events / wall if wall > 0 else float("nan"),
         "workers": n_workers,
     }

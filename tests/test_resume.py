@@ -1,11 +1,13 @@
 """Long runs survive interruption: interrupt a real `kinetic run` and resume it bit for bit."""
 
 import json
+import pickle
 import signal
 import subprocess
 import sys
 import time
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -155,3 +157,31 @@ def test_resume_refuses_a_checkpoint_from_another_run(tmp_path):
     _, stderr = resumed.communicate(timeout=120)
     assert resumed.returncode == 2
     assert "different run" in stderr and "Traceback" not in stderr
+
+
+def test_a_wall_budget_is_for_the_whole_run_across_resumes(tmp_path):
+    """Cancelled part-way, then resumed: the resumed call only gets what is left of the
+    budget (the spent time is stored in the checkpoint), and the totals add up."""
+    import threading
+
+    from kinetic import Cancelled, Model, simulate_kmc
+
+    model = Model.monodisperse(40, 0.1)
+    rho = np.full(40, 0.375)
+    budget, path = 1.5, tmp_path / "ensemble.pkl"
+    kwargs = dict(capacity=1000, replicas=2, workers=2, seed=3, max_wall_time=budget,
+                  checkpoint=path, checkpoint_interval=100.0)  # fmt: skip
+    simulate_kmc(model, rho, [1.0], capacity=10, seed=0)  # compile outside the timings
+    cancel = threading.Event()
+    timer = threading.Timer(0.6, cancel.set)
+    timer.start()
+    with pytest.raises(Cancelled):
+        simulate_kmc(model, rho, [1e12], cancel=cancel, **kwargs)
+    spent = pickle.loads(path.read_bytes())["spent"]
+    assert 0.5 < spent < budget
+    resumed = simulate_kmc(model, rho, [1e12], **kwargs)
+    assert resumed.status.startswith("budget")
+    assert resumed.stats["wall_time_total"] >= budget
+    total = spent + resumed.stats["wall_time"]
+    assert resumed.stats["wall_time_total"] == pytest.approx(total, abs=0.05)
+    assert resumed.stats["wall_time"] < budget - spent + 0.5  # not a second full budget

@@ -97,7 +97,7 @@ def kmc_record(run) -> dict:
         "time_reached": float(run.times[-1]) if run.times.size else 0.0,
         "status": run.status,
         "events": int(stats["events"]),
-        "wall_time": float(stats["wall_time"]),
+        "wall_time": float(stats.get("wall_time_total", stats["wall_time"])),
         "acceleration": run.metadata.get("acceleration"),
     }
     if record["acceleration"] is not None:
