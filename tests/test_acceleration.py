@@ -384,9 +384,9 @@ def test_interrupted_accelerated_run_resumes_bit_for_bit(tmp_path, monkeypatch):
     assert cut.status.startswith("budget") and path.is_file()
     saved = pickle.loads(path.read_bytes())
     assert saved["partial"], "the budget must stop the run mid-way"
-    for _ in range(50):
+    for stop in range(2, 52):  # the budget covers the whole run: raise it to go on
         resumed = simulate_kmc(model, loose(30, 15), times, checkpoint=path,
-                               max_wall_time=budget, **kwargs)  # fmt: skip
+                               max_wall_time=stop * budget, **kwargs)  # fmt: skip
         if resumed.success:
             break
     assert resumed.success
