@@ -4,7 +4,7 @@ The free energy of Eq. (functional2) with the entropy of Eq. (entropy),
 
     F = sum_k [ sum_i gamma_i k rho^i_k - S(rho^s_k, rho^b_k) ],   gamma_i = log(1/x_i),
 
-(the energy counts grains: physics.md) decreases along the master equation (Eq. dymo) with the
+(the energy counts grains: docs/physics.md) decreases along the master equation (Eq. dymo) with the
 exact rate ``dF/dt = -sum (A - B) log(A/B) <= 0`` (:func:`kinetic.free_energy_rate`) and is
 minimal, at fixed masses, in the stationary state (:func:`kinetic.stationary_profile`).  There
 ``dS/dE = S'_i(k+1) - S'_i(k) = log(1/x)`` on every bond and for both species (Eqs. temp,

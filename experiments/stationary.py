@@ -4,7 +4,7 @@ Reproduces the stationary-state discussion of the paper (after Eq. funcmono): th
 minimum of the Lyapunov functional at fixed mass M solves ``phi(rho_k) = phi(rho_0) x^k`` with
 ``phi = f/g = rho / ((1-rho) D(rho))`` (:func:`kinetic.stationary_profile`); as x -> 0 it tends
 to the step ``theta(M - k)`` (:func:`kinetic.step_profile`; the paper prints ``theta(k - M)``).
-Beside it the explicit forms of Eq. (stationary) with the corrections of physics.md: with
+Beside it the explicit forms of Eq. (stationary) with the corrections of docs/physics.md: with
 ``lambda = log phi(rho_0)``, ``gamma = log(1/x)`` and ``M* = lambda / gamma``,
 
     deep (k < M*):  rho_k ~ 1 - alpha / ((M* - k) gamma)      (the paper's form for alpha = 1)
@@ -63,7 +63,7 @@ def multiplier(model: Model, rho: np.ndarray) -> tuple[float, float]:
 
 
 def asymptotic_forms(model: Model, m_star: float) -> tuple[np.ndarray, np.ndarray]:
-    """The deep and tail forms of Eq. (stationary), corrected as in physics.md.
+    """The deep and tail forms of Eq. (stationary), corrected as in docs/physics.md.
 
     Parameters
     ----------

@@ -4,7 +4,7 @@
 
 * Identity activity with frustrated mobility ``g = d0 (1-u)^p exp(-a/(1-u))``:
   ``S = rho log d0 - p((1-rho) log(1-rho) + rho) + a log(1-rho) - rho log rho + rho``;
-  for p = 1 this is ``rho log((1-rho)/rho) + (a-1) log(1-rho) + rho log d0`` (physics.md).
+  for p = 1 this is ``rho log((1-rho)/rho) + (a-1) log(1-rho) + rho log d0`` (docs/physics.md).
 * Bidisperse (Eq. entropy, up to a constant): with ``u = rho^s + alpha rho^b``,
   ``S = sum_i [-rho_i (log rho_i - 1)] - (1-u) log(1-u) - u + log(1-u)``.
 * Any other single-species model: ``S(rho) = int_0^rho log(g/f)`` by a cached quadrature table.

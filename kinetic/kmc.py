@@ -1,6 +1,6 @@
 """Kinetic Monte Carlo of individual grains, run as reproducible ensembles.
 
-Simulates the particle chain of physics.md ("The particle model behind the equations"): plane
+Simulates the particle chain of docs/physics.md ("The particle model behind the equations"): plane
 k has ``capacity`` = L sites; every grain carries a rate-1 clock, picks up (p_up) or down
 (p_down), and is accepted with probability ``g(n_target/L)`` (the target's occupancy before
 the move); a move through the floor or the lid, or one that would overfill the target, is

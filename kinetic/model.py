@@ -1,4 +1,4 @@
-"""The N-planes model as data (paper Eqs. n-plan, dymo, dymogen; flux form of physics.md).
+"""The N-planes model as data (paper Eqs. n-plan, dymo, dymogen; flux form of docs/physics.md).
 
 A :class:`Model` is a column of ``n_planes`` stacked planes, plane 0 at the bottom, holding one
 or more grain species.  Species i has a size ``s_i`` (sites per grain), its own gravity ratio

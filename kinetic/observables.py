@@ -1,4 +1,4 @@
-"""Observables of a density profile: plain functions of arrays (physics.md "Compaction").
+"""Observables of a density profile: plain functions of arrays (docs/physics.md "Compaction").
 
 Every function takes densities of shape (..., n_species, n_planes) (or (..., n_planes) for one
 species where stated) and reduces the last axis.
@@ -60,7 +60,7 @@ def centre_of_mass(density: np.ndarray) -> np.ndarray:
 
 
 def bulk_density(density: np.ndarray, sizes=None) -> np.ndarray:
-    """``rho_bulk = M / (2<k> + 1)`` of the occupied volume (physics.md, "Compaction").
+    """``rho_bulk = M / (2<k> + 1)`` of the occupied volume (docs/physics.md, "Compaction").
 
     A uniform block of density rho filling planes 0..h-1 has <k> = (h-1)/2, so the formula
     returns rho exactly: the height of the packing is ``2<k> + 1``.

@@ -1,6 +1,6 @@
 """An independent, slow, obviously-correct reference for the particle chain behind the KMC.
 
-Written from the physics description alone (``physics.md``, section "The particle model behind
+Written from the physics description alone (``docs/physics.md``, section "The particle model behind
 the equations"), without looking at the fast engine.  Nothing here is fast: rates are rebuilt
 from scratch before every event, with plain loops.
 

@@ -1,6 +1,6 @@
 """The KMC engine against an independent oracle of the particle chain.
 
-``reference_chain`` implements the chain of physics.md ("The particle model behind the
+``reference_chain`` implements the chain of docs/physics.md ("The particle model behind the
 equations") from the description alone: a slow direct-method Gillespie, the chain's generator on
 tiny systems (exact transient law by matrix exponentials) and the product-form stationary law of
 one-species models.  The first group of tests checks the oracle against itself and against

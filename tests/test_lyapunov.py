@@ -1,6 +1,6 @@
 """The Lyapunov functional F and its exact rate dF/dt (paper Eqs. functional, funcmonogen).
 
-F is checked against physics.md's closed forms (with the paper's typos corrected), dF/dt against
+F is checked against docs/physics.md's closed forms (the paper's typos corrected), dF/dt against
 a finite-difference derivative of F along solutions, and "F never increases" by property tests
 over random models and initial states.
 """
@@ -27,12 +27,12 @@ from kinetic import (
 
 # --------------------------------------------------------------------------- helpers
 def _physics_entropy_mono(rho, alpha, d0):
-    """S(rho) = rho log((1-rho)/rho) + (alpha-1) log(1-rho) + rho log D0 (physics.md)."""
+    """S(rho) = rho log((1-rho)/rho) + (alpha-1) log(1-rho) + rho log D0 (docs/physics.md)."""
     return xlogy(rho, 1 - rho) - xlogy(rho, rho) + (alpha - 1) * np.log1p(-rho) + rho * np.log(d0)
 
 
 def _physics_entropy_bi(small, big, alpha):
-    """physics.md's bidisperse S, including its additive constant (1 per plane)."""
+    """docs/physics.md's bidisperse S, including its additive constant (1 per plane)."""
     u = small + alpha * big
     return (
         -small * (np.log(small) - 1)
@@ -74,7 +74,7 @@ def test_free_energy_matches_physics_formula_mono(alpha, d0, rng):
 
 @pytest.mark.parametrize("x_big", [None, 0.25])
 def test_free_energy_matches_physics_formula_bidisperse(x_big, rng):
-    """Energy counts grains with their own gamma_i; S as in physics.md up to a constant."""
+    """Energy counts grains with their own gamma_i; S as in docs/physics.md up to a constant."""
     alpha, n_planes = 2.0, 10
     model = Model.bidisperse(n_planes, 0.5, alpha, x_big=x_big)
     gammas = np.log(1 / model.x)
@@ -217,7 +217,7 @@ def test_free_energy_rate_is_the_derivative_of_f_along_solutions(name, rng):
 
 def test_paper_typo_energy_is_not_a_lyapunov_functional():
     """Weighting big grains by alpha in the energy makes 'F' increase along a trajectory
-    (physics.md); the package's F decreases on the very same trajectory."""
+    (docs/physics.md); the package's F decreases on the very same trajectory."""
     alpha = 2.0
     model = Model.bidisperse(30, 0.5, alpha)
     rho0 = np.zeros((2, 30))

@@ -1,8 +1,8 @@
 """The master-equation solver: conservation, accuracy, protocols, compaction, warnings, errors.
 
-Oracles: the closed-form and Ei solutions of one- and two-plane compaction (physics.md
+Oracles: the closed-form and Ei solutions of one- and two-plane compaction (docs/physics.md
 "Compaction"), a piecewise scipy integration of a right-hand side written out here from
-physics.md, tight-tolerance reference runs of a different integrator, and the fixed-step
+docs/physics.md, tight-tolerance reference runs of a different integrator, and the fixed-step
 convergence order of the compiled RODAS4 kernel.
 """
 
@@ -32,7 +32,7 @@ def _loose_bidisperse(n_planes, filled, small=0.3, big=0.15):
 
 
 def _hand_rhs_mono(rho, x, alpha, d0):
-    """d rho/dt of Eq. (n-plan) in flux form, written from physics.md (not from kinetic)."""
+    """d rho/dt of Eq. (n-plan) in flux form, written from docs/physics.md (not from kinetic)."""
     p_up, p_down = x / (1 + x), 1 / (1 + x)
     hole = np.clip(1 - rho, 0.0, 1.0)
     with np.errstate(divide="ignore", under="ignore"):
@@ -247,7 +247,7 @@ ALPHA, D0 = 1.5, 2.0
 
 
 def test_single_plane_compaction_obeys_the_ei_law():
-    """physics.md: d rho/dt = D0 (1-rho) exp(-alpha/(1-rho)) <=> Ei(w(t)) = Ei(w(0)) + D0 t.
+    """docs/physics.md: d rho/dt = D0 (1-rho) exp(-alpha/(1-rho)) <=> Ei(w(t)) = Ei(w(0)) + D0 t.
 
     Realised exactly by a 2-plane general model at x = 0 whose activity saturates,
     f(r) = min(1, r/0.25): plane 1 holds >= 0.5 throughout, so f(rho_1) = 1 and plane 0 obeys

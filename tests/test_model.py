@@ -1,6 +1,6 @@
 """The model as data: constructors, validation, currents, Jacobian, compiled twins, protocols.
 
-The currents are checked against the formulas of physics.md written out by hand here (not via
+The currents are checked against the formulas of docs/physics.md written out by hand here (not via
 the package's Function objects), the analytic Jacobian against finite differences, and the
 compiled RODAS kernel's right-hand side and block-Thomas solver against the NumPy model.
 """
@@ -19,7 +19,7 @@ from kinetic.master import _MasterSystem
 
 # --------------------------------------------------------------------------- helpers
 def _hand_currents_mono(rho, x, alpha, d0):
-    """A_k, B_k of physics.md for f = rho, g = (1-rho) d0 exp(-alpha/(1-rho))."""
+    """A_k, B_k of docs/physics.md for f = rho, g = (1-rho) d0 exp(-alpha/(1-rho))."""
     p_up, p_down = x / (1 + x), 1 / (1 + x)
     g = (1 - rho) * d0 * np.exp(-alpha / (1 - rho))
     return p_up * rho[:-1] * g[1:], p_down * rho[1:] * g[:-1]
@@ -78,7 +78,7 @@ def test_bidisperse_species_and_the_power_alpha_relation():
     u = np.linspace(0.0, 0.99, 50)
     d_s = model.species[0].mobility(u)
     d_b = model.species[1].mobility(u)
-    # D^b = (D^s)^alpha: what makes an entropy exist (physics.md); do not "simplify" it
+    # D^b = (D^s)^alpha: what makes an entropy exist (docs/physics.md); do not "simplify" it
     np.testing.assert_allclose(d_b, d_s**2.5, rtol=1e-12)
     np.testing.assert_allclose(d_s, (1 - u) * np.exp(-1 / (1 - u)), rtol=1e-13)
     assert Model.bidisperse(9, 0.5).x[1] == 0.5  # x_big defaults to x

@@ -1,4 +1,4 @@
-"""Observables of a profile (physics.md "Compaction") and the tidy frame of a Trajectory."""
+"""Observables of a profile (docs/physics.md "Compaction") and the tidy frame of a Trajectory."""
 
 import numpy as np
 import pandas as pd

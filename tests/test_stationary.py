@@ -1,5 +1,5 @@
 """Stationary states: the long-time ODE state, detailed balance, limits and an independent
-constrained minimisation of F (physics.md "Stationary states").
+constrained minimisation of F (docs/physics.md "Stationary states").
 
 Never tested against the paper's leading-order asymptotics with a tight tolerance: the oracles
 are the implicit equations, the ODE itself, closed forms (Fermi-Dirac) and scipy.optimize.
@@ -20,7 +20,7 @@ LONG = np.logspace(-3, 14, 18)
 
 
 def _log_phi_mono(rho, alpha, d0):
-    """log(f/g) = log(rho / ((1-rho) D(rho))), written from physics.md."""
+    """log(f/g) = log(rho / ((1-rho) D(rho))), written from docs/physics.md."""
     return np.log(rho) - np.log1p(-rho) - np.log(d0) + alpha / (1 - rho)
 
 
@@ -93,7 +93,7 @@ def test_detailed_balance_on_every_bond(model):
 
 
 def test_monodisperse_profile_solves_the_implicit_equation():
-    """phi(rho_k) = phi(rho_0) x^k with phi = f/g (physics.md), checked with a hand-written phi."""
+    """phi(rho_k) = phi(rho_0) x^k, phi = f/g (docs/physics.md), checked with a hand-written phi."""
     alpha, d0, x = 1.7, 0.6, 0.4
     rho = stationary_profile(Model.monodisperse(35, x, alpha, d0), 9.5)[0]
     log_phi = _log_phi_mono(rho, alpha, d0)
@@ -247,7 +247,7 @@ def test_constrained_minimum_of_f_is_the_stationary_profile_mono():
     def objective(r):
         return float(kinetic.free_energy(model, r))
 
-    def gradient(r):  # dF/drho_k = gamma k - S'(rho_k), S' = log(g/f) (physics.md)
+    def gradient(r):  # dF/drho_k = gamma k - S'(rho_k), S' = log(g/f) (docs/physics.md)
         return gamma * k + _log_phi_mono(r, alpha, d0)
 
     common = {

@@ -1,6 +1,6 @@
 """The stationary study end to end (smoke size): exact profiles, asymptotics, tail ratio, figure.
 
-The checks use formulas written out here from physics.md ("Stationary states"), not the study's
+The checks use formulas written out here from docs/physics.md ("Stationary states"), not the study's
 helpers: ``phi(s) = s / ((1-s) D0 exp(-alpha/(1-s)))`` with ``alpha = 1, D0 = 1`` (the config's).
 """
 

@@ -1,4 +1,4 @@
-"""Kinetic Monte Carlo kernels for the particle chain of physics.md.
+"""Kinetic Monte Carlo kernels for the particle chain of docs/physics.md.
 
 Plane j holds ``counts[j, i]`` grains of species i and ``occ[j] = sum_i size_i counts[j, i]``
 occupied sites out of L.  Species i hops from plane j to a neighbour j' at rate
