@@ -20,17 +20,24 @@ from numba import njit
 TINY = 1e-280
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _log_peak(base, slope):
+    """max over n of ``base[n] + n slope``: the log-weight every plane is normalised by."""
+    top = -np.inf
+    for n in range(base.shape[0]):
+        value = base[n] + n * slope
+        if value > top:
+            top = value
+    return top
+
+
 @njit(cache=True, nogil=True)
 def plane_weights(base, slope, out, support):
     """``out[k, n] = exp(log w_k(n) - max_n log w_k(n))``; ``support[k] = (lo, hi)``."""
     n_planes = slope.shape[0]
     size = base.shape[0]
     for k in range(n_planes):
-        top = -np.inf
-        for n in range(size):
-            value = base[n] + n * slope[k]
-            if value > top:
-                top = value
+        top = _log_peak(base, slope[k])
         lo, hi = size, -1
         for n in range(size):
             value = base[n] + n * slope[k] - top
@@ -191,11 +198,7 @@ def grand_moments(base, slope, moments):
     n_planes = slope.shape[0]
     size = base.shape[0]
     for k in range(n_planes):
-        top = -np.inf
-        for n in range(size):
-            value = base[n] + n * slope[k]
-            if value > top:
-                top = value
+        top = _log_peak(base, slope[k])
         z = 0.0
         s1 = 0.0
         for n in range(size):
