@@ -25,17 +25,22 @@ hold the per-replica bulk densities of each resumable KMC task.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from itertools import pairwise
+
 import numpy as np
 import pandas as pd
 
 from kinetic import Protocol, bulk_density, solve_master, stationary_profile
 from kinetic.workflow.config import (
-    ConfigError,
-    initial_from_config,
-    model_from_config,
-    protocol_from_config,
+    Algorithm,
+    InitialTable,
+    ModelTable,
+    ProtocolTable,
+    StudyConfig,
 )
 from kinetic.workflow.runs import RunContext
+from kinetic.workflow.schema import setting
 
 DESCRIPTION = "x ramped up and down from a loose packing: irreversible first branch, then a loop"
 
@@ -76,31 +81,39 @@ def branch_labels(n_levels: int, cycles: int) -> list[list[tuple[int, str, int]]
     return labels
 
 
-def _settings(cfg) -> dict:
-    table = cfg.get("protocol", {})
-    if table.get("kind") != "ramp":
-        raise ConfigError("[protocol] kind must be 'ramp' for the annealing study")
-    protocol = protocol_from_config(table)
-    levels = np.asarray(table["levels"], dtype=float)
-    if np.any(np.diff(levels) <= 0):
-        raise ConfigError("[protocol] levels must increase (the ramp goes up, then down)")
-    kmc = cfg.get("kmc", {})
-    replicas = int(kmc.get("replicas", 16))
-    batches = int(kmc.get("batches", 1))
-    if replicas < 2 or batches < 1 or replicas % batches:
-        raise ConfigError(
-            f"[kmc] needs replicas >= 2 divisible by batches, got {replicas} and {batches}"
-        )
-    return {
-        "protocol": protocol,
-        "levels": levels,
-        "dwell": float(table["dwell"]),
-        "cycles": int(table.get("cycles", 1)),
-        "capacity": int(kmc.get("capacity", 100)),
-        "replicas": replicas,
-        "batches": batches,
-        "algorithm": kmc.get("algorithm", "tree"),
-    }
+@dataclass(frozen=True, kw_only=True)
+class KmcTable:
+    """``[kmc]``: the KMC ensemble along the ramp."""
+
+    capacity: int = setting(100, "plane capacity L (sites per plane)", ge=1)
+    replicas: int = setting(16, "replicas in all (a multiple of batches)", ge=2)
+    batches: int = setting(1, "resumable tasks the replicas are split into", ge=1)
+    algorithm: Algorithm = setting("tree", "KMC event selection (same law, different speed)")
+
+    def validate(self) -> None:
+        if self.replicas % self.batches:
+            raise ValueError(
+                f"replicas must be a multiple of batches, got {self.replicas} and {self.batches}"
+            )
+
+
+@dataclass(frozen=True, kw_only=True)
+class Config(StudyConfig):
+    """The annealing study's config."""
+
+    model: ModelTable = setting(doc="the model (x is set by the ramp: its first level)")
+    initial: InitialTable = setting(doc="the loose initial block")
+    protocol: ProtocolTable = setting(
+        doc="the ramp (kind = 'ramp'): levels up then down, dwell per level, cycles"
+    )
+    kmc: KmcTable = setting(factory=KmcTable, doc="the KMC ensemble")
+
+    def validate(self) -> None:
+        super().validate()
+        if self.protocol.kind != "ramp":
+            raise ValueError("[protocol] kind must be 'ramp' for the annealing study")
+        if any(b <= a for a, b in pairwise(self.protocol.levels)):
+            raise ValueError("[protocol] levels must increase (the ramp goes up, then down)")
 
 
 def _rows(solver, labels, levels, times, value, sem) -> list[dict]:
@@ -125,33 +138,35 @@ def run(ctx: RunContext) -> None:
         levels, dwell, cycles) and ``[kmc]`` (capacity, replicas, batches, algorithm).  Each
         batch of ``replicas / batches`` replicas is one task, skipped by ``--resume``.
     """
-    cfg = ctx.config
-    s = _settings(cfg)
-    model = model_from_config(cfg["model"], x=float(s["levels"][0]))
-    rho0 = initial_from_config(model, cfg.get("initial", {}))
-    protocol: Protocol = s["protocol"]
+    cfg: Config = ctx.settings
+    levels = np.asarray(cfg.protocol.levels, dtype=float)
+    model = cfg.model.build(x=float(levels[0]))
+    rho0 = cfg.initial.build(model)
+    protocol: Protocol = cfg.protocol.build()
+    kmc_cfg = cfg.kmc
     # Observe at t = 0 and at the end of every dwell (a switch time belongs to the segment it
     # ends: the state at t does not depend on x after t).
-    times = s["dwell"] * np.arange(protocol.n_segments + 1, dtype=float)
-    labels = branch_labels(s["levels"].size, s["cycles"])
+    times = cfg.protocol.dwell * np.arange(protocol.n_segments + 1, dtype=float)
+    cycles = cfg.protocol.cycles or 1
+    labels = branch_labels(levels.size, cycles)
 
     ode = solve_master(model, rho0, times, protocol=protocol, rtol=1e-9, atol=1e-13)
     if not ode.success:
         raise RuntimeError(f"master equation failed: {ode.status}")
     ode_bulk = np.ravel(bulk_density(ode.density))
-    rows = _rows("ode", labels, s["levels"], times, ode_bulk, np.full(times.size, np.nan))
+    rows = _rows("ode", labels, levels, times, ode_bulk, np.full(times.size, np.nan))
 
-    per_batch = s["replicas"] // s["batches"]
+    per_batch = kmc_cfg.replicas // kmc_cfg.batches
     parts = []
-    for b in range(s["batches"]):
+    for b in range(kmc_cfg.batches):
         task = f"kmc_batch{b}"
         part = f"parts/kmc_batch{b}.csv"
         if not ctx.done(task):
             # Explicit seed: RunContext.seed_for keeps only the first 8 bytes of each key, so
             # the task names "kmc_batch0", "kmc_batch1", ... would all get the same stream.
             kmc = ctx.kmc(
-                task, model, rho0, times, capacity=s["capacity"], replicas=per_batch,
-                protocol=protocol, algorithm=s["algorithm"], seed=ctx.seed_for("kmc", b),
+                task, model, rho0, times, capacity=kmc_cfg.capacity, replicas=per_batch,
+                protocol=protocol, algorithm=kmc_cfg.algorithm, seed=ctx.seed_for("kmc", b),
             )  # fmt: skip
             if not kmc.success:
                 raise RuntimeError(f"KMC task {task} stopped early: {kmc.status}")
@@ -164,7 +179,7 @@ def run(ctx: RunContext) -> None:
             ctx.write_csv(part, frame)
             ctx.finish(
                 task, events=kmc.stats["events"], wall_time=kmc.stats["wall_time"],
-                capacity=s["capacity"], replicas=per_batch,
+                capacity=kmc_cfg.capacity, replicas=per_batch,
             )  # fmt: skip
         parts.append(ctx.read_csv(part))
     samples = pd.concat(parts, ignore_index=True).pivot(
@@ -173,10 +188,10 @@ def run(ctx: RunContext) -> None:
     values = samples.to_numpy()
     kmc_mean = values.mean(axis=0)
     kmc_sem = values.std(axis=0, ddof=1) / np.sqrt(values.shape[0])
-    rows += _rows("kmc", labels, s["levels"], times, kmc_mean, kmc_sem)
+    rows += _rows("kmc", labels, levels, times, kmc_mean, kmc_sem)
 
     mass = float(rho0.sum())
-    for x in s["levels"]:
+    for x in levels:
         eq = float(bulk_density(stationary_profile(model.with_x(float(x)), mass)))
         rows.append({"solver": "stationary", "cycle": 0, "direction": "equilibrium", "x": x,
                      "bulk_density": eq, "sem": np.nan, "time": np.inf})  # fmt: skip

@@ -28,11 +28,12 @@ reached, status, events, wall time in s, and the acceleration settings), ``fits.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import pandas as pd
 
 from kinetic import (
-    BondScaling,
     Protocol,
     bottom_density,
     bulk_density,
@@ -45,12 +46,12 @@ from kinetic import (
 )
 from kinetic.fits import fit_compaction_laws
 from kinetic.workflow.config import (
-    ConfigError,
-    initial_from_config,
-    model_from_config,
-    times_from_config,
+    Algorithm,
+    BondScalingTable,
+    EnsembleConfig,
 )
 from kinetic.workflow.runs import RunContext, kmc_record
+from kinetic.workflow.schema import setting
 
 DESCRIPTION = (
     "long compaction at small x (fixed x to t = 1e12 with accelerated KMC, x = 0, taps): "
@@ -76,12 +77,65 @@ def observables(model, density: np.ndarray, lowest: int) -> dict[str, np.ndarray
     return values
 
 
-def _protocols(cfg, model, times):
-    taps_cfg = cfg.get("taps", {})
-    taps = Protocol.taps(
-        taps_cfg.get("x0", float(model.x[0])), taps_cfg.get("tau0", 1.0),
-        taps_cfg.get("rest", 10.0), taps_cfg.get("n_taps", 100),
-    )  # fmt: skip
+@dataclass(frozen=True, kw_only=True)
+class TapsTable:
+    """``[taps]``: the tapping protocol (x = x0 for tau0, then x = 0 for rest, n_taps times)."""
+
+    x0: float | None = setting(None, "gravity during a tap (default: the model's x)", ge=0, le=1)
+    tau0: float = setting(1.0, "duration of a tap", gt=0.0)
+    rest: float = setting(10.0, "rest at x = 0 after each tap", gt=0.0)
+    n_taps: int = setting(100, "number of taps (one output row each)", ge=1)
+
+
+@dataclass(frozen=True, kw_only=True)
+class KmcTable:
+    """``[kmc]``: the exact chain, every protocol, until its wall-clock budget runs out."""
+
+    capacity: int = setting(1000, "plane capacity L (sites per plane)", ge=1)
+    replicas: int = setting(2, "replicas (<= workers, so a budget stops all at once)", ge=1)
+    budget: float = setting(60.0, "wall-clock seconds per protocol, for the whole run", gt=0.0)
+    algorithm: Algorithm = setting("tree", "KMC event selection (same law, different speed)")
+
+
+@dataclass(frozen=True, kw_only=True)
+class AcceleratedTable(BondScalingTable):
+    """``[accelerated]``: fixed x again with bond-scaling acceleration, to the last time."""
+
+    replicas: int = setting(16, "replicas of the accelerated KMC", ge=1)
+    budget: float | None = setting(None, "wall-clock seconds (default: no limit)", gt=0.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class FitsTable:
+    """``[fits]``: the compaction-law fits."""
+
+    t_min: float = setting(10.0, "the fit window starts here (after the transient)", gt=0.0)
+    lowest_planes: int = setting(10, "planes averaged in the lowest-planes density", ge=1)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Config(EnsembleConfig):
+    """The compaction study's config."""
+
+    taps: TapsTable = setting(factory=TapsTable, doc="the tapping protocol")
+    kmc: KmcTable = setting(factory=KmcTable, doc="the exact KMC")
+    accelerated: AcceleratedTable = setting(
+        factory=AcceleratedTable, doc="the accelerated KMC (kinetic.BondScaling settings)"
+    )
+    fits: FitsTable = setting(factory=FitsTable, doc="fits of the compaction laws")
+
+    def validate(self) -> None:
+        super().validate()
+        if self.model.kind != "monodisperse":
+            raise ValueError("[model] the compaction study takes kind = 'monodisperse'")
+        if self.fits.lowest_planes > self.model.n_planes:
+            raise ValueError("[fits] lowest_planes must be <= [model] n_planes")
+
+
+def _protocols(cfg: Config, model, times):
+    table = cfg.taps
+    x0 = float(model.x[0]) if table.x0 is None else table.x0
+    taps = Protocol.taps(x0, table.tau0, table.rest, table.n_taps)
     return {
         "fixed_x": (model, None, times),
         "x_zero": (model.with_x(0.0), None, times),
@@ -89,44 +143,22 @@ def _protocols(cfg, model, times):
     }
 
 
-def _acceleration(table) -> tuple[BondScaling, int, float | None]:
-    """``[accelerated]`` -> (settings, replicas, budget in seconds or None)."""
-    table = dict(table)
-    replicas = int(table.pop("replicas", 16))
-    budget = table.pop("budget", None)
-    try:
-        settings = BondScaling(**table)
-    except TypeError:
-        fields = ", ".join(BondScaling.__dataclass_fields__)
-        raise ConfigError(
-            f"[accelerated] takes replicas, budget and BondScaling fields ({fields}); "
-            f"got {sorted(table)}"
-        ) from None
-    except ValueError as exc:
-        raise ConfigError(f"[accelerated] {exc}") from None
-    return settings, replicas, None if budget is None else float(budget)
-
-
 def run(ctx: RunContext) -> None:
-    cfg = ctx.config
-    model = model_from_config(cfg["model"])
-    kmc_cfg = cfg.get("kmc", {})
-    capacity = int(kmc_cfg.get("capacity", 1000))
-    algorithm = kmc_cfg.get("algorithm", "tree")
-    settings, fast_replicas, fast_budget = _acceleration(cfg.get("accelerated", {}))
+    cfg: Config = ctx.settings
+    model = cfg.model.build()
+    capacity, algorithm = cfg.kmc.capacity, cfg.kmc.algorithm
     # the KMC starts from whole grains; every reference starts from exactly that state
-    loose = initial_from_config(model, cfg.get("initial", {}))
+    loose = cfg.initial.build(model)
     counts = counts_from_density(model, loose, capacity)
     rho0 = counts / capacity
-    times = times_from_config(cfg["times"])
-    lowest = int(cfg.get("fits", {}).get("lowest_planes", 10))
+    times = cfg.times.build()
+    lowest = cfg.fits.lowest_planes
+    fast = cfg.accelerated
     runs = {  # KMC runs per protocol: solver -> simulate_kmc settings
-        "kmc": {
-            "replicas": int(kmc_cfg.get("replicas", 2)),
-            "max_wall_time": float(kmc_cfg.get("budget", 60.0)),
-        },
+        "kmc": {"replicas": cfg.kmc.replicas, "max_wall_time": cfg.kmc.budget},
         "kmc_accelerated": {
-            "replicas": fast_replicas, "max_wall_time": fast_budget, "acceleration": settings,
+            "replicas": fast.replicas, "max_wall_time": fast.budget,
+            "acceleration": fast.build(),
         },
     }  # fmt: skip
     frames, tracers, reach = [], [], []
@@ -167,7 +199,7 @@ def run(ctx: RunContext) -> None:
     ctx.write_csv("observables.csv", data)
     ctx.write_csv("tracers.csv", pd.concat(tracers, ignore_index=True))
     ctx.write_csv("kmc_reach.csv", pd.DataFrame(reach))
-    ctx.write_csv("fits.csv", _fits(data, model, float(cfg.get("fits", {}).get("t_min", 10.0))))
+    ctx.write_csv("fits.csv", _fits(data, model, cfg.fits.t_min))
 
 
 def _kmc_frame(protocol: str, solver: str, model, kmc, lowest: int) -> pd.DataFrame:

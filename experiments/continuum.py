@@ -39,6 +39,8 @@ coarse grids.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import pandas as pd
 from scipy.interpolate import CubicSpline
@@ -52,8 +54,9 @@ from kinetic import (
     solve_master,
 )
 from kinetic.fits import loglog_slope
-from kinetic.workflow.config import ConfigError, model_from_config
+from kinetic.workflow.config import ModelTable, StudyConfig
 from kinetic.workflow.runs import RunContext
+from kinetic.workflow.schema import setting
 
 DESCRIPTION = "Master equation at several eps against the continuum PDE: profiles, F(tau), O(eps^2)"
 
@@ -72,43 +75,70 @@ def discrete_x(eps: float, beta: float) -> float:
     return (1.0 - 0.5 * eps * beta) / (1.0 + 0.5 * eps * beta)
 
 
-def _settings(cfg) -> dict:
-    table = cfg.get("continuum", {})
-    beta = float(table.get("beta", 1.0))
-    height = float(table.get("height", 2.0))
-    eps = sorted((float(e) for e in table.get("eps", [0.2, 0.1, 0.05])), reverse=True)
-    if height <= 0.0 or len(eps) < 2:
-        raise ConfigError("[continuum] needs height > 0 and at least two eps values")
-    for e in eps:
-        n = height / e
-        if abs(n - round(n)) > 1e-9 or round(n) < 3:
-            raise ConfigError(f"[continuum] eps = {e} must divide height = {height} (>= 3 planes)")
-        if not 0.0 < 0.5 * e * abs(beta) < 1.0:
-            raise ConfigError(f"[continuum] eps beta / 2 must be in (0, 1), got {0.5 * e * beta}")
-    cells = int(table.get("reference_cells", 2000))
-    if height / cells >= eps[-1]:
-        raise ConfigError("[continuum] reference_cells must resolve the smallest eps")
-    profile_tau = np.asarray(table.get("profile_tau", [0.0, 0.1, 1.0]), dtype=float)
-    f_tau = np.geomspace(
-        float(table.get("free_energy_tau_min", 1e-3)),
-        float(table.get("free_energy_tau_max", 10.0)),
-        int(table.get("free_energy_tau_count", 21)),
+@dataclass(frozen=True, kw_only=True)
+class ContinuumTable:
+    """``[continuum]``: the scaling limit and the PDE reference."""
+
+    beta: float = setting(1.0, "scaled gravity: p_down - p_up = eps beta / 2")
+    height: float = setting(2.0, "column height: 0 <= X <= height", gt=0.0)
+    eps: tuple[float, ...] = setting(
+        (0.2, 0.1, 0.05), "lattice spacings (each divides height; at least two)", gt=0.0
     )
-    taus = np.unique(np.concatenate([[0.0], profile_tau, f_tau]))
-    if np.any(taus < 0.0):
-        raise ConfigError("[continuum] tau values must be >= 0")
+    reference_cells: int = setting(2000, "cells of the PDE grid (second order)", ge=3)
+    profile_tau: tuple[float, ...] = setting(
+        (0.0, 0.1, 1.0), "scaled times tau = eps^2 t / 2 of the profiles", ge=0.0
+    )
+    free_energy_tau_min: float = setting(1e-3, "F(tau) on a log grid from here", gt=0.0)
+    free_energy_tau_max: float = setting(10.0, "... to here", gt=0.0)
+    free_energy_tau_count: int = setting(21, "... with this many points", ge=2)
+    initial_density: float = setting(
+        0.6, "u0(X) = density (1 - tanh((X - front)/width)) / 2", gt=0.0, lt=1.0
+    )
+    initial_front: float | None = setting(None, "front of u0 (default: height / 2)")
+    initial_width: float | None = setting(None, "width of u0 (default: height / 10)", gt=0.0)
+
+    def validate(self) -> None:
+        if len(self.eps) < 2:
+            raise ValueError("needs at least two eps values")
+        for e in self.eps:
+            n = self.height / e
+            if abs(n - round(n)) > 1e-9 or round(n) < 3:
+                raise ValueError(f"eps = {e} must divide height = {self.height} (>= 3 planes)")
+            if not 0.0 < 0.5 * e * abs(self.beta) < 1.0:
+                raise ValueError(f"eps beta / 2 must be in (0, 1), got {0.5 * e * self.beta}")
+        if self.height / self.reference_cells >= min(self.eps):
+            raise ValueError("reference_cells must resolve the smallest eps")
+        if not self.free_energy_tau_min < self.free_energy_tau_max:
+            raise ValueError("needs free_energy_tau_min < free_energy_tau_max")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Config(StudyConfig):
+    """The continuum study's config."""
+
+    model: ModelTable = setting(
+        doc="the mobilities f and g (n_planes and x are set per eps by the study)"
+    )
+    continuum: ContinuumTable = setting(factory=ContinuumTable, doc="the scaling limit")
+
+
+def _settings(cfg: Config) -> dict:
+    table = cfg.continuum
+    height = table.height
+    profile_tau = np.asarray(table.profile_tau, dtype=float)
+    f_tau = np.geomspace(
+        table.free_energy_tau_min, table.free_energy_tau_max, table.free_energy_tau_count
+    )
+    front = 0.5 * height if table.initial_front is None else table.initial_front
+    width = 0.1 * height if table.initial_width is None else table.initial_width
     return {
-        "beta": beta,
+        "beta": table.beta,
         "height": height,
-        "eps": eps,
-        "cells": cells,
+        "eps": sorted(table.eps, reverse=True),
+        "cells": table.reference_cells,
         "profile_tau": np.unique(profile_tau),
-        "taus": taus,
-        "u0": initial_profile(
-            float(table.get("initial_density", 0.6)),
-            float(table.get("initial_front", 0.5 * height)),
-            float(table.get("initial_width", 0.1 * height)),
-        ),
+        "taus": np.unique(np.concatenate([[0.0], profile_tau, f_tau])),
+        "u0": initial_profile(table.initial_density, front, width),
     }
 
 
@@ -122,10 +152,10 @@ def run(ctx: RunContext) -> None:
         height, eps, reference_cells, profile_tau, free_energy_tau_min/max/count and the
         initial block initial_density, initial_front, initial_width).
     """
-    cfg = ctx.config
+    cfg: Config = ctx.settings
     s = _settings(cfg)
     beta, height, taus, u0 = s["beta"], s["height"], s["taus"], s["u0"]
-    base = model_from_config(cfg["model"])
+    base = cfg.model.build()
 
     pde = solve_continuum(
         base, u0, taus, beta=beta, height=height, n_cells=s["cells"], rtol=1e-12, atol=1e-14
@@ -146,7 +176,7 @@ def run(ctx: RunContext) -> None:
     for eps in s["eps"]:
         n_planes = round(height / eps)
         x = discrete_x(eps, beta)
-        model = model_from_config(cfg["model"], n_planes=n_planes, x=x)
+        model = cfg.model.build(n_planes=n_planes, x=x)
         X = eps * (np.arange(n_planes) + 0.5)
         master = solve_master(
             model, u0(X), 2.0 * taus / eps**2, rtol=1e-12, atol=1e-14, top_tolerance=1.0

@@ -22,6 +22,8 @@ times L: exact, grand, linear_noise, kmc, kmc_se).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import pandas as pd
 
@@ -33,13 +35,52 @@ from kinetic import (
 )
 from kinetic.fits import loglog_slope
 from kinetic.kmc import counts_from_density
-from kinetic.workflow.config import initial_from_config, model_from_config, times_from_config
+from kinetic.workflow.config import (
+    Algorithm,
+    EnsembleConfig,
+)
 from kinetic.workflow.runs import RunContext
+from kinetic.workflow.schema import setting
 
 DESCRIPTION = (
     "KMC ensembles vs the master equation, its 1/L correction and linear noise for several L; "
     "z-scores, 1/L scaling, stationary fluctuations"
 )
+
+
+@dataclass(frozen=True, kw_only=True)
+class KmcTable:
+    """``[kmc]``: the ensembles compared with the master equation."""
+
+    capacities: tuple[int, ...] = setting((100, 400), "plane capacities L (sites)", ge=1)
+    replicas: int = setting(32, "replicas per capacity", ge=2)
+    algorithm: Algorithm = setting("tree", "KMC event selection (same law, different speed)")
+
+
+@dataclass(frozen=True, kw_only=True)
+class FluctuationsTable:
+    """``[fluctuations]``: stationary variances and neighbour covariances."""
+
+    capacities: tuple[int, ...] = setting((25, 100), "plane capacities L (sites)", ge=1)
+    replicas: int = setting(200, "replicas per capacity", ge=2)
+    times: tuple[float, ...] = setting(
+        (2000.0, 4000.0), "sampling times, after relaxation (pooled)", gt=0.0, increasing=True
+    )
+
+
+@dataclass(frozen=True, kw_only=True)
+class Config(EnsembleConfig):
+    """The kmc_vs_ode study's config."""
+
+    kmc: KmcTable = setting(factory=KmcTable, doc="KMC ensembles against the ODE")
+    fluctuations: FluctuationsTable | None = setting(
+        None, "stationary fluctuations against the exact law (monodisperse only)"
+    )
+
+    def validate(self) -> None:
+        super().validate()
+        if self.fluctuations is not None and self.model.kind != "monodisperse":
+            raise ValueError("[fluctuations] needs a monodisperse [model]")
 
 
 def _tidy(values: np.ndarray) -> np.ndarray:
@@ -48,14 +89,11 @@ def _tidy(values: np.ndarray) -> np.ndarray:
 
 
 def run(ctx: RunContext) -> None:
-    cfg = ctx.config
-    model = model_from_config(cfg["model"])
-    rho0 = initial_from_config(model, cfg.get("initial", {}))
-    times = times_from_config(cfg["times"])
-    kmc_cfg = cfg.get("kmc", {})
-    capacities = [int(c) for c in kmc_cfg.get("capacities", [100, 400])]
-    replicas = int(kmc_cfg.get("replicas", 32))
-    algorithm = kmc_cfg.get("algorithm", "tree")
+    cfg: Config = ctx.settings
+    model = cfg.model.build()
+    rho0 = cfg.initial.build(model)
+    times = cfg.times.build()
+    capacities, replicas, algorithm = cfg.kmc.capacities, cfg.kmc.replicas, cfg.kmc.algorithm
 
     ode = solve_master(model, rho0, times, rtol=1e-10, atol=1e-14, top_tolerance=1.0)
     ode_frame = ode.to_frame().rename(columns={"density": "ode"})
@@ -69,7 +107,7 @@ def run(ctx: RunContext) -> None:
             )
             frame = kmc.to_frame().rename(columns={"density": "mean"})
             frame.insert(3, "capacity", capacity)
-            spread = kmc.replicas.std(axis=0, ddof=1) if replicas > 1 else np.zeros_like(kmc.sem)
+            spread = kmc.replicas.std(axis=0, ddof=1)
             frame["std"] = _tidy(spread)
             ctx.write_csv(part, frame)
             ctx.finish(
@@ -94,7 +132,7 @@ def run(ctx: RunContext) -> None:
         z = (profiles["mean"] - profiles["ode"]) / profiles["sem"]
         z_corrected = (profiles["mean"] - profiles["corrected"]) / profiles["sem"]
         # standard error of a Gaussian sample's standard deviation, sigma / sqrt(2 (R - 1))
-        std_se = profiles["theory_std"] / np.sqrt(2.0 * max(replicas - 1, 1))
+        std_se = profiles["theory_std"] / np.sqrt(2.0 * (replicas - 1))
         z_std = (profiles["std"] - profiles["theory_std"]) / std_se
     profiles["z"] = z.where(busy, 0.0)
     profiles["z_corrected"] = z_corrected.where(busy, 0.0)
@@ -135,15 +173,14 @@ def run(ctx: RunContext) -> None:
             fits.append({"quantity": quantity, "exponent": slope, "exponent_sem": stderr})
         ctx.write_csv("scaling.csv", pd.DataFrame(fits))
 
-    if "fluctuations" in cfg and model.n_species == 1:
-        _fluctuations(ctx, model, rho0, cfg["fluctuations"], algorithm)
+    if cfg.fluctuations is not None and model.n_species == 1:
+        _fluctuations(ctx, model, rho0, cfg.fluctuations, algorithm)
 
 
-def _fluctuations(ctx: RunContext, model, rho0, table, algorithm) -> None:
+def _fluctuations(ctx: RunContext, model, rho0, table: FluctuationsTable, algorithm) -> None:
     """Stationary variances and neighbour covariances: exact law, linear noise, KMC."""
-    capacities = [int(c) for c in table.get("capacities", [25, 100])]
-    replicas = int(table.get("replicas", 200))
-    times = np.asarray(table.get("times", [2000.0, 4000.0]), dtype=float)
+    capacities, replicas = table.capacities, table.replicas
+    times = np.asarray(table.times, dtype=float)
     parts = []
     for capacity in capacities:
         counts = counts_from_density(model, rho0, capacity)

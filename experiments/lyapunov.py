@@ -36,6 +36,8 @@ Outputs
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import pandas as pd
 from scipy.special import xlogy
@@ -49,8 +51,13 @@ from kinetic import (
     solve_master,
     stationary_profile,
 )
-from kinetic.workflow.config import initial_from_config, model_from_config, times_from_config
+from kinetic.workflow.config import (
+    Algorithm,
+    EnsembleConfig,
+    OdeTable,
+)
 from kinetic.workflow.runs import RunContext
+from kinetic.workflow.schema import setting
 
 DESCRIPTION = (
     "Lyapunov functional (Eq. functional2): F(t), dF/dt <= 0 for ODE and KMC; "
@@ -58,16 +65,66 @@ DESCRIPTION = (
 )
 
 
+@dataclass(frozen=True, kw_only=True)
+class KmcTable:
+    """``[kmc]``: KMC ensembles whose free energy is compared with the ODE's."""
+
+    capacities: tuple[int, ...] = setting((50, 200), "plane capacities L (sites)", ge=1)
+    replicas: int = setting(16, "replicas per capacity", ge=2)
+    stop: float | None = setting(
+        None, "the KMC observes the times <= stop (default: all of [times])", gt=0.0
+    )
+    late: float | None = setting(
+        None, "times >= late count as stationary (default: the last KMC time)", gt=0.0
+    )
+    algorithm: Algorithm = setting("tree", "KMC event selection (same law, different speed)")
+
+
+@dataclass(frozen=True, kw_only=True)
+class EntropySlopeTable:
+    """``[entropy_slope]``: the stationary dS/dE at several x."""
+
+    x: tuple[float, ...] = setting((0.3, 0.5, 0.7), "gravities x (both species)", gt=0.0, lt=1.0)
+    n_planes: int | None = setting(
+        None, "planes of the taller column (default: [model] n_planes)", ge=2
+    )
+    t_stop: float = setting(1e13, "the master equation runs to this time", gt=0.0)
+    min_density: float = setting(
+        1e-8, "a bond counts when both species exceed this on both planes", gt=0.0
+    )
+
+
+@dataclass(frozen=True, kw_only=True)
+class Config(EnsembleConfig):
+    """The lyapunov study's config."""
+
+    ode: OdeTable = setting(factory=OdeTable, doc="master-equation tolerances")
+    kmc: KmcTable = setting(factory=KmcTable, doc="the KMC ensembles")
+    entropy_slope: EntropySlopeTable = setting(
+        factory=EntropySlopeTable, doc="the stationary temperature dS/dE = log(1/x)"
+    )
+
+    def validate(self) -> None:
+        super().validate()
+        times = self.times.build()
+        stop = times[-1] if self.kmc.stop is None else self.kmc.stop
+        if not np.any(times <= stop):
+            raise ValueError("[kmc] stop must be >= the first of [times]")
+        if self.kmc.late is not None and self.kmc.late > stop:
+            raise ValueError(f"[kmc] late must be <= stop ({stop:g})")
+        planes = self.entropy_slope.n_planes
+        if planes is not None and planes < self.model.n_planes:
+            raise ValueError("[entropy_slope] n_planes must be >= [model] n_planes")
+
+
 def run(ctx: RunContext) -> None:
     """Run the study: F along ODE and KMC, dS/dE at stationarity and in time."""
-    cfg = ctx.config
-    model = model_from_config(cfg["model"])
-    rho0 = initial_from_config(model, cfg.get("initial", {}))
+    cfg: Config = ctx.settings
+    model = cfg.model.build()
+    rho0 = cfg.initial.build(model)
     masses = tuple(float(m) for m in rho0.sum(axis=-1))
-    times = times_from_config(cfg["times"])
-    ode_cfg = cfg.get("ode", {})
-    tolerances = {"rtol": float(ode_cfg.get("rtol", 1e-10)),
-                  "atol": float(ode_cfg.get("atol", 1e-14))}  # fmt: skip
+    times = cfg.times.build()
+    tolerances = {"rtol": cfg.ode.rtol, "atol": cfg.ode.atol}
 
     ode = solve_master(model, rho0, times, **tolerances)
     f_ode = free_energy(model, ode.density)
@@ -78,18 +135,17 @@ def run(ctx: RunContext) -> None:
         "dF_dt": free_energy_rate(model, ode.density), "dF_dt_sem": np.nan,
     })  # fmt: skip
 
-    kmc_cfg = cfg.get("kmc", {})
-    capacities = [int(c) for c in kmc_cfg.get("capacities", [50, 200])]
-    replicas = int(kmc_cfg.get("replicas", 16))
-    kmc_times = times[times <= float(kmc_cfg.get("stop", times[-1]))]
-    late = float(kmc_cfg.get("late", kmc_times[-1]))
+    kmc_cfg = cfg.kmc
+    capacities, replicas = kmc_cfg.capacities, kmc_cfg.replicas
+    kmc_times = times[times <= (times[-1] if kmc_cfg.stop is None else kmc_cfg.stop)]
+    late = kmc_times[-1] if kmc_cfg.late is None else kmc_cfg.late
     frames, summary = [ode_frame], []
     for capacity in capacities:
         task, part = f"kmc_L{capacity}", f"parts/free_energy_L{capacity}.csv"
         if not ctx.done(task):
             kmc = ctx.kmc(
                 task, model, rho0, kmc_times, capacity=capacity, replicas=replicas,
-                algorithm=kmc_cfg.get("algorithm", "tree"),
+                algorithm=kmc_cfg.algorithm,
             )  # fmt: skip
             ctx.write_csv(part, _kmc_free_energy(model, kmc.times, kmc.replicas, capacity))
             ctx.finish(
@@ -119,8 +175,7 @@ def run(ctx: RunContext) -> None:
     ctx.write_csv("free_energy.csv", pd.concat(frames, ignore_index=True))
     ctx.write_csv("summary.csv", pd.DataFrame(summary))
 
-    slope_cfg = cfg.get("entropy_slope", {})
-    min_density = float(slope_cfg.get("min_density", 1e-8))
+    min_density = cfg.entropy_slope.min_density
     ctx.write_csv(
         "entropy_slope_time.csv", _slope_in_time(model, ode.times, ode.density, min_density)
     )
@@ -202,21 +257,18 @@ def _slope_in_time(model: Model, times, density, min_density: float) -> pd.DataF
     return pd.DataFrame(rows)
 
 
-def _slope_sweep(cfg, model: Model, rho0: np.ndarray, tolerances) -> pd.DataFrame:
+def _slope_sweep(cfg: Config, model: Model, rho0: np.ndarray, tolerances) -> pd.DataFrame:
     """Stationary dS/dE for every x of ``[entropy_slope]``: from the exact stationary profile
     and from the master equation run to ``t_stop`` from the initial block (same masses, on a
     column of ``n_planes`` planes)."""
-    table = cfg.get("entropy_slope", {})
-    n_planes = int(table.get("n_planes", model.n_planes))
-    if n_planes < model.n_planes:
-        raise ValueError("[entropy_slope] n_planes must be >= [model] n_planes")
-    t_stop = float(table.get("t_stop", 1e13))
-    min_density = float(table.get("min_density", 1e-8))
+    table = cfg.entropy_slope
+    n_planes = model.n_planes if table.n_planes is None else table.n_planes
+    t_stop, min_density = table.t_stop, table.min_density
     initial = np.pad(rho0, ((0, 0), (0, n_planes - model.n_planes)))
     masses = tuple(float(m) for m in initial.sum(axis=-1))
     rows = []
-    for x in [float(v) for v in table.get("x", [0.3, 0.5, 0.7])]:
-        sweep = model_from_config(cfg["model"], n_planes=n_planes, x=x, x_big=x)
+    for x in table.x:
+        sweep = cfg.model.build(n_planes=n_planes, x=x, x_big=x)
         exact = stationary_profile(sweep, masses)
         late = solve_master(sweep, initial, [t_stop], **tolerances).final
         for source, profile in (("stationary", exact), ("ode", late)):

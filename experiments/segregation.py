@@ -32,17 +32,20 @@ Outputs
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import pandas as pd
 
 from kinetic import Model, centre_of_mass, segregation_index, solve_master, stationary_profile
 from kinetic.workflow.config import (
-    ConfigError,
-    initial_from_config,
-    model_from_config,
-    times_from_config,
+    Algorithm,
+    EnsembleConfig,
+    OdeTable,
+    TimesTable,
 )
 from kinetic.workflow.runs import RunContext
+from kinetic.workflow.schema import setting
 
 DESCRIPTION = (
     "Bidisperse segregation (Fig. segfig): rho^b, rho^s vs rho from stationary, ODE and KMC; "
@@ -50,25 +53,66 @@ DESCRIPTION = (
 )
 
 
+@dataclass(frozen=True, kw_only=True)
+class KmcTable:
+    """``[kmc]``: the KMC ensemble of the mixed start."""
+
+    capacity: int = setting(100, "plane capacity L (sites per plane)", ge=1)
+    replicas: int = setting(16, "replicas in all", ge=2)
+    batches: int = setting(1, "resumable tasks the replicas are split into (<= replicas)", ge=1)
+    algorithm: Algorithm = setting("tree", "KMC event selection (same law, different speed)")
+    times: TimesTable = setting(
+        factory=lambda: TimesTable(start=0.1, stop=1e5, count=13),
+        doc="observation times of the KMC (the ODE is observed there too)",
+    )
+
+    def validate(self) -> None:
+        if self.batches > self.replicas:
+            raise ValueError(f"batches must be <= replicas ({self.replicas}), got {self.batches}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class GravityGridTable:
+    """``[gravity_grid]``: the stationary segregation index over (x_small, x_big)."""
+
+    n_planes: int | None = setting(None, "column height (default: [model] n_planes)", ge=2)
+    x_small: tuple[float, ...] = setting(
+        (0.2, 0.5, 0.8), "gravities of the small grains", gt=0.0, le=1.0
+    )
+    x_big: tuple[float, ...] = setting((0.2, 0.5, 0.8), "gravities of the big grains", gt=0, le=1)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Config(EnsembleConfig):
+    """The segregation study's config."""
+
+    ode: OdeTable = setting(factory=OdeTable, doc="master-equation tolerances")
+    kmc: KmcTable = setting(factory=KmcTable, doc="the KMC ensemble")
+    gravity_grid: GravityGridTable = setting(
+        factory=GravityGridTable, doc="stationary segregation over separate gravities"
+    )
+
+    def validate(self) -> None:
+        if self.model.kind != "bidisperse":
+            raise ValueError("[model] kind must be 'bidisperse' for the segregation study")
+        super().validate()
+
+
 def run(ctx: RunContext) -> None:
     """Run the study: profiles, index in time, gravity grid (see the module docstring)."""
-    cfg = ctx.config
-    model = model_from_config(cfg["model"])
-    if model.kind != "bidisperse":
-        raise ConfigError("[model] kind must be 'bidisperse' for the segregation study")
-    rho0 = initial_from_config(model, cfg.get("initial", {}))
+    cfg: Config = ctx.settings
+    model = cfg.model.build()
+    rho0 = cfg.initial.build(model)
     masses = rho0.sum(axis=-1)
-    times = times_from_config(cfg["times"])
-    ode_cfg = cfg.get("ode", {})
-
-    kmc_cfg = cfg.get("kmc", {})
-    kmc_times = times_from_config(kmc_cfg.get("times", {"start": 0.1, "stop": 1e5, "count": 13}))
+    times = cfg.times.build()
+    ode_cfg = cfg.ode
+    kmc_cfg = cfg.kmc
+    kmc_times = kmc_cfg.times.build()
     times = np.union1d(times, kmc_times)  # the ODE is observed at the KMC times too
 
     stationary = stationary_profile(model, (float(masses[0]), float(masses[1])))
     ode = solve_master(
-        model, rho0, times, rtol=float(ode_cfg.get("rtol", 1e-10)),
-        atol=float(ode_cfg.get("atol", 1e-14)),
+        model, rho0, times, rtol=ode_cfg.rtol, atol=ode_cfg.atol
     )  # fmt: skip
     kmc_times, kmc_index, kmc_final = _kmc_ensemble(ctx, model, rho0, kmc_times)
 
@@ -111,7 +155,7 @@ def run(ctx: RunContext) -> None:
         "kmc_final_index": float(kmc_index[:, -1].mean()),
         "kmc_final_index_sem": float(kmc_index[:, -1].std(ddof=1) / np.sqrt(n_rep)),
         "kmc_final_time": float(kmc_times[-1]),
-        "kmc_capacity": int(kmc_cfg.get("capacity", 100)),
+        "kmc_capacity": kmc_cfg.capacity,
         "kmc_replicas": n_rep,
     }
     ctx.write_csv("summary.csv", pd.DataFrame([summary]))
@@ -124,11 +168,9 @@ def _kmc_ensemble(ctx: RunContext, model: Model, rho0: np.ndarray, times: np.nda
     Returns the KMC observation times, the per-replica segregation index (replicas, times)
     and the per-replica densities at the last time (replicas, species, planes).
     """
-    cfg = ctx.config.get("kmc", {})
-    capacity = int(cfg.get("capacity", 100))
-    replicas = int(cfg.get("replicas", 16))
-    batches = max(1, min(int(cfg.get("batches", 1)), replicas))
-    algorithm = cfg.get("algorithm", "tree")
+    table: KmcTable = ctx.settings.kmc
+    capacity, replicas, batches = table.capacity, table.replicas, table.batches
+    algorithm = table.algorithm
     sizes = np.full(batches, replicas // batches)
     sizes[: replicas % batches] += 1
     first = np.concatenate([[0], np.cumsum(sizes)[:-1]])
@@ -234,22 +276,21 @@ def _solution_curve(model: Model, h0: float, rho_max: float, n: int = 400) -> pd
 
 
 # ---------------------------------------------------------------------------- gravity grid
-def _gravity_grid(ctx: RunContext, cfg, masses: np.ndarray) -> pd.DataFrame:
+def _gravity_grid(ctx: RunContext, cfg: Config, masses: np.ndarray) -> pd.DataFrame:
     """Stationary segregation index over separate gravity ratios, one resumable task per x_small.
 
     The masses are those of the main run; the column height is ``[gravity_grid] n_planes``.
     """
-    grid = cfg.get("gravity_grid", {})
-    n_planes = int(grid.get("n_planes", cfg["model"]["n_planes"]))
-    xs_small = [float(v) for v in grid.get("x_small", [0.2, 0.5, 0.8])]
-    xs_big = [float(v) for v in grid.get("x_big", [0.2, 0.5, 0.8])]
+    grid = cfg.gravity_grid
+    n_planes = cfg.model.n_planes if grid.n_planes is None else grid.n_planes
+    xs_small, xs_big = grid.x_small, grid.x_big
     parts = []
     for i, x_small in enumerate(xs_small):
         task, part = f"grid_{i}", f"parts/gravity_grid_{i}.csv"
         if not ctx.done(task):
             rows = []
             for x_big in xs_big:
-                model = model_from_config(cfg["model"], n_planes=n_planes, x=x_small, x_big=x_big)
+                model = cfg.model.build(n_planes=n_planes, x=x_small, x_big=x_big)
                 profile = stationary_profile(model, (float(masses[0]), float(masses[1])))
                 index = float(segregation_index(profile))
                 centre = centre_of_mass(profile)

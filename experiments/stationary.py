@@ -22,12 +22,15 @@ mass_error, l1_from_step, max_from_step).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import pandas as pd
 
 from kinetic import Model, stationary_profile, step_profile
-from kinetic.workflow.config import ConfigError, model_from_config
+from kinetic.workflow.config import ModelTable, StudyConfig
 from kinetic.workflow.runs import RunContext
+from kinetic.workflow.schema import setting
 
 DESCRIPTION = "Stationary profiles from x = 0.9 to the step limit; asymptotics and tail ratio -> x"
 
@@ -135,31 +138,55 @@ def tail_ratio(model: Model, rho: np.ndarray, m_star: float, tail_density: float
     return frame
 
 
-def _settings(cfg) -> dict:
-    table = cfg.get("stationary", {})
-    n_planes = int(cfg["model"]["n_planes"])
-    mass = float(table.get("mass", n_planes / 10))
-    if not 0.0 < mass < n_planes:
-        raise ConfigError(f"[stationary] mass must be in (0, n_planes = {n_planes}), got {mass}")
-    profile_x = [float(v) for v in table.get("profile_x", [0.9, 0.1, 1e-4, 1e-16])]
-    x_max = float(table.get("ratio_x_max", 0.9))
-    x_min = float(table.get("ratio_x_min", 1e-16))
-    count = int(table.get("ratio_x_count", 25))
-    if not 0.0 < x_min < x_max < 1.0 or count < 2:
-        raise ConfigError(
-            "[stationary] needs 0 < ratio_x_min < ratio_x_max < 1, ratio_x_count >= 2"
-        )
-    if any(not 0.0 < v < 1.0 for v in profile_x):
-        raise ConfigError(f"[stationary] profile_x must lie in (0, 1), got {profile_x}")
-    tail_density = float(table.get("tail_density", 1e-3))
-    if not 0.0 < tail_density < 1.0:
-        raise ConfigError(f"[stationary] tail_density must be in (0, 1), got {tail_density}")
-    ratio_x = np.geomspace(x_max, x_min, count)
+@dataclass(frozen=True, kw_only=True)
+class StationaryTable:
+    """``[stationary]``: the masses, gravities and tail of the stationary profiles."""
+
+    mass: float | None = setting(
+        None, "M = sum_k rho_k, in planes, in (0, n_planes) (default: n_planes / 10)", gt=0.0
+    )
+    profile_x: tuple[float, ...] = setting(
+        (0.9, 0.1, 1e-4, 1e-16), "gravities x of the profiles written out", gt=0.0, lt=1.0
+    )
+    ratio_x_max: float = setting(0.9, "tail ratio on a log grid of x from here", gt=0.0, lt=1.0)
+    ratio_x_min: float = setting(1e-16, "... down to here", gt=0.0, lt=1.0)
+    ratio_x_count: int = setting(25, "... with this many points", ge=2)
+    tail_density: float = setting(
+        1e-3, "tail planes: rho_k <= this, above the filled height M*", gt=0.0, lt=1.0
+    )
+
+    def validate(self) -> None:
+        if not self.ratio_x_min < self.ratio_x_max:
+            raise ValueError("needs ratio_x_min < ratio_x_max")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Config(StudyConfig):
+    """The stationary study's config."""
+
+    model: ModelTable = setting(doc="the model (n_planes, alpha, d0; x is swept)")
+    stationary: StationaryTable = setting(factory=StationaryTable, doc="what is computed")
+
+    def validate(self) -> None:
+        super().validate()
+        if self.model.kind != "monodisperse":
+            raise ValueError("[model] the stationary study takes kind = 'monodisperse'")
+        mass = self.stationary.mass
+        if mass is not None and not mass < self.model.n_planes:
+            raise ValueError(
+                f"[stationary] mass must be in (0, n_planes = {self.model.n_planes}), got {mass}"
+            )
+
+
+def _settings(cfg: Config) -> dict:
+    table = cfg.stationary
+    mass = cfg.model.n_planes / 10 if table.mass is None else table.mass
+    ratio_x = np.geomspace(table.ratio_x_max, table.ratio_x_min, table.ratio_x_count)
     return {
         "mass": mass,
-        "profile_x": profile_x,
-        "all_x": sorted(set(profile_x) | set(ratio_x.tolist()), reverse=True),
-        "tail_density": tail_density,
+        "profile_x": list(table.profile_x),
+        "all_x": sorted(set(table.profile_x) | set(ratio_x.tolist()), reverse=True),
+        "tail_density": table.tail_density,
     }
 
 
@@ -172,13 +199,13 @@ def run(ctx: RunContext) -> None:
         Reads ``[model]`` (n_planes, alpha, d0; x is swept) and ``[stationary]`` (mass,
         profile_x, ratio_x_max, ratio_x_min, ratio_x_count, tail_density).
     """
-    cfg = ctx.config
+    cfg: Config = ctx.settings
     settings = _settings(cfg)
     mass = settings["mass"]
     profile_x = set(settings["profile_x"])
     profiles, ratios, summary = [], [], []
     for x in settings["all_x"]:
-        model = model_from_config(cfg["model"], x=x)
+        model = cfg.model.build(x=x)
         rho = stationary_profile(model, mass)[0]
         step = step_profile(model.n_planes, mass)[0]
         lam, m_star = multiplier(model, rho)
@@ -207,4 +234,4 @@ def run(ctx: RunContext) -> None:
     ctx.write_csv("tail_ratio.csv", pd.concat(ratios, ignore_index=True))
     ctx.write_csv("summary.csv", pd.DataFrame(summary))
     ctx.info["mass"] = mass
-    ctx.info["n_planes"] = int(cfg["model"]["n_planes"])
+    ctx.info["n_planes"] = cfg.model.n_planes

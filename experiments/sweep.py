@@ -31,10 +31,13 @@ from kinetic.workflow.sweep import (
     Moments,
     PointResult,
     Sweep,
+    SweepConfig,
     kmc_inputs,
     replica_observables,
     run_sweep,
 )
+
+Config = SweepConfig  # the study's config schema
 
 DESCRIPTION = "KMC ensembles over a parameter grid vs the master equation (local or Dask)"
 
@@ -63,7 +66,7 @@ def point_reducer(ctx: RunContext, sweep: Sweep):
 
 
 def run(ctx: RunContext) -> None:
-    sweep = Sweep(ctx.config)
+    sweep = Sweep(ctx.settings)
     keys = list(sweep.grid)
     with executor_for(ctx.scheduler, ctx.workers) as executor:
         run_sweep(ctx, sweep, point_reducer(ctx, sweep), executor)

@@ -109,6 +109,14 @@ def test_a_folder_holding_another_run_is_refused_and_left_untouched(tmp_path):
         assert len(lines) == 1 and "holds a finished smoke 'kmc_vs_ode' run" in lines[0], lines
         assert "--overwrite" in lines[0]
         assert _snapshot(out) == before  # byte for byte, not even rewritten
+    # a config refused by its schema, even with --overwrite or --resume, touches nothing
+    bad = tmp_path / "bad.toml"
+    text = experiments.config_path("kmc_vs_ode").read_text()
+    bad.write_text(text.replace("alpha = 1.0", "aplha = 1.0"))
+    for extra in ([], ["--overwrite"], ["--resume"]):
+        result = _kinetic("run", str(bad), *quick, *extra)
+        assert result.returncode == 2 and "did you mean 'alpha'?" in result.stderr
+        assert _snapshot(out) == before
     assert main(["run", "kmc_vs_ode", *quick]) == 0  # the same run again is allowed
     # --overwrite removes the old results first: nothing of the old run survives
     assert main(["run", "lyapunov", *quick, "--overwrite"]) == 0

@@ -9,6 +9,7 @@ import copy
 import filecmp
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -27,7 +28,6 @@ from kinetic.workflow.runs import RunContext
 from kinetic.workflow.sweep import (
     Moments,
     Sweep,
-    check_point,
     compiled_kernel_count,
     kmc_inputs,
     run_block,
@@ -83,7 +83,7 @@ def test_grid_is_the_cartesian_product_of_overrides():
     ]
     point = sweep.points[1]
     assert point.config["model"] == {**BASE["model"], "x": 0.3}
-    assert point.config["kmc"] == {"capacity": 60, "algorithm": "tree"}
+    assert point.config["kmc"] == {"capacity": 60, "algorithm": "tree", "acceleration": "none"}
     assert "sweep" not in point.config
     assert point.slug == "model.x=0.3_kmc.capacity=60"
     assert sweep.n_tasks == 4 * 2
@@ -111,43 +111,53 @@ def test_block_sizes(replicas, block, sizes):
 @pytest.mark.parametrize(
     ("change", "message"),
     [
-        ({"replicas": None}, "missing key 'replicas'"),
-        ({"replicas": 0}, "replicas must be an integer >= 1"),
-        ({"block": 2.5}, "block must be an integer >= 1"),
+        ({"replicas": None}, "missing key 'replicas' in [sweep]"),
+        ({"replicas": 0}, "[sweep] replicas must be an integer >= 1, got 0"),
+        ({"block": 2.5}, "[sweep] block must be an integer >= 1, got 2.5"),
         ({"grid": {"seed": [1, 2]}}, 'must be "table.key"'),
-        ({"grid": {"nosuch.x": [1]}}, "no [nosuch] table"),
-        ({"grid": {"model.x": []}}, "non-empty list"),
-        ({"grid": {"model.x": 0.3}}, "non-empty list"),
+        ({"grid": {"nosuch.x": [1]}}, '"nosuch.x": unknown table [nosuch]'),
+        ({"grid": {"model.aplha": [1.0]}}, "unknown key 'aplha' in [model]; did you mean 'alpha'"),
+        ({"grid": {"model.n_planes": [8.5]}}, "[model] n_planes must be an integer"),
+        ({"grid": {"model": [1.0]}}, 'must be "table.key"'),
+        ({"grid": {"kmc.bond_scaling": [1.0]}}, "[kmc.bond_scaling] must be a table"),
+        ({"grid": {"model.x": []}}, "non-empty array"),
+        ({"grid": {"model.x": 0.3}}, "non-empty array"),
         ({"grid": {"model.x": [0.3, 0.3]}}, "lists a value twice"),
-        ({"colour": "red"}, "unknown keys ['colour']"),
+        ({"colour": "red"}, "unknown key 'colour' in [sweep]"),
     ],
 )
 def test_bad_sweep_tables_are_refused(change, message):
     cfg = config(**change)
     if cfg["sweep"].get("replicas", 1) is None:
         del cfg["sweep"]["replicas"]
-    with pytest.raises(ConfigError, match=message.replace("[", r"\[").replace("]", r"\]")):
+    with pytest.raises(ConfigError, match=re.escape(message)):
         Sweep(cfg)
 
 
 def test_missing_sweep_table():
     cfg = config()
     del cfg["sweep"]
-    with pytest.raises(ConfigError, match=r"no \[sweep\] table"):
+    with pytest.raises(ConfigError, match=r"missing key 'sweep' at the top level"):
         Sweep(cfg)
 
 
 @pytest.mark.parametrize(
     ("grid", "message"),
     [
-        ({"model.x": [0.3, 2.0]}, r"sweep point model.x=2.0: .*x"),
-        ({"kmc.capacity": [40, 0]}, r"kmc.capacity=0: capacity must be an integer >= 1"),
-        ({"kmc.algorithm": ["tree", "magic"]}, r"kmc.algorithm=magic: .*algorithm"),
-        ({"kmc.colour": ["red"]}, r"unknown keys \['colour'\]"),
+        ({"model.x": [0.3, 2.0]}, r'"model.x": \[model\] x must be a number >= 0 and <= 1'),
+        ({"kmc.capacity": [40, 0]}, r"\[kmc\] capacity must be an integer >= 1, got 0"),
+        ({"kmc.algorithm": ["tree", "magic"]}, r"algorithm must be one of .*got 'magic'"),
+        ({"kmc.colour": ["red"]}, r"unknown key 'colour' in \[kmc\]"),
+        # a cross-key rule only the whole point can break: named by the point
+        (
+            {"kmc.algorithm": ["tree", "rejection"]},
+            r"sweep point kmc.algorithm=rejection: \[kmc\] acceleration 'bond-scaling' needs",
+        ),
     ],
 )
 def test_bad_point_is_refused_before_any_work(tmp_path, grid, message):
     cfg = config(grid=grid)
+    cfg["kmc"]["acceleration"] = "bond-scaling"
     with pytest.raises(ConfigError, match=message):
         run_study(cfg, tmp_path)
     assert not list(tmp_path.rglob("*.pkl")) and not (tmp_path / "points").exists()
@@ -245,18 +255,24 @@ def test_accelerated_points_are_the_accelerated_ensemble():
 @pytest.mark.parametrize(
     ("kmc", "message"),
     [
-        ({"acceleration": "turbo"}, "acceleration must be 'none' or 'bond-scaling'"),
-        ({"acceleration": "bond-scaling", "bond_scaling": {"margn": 5}}, "unknown keys"),
-        ({"acceleration": "bond-scaling", "bond_scaling": {"margin": 0}}, "BondScaling.margin"),
+        ({"acceleration": "turbo"}, "acceleration must be one of 'none', 'bond-scaling'"),
+        (
+            {"acceleration": "bond-scaling", "bond_scaling": {"margn": 5}},
+            "unknown key 'margn' in [kmc.bond_scaling]; did you mean 'margin'",
+        ),
+        (
+            {"acceleration": "bond-scaling", "bond_scaling": {"margin": 0}},
+            "[kmc.bond_scaling] margin must be a number > 0",
+        ),
         ({"acceleration": "bond-scaling", "algorithm": "rejection"}, "not 'rejection'"),
+        ({"bond_scaling": {"margin": 5.0}}, "acceleration = 'none'"),
     ],
 )
 def test_bad_acceleration_settings_are_refused_before_any_work(kmc, message):
     cfg = config()
     cfg["kmc"].update(kmc)
-    sweep = Sweep(cfg)
-    with pytest.raises(ConfigError, match=message):
-        check_point(sweep.points[0])
+    with pytest.raises(ConfigError, match=re.escape(message)):
+        Sweep(cfg)
 
 
 # ------------------------------------------------------------------ running sweeps locally
@@ -520,16 +536,16 @@ def test_cli_errors_are_one_line(tmp_path):
     bad = config(grid={"model.x": [0.3, 2.0]})
     result = _cli("run", _write_config(tmp_path / "bad.toml", bad), "-o", tmp_path / "o")
     assert result.returncode == 2
-    assert result.stderr.count("\n") == 1 and "sweep point model.x=2.0" in result.stderr
-    assert "Traceback" not in result.stderr
+    assert result.stderr.count("\n") == 1 and '"model.x": [model] x must' in result.stderr
+    assert "Traceback" not in result.stderr and not (tmp_path / "o").exists()
 
     result = _cli("run", "stationary", "--smoke", "-o", tmp_path / "s",
                   "--scheduler", "tcp://127.0.0.1:1")  # fmt: skip
-    assert result.returncode == 2 and "declares no [sweep]" in result.stderr
+    assert result.returncode == 2 and "'stationary' is no sweep" in result.stderr
 
     other = {**config(), "study": "stationary"}
     result = _cli("run", _write_config(tmp_path / "other.toml", other), "-o", tmp_path / "t")
-    assert result.returncode == 2 and "read by the sweep study only" in result.stderr
+    assert result.returncode == 2 and "unknown table [initial]" in result.stderr
 
 
 def test_cli_sigint_then_resume_matches_uninterrupted(tmp_path):

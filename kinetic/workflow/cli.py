@@ -1,8 +1,9 @@
 """The ``kinetic`` command line: run built-in studies or TOML configs, list them, plot results.
 
     kinetic run STUDY_OR_CONFIG [-o OUTDIR] [--smoke] [--resume] [--workers N] [--seed S]
-                [--scheduler ADDRESS]
+                [--scheduler ADDRESS] [--check] [--overwrite]
     kinetic list
+    kinetic show STUDY
     kinetic plot OUTDIR
 
 Errors print one line naming the problem and exit with status 2; an interrupted run (Ctrl-C,
@@ -124,12 +125,25 @@ def _parser() -> argparse.ArgumentParser:
         help="replace the results of another run in OUTDIR (they are removed first)",
     )
     run.add_argument("--no-plot", action="store_true", help="skip drawing the figures")
+    run.add_argument(
+        "--check",
+        action="store_true",
+        help="check the config (with --smoke: its smoke size too) and exit without running",
+    )
 
     sub.add_parser(
         "list",
         help="list the built-in studies",
         description="List the built-in studies, one line each.",
     )
+
+    show = sub.add_parser(
+        "show",
+        help="print a study's full default config, every key commented",
+        description="Print the full config of a built-in study as TOML, every key documented "
+        "(a starting point: 'kinetic show compaction > my.toml').",
+    )
+    show.add_argument("study", metavar="STUDY", help="a built-in study name (see 'kinetic list')")
 
     plot = sub.add_parser(
         "plot",
@@ -150,6 +164,8 @@ def main(argv: list[str] | None = None) -> int:
             return _list()
         if args.command == "plot":
             return _plot(args.outdir)
+        if args.command == "show":
+            return _show(args.study)
         return _run(args)
     except KeyboardInterrupt as exc:
         print(f"kinetic: {exc or 'interrupted'}; rerun with --resume to continue", file=sys.stderr)
@@ -169,38 +185,95 @@ def _list() -> int:
     return 0
 
 
-def _resolve(study_or_config: str) -> tuple[str, Path]:
+def _show(name: str) -> int:
+    """Print study ``name``'s built-in config in full, every key documented."""
     from kinetic import experiments
+    from kinetic.workflow.schema import render
+
+    module = experiments.study_module(name)
+    path = experiments.config_path(name)
+    settings = _settings(name, path, False)
+    header = (
+        f"{name}: {module.DESCRIPTION}\n"
+        f"The built-in config with every key shown (unset keys take the default they document).\n"
+        f"Run it with: kinetic run FILE.toml"
+    )
+    text = render(settings, header=header)
+    smoke = _read_smoke(path)
+    if smoke:
+        text += "\n\n# --smoke merges these overrides (same keys as above)\n"
+        text += _render_overrides(smoke, "smoke")
+    print(text)
+    return 0
+
+
+def _read_smoke(path: Path) -> dict:
+    import tomllib
+
+    with path.open("rb") as handle:
+        return tomllib.load(handle).get("smoke", {})
+
+
+def _render_overrides(table: dict, where: str) -> str:
+    from kinetic.workflow.schema import toml_key, toml_value
+
+    keys = [f"{toml_key(k)} = {toml_value(v)}" for k, v in table.items() if not isinstance(v, dict)]
+    parts = [f"[{where}]\n" + "\n".join(keys)] if keys else []
+    for key, value in table.items():
+        if isinstance(value, dict):
+            parts.append(_render_overrides(value, f"{where}.{key}"))
+    return "\n\n".join(parts)
+
+
+def _resolve(study_or_config: str) -> tuple[str, Path]:
+    """(study name, config path) of a built-in study name or a TOML file naming its study."""
+    from kinetic import experiments
+    from kinetic.workflow.config import load_config
 
     path = Path(study_or_config)
-    if path.suffix == ".toml" or path.is_file():
-        return "", path
-    return study_or_config, experiments.config_path(study_or_config)
+    if not (path.suffix == ".toml" or path.is_file()):
+        return study_or_config, experiments.config_path(study_or_config)
+    name = load_config(path).get("study", "")
+    if not isinstance(name, str) or not name:
+        raise ValueError(f'{path}: the config must name its study, e.g. study = "compaction"')
+    if name not in experiments.STUDIES:
+        raise ValueError(
+            f"{path}: unknown study {name!r}; built-in studies: {', '.join(experiments.STUDIES)}"
+        )
+    return name, path
+
+
+def _settings(name: str, path: Path, smoke: bool):
+    """The config of study ``name`` at ``path``, checked against the study's schema."""
+    from kinetic import experiments
+    from kinetic.workflow.config import load_settings
+
+    settings = load_settings(path, experiments.study_module(name).Config, smoke=smoke)
+    if settings.study not in ("", name):
+        raise ValueError(f"{path}: study = {settings.study!r}, but it is run as {name!r}")
+    return settings
 
 
 def _run(args) -> int:
     from kinetic import experiments
-    from kinetic.workflow.config import load_config
     from kinetic.workflow.runs import RunContext, run_fingerprint
+    from kinetic.workflow.schema import to_dict
 
     name, path = _resolve(args.study)
-    config = load_config(path, smoke=args.smoke)
-    name = name or config.get("study", "")
-    if not name:
-        raise ValueError(f'{path}: the config must name its study, e.g. study = "compaction"')
     module = experiments.study_module(name)
-    if args.workers is not None and args.workers < 1:
-        raise ValueError(f"--workers must be an integer >= 1, got {args.workers}")
-    if args.checkpoint_interval <= 0:
-        raise ValueError("--checkpoint-interval must be > 0 seconds")
-    if "sweep" in config and name != "sweep":
-        raise ValueError(f'{path}: [sweep] is read by the sweep study only (study = "sweep")')
-    if args.scheduler and "sweep" not in config:
-        raise ValueError(
-            f"--scheduler sends a sweep's tasks to a cluster, but {path} declares no [sweep]"
-        )
+    if args.check:
+        _settings(name, path, False)
+        if args.smoke:
+            _settings(name, path, True)
+        size = "full and smoke sizes" if args.smoke else "full size"
+        print(f"kinetic: {path} is a valid '{name}' config ({size}); nothing was run")
+        return 0
+    settings = _settings(name, path, args.smoke)
+    config = to_dict(settings)
+    if args.scheduler and name != "sweep":
+        raise ValueError(f"--scheduler sends a sweep's tasks to a cluster; '{name}' is no sweep")
     outdir = args.outdir or Path("out") / name
-    seed = args.seed if args.seed is not None else int(config.get("seed", 0))
+    seed = args.seed if args.seed is not None else settings.seed
     progress = sys.stderr.isatty() if args.progress is None else args.progress
     if args.resume and args.overwrite:
         raise ValueError("--resume continues the run in OUTDIR, --overwrite replaces it: not both")

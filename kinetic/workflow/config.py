@@ -1,9 +1,13 @@
-"""Declarative study configurations (TOML) turned into model objects.
+"""Study configurations: TOML files checked against a declared schema.
 
-A config is a TOML document; its ``[smoke]`` table, if any, holds overrides (same structure)
-merged in by ``--smoke``.  The building blocks every study shares:
+A config is a TOML document whose tables are declared by the study's schema (a tree of frozen
+dataclasses, :mod:`kinetic.workflow.schema`); its ``[smoke]`` table, if any, holds overrides
+of the same structure merged in by ``--smoke``.  The tables studies share are declared here:
 
 ```toml
+study = "kmc_vs_ode"     # which study runs this config
+seed = 20261213          # root seed (>= 0)
+
 [model]                  # kind = "monodisperse" | "bidisperse"
 kind = "monodisperse"
 n_planes = 60
@@ -19,12 +23,6 @@ start = 1e-3
 stop = 1e12
 count = 61               # or: values = [ ... ]
 
-[kmc]                    # KMC settings a study reads (capacity, replicas, ...), and
-acceleration = "bond-scaling"   # "none" (default: the exact chain) or "bond-scaling"
-
-[kmc.bond_scaling]       # optional: kinetic.BondScaling fields (margin, reservoir, ...)
-margin = 100.0
-
 [protocol]               # optional; kind = "taps" | "ramp" | "steps"
 kind = "taps"
 x0 = 0.5
@@ -32,52 +30,310 @@ tau0 = 1.0
 rest = 10.0
 n_taps = 20
 ```
+
+``kinetic show STUDY`` prints a study's full config with every key documented.
 """
 
 from __future__ import annotations
 
 import copy
+import dataclasses
 import tomllib
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, Literal
 
 import numpy as np
 
 from ..acceleration import BondScaling
 from ..model import Model
 from ..protocol import Protocol
+from .schema import ConfigError, parse, setting
 
 __all__ = [
+    "Algorithm",
+    "BondScalingTable",
     "ConfigError",
-    "acceleration_from_config",
-    "initial_from_config",
+    "EnsembleConfig",
+    "InitialTable",
+    "ModelTable",
+    "OdeTable",
+    "ProtocolTable",
+    "StudyConfig",
+    "TimesTable",
     "load_config",
+    "load_settings",
     "merge",
-    "model_from_config",
-    "protocol_from_config",
-    "require",
-    "times_from_config",
+    "settings_from_mapping",
 ]
 
-
-class ConfigError(ValueError):
-    """A configuration value is missing or invalid (the message names the key)."""
+Algorithm = Literal["tree", "composition", "rejection"]
 
 
+# ------------------------------------------------------------------ shared tables
+@dataclass(frozen=True, kw_only=True)
+class ModelTable:
+    """``[model]``: the N-planes model (:class:`kinetic.Model`)."""
+
+    kind: Literal["monodisperse", "bidisperse"] = setting(
+        "monodisperse", "one species, or small and big grains"
+    )
+    n_planes: int = setting(doc="number of planes K of the column", ge=2)
+    x: float = setting(doc="gravity x = p_up/p_down (of the small grains)", ge=0.0, le=1.0)
+    alpha: float | None = setting(
+        None,
+        "monodisperse: frustration alpha of D(rho) = d0 exp(-alpha/(1 - rho)) (default 1); "
+        "bidisperse: side of the big grains in small-grain units, >= 1 (default 2)",
+        ge=0.0,
+    )
+    d0: float | None = setting(None, "monodisperse only: mobility prefactor d0 (default 1)", gt=0)
+    x_big: float | None = setting(
+        None, "bidisperse only: gravity of the big grains (default: x)", ge=0.0, le=1.0
+    )
+
+    def validate(self) -> None:
+        if self.kind == "bidisperse" and self.d0 is not None:
+            raise ValueError("d0 applies to kind 'monodisperse' only")
+        if self.kind == "monodisperse" and self.x_big is not None:
+            raise ValueError("x_big applies to kind 'bidisperse' only")
+        self.build()
+
+    def build(self, **changes) -> Model:
+        """The :class:`kinetic.Model`; ``changes`` replace keys (e.g. a swept x)."""
+        table = dataclasses.replace(self, **changes) if changes else self
+        if table.kind == "monodisperse":
+            return Model.monodisperse(
+                table.n_planes,
+                table.x,
+                alpha=1.0 if table.alpha is None else table.alpha,
+                d0=1.0 if table.d0 is None else table.d0,
+            )
+        return Model.bidisperse(
+            table.n_planes,
+            table.x,
+            alpha=2.0 if table.alpha is None else table.alpha,
+            x_big=table.x_big,
+        )
+
+
+@dataclass(frozen=True, kw_only=True)
+class InitialTable:
+    """``[initial]``: a uniform loose block on the lowest planes."""
+
+    density: float | None = setting(
+        None, "monodisperse: occupied fraction of each filled plane", ge=0.0, le=1.0
+    )
+    small_density: float | None = setting(None, "bidisperse: density of small grains", ge=0.0)
+    big_density: float | None = setting(
+        None, "bidisperse: density of big grains (in big-grain sites)", ge=0.0
+    )
+    fill: float = setting(0.6, "fraction of the planes filled, from the bottom", gt=0.0, le=1.0)
+
+    def validate(self) -> None:
+        mono = self.density is not None
+        bi = self.small_density is not None or self.big_density is not None
+        if mono and bi:
+            raise ValueError(
+                "give density (monodisperse) or small_density and big_density, not both"
+            )
+        if bi and (self.small_density is None or self.big_density is None):
+            raise ValueError("a bidisperse start needs both small_density and big_density")
+        if not (mono or bi):
+            raise ValueError("needs density (monodisperse) or small_density and big_density")
+
+    def build(self, model: Model) -> np.ndarray:
+        """Densities (n_species, n_planes) of ``model``."""
+        if (model.n_species == 1) != (self.density is not None):
+            raise ConfigError(
+                "[initial] a monodisperse model takes density, a bidisperse one "
+                "small_density and big_density"
+            )
+        planes = max(1, round(self.fill * model.n_planes))
+        rho = np.zeros((model.n_species, model.n_planes))
+        if model.n_species == 1:
+            rho[0, :planes] = self.density
+        else:
+            rho[0, :planes] = self.small_density
+            rho[1, :planes] = self.big_density
+        try:
+            return model.as_density(rho, "[initial]")
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
+
+
+@dataclass(frozen=True, kw_only=True)
+class TimesTable:
+    """``[times]``: observation times, listed or log-spaced."""
+
+    values: tuple[float, ...] | None = setting(
+        None, "the times themselves (instead of start, stop, count)", ge=0.0, increasing=True
+    )
+    start: float | None = setting(None, "first of count log-spaced times", gt=0.0)
+    stop: float | None = setting(None, "last of the log-spaced times", gt=0.0)
+    count: int | None = setting(None, "number of log-spaced times", ge=2)
+
+    def validate(self) -> None:
+        spaced = (self.start, self.stop, self.count)
+        if self.values is not None:
+            if any(v is not None for v in spaced):
+                raise ValueError("give values or start, stop and count, not both")
+            return
+        if any(v is None for v in spaced):
+            raise ValueError("needs values, or all of start, stop and count")
+        if not self.start < self.stop:
+            raise ValueError(f"needs start < stop, got start = {self.start}, stop = {self.stop}")
+
+    def build(self) -> np.ndarray:
+        if self.values is not None:
+            return np.asarray(self.values, dtype=float)
+        return np.logspace(np.log10(self.start), np.log10(self.stop), self.count)
+
+
+_PROTOCOL_KEYS = {
+    "taps": ("x0", "tau0", "rest", "n_taps"),
+    "ramp": ("levels", "dwell", "cycles"),
+    "steps": ("switch_times", "x_values"),
+}
+
+
+@dataclass(frozen=True, kw_only=True)
+class ProtocolTable:
+    """``[protocol]``: gravity changing in time (:class:`kinetic.Protocol`)."""
+
+    kind: Literal["taps", "ramp", "steps"] = setting(doc="taps, a ramp of levels, or steps")
+    x0: float | None = setting(None, "taps: gravity during a tap", ge=0.0, le=1.0)
+    tau0: float | None = setting(None, "taps: duration of a tap", gt=0.0)
+    rest: float | None = setting(None, "taps: rest at x = 0 after each tap", gt=0.0)
+    n_taps: int | None = setting(None, "taps: number of taps", ge=1)
+    levels: tuple[float, ...] | None = setting(
+        None, "ramp: x levels, up then back down each cycle", ge=0.0, le=1.0
+    )
+    dwell: float | None = setting(None, "ramp: time at each level", gt=0.0)
+    cycles: int | None = setting(None, "ramp: number of up-down cycles (default 1)", ge=1)
+    switch_times: tuple[float, ...] | None = setting(
+        None, "steps: times at which x changes", ge=0.0, increasing=True
+    )
+    x_values: tuple[Any, ...] | None = setting(
+        None, "steps: x before the first switch, then after each (one more than switches)"
+    )
+
+    def validate(self) -> None:
+        wanted = _PROTOCOL_KEYS[self.kind]
+        for kind, keys in _PROTOCOL_KEYS.items():
+            for key in keys:
+                if kind != self.kind and getattr(self, key) is not None:
+                    raise ValueError(f"'{key}' belongs to kind '{kind}', not '{self.kind}'")
+        missing = [k for k in wanted if getattr(self, k) is None and k != "cycles"]
+        if missing:
+            raise ValueError(f"kind '{self.kind}' needs {', '.join(missing)}")
+        self.build()
+
+    def build(self) -> Protocol:
+        if self.kind == "taps":
+            return Protocol.taps(self.x0, self.tau0, self.rest, self.n_taps)
+        if self.kind == "ramp":
+            return Protocol.ramp(self.levels, self.dwell, self.cycles or 1)
+        return Protocol.steps(self.switch_times, self.x_values)
+
+
+@dataclass(frozen=True, kw_only=True)
+class OdeTable:
+    """``[ode]``: tolerances of the master-equation solver."""
+
+    rtol: float = setting(1e-10, "relative tolerance", gt=0.0, lt=1.0)
+    atol: float = setting(1e-14, "absolute tolerance on a density", gt=0.0, lt=1.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class BondScalingTable:
+    """Settings of :class:`kinetic.BondScaling` (bond-symmetric rate scaling)."""
+
+    margin: float = setting(
+        BondScaling.margin, "accuracy knob: error ~ 1/margin, events per decade ~ margin", gt=0.0
+    )
+    reservoir: float = setting(
+        BondScaling.reservoir, "fraction of a bond's grains it must still exchange", ge=0.0
+    )
+    stage_ratio: float = setting(
+        BondScaling.stage_ratio, "growth of the age between factor updates", gt=1.0
+    )
+    guard_imbalance: float = setting(
+        BondScaling.guard_imbalance, "net-flow fraction that restarts the clock", gt=0.0, le=1.0
+    )
+    guard_firings: int = setting(
+        BondScaling.guard_firings, "hops across a bond before its balance is judged", ge=1
+    )
+
+    def build(self) -> BondScaling:
+        """The :class:`kinetic.BondScaling` of these settings (a subclass's extra keys left out)."""
+        return BondScaling(
+            **{f.name: getattr(self, f.name) for f in dataclasses.fields(BondScalingTable)}
+        )
+
+
+@dataclass(frozen=True, kw_only=True)
+class StudyConfig:
+    """The keys every study config has at its top level."""
+
+    study: str = setting("", "the study that runs this config (see 'kinetic list')")
+    seed: int = setting(0, "root seed of every random stream of the run", ge=0)
+
+    def validate(self) -> None:
+        model = getattr(self, "model", None)
+        initial = getattr(self, "initial", None)
+        if isinstance(model, ModelTable) and isinstance(initial, InitialTable):
+            initial.build(model.build())
+
+
+@dataclass(frozen=True, kw_only=True)
+class EnsembleConfig(StudyConfig):
+    """A study that runs a model from an initial state, observed at ``[times]``."""
+
+    model: ModelTable = setting(doc="the model")
+    initial: InitialTable = setting(doc="the initial state")
+    times: TimesTable = setting(doc="observation times")
+
+
+# ------------------------------------------------------------------ reading files
 def load_config(path: str | Path, *, smoke: bool = False) -> dict:
-    """Read a TOML config; with ``smoke`` merge its ``[smoke]`` overrides."""
+    """Read a TOML config as a plain mapping; with ``smoke`` merge its ``[smoke]`` overrides."""
+    config = _read_toml(path)
+    overrides = config.pop("smoke", {})
+    if smoke:
+        config = merge(config, overrides)
+    return config
+
+
+def load_settings(path: str | Path, schema: type, *, smoke: bool = False):
+    """Read and check a TOML config against ``schema``; errors name the file.
+
+    The ``[smoke]`` overrides are checked (keys and types) whether or not ``smoke`` is set,
+    and with ``smoke`` the merged config is checked as a whole.
+    """
+    raw = _read_toml(path)
+    try:
+        overrides = raw.pop("smoke", {})
+        parse(schema, overrides, "smoke", partial=True)
+        return parse(schema, merge(raw, overrides) if smoke else raw, also=("smoke",))
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
+
+
+def settings_from_mapping(schema: type, config: Mapping):
+    """``config`` checked against ``schema`` (the ``smoke`` table is not allowed here)."""
+    return parse(schema, config)
+
+
+def _read_toml(path: str | Path) -> dict:
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"config file not found: {path}")
     try:
         with path.open("rb") as handle:
-            config = tomllib.load(handle)
+            return tomllib.load(handle)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"malformed TOML in {path}: {exc}") from None
-    overrides = config.pop("smoke", {})
-    if smoke:
-        config = merge(config, overrides)
-    return config
 
 
 def merge(base: Mapping, overrides: Mapping) -> dict:
@@ -89,102 +345,3 @@ def merge(base: Mapping, overrides: Mapping) -> dict:
         else:
             out[key] = copy.deepcopy(value)
     return out
-
-
-def require(table: Mapping, key: str, where: str):
-    if key not in table:
-        raise ConfigError(f"missing key '{key}' in [{where}]")
-    return table[key]
-
-
-def model_from_config(table: Mapping, **changes) -> Model:
-    """``[model]`` -> :class:`Model`; ``changes`` override keys (e.g. a sweep value)."""
-    table = {**table, **changes}
-    kind = table.get("kind", "monodisperse")
-    n_planes = require(table, "n_planes", "model")
-    x = require(table, "x", "model")
-    if kind == "monodisperse":
-        return Model.monodisperse(
-            n_planes, x, alpha=table.get("alpha", 1.0), d0=table.get("d0", 1.0)
-        )
-    if kind == "bidisperse":
-        return Model.bidisperse(
-            n_planes, x, alpha=table.get("alpha", 2.0), x_big=table.get("x_big")
-        )
-    raise ConfigError(f"[model] kind must be 'monodisperse' or 'bidisperse', got {kind!r}")
-
-
-def initial_from_config(model: Model, table: Mapping) -> np.ndarray:
-    """``[initial]`` -> densities (n_species, n_planes): a uniform loose block at the bottom."""
-    fill = float(table.get("fill", 0.6))
-    if not 0.0 < fill <= 1.0:
-        raise ConfigError(f"[initial] fill must be in (0, 1], got {fill}")
-    planes = max(1, round(fill * model.n_planes))
-    rho = np.zeros((model.n_species, model.n_planes))
-    if model.n_species == 1:
-        rho[0, :planes] = require(table, "density", "initial")
-    else:
-        rho[0, :planes] = require(table, "small_density", "initial")
-        rho[1, :planes] = require(table, "big_density", "initial")
-    return model.as_density(rho, "[initial]")
-
-
-def times_from_config(table: Mapping) -> np.ndarray:
-    """``[times]`` -> observation times (``values`` or log-spaced ``start, stop, count``)."""
-    if "values" in table:
-        return np.asarray(table["values"], dtype=float)
-    start = float(require(table, "start", "times"))
-    stop = float(require(table, "stop", "times"))
-    count = int(require(table, "count", "times"))
-    if not 0 < start < stop or count < 2:
-        raise ConfigError("[times] needs 0 < start < stop and count >= 2")
-    return np.logspace(np.log10(start), np.log10(stop), count)
-
-
-def protocol_from_config(table: Mapping | None) -> Protocol | None:
-    """``[protocol]`` -> :class:`Protocol` (None when absent)."""
-    if not table:
-        return None
-    kind = require(table, "kind", "protocol")
-    if kind == "taps":
-        return Protocol.taps(
-            require(table, "x0", "protocol"),
-            require(table, "tau0", "protocol"),
-            require(table, "rest", "protocol"),
-            require(table, "n_taps", "protocol"),
-        )
-    if kind == "ramp":
-        return Protocol.ramp(
-            require(table, "levels", "protocol"),
-            require(table, "dwell", "protocol"),
-            table.get("cycles", 1),
-        )
-    if kind == "steps":
-        return Protocol.steps(
-            require(table, "switch_times", "protocol"), require(table, "x_values", "protocol")
-        )
-    raise ConfigError(f"[protocol] kind must be 'taps', 'ramp' or 'steps', got {kind!r}")
-
-
-def acceleration_from_config(table: Mapping, where: str = "kmc") -> BondScaling | None:
-    """``[kmc] acceleration`` (+ optional ``[kmc.bond_scaling]``) -> the ``acceleration``
-    argument of :func:`kinetic.simulate_kmc`: None for ``"none"`` (the default)."""
-    kind = table.get("acceleration", "none")
-    if kind not in ("none", "bond-scaling"):
-        raise ConfigError(f"[{where}] acceleration must be 'none' or 'bond-scaling', got {kind!r}")
-    settings = table.get("bond_scaling", {})
-    if not isinstance(settings, Mapping):
-        raise ConfigError(f"[{where}.bond_scaling] must be a table of BondScaling settings")
-    fields = set(BondScaling.__dataclass_fields__)
-    unknown = set(settings) - fields
-    if unknown:
-        raise ConfigError(
-            f"[{where}.bond_scaling] has unknown keys {sorted(unknown)}; allowed: "
-            f"{', '.join(sorted(fields))}"
-        )
-    if kind == "none":
-        return None
-    try:
-        return BondScaling(**settings)
-    except ValueError as exc:
-        raise ConfigError(f"[{where}.bond_scaling] {exc}") from None

@@ -168,6 +168,7 @@ class RunContext:
         self._progress_file = self.outdir / "progress.json"
         self._fingerprint = run_fingerprint(study, self.config, self.seed)
         self._done: dict[str, dict] = {}
+        self._settings = None
         if resume and self._progress_file.is_file():
             saved = json.loads(self._progress_file.read_text())
             if saved.get("fingerprint") != self._fingerprint:
@@ -194,6 +195,16 @@ class RunContext:
             if earlier.get("fingerprint") == self._fingerprint:
                 self._sessions = list(earlier.get("sessions", []))
         self._started = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+
+    @property
+    def settings(self):
+        """The config checked against the study's schema (its module's ``Config``)."""
+        if self._settings is None:
+            from ..experiments import study_module
+            from .schema import parse
+
+            self._settings = parse(study_module(self.study).Config, self.config)
+        return self._settings
 
     # -------------------------------------------------------------- seeds and tasks
     def seed_for(self, *key: int | str) -> np.random.SeedSequence:

@@ -39,31 +39,34 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
 from .._atomic import atomic_write_bytes, atomic_write_text
+from ..acceleration import BondScaling
 from .config import (
+    Algorithm,
+    BondScalingTable,
     ConfigError,
-    acceleration_from_config,
-    initial_from_config,
+    EnsembleConfig,
+    ProtocolTable,
+    TimesTable,
     merge,
-    model_from_config,
-    protocol_from_config,
-    times_from_config,
 )
 from .runs import jsonable as _plain
+from .schema import parse, setting, to_dict
 
 __all__ = [
     "BlockResult",
     "Moments",
+    "PointConfig",
     "PointResult",
     "Sweep",
+    "SweepConfig",
     "SweepError",
     "SweepPoint",
     "SweepTask",
-    "check_point",
     "compiled_kernel_count",
     "kmc_inputs",
     "replica_observables",
@@ -75,6 +78,75 @@ __all__ = [
 
 class SweepError(RuntimeError):
     """A sweep task failed or came back inconsistent (the message says which)."""
+
+
+# ------------------------------------------------------------------ the config schema
+@dataclass(frozen=True, kw_only=True)
+class SweepKmcTable:
+    """``[kmc]`` of a sweep: one KMC ensemble per point."""
+
+    capacity: int = setting(doc="plane capacity L (sites per plane)", ge=1)
+    algorithm: Algorithm = setting("tree", "KMC event selection (same law, different speed)")
+    acceleration: Literal["none", "bond-scaling"] = setting(
+        "none", "'none': the exact chain; 'bond-scaling': bond-symmetric rate scaling"
+    )
+    bond_scaling: BondScalingTable | None = setting(
+        None, "settings of the bond scaling (with acceleration = 'bond-scaling')"
+    )
+
+    def validate(self) -> None:
+        if self.acceleration == "none" and self.bond_scaling is not None:
+            raise ValueError("[kmc.bond_scaling] is given but acceleration = 'none'")
+        if self.acceleration != "none" and self.algorithm == "rejection":
+            raise ValueError(
+                "acceleration 'bond-scaling' needs algorithm 'tree' or 'composition', "
+                "not 'rejection'"
+            )
+
+    def acceleration_settings(self) -> BondScaling | None:
+        """The ``acceleration`` argument of :func:`kinetic.simulate_kmc`."""
+        if self.acceleration == "none":
+            return None
+        return (self.bond_scaling or BondScalingTable()).build()
+
+
+@dataclass(frozen=True, kw_only=True)
+class PointConfig(EnsembleConfig):
+    """One point of a sweep: a KMC ensemble (and its master equation)."""
+
+    protocol: ProtocolTable | None = setting(None, "gravity changing in time")
+    kmc: SweepKmcTable = setting(doc="the KMC ensemble of each point")
+
+    def validate(self) -> None:
+        from ..kmc import counts_from_density
+
+        super().validate()
+        model = self.model.build()
+        counts_from_density(model, self.initial.build(model), self.kmc.capacity)
+
+
+@dataclass(frozen=True, kw_only=True)
+class SweepTable:
+    """``[sweep]``: the grid and how the replicas are split into tasks."""
+
+    replicas: int = setting(doc="replicas per parameter point", ge=1)
+    block: int | None = setting(
+        None, "replicas per task (default: all replicas of a point in one task)", ge=1
+    )
+    grid: dict[str, tuple] = setting(
+        factory=dict, doc='cartesian product over dotted config keys: "table.key" = [values]'
+    )
+
+
+@dataclass(frozen=True, kw_only=True)
+class SweepConfig(PointConfig):
+    """A sweep study's config: a point's tables plus ``[sweep]``."""
+
+    sweep: SweepTable = setting(doc="the parameter grid")
+
+    def validate(self) -> None:
+        super().validate()
+        Sweep(self)  # every grid key and every point checked before any work
 
 
 @dataclass(frozen=True)
@@ -222,7 +294,7 @@ class PointResult:
         names = blocks[0].observables
         return cls(
             point,
-            times_from_config(point.config["times"]),
+            parse(TimesTable, point.config["times"], "times").build(),
             density,
             {name: np.concatenate([b.observables[name] for b in blocks]) for name in names},
             sum(b.events for b in blocks),
@@ -235,37 +307,36 @@ class Sweep:
 
     Parameters
     ----------
-    config : mapping
-        The whole study config, with a ``[sweep]`` table.
+    config : SweepConfig or mapping
+        The whole study config, with a ``[sweep]`` table (a mapping is checked against
+        :class:`SweepConfig`).  Every grid key must name a key of the point's tables, every
+        value must suit that key, and every point must be a valid :class:`PointConfig`.
     """
 
-    def __init__(self, config: Mapping):
-        table = config.get("sweep")
-        if not isinstance(table, Mapping):
-            raise ConfigError("the config has no [sweep] table (replicas, block, [sweep.grid])")
-        self.replicas = _positive_int(table, "replicas", default=None)
-        self.block = _positive_int(table, "block", default=self.replicas)
-        unknown = set(table) - {"replicas", "block", "grid"}
-        if unknown:
-            raise ConfigError(
-                f"[sweep] has unknown keys {sorted(unknown)}; allowed: replicas, block, grid"
-            )
-        grid = table.get("grid", {})
-        if not isinstance(grid, Mapping):
-            raise ConfigError('[sweep.grid] must be a table of "table.key" = [values]')
-        base = {k: v for k, v in config.items() if k != "sweep"}
+    def __init__(self, config: SweepConfig | Mapping):
+        if isinstance(config, Mapping):
+            config = parse(SweepConfig, config)
+        table = config.sweep
+        self.replicas = table.replicas
+        self.block = table.replicas if table.block is None else table.block
+        base = to_dict(config)
+        del base["sweep"]
         self.grid: dict[str, list] = {}
-        for key, values in grid.items():
-            _check_grid_key(base, key)
-            if not isinstance(values, list) or not values:
-                raise ConfigError(f'[sweep.grid] "{key}" must be a non-empty list of values')
+        for key, values in table.grid.items():
+            _check_grid_key(key, values)
             if len({json.dumps(_plain(v), sort_keys=True) for v in values}) != len(values):
                 raise ConfigError(f'[sweep.grid] "{key}" lists a value twice')
             self.grid[key] = list(values)
         points = []
         for combo in itertools.product(*self.grid.values()):
             values = dict(zip(self.grid, combo, strict=True))
-            points.append(SweepPoint(values, _with_overrides(base, values)))
+            merged = _with_overrides(base, values)
+            try:
+                settings = parse(PointConfig, merged)
+            except ConfigError as exc:
+                slug = SweepPoint(values, merged).slug
+                raise ConfigError(f"sweep point {slug}: {exc}") from None
+            points.append(SweepPoint(values, to_dict(settings)))
         self.points: tuple[SweepPoint, ...] = tuple(points)
         slugs = [p.slug for p in self.points]
         if len(set(slugs)) != len(slugs):
@@ -295,9 +366,9 @@ class Sweep:
         accelerated (see :func:`warm_up_kernels`)."""
         variants = set()
         for point in self.points:
-            kmc = point.config.get("kmc", {})
-            suffix = "+bond-scaling" if kmc.get("acceleration") == "bond-scaling" else ""
-            variants.add(str(kmc.get("algorithm", "tree")) + suffix)
+            kmc = parse(PointConfig, point.config).kmc
+            suffix = "+bond-scaling" if kmc.acceleration == "bond-scaling" else ""
+            variants.add(kmc.algorithm + suffix)
         return variants
 
     def describe(self) -> dict:
@@ -359,45 +430,19 @@ def warm_up_kernels(algorithms: Sequence[str] = ("tree",)) -> float:
     return time.perf_counter() - start
 
 
-def kmc_inputs(config: Mapping):
-    """(model, initial densities, times, protocol, KMC keyword arguments) of a config."""
-    model = model_from_config(config["model"])
-    rho0 = initial_from_config(model, config.get("initial", {}))
-    times = times_from_config(config["times"])
-    protocol = protocol_from_config(config.get("protocol"))
-    kmc = dict(config.get("kmc", {}))
-    if "capacity" not in kmc:
-        raise ConfigError("missing key 'capacity' in [kmc]")
-    allowed = ("capacity", "algorithm", "acceleration", "bond_scaling")
-    unknown = set(kmc) - set(allowed)
-    if unknown:
-        raise ConfigError(
-            f"[kmc] has unknown keys {sorted(unknown)}; allowed: {', '.join(allowed)}"
-        )
+def kmc_inputs(config: PointConfig | Mapping):
+    """(model, initial densities, times, protocol, KMC keyword arguments) of a point's config
+    (a mapping is checked against :class:`PointConfig`)."""
+    if isinstance(config, Mapping):
+        config = parse(PointConfig, config)
+    model = config.model.build()
     kwargs = {
-        "capacity": kmc["capacity"],
-        "algorithm": kmc.get("algorithm", "tree"),
-        "acceleration": acceleration_from_config(kmc),
+        "capacity": config.kmc.capacity,
+        "algorithm": config.kmc.algorithm,
+        "acceleration": config.kmc.acceleration_settings(),
     }
-    return model, rho0, times, protocol, kwargs
-
-
-def check_point(point: SweepPoint) -> None:
-    """Refuse a point whose config the KMC would reject, naming the point (before any work)."""
-    from ..kmc import ALGORITHMS, counts_from_density
-
-    try:
-        model, rho0, _, _, kwargs = kmc_inputs(point.config)
-        counts_from_density(model, rho0, kwargs["capacity"])
-        if kwargs["algorithm"] not in ALGORITHMS:
-            raise ConfigError(f"[kmc] algorithm must be one of {ALGORITHMS}")
-        if kwargs["acceleration"] is not None and kwargs["algorithm"] == "rejection":
-            raise ConfigError(
-                "[kmc] acceleration 'bond-scaling' needs algorithm 'tree' or "
-                "'composition', not 'rejection'"
-            )
-    except ValueError as exc:
-        raise ConfigError(f"sweep point {point.slug}: {exc}") from None
+    protocol = None if config.protocol is None else config.protocol.build()
+    return model, config.initial.build(model), config.times.build(), protocol, kwargs
 
 
 def run_block(task: SweepTask, cancel: threading.Event | None = None) -> BlockResult:
@@ -466,8 +511,6 @@ def run_sweep(
         A record for ``meta.json``: executor, scheduler, points, tasks, what this invocation
         computed and reused, and per-task provenance (``computed``).
     """
-    for point in sweep.points:
-        check_point(point)
     block_dir = ctx.outdir / "blocks"
     if not ctx.resume and block_dir.is_dir():
         for stale in block_dir.rglob("*.pkl"):
@@ -577,28 +620,20 @@ def _load_block(block_dir: Path, task: SweepTask) -> BlockResult | None:
 
 
 # ------------------------------------------------------------------ helpers
-def _positive_int(table: Mapping, key: str, default):
-    value = table.get(key, default)
-    if value is None:
-        raise ConfigError(f"missing key '{key}' in [sweep]")
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ConfigError(f"[sweep] {key} must be an integer >= 1, got {value!r}")
-    return value
-
-
-def _check_grid_key(base: Mapping, key: str) -> None:
+def _check_grid_key(key: str, values: Sequence) -> None:
+    """Refuse a grid key that names no key of a point's tables, or values that do not suit
+    it (each value is checked as the key's own value would be)."""
     parts = key.split(".")
-    tables = sorted(k for k, v in base.items() if isinstance(v, Mapping))
     if len(parts) < 2 or not all(parts):
         raise ConfigError(
-            f'[sweep.grid] key "{key}" must be "table.key" naming a config table '
-            f"({', '.join(tables)}); the seed and study cannot be swept"
+            f'[sweep.grid] key "{key}" must be "table.key" naming a key of a config table; '
+            "the seed and study cannot be swept"
         )
-    if parts[0] not in tables:
-        raise ConfigError(
-            f'[sweep.grid] key "{key}": the config has no [{parts[0]}] table '
-            f"(tables: {', '.join(tables)})"
-        )
+    for value in values:
+        try:
+            parse(PointConfig, _with_overrides({}, {key: value}), partial=True)
+        except ConfigError as exc:
+            raise ConfigError(f'[sweep.grid] "{key}": {exc}') from None
 
 
 def _with_overrides(base: Mapping, values: Mapping[str, Any]) -> dict:
