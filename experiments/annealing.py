@@ -31,7 +31,13 @@ from itertools import pairwise
 import numpy as np
 import pandas as pd
 
-from kinetic import Protocol, bulk_density, solve_master, stationary_profile
+from kinetic import (
+    Protocol,
+    bulk_density,
+    counts_from_density,
+    solve_master,
+    stationary_profile,
+)
 from kinetic.workflow.config import (
     Algorithm,
     InitialTable,
@@ -141,9 +147,11 @@ def run(ctx: RunContext) -> None:
     cfg: Config = ctx.settings
     levels = np.asarray(cfg.protocol.levels, dtype=float)
     model = cfg.model.build(x=float(levels[0]))
-    rho0 = cfg.initial.build(model)
-    protocol: Protocol = cfg.protocol.build()
     kmc_cfg = cfg.kmc
+    # the KMC starts from whole grains; the ODE and the stationary states from that state too
+    counts = counts_from_density(model, cfg.initial.build(model), kmc_cfg.capacity)
+    rho0 = counts / kmc_cfg.capacity
+    protocol: Protocol = cfg.protocol.build()
     # Observe at t = 0 and at the end of every dwell (a switch time belongs to the segment it
     # ends: the state at t does not depend on x after t).
     times = cfg.protocol.dwell * np.arange(protocol.n_segments + 1, dtype=float)
@@ -165,7 +173,7 @@ def run(ctx: RunContext) -> None:
             # Explicit seed: RunContext.seed_for keeps only the first 8 bytes of each key, so
             # the task names "kmc_batch0", "kmc_batch1", ... would all get the same stream.
             kmc = ctx.kmc(
-                task, model, rho0, times, capacity=kmc_cfg.capacity, replicas=per_batch,
+                task, model, counts, times, capacity=kmc_cfg.capacity, replicas=per_batch,
                 protocol=protocol, algorithm=kmc_cfg.algorithm, seed=ctx.seed_for("kmc", b),
             )  # fmt: skip
             if not kmc.success:

@@ -1,7 +1,8 @@
 """KMC ensembles against the mean-field master equation and its finite-L theory.
 
 For each plane capacity L the ensemble mean of the particle chain is compared plane by plane
-with the ODE, ``z = (mean - ode) / sem``, and with the ODE plus its 1/L correction from the
+with the ODE started from the KMC's own whole-grain state (``counts_from_density(model,
+rho0, L) / L``), ``z = (mean - ode) / sem``, and with the ODE plus its 1/L correction from the
 system-size expansion (:func:`kinetic.linear_noise`, started from the KMC's own integer
 counts), ``z_corrected``.  The replicas' spread is compared with the linear-noise standard
 deviation (``scaled_std = sqrt(L) std`` against ``theory_scaled_std``).  The ODE's discrepancy
@@ -95,16 +96,17 @@ def run(ctx: RunContext) -> None:
     times = cfg.times.build()
     capacities, replicas, algorithm = cfg.kmc.capacities, cfg.kmc.replicas, cfg.kmc.algorithm
 
-    ode = solve_master(model, rho0, times, rtol=1e-10, atol=1e-14, top_tolerance=1.0)
-    ode_frame = ode.to_frame().rename(columns={"density": "ode"})
     parts = []
     for capacity in capacities:
+        # the KMC starts from whole grains; its references start from exactly that state
+        counts = counts_from_density(model, rho0, capacity)
         task = f"kmc_L{capacity}"
         part = f"parts/profiles_L{capacity}.csv"
         if not ctx.done(task):
             kmc = ctx.kmc(
-                task, model, rho0, times, capacity=capacity, replicas=replicas, algorithm=algorithm
-            )
+                task, model, counts, times, capacity=capacity, replicas=replicas,
+                algorithm=algorithm,
+            )  # fmt: skip
             frame = kmc.to_frame().rename(columns={"density": "mean"})
             frame.insert(3, "capacity", capacity)
             spread = kmc.replicas.std(axis=0, ddof=1)
@@ -118,14 +120,16 @@ def run(ctx: RunContext) -> None:
                 replicas=replicas,
             )
         frame = ctx.read_csv(part)
-        theory = linear_noise(model, rho0, times, capacity=capacity)
+        ode = solve_master(
+            model, counts / capacity, times, rtol=1e-10, atol=1e-14, top_tolerance=1.0
+        )
+        frame["ode"] = _tidy(ode.density)
+        theory = linear_noise(model, counts, times, capacity=capacity)
         frame["mean_field"] = _tidy(theory.mean_field)
         frame["correction"] = _tidy(theory.correction)
         frame["theory_std"] = _tidy(theory.std)
         parts.append(frame)
-    profiles = pd.concat(parts, ignore_index=True).merge(
-        ode_frame, on=["time", "plane", "species"], how="left"
-    )
+    profiles = pd.concat(parts, ignore_index=True)
     profiles["corrected"] = profiles["mean_field"] + profiles["correction"]
     busy = profiles["sem"] > 0
     with np.errstate(divide="ignore", invalid="ignore"):

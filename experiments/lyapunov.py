@@ -45,6 +45,7 @@ from scipy.stats import poisson
 
 from kinetic import (
     Model,
+    counts_from_density,
     entropy_slope,
     free_energy,
     free_energy_rate,
@@ -142,9 +143,16 @@ def run(ctx: RunContext) -> None:
     frames, summary = [ode_frame], []
     for capacity in capacities:
         task, part = f"kmc_L{capacity}", f"parts/free_energy_L{capacity}.csv"
+        # the KMC starts from whole grains; its reference starts from exactly that state
+        counts = counts_from_density(model, rho0, capacity)
+        if np.array_equal(counts, rho0 * capacity):
+            f_reference, final = f_ode, ode.final
+        else:
+            start = solve_master(model, counts / capacity, times, **tolerances)
+            f_reference, final = free_energy(model, start.density), start.final
         if not ctx.done(task):
             kmc = ctx.kmc(
-                task, model, rho0, kmc_times, capacity=capacity, replicas=replicas,
+                task, model, counts, kmc_times, capacity=capacity, replicas=replicas,
                 algorithm=kmc_cfg.algorithm,
             )  # fmt: skip
             ctx.write_csv(part, _kmc_free_energy(model, kmc.times, kmc.replicas, capacity))
@@ -154,7 +162,7 @@ def run(ctx: RunContext) -> None:
             )  # fmt: skip
         frame = ctx.read_csv(part)
         frames.append(frame)
-        reference = np.interp(frame["time"], times, f_ode)
+        reference = np.interp(frame["time"], times, f_reference)
         stationary = frame["time"] >= late
         record = ctx.info["tasks"][task]
         summary.append({
@@ -166,7 +174,7 @@ def run(ctx: RunContext) -> None:
             "excess_F_of_mean": float(
                 capacity * (frame["F_of_mean"] - reference)[stationary].mean()
             ),
-            "excess_predicted": _fluctuation_excess(ode.final, capacity),
+            "excess_predicted": _fluctuation_excess(final, capacity),
             "F_stationary": f_stationary,
             "F_ode_final": float(f_ode[-1]),
             "events": record["events"],

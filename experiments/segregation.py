@@ -37,7 +37,14 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from kinetic import Model, centre_of_mass, segregation_index, solve_master, stationary_profile
+from kinetic import (
+    Model,
+    centre_of_mass,
+    counts_from_density,
+    segregation_index,
+    solve_master,
+    stationary_profile,
+)
 from kinetic.workflow.config import (
     Algorithm,
     EnsembleConfig,
@@ -102,7 +109,9 @@ def run(ctx: RunContext) -> None:
     """Run the study: profiles, index in time, gravity grid (see the module docstring)."""
     cfg: Config = ctx.settings
     model = cfg.model.build()
-    rho0 = cfg.initial.build(model)
+    # the KMC starts from whole grains; the ODE and the stationary state from that state too
+    counts = counts_from_density(model, cfg.initial.build(model), cfg.kmc.capacity)
+    rho0 = counts / cfg.kmc.capacity
     masses = rho0.sum(axis=-1)
     times = cfg.times.build()
     ode_cfg = cfg.ode
@@ -114,7 +123,7 @@ def run(ctx: RunContext) -> None:
     ode = solve_master(
         model, rho0, times, rtol=ode_cfg.rtol, atol=ode_cfg.atol
     )  # fmt: skip
-    kmc_times, kmc_index, kmc_final = _kmc_ensemble(ctx, model, rho0, kmc_times)
+    kmc_times, kmc_index, kmc_final = _kmc_ensemble(ctx, model, counts, kmc_times)
 
     frames = [
         _profile_frame("stationary", model, stationary),
@@ -162,8 +171,8 @@ def run(ctx: RunContext) -> None:
 
 
 # ---------------------------------------------------------------------------- KMC
-def _kmc_ensemble(ctx: RunContext, model: Model, rho0: np.ndarray, times: np.ndarray):
-    """The KMC ensemble observed at ``times``, in resumable batches.
+def _kmc_ensemble(ctx: RunContext, model: Model, counts: np.ndarray, times: np.ndarray):
+    """The KMC ensemble from grain ``counts`` observed at ``times``, in resumable batches.
 
     Returns the KMC observation times, the per-replica segregation index (replicas, times)
     and the per-replica densities at the last time (replicas, species, planes).
@@ -181,7 +190,7 @@ def _kmc_ensemble(ctx: RunContext, model: Model, rho0: np.ndarray, times: np.nda
         final_part = f"parts/kmc_final_b{batch}.csv"
         if not ctx.done(task):
             kmc = ctx.kmc(
-                task, model, rho0, times, capacity=capacity, replicas=int(size),
+                task, model, counts, times, capacity=capacity, replicas=int(size),
                 algorithm=algorithm,
             )  # fmt: skip
             per_replica = kmc.replicas  # (R, T, S, K)

@@ -18,7 +18,7 @@ from .continuum import (
     solve_continuum,
 )
 from .functions import FrustratedMobility, Identity, UserFunction
-from .kmc import counts_from_density, simulate_kmc
+from .kmc import FractionalGrainsWarning, counts_from_density, simulate_kmc
 from .lyapunov import entropy_slope, free_energy, free_energy_rate
 from .master import ColumnTooShortWarning, NegativeDensityWarning, solve_master
 from .model import Model, Species
@@ -43,6 +43,7 @@ __all__ = [
     "BondScaling",
     "Cancelled",
     "ColumnTooShortWarning",
+    "FractionalGrainsWarning",
     "FrustratedMobility",
     "Identity",
     "Interrupted",

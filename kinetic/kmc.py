@@ -22,6 +22,7 @@ import hashlib
 import os
 import threading
 import time as _time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -38,7 +39,7 @@ from .protocol import Protocol
 from .rates import rate_tables
 from .trajectory import Trajectory
 
-__all__ = ["ALGORITHMS", "counts_from_density", "simulate_kmc"]
+__all__ = ["ALGORITHMS", "FractionalGrainsWarning", "counts_from_density", "simulate_kmc"]
 
 ALGORITHMS = ("tree", "composition", "rejection")
 # Kernels return to Python at least every BLOCK_EVENTS events (attempts for "rejection"), so
@@ -91,6 +92,7 @@ def simulate_kmc(
     max_wall_time: float | None = None,
     cancel: threading.Event | None = None,
     acceleration: str | BondScaling | None = None,
+    strict_grains: bool = False,
 ) -> Trajectory:
     """Simulate an ensemble of independent replicas of the particle chain.
 
@@ -102,6 +104,10 @@ def simulate_kmc(
     initial : array_like
         Densities (float, shape (n_species, n_planes) or (n_planes,)), turned into counts by
         :func:`counts_from_density`, or integer counts of the same shape (integer dtype).
+        When ``capacity * initial`` is not whole grains on every plane the chain starts from
+        the rounded counts, which differ from ``initial``: a :class:`FractionalGrainsWarning`
+        says so and names the grains used (an error with ``strict_grains``).  Start any
+        reference (the master equation, linear noise) from ``counts / capacity``.
     times : array_like
         Strictly increasing observation times >= 0.
     capacity : int
@@ -163,6 +169,9 @@ def simulate_kmc(
         by one factor per bond, for long runs at small x (:mod:`kinetic.acceleration`):
         the stationary law of one-species models is kept exactly, the transient to an
         accuracy set by ``BondScaling.margin``.  Not with ``algorithm="rejection"``.
+    strict_grains : bool
+        Refuse (``ValueError``) densities that are not whole grains at this capacity,
+        instead of warning and rounding them.
 
     Returns
     -------
@@ -193,6 +202,7 @@ def simulate_kmc(
         raise ValueError(f"cancel must be a threading.Event or None, got {cancel!r}")
     protocol = Protocol.resolve(protocol, model.x, model.n_species)
     counts0 = _initial_counts(model, initial, capacity)
+    _check_whole_grains(model, initial, counts0, capacity, strict_grains)
     tables = rate_tables(model, capacity)
     identity = all(isinstance(s.activity, Identity) for s in model.species)
     if algorithm == "rejection" and not identity:
@@ -360,6 +370,37 @@ def _initial_counts(model: Model, initial, capacity: int) -> np.ndarray:
         _check_capacity(model, counts, capacity)
         return counts
     return counts_from_density(model, initial, capacity)
+
+
+class FractionalGrainsWarning(UserWarning):
+    """Initial densities were not whole grains at the capacity: the KMC started from the
+    rounded counts (:func:`counts_from_density`), not from the densities given."""
+
+
+def _check_whole_grains(model: Model, initial, counts: np.ndarray, capacity: int, strict: bool):
+    """Warn (or, ``strict``, refuse) when ``initial`` densities are not whole grains."""
+    arr = np.asarray(initial)
+    if arr.dtype.kind in "iu":
+        return
+    wanted = model.as_density(arr) * capacity
+    off = np.abs(wanted - counts)
+    if np.all(off <= 1e-9 * np.maximum(1.0, wanted)):
+        return
+    planes = int(np.count_nonzero(np.any(off > 1e-9 * np.maximum(1.0, wanted), axis=0)))
+    names = [""] if model.n_species == 1 else [f"{name} " for name in model.species_names]
+    used = " and ".join(
+        f"{int(n)} {name}grains (capacity x density: {w:.6g})"
+        for name, n, w in zip(names, counts.sum(axis=1), wanted.sum(axis=1), strict=True)
+    )
+    message = (
+        f"initial densities are not whole grains at capacity {capacity} on {planes} plane(s): "
+        f"the KMC starts from {used}, rounded plane by plane by counts_from_density; start "
+        "references from counts_from_density(model, initial, capacity) / capacity, or pass "
+        "integer counts"
+    )
+    if strict:
+        raise ValueError(f"initial: {message} (strict_grains=True)")
+    warnings.warn(message, FractionalGrainsWarning, stacklevel=3)
 
 
 def _chunks(protocol: Protocol, obs: np.ndarray, n_species: int):

@@ -110,7 +110,8 @@ def test_a_folder_holding_another_run_is_refused_and_left_untouched(tmp_path):
         assert "--overwrite" in lines[0]
         assert _snapshot(out) == before  # byte for byte, not even rewritten
     # a config refused by its schema, even with --overwrite or --resume, touches nothing
-    bad = tmp_path / "bad.toml"
+    (tmp_path / "configs").mkdir()
+    bad = tmp_path / "configs" / "bad.toml"
     text = experiments.config_path("kmc_vs_ode").read_text()
     bad.write_text(text.replace("alpha = 1.0", "aplha = 1.0"))
     for extra in ([], ["--overwrite"], ["--resume"]):
@@ -122,7 +123,7 @@ def test_a_folder_holding_another_run_is_refused_and_left_untouched(tmp_path):
     assert main(["run", "lyapunov", *quick, "--overwrite"]) == 0
     assert json.loads((out / "meta.json").read_text())["study"] == "lyapunov"
     assert not (out / "profiles.csv").exists()
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]  # no leftovers beside it
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["configs", "run"]  # no leftovers
 
 
 def test_a_folder_that_holds_no_run_is_never_used(tmp_path):

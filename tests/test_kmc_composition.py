@@ -21,7 +21,7 @@ import reference_chain as rc
 from scipy import stats
 
 import kinetic
-from kinetic import Model, Protocol, simulate_kmc
+from kinetic import Model, Protocol, counts_from_density, simulate_kmc
 from kinetic import kmc as kmc_module
 from kinetic._kernels import kmc_composition as cr
 from kinetic._kernels.kmc import _plane_rate
@@ -289,6 +289,7 @@ def test_same_law_as_tree(kind):
         model = Model.bidisperse(8, 0.5, alpha=2.0)
         rho = np.zeros((2, 8))
         rho[0, :4], rho[1, :4] = 0.3, 0.15
+        rho = counts_from_density(model, rho, 30)  # 4.5 big grains per plane: whole grains
         times, protocol = [1.0, 10.0], None
     else:
         model = Model.monodisperse(8, 0.5, alpha=1.0)

@@ -172,6 +172,7 @@ def test_covariance_matches_kmc_replicas(model, initial, capacity, replicas):
     """Variances and neighbour covariances of the replicas within 4.5 of their standard errors
     of the expansion's, on every plane holding at least 2 grains on average."""
     times = [2.0, 20.0]
+    initial = counts_from_density(model, initial, capacity)  # whole grains, for both
     theory = linear_noise(model, initial, times, capacity=capacity)
     kmc = simulate_kmc(model, initial, times, capacity=capacity, replicas=replicas, seed=7)
     var, var_se, cov, cov_se = _kmc_moments(kmc)

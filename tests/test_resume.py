@@ -171,7 +171,7 @@ def test_a_wall_budget_is_for_the_whole_run_across_resumes(tmp_path):
     budget, path = 1.5, tmp_path / "ensemble.pkl"
     kwargs = dict(capacity=1000, replicas=2, workers=2, seed=3, max_wall_time=budget,
                   checkpoint=path, checkpoint_interval=100.0)  # fmt: skip
-    simulate_kmc(model, rho, [1.0], capacity=10, seed=0)  # compile outside the timings
+    simulate_kmc(model, rho, [1.0], capacity=8, seed=0)  # compile outside the timings
     cancel = threading.Event()
     timer = threading.Timer(0.6, cancel.set)
     timer.start()

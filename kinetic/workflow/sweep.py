@@ -432,17 +432,25 @@ def warm_up_kernels(algorithms: Sequence[str] = ("tree",)) -> float:
 
 def kmc_inputs(config: PointConfig | Mapping):
     """(model, initial densities, times, protocol, KMC keyword arguments) of a point's config
-    (a mapping is checked against :class:`PointConfig`)."""
+    (a mapping is checked against :class:`PointConfig`).
+
+    The initial densities are the KMC's whole-grain state, ``counts_from_density(model,
+    [initial], capacity) / capacity``, so the KMC and its master equation start alike.
+    """
+    from ..kmc import counts_from_density
+
     if isinstance(config, Mapping):
         config = parse(PointConfig, config)
     model = config.model.build()
+    capacity = config.kmc.capacity
+    start = counts_from_density(model, config.initial.build(model), capacity) / capacity
     kwargs = {
         "capacity": config.kmc.capacity,
         "algorithm": config.kmc.algorithm,
         "acceleration": config.kmc.acceleration_settings(),
     }
     protocol = None if config.protocol is None else config.protocol.build()
-    return model, config.initial.build(model), config.times.build(), protocol, kwargs
+    return model, start, config.times.build(), protocol, kwargs
 
 
 def run_block(task: SweepTask, cancel: threading.Event | None = None) -> BlockResult:
