@@ -1,5 +1,13 @@
-"""Figure of the kmc_vs_ode study: profiles, the 1/L bias predicted and measured, z-scores,
-the replicas' spread against linear noise, and the stationary fluctuations."""
+"""Figure of the kmc_vs_ode study: the KMC ensemble mean against the master equation.
+
+Panels: (a) profiles, KMC on the master equation; (b) the deviation KMC mean - master equation
+per plane with one-sem error bars and the predicted 1/L correction; (c) z-scores against the
+master equation and (d) against the master equation plus its 1/L correction, every plane and
+time, with the +-2 lines; (e) the largest |z| against L; (f) the rms discrepancy against L with
+L^-1/2 and L^-1 guides; (g) the 1/L bias, L (KMC mean - master equation), against its theory;
+(h) the replicas' spread against linear noise; (i) stationary variances and neighbour
+covariances: exact finite-L law, linear noise and KMC.
+"""
 
 from __future__ import annotations
 
@@ -9,23 +17,106 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
-from ._common import save
+from ._common import (
+    DENSITY,
+    MARKERS,
+    PALETTE,
+    legend,
+    ordered_colours,
+    palette,
+    power_law_guides,
+    save,
+    value_ticks,
+)
+
+PLANE = "plane k (0 = bottom)"
+CAPACITY = "plane capacity L (sites per plane)"
+
+
+def _capacity_colours(capacities) -> dict:
+    values = sorted(np.unique(np.asarray(capacities)).tolist())
+    return dict(zip(values, palette(len(values)), strict=True))
 
 
 def profiles_axes(ax, profiles: pd.DataFrame, capacity: int):
     """KMC means (error bars: one sem) over ODE lines, one colour per time."""
     data = profiles[profiles["capacity"] == capacity]
-    for (time, group), colour in zip(
-        data.groupby("time"), plt.cm.viridis(np.linspace(0, 0.9, 8)), strict=False
-    ):
-        ax.plot(group["plane"], group["ode"], color=colour, lw=1.2, label=f"ODE, t = {time:g}")
-        ax.errorbar(
-            group["plane"], group["mean"], yerr=group["sem"], fmt="o", ms=3, color=colour, capsize=2
-        )
-    ax.set_xlabel("plane k")
-    ax.set_ylabel(r"density $\rho_k$ (fraction of plane capacity)")
-    ax.set_title(f"KMC (points, L = {capacity}) vs master equation (lines)")
-    ax.legend(fontsize=7)
+    groups = list(data.groupby("time"))
+    for (time, group), colour in zip(groups, ordered_colours(len(groups)), strict=True):
+        ax.plot(group["plane"], group["ode"], color=colour, lw=1.2, label=f"t = {time:g}")
+        ax.errorbar(group["plane"], group["mean"], yerr=group["sem"], fmt="o", ms=3,
+                    color=colour, capsize=2)  # fmt: skip
+    ax.plot([], [], "ko", ms=3, label=f"KMC, L = {capacity} (mean, 1 sem)")
+    ax.plot([], [], "k-", lw=1.2, label="master equation")
+    ax.set_xlabel(PLANE)
+    ax.set_ylabel(rf"density $\rho_k$ {DENSITY}")
+    ax.set_title(f"(a) profiles: KMC (points, L = {capacity}), master equation (lines)")
+    legend(ax)
+    return ax
+
+
+def deviation_axes(ax, profiles: pd.DataFrame, capacity: int):
+    """KMC mean - ODE per busy plane (one-sem error bars) and the predicted 1/L correction."""
+    data = profiles[(profiles["capacity"] == capacity) & (profiles["sem"] > 0)]
+    groups = list(data.groupby("time"))
+    n = len(groups)
+    for i, ((time, group), colour) in enumerate(zip(groups, ordered_colours(n), strict=True)):
+        offset = 0.6 * (i - (n - 1) / 2) / n  # side by side within a plane
+        ax.errorbar(group["plane"] + offset, group["mean"] - group["ode"], yerr=group["sem"],
+                    fmt="o",
+                    ms=3.5, color=colour, capsize=2.5, elinewidth=1.0,
+                    label=f"t = {time:g}")  # fmt: skip
+        if "corrected" in group:
+            ax.plot(group["plane"], group["corrected"] - group["ode"], "-", color=colour, lw=1.0)
+    if "corrected" in data:
+        ax.plot([], [], "k-", lw=1.0, label="predicted 1/L correction")
+    ax.axhline(0.0, color="k", lw=0.6)
+    ax.set_xlabel(PLANE)
+    ax.set_ylabel(f"KMC mean - master equation\n{DENSITY}")
+    ax.set_title(f"(b) deviation at L = {capacity} (points, 1 sem), 1/L theory (lines)")
+    legend(ax)
+    return ax
+
+
+def z_axes(ax, profiles: pd.DataFrame, column: str = "z"):
+    """z-scores of every plane with sem > 0 at every time, one colour per L, +-2 lines."""
+    data = profiles[profiles["sem"] > 0]
+    colours = _capacity_colours(data["capacity"])
+    n = len(colours)
+    for i, (capacity, colour) in enumerate(colours.items()):
+        rows = data[data["capacity"] == capacity]
+        offset = 0.6 * (i - (n - 1) / 2) / n  # side by side within a plane
+        ax.plot(rows["plane"] + offset, rows[column], MARKERS[i % len(MARKERS)], ms=3.5,
+                color=colour, mfc="none", label=f"L = {capacity}")  # fmt: skip
+    for level in (-2.0, 2.0):
+        ax.axhline(level, color="k", ls="--", lw=0.8)
+    ax.axhline(0.0, color="k", lw=0.5)
+    ax.plot([], [], "k--", lw=0.8, label="z = -2, +2")
+    ax.set_xlabel(f"{PLANE}; every observation time")
+    reference = "master equation" if column == "z" else "master eq. + 1/L correction"
+    ax.set_ylabel(f"z = (KMC mean - {reference}) / sem")
+    letter = "(c)" if column == "z" else "(d)"
+    ax.set_title(f"{letter} z-scores against the {reference}")
+    legend(ax, ncol=2)
+    return ax
+
+
+def max_z_axes(ax, summary: pd.DataFrame):
+    """Largest |z| over planes and times against L, for the ODE and the corrected mean."""
+    L = summary["capacity"].to_numpy(float)
+    ax.semilogx(L, summary["max_abs_z"], "o-", color=PALETTE[0], label="mean vs master equation")
+    if "max_abs_z_corrected" in summary:
+        ax.semilogx(L, summary["max_abs_z_corrected"], "s-", color=PALETTE[1],
+                    label="mean vs master eq. + 1/L correction")  # fmt: skip
+    if "max_abs_z_std" in summary:
+        ax.semilogx(L, summary["max_abs_z_std"], "^-", color=PALETTE[2],
+                    label="replicas' std vs linear noise")  # fmt: skip
+    ax.axhline(3.0, color="k", ls="--", lw=0.8, label="3 standard errors")
+    value_ticks(ax, L)
+    ax.set_xlabel(CAPACITY)
+    ax.set_ylabel("largest |z| over planes and times")
+    ax.set_title("(e) worst z-score against L")
+    legend(ax)
     return ax
 
 
@@ -33,25 +124,17 @@ def scaling_axes(ax, summary: pd.DataFrame):
     """rms discrepancy between KMC mean and ODE (and ODE + 1/L correction) against L."""
     L = summary["capacity"].to_numpy(float)
     d = summary["rms_discrepancy"].to_numpy(float)
-    ax.loglog(L, d, "o-", label="rms |KMC mean - ODE|")
+    ax.loglog(L, d, "o-", color=PALETTE[0], label="KMC mean - master equation")
     if "rms_discrepancy_corrected" in summary:
-        ax.loglog(
-            L, summary["rms_discrepancy_corrected"], "s-", label="rms |KMC mean - (ODE + corr.)|"
-        )
-    ax.loglog(L, d[0] * (L / L[0]) ** -0.5, "k--", lw=0.8, label=r"$\propto L^{-1/2}$")
-    ax.loglog(L, d[0] * (L / L[0]) ** -1.0, "k:", lw=0.8, label=r"$\propto L^{-1}$")
-    ax.set_xticks(L, [f"{c:g}" for c in L])
-    ax.minorticks_off()
-    ax.set_xlabel("plane capacity L (sites)")
-    ax.set_ylabel("rms discrepancy (density)")
-    ax.legend(fontsize=7)
+        ax.loglog(L, summary["rms_discrepancy_corrected"], "s-", color=PALETTE[1],
+                  label="KMC mean - (master eq. + 1/L correction)")  # fmt: skip
+    power_law_guides(ax, L, d[0], (-0.5, -1.0), "L")
+    value_ticks(ax, L)
+    ax.set_xlabel(CAPACITY)
+    ax.set_ylabel(f"rms discrepancy over planes and times\n{DENSITY}")
+    ax.set_title("(f) discrepancy against L")
+    legend(ax)
     return ax
-
-
-def _capacity_ticks(ax, capacities) -> None:
-    capacities = np.unique(np.asarray(capacities, float))
-    ax.set_xticks(capacities, [f"{c:g}" for c in capacities])
-    ax.minorticks_off()
 
 
 def bias_axes(ax, profiles: pd.DataFrame, n_planes: int = 3):
@@ -63,76 +146,65 @@ def bias_axes(ax, profiles: pd.DataFrame, n_planes: int = 3):
     at = profiles[profiles["time"] == time]
     top = at[at["capacity"] == at["capacity"].max()]
     planes = top.reindex(top["scaled_correction"].abs().sort_values().index)["plane"]
-    for plane, colour in zip(planes.iloc[-n_planes:], ("C0", "C1", "C2"), strict=False):
+    for plane, colour in zip(planes.iloc[-n_planes:], PALETTE, strict=False):
         rows = at[at["plane"] == plane].sort_values("capacity")
         L = rows["capacity"].to_numpy(float)
-        ax.errorbar(
-            L, rows["scaled_bias"], yerr=rows["scaled_bias_sem"], fmt="o", color=colour, capsize=2
-        )
+        ax.errorbar(L, rows["scaled_bias"], yerr=rows["scaled_bias_sem"], fmt="o", color=colour,
+                    capsize=3, label=f"plane {plane}: KMC (1 sem)")  # fmt: skip
         ax.plot(L, rows["scaled_correction"], "-", color=colour, label=f"plane {plane}: theory")
     ax.axhline(0.0, color="k", lw=0.6)
     ax.set_xscale("log")
-    _capacity_ticks(ax, at["capacity"])
-    ax.set_xlabel("plane capacity L (sites)")
-    ax.set_ylabel(r"$L\,(\langle\rho_k\rangle_{KMC} - \rho_k^{ODE})$")
-    ax.set_title(f"1/L bias at t = {time:g}: KMC (points, 1 sem) vs theory (lines)")
-    ax.legend(fontsize=7)
-    return ax
-
-
-def zscore_axes(ax, summary: pd.DataFrame):
-    """Largest |z| over planes and times against L, for the ODE and the corrected mean."""
-    L = summary["capacity"].to_numpy(float)
-    ax.semilogx(L, summary["max_abs_z"], "o-", label="max |z| vs ODE")
-    if "max_abs_z_corrected" in summary:
-        ax.semilogx(L, summary["max_abs_z_corrected"], "s-", label="max |z| vs ODE + correction")
-    if "max_abs_z_std" in summary:
-        ax.semilogx(L, summary["max_abs_z_std"], "^-", label="max |z| of std vs linear noise")
-    ax.axhline(3.0, color="k", ls="--", lw=0.8, label="3 standard errors")
-    _capacity_ticks(ax, L)
-    ax.set_xlabel("plane capacity L (sites)")
-    ax.set_ylabel("largest |z| over planes and times")
-    ax.legend(fontsize=7)
+    value_ticks(ax, at["capacity"])
+    ax.set_xlabel(CAPACITY)
+    ax.set_ylabel(r"$L\,(\langle\rho_k\rangle_{KMC} - \rho_k^{ODE})$ (density times sites)")
+    ax.set_title(f"(g) 1/L bias at t = {time:g}: KMC (points) vs theory (lines)")
+    legend(ax, ncol=2)
     return ax
 
 
 def spread_axes(ax, profiles: pd.DataFrame):
     """sqrt(L) std of the replicas (points) against the linear-noise value (lines), last time."""
     last = profiles[profiles["time"] == profiles["time"].max()]
-    colours = plt.cm.plasma(np.linspace(0, 0.8, last["capacity"].nunique()))
-    for (capacity, group), colour in zip(last.groupby("capacity"), colours, strict=True):
-        ax.plot(group["plane"], group["theory_scaled_std"], "-", color=colour, lw=1)
-        ax.plot(
-            group["plane"], group["scaled_std"], "o", ms=3, color=colour, label=f"L = {capacity}"
-        )
-    ax.set_xlabel("plane k")
-    ax.set_ylabel(r"$\sqrt{L}\ \mathrm{std}(\rho_k)$")
-    ax.set_title(f"spread at t = {last['time'].max():g}: replicas (points), linear noise (lines)")
-    ax.legend(fontsize=7)
+    colours = _capacity_colours(last["capacity"])
+    for i, (capacity, group) in enumerate(last.groupby("capacity")):
+        colour = colours[capacity]
+        ax.plot(group["plane"], group["theory_scaled_std"], color=colour,
+                ls=("-", "--", ":", "-.")[i % 4], lw=1.2)  # fmt: skip
+        ax.plot(group["plane"], group["scaled_std"], MARKERS[i % len(MARKERS)], ms=3.5,
+                color=colour, mfc="none", label=f"L = {capacity}")  # fmt: skip
+    ax.plot([], [], "k-", lw=1.2, label="linear noise (one line per L)")
+    ax.set_xlabel(PLANE)
+    ax.set_ylabel(r"$\sqrt{L}\ \mathrm{std}(\rho_k)$ over replicas")
+    ax.set_title(f"(h) spread at t = {last['time'].max():g}: replicas (points), theory (lines)")
+    legend(ax)
     return ax
 
 
 def fluctuations_axes(ax, fluctuations: pd.DataFrame):
     """Stationary L Var and L Cov(k, k+1): exact law (lines), linear noise (black), KMC."""
-    colours = plt.cm.plasma(np.linspace(0, 0.8, fluctuations["capacity"].nunique()))
-    for (capacity, group), colour in zip(fluctuations.groupby("capacity"), colours, strict=True):
+    colours = _capacity_colours(fluctuations["capacity"])
+    for capacity, group in fluctuations.groupby("capacity"):
+        colour = colours[capacity]
         for quantity, marker in (("var", "o"), ("neighbour_cov", "s")):
             rows = group[group["quantity"] == quantity]
-            ax.plot(rows["plane"], rows["exact"], "-", color=colour, lw=1)
+            ax.plot(rows["plane"], rows["exact"], "-", color=colour, lw=1.2,
+                    label=f"exact finite-L law, L = {capacity}")  # fmt: skip
             ax.errorbar(
-                rows["plane"], rows["kmc"], yerr=rows["kmc_se"], fmt=marker, ms=3,
-                color=colour, capsize=2,
+                rows["plane"], rows["kmc"], yerr=rows["kmc_se"], fmt=marker, ms=3.5,
+                color=colour, mfc="none", capsize=2,
                 label=f"KMC L = {capacity}, {'Var' if quantity == 'var' else 'Cov(k, k+1)'}",
             )  # fmt: skip
     first = fluctuations[fluctuations["capacity"] == fluctuations["capacity"].min()]
     for quantity in ("var", "neighbour_cov"):
         rows = first[first["quantity"] == quantity]
-        ax.plot(rows["plane"], rows["linear_noise"], "k--", lw=1)
+        ax.plot(rows["plane"], rows["linear_noise"], "k--", lw=1, label="linear noise (L -> inf)")
     ax.axhline(0.0, color="k", lw=0.5)
-    ax.set_xlabel("plane k")
-    ax.set_ylabel(r"$L\,\mathrm{Var}(\rho_k)$, $L\,\mathrm{Cov}(\rho_k, \rho_{k+1})$")
-    ax.set_title("stationary: exact law (lines), linear noise (dashed), KMC")
-    ax.legend(fontsize=6)
+    ax.set_xlabel(PLANE)
+    ax.set_ylabel(
+        r"$L\,\mathrm{Var}(\rho_k)$ (upper), $L\,\mathrm{Cov}(\rho_k, \rho_{k+1})$ (lower)"
+    )
+    ax.set_title("(i) stationary fluctuations")
+    legend(ax)
     return ax
 
 
@@ -141,15 +213,24 @@ def plot(outdir: Path) -> list[Path]:
     profiles = pd.read_csv(outdir / "profiles.csv")
     summary = pd.read_csv(outdir / "summary.csv")
     fluctuations_file = outdir / "fluctuations.csv"
-    fig, axes = plt.subplots(2, 3, figsize=(16, 8.5))
+    fig, axes = plt.subplots(3, 3, figsize=(17, 14))
     profiles_axes(axes[0, 0], profiles, int(summary["capacity"].max()))
-    scaling_axes(axes[0, 1], summary)
-    if "scaled_bias" in profiles:
-        bias_axes(axes[0, 2], profiles)
-        spread_axes(axes[1, 1], profiles)
-    zscore_axes(axes[1, 0], summary)
-    if fluctuations_file.is_file():
-        fluctuations_axes(axes[1, 2], pd.read_csv(fluctuations_file))
+    deviation_axes(axes[0, 1], profiles, int(summary["capacity"].min()))
+    z_axes(axes[0, 2], profiles, "z")
+    if "z_corrected" in profiles:
+        z_axes(axes[1, 0], profiles, "z_corrected")
     else:
-        axes[1, 2].set_axis_off()
+        axes[1, 0].set_axis_off()
+    max_z_axes(axes[1, 1], summary)
+    scaling_axes(axes[1, 2], summary)
+    if "scaled_bias" in profiles:
+        bias_axes(axes[2, 0], profiles)
+        spread_axes(axes[2, 1], profiles)
+    else:
+        axes[2, 0].set_axis_off()
+        axes[2, 1].set_axis_off()
+    if fluctuations_file.is_file():
+        fluctuations_axes(axes[2, 2], pd.read_csv(fluctuations_file))
+    else:
+        axes[2, 2].set_axis_off()
     return save(fig, outdir / "kmc_vs_ode")
