@@ -39,14 +39,14 @@ def palette(n: int) -> list[str]:
     return [PALETTE[i % len(PALETTE)] for i in range(n)]
 
 
-def truncated_cmap(name: str = "viridis", high: float = 0.8) -> ListedColormap:
+def truncated_cmap(name: str = "plasma", high: float = 0.8) -> ListedColormap:
     """The colour map ``name`` cut at ``high`` (0..1), dropping its pale end."""
     if not 0.0 < high <= 1.0:
         raise ValueError(f"high must be in (0, 1], got {high}")
     return ListedColormap(plt.get_cmap(name)(np.linspace(0.0, high, 256)), name=f"{name}_cut")
 
 
-def ordered_colours(n: int, name: str = "viridis", high: float = 0.8) -> np.ndarray:
+def ordered_colours(n: int, name: str = "plasma", high: float = 0.8) -> np.ndarray:
     """``n`` colours in order along ``name`` cut before its pale end (for ordered values)."""
     return truncated_cmap(name, high)(np.linspace(0.0, 1.0, max(n, 2)))[:n]
 

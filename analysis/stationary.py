@@ -8,18 +8,14 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
-from ._common import save
-
-
-def _colours(n: int):
-    return plt.cm.viridis(np.linspace(0.0, 0.9, max(n, 2)))
+from ._common import DENSITY, GRAVITY, legend, ordered_colours, save, truncated_cmap
 
 
 def profiles_axes(ax, profiles: pd.DataFrame, *, log: bool = False, max_plane: float | None = None):
     """Exact profiles (lines), deep / tail asymptotics (dashed / dotted) and the step."""
     groups = list(profiles.groupby("x", sort=False))
     groups.sort(key=lambda item: -item[0])
-    for (x, group), colour in zip(groups, _colours(len(groups)), strict=False):
+    for (x, group), colour in zip(groups, ordered_colours(len(groups)), strict=True):
         k = group["plane"].to_numpy()
         exact = group["exact"].to_numpy()
         if log:
@@ -28,22 +24,25 @@ def profiles_axes(ax, profiles: pd.DataFrame, *, log: bool = False, max_plane: f
         ax.plot(k, group["deep_asymptotic"], "--", color=colour, lw=0.9)
         ax.plot(k, group["tail_asymptotic"], ":", color=colour, lw=1.2)
     first = groups[0][1]
-    ax.step(first["plane"], first["step"], where="mid", color="k", lw=0.9,
-            label=r"step $\theta(M-k)$")  # fmt: skip
-    ax.plot([], [], "k--", lw=0.9, label=r"deep: $1-\alpha/((M^*-k)\log(1/x))$")
-    ax.plot([], [], "k:", lw=1.2, label=r"tail: $D_0 e^{-\alpha} e^{(M^*-k)\log(1/x)}$")
-    ax.set_xlabel("plane k")
-    ax.set_ylabel(r"density $\rho_k$ (fraction of plane capacity)")
+    ax.step(first["plane"], first["step"], where="mid", color="0.6", lw=3.0, zorder=0,
+            label=r"step $\theta(M-k)$ (the limit x -> 0)")  # fmt: skip
+    ax.plot([], [], "k--", lw=0.9, label=r"dense planes: $1-\alpha/((M^*-k)\log(1/x))$")
+    ax.plot([], [], "k:", lw=1.2, label=r"dilute tail: $D_0 e^{-\alpha} e^{(M^*-k)\log(1/x)}$")
+    ax.set_xlabel("plane k (0 = bottom)")
+    ax.set_ylabel(rf"density $\rho_k$ {DENSITY}")
     if log:
         ax.set_yscale("log")
         ax.set_ylim(1e-20, 3.0)
-        ax.set_title("stationary profiles, log density axis")
+        ax.set_title("(b) the same profiles on a log density axis")
     else:
         ax.set_ylim(-0.02, 1.05)
-        ax.set_title(f"stationary profiles at fixed mass M = {first['step'].sum():g}")
+        ax.set_title(
+            f"(a) exact stationary profiles at mass M = {first['step'].sum():g} planes"
+            "\nand their asymptotic forms, $M^* = \\log\\phi(\\rho_0)/\\log(1/x)$"
+        )
+        legend(ax, loc="upper right")
     if max_plane is not None:
         ax.set_xlim(0, max_plane)
-    ax.legend(fontsize=7, loc="lower left" if log else "upper right")
     return ax
 
 
@@ -51,15 +50,23 @@ def ratio_axes(ax, ratios: pd.DataFrame):
     """rho_{k+1}/rho_k on the lowest tail plane (rho_k <= tail density) against x."""
     ref = ratios[ratios["reference"]].sort_values("x")
     ax.loglog(
-        ref["x"], ref["ratio"], "o", ms=4, label=r"exact $\rho_{k+1}/\rho_k$, lowest tail plane"
+        ref["x"],
+        ref["ratio"],
+        "o",
+        ms=4,
+        color="#0072B2",
+        label=r"exact $\rho_{k+1}/\rho_k$, lowest tail plane",
     )
     grid = np.geomspace(ref["x"].min(), ref["x"].max(), 50)
     ax.loglog(grid, grid, "k--", lw=0.8, label=r"$x$")
-    ax.set_xlabel(r"$x = p_{up}/p_{down}$")
-    ax.set_ylabel(r"tail ratio $\rho_{k+1}/\rho_k$")
+    ax.set_xlabel(GRAVITY)
+    ax.set_ylabel(r"tail ratio $\rho_{k+1}/\rho_k$ (dimensionless)")
     worst = float((ref["ratio_over_x"] - 1.0).abs().max())
-    ax.set_title(rf"tail ratio $\to x$ (largest $|\rho_{{k+1}}/(x\rho_k) - 1|$ = {worst:.1e})")
-    ax.legend(fontsize=8)
+    ax.set_title(
+        rf"(c) tail ratio $\to x$; largest $|\rho_{{k+1}}/(x\rho_k) - 1|$ = {worst:.1e}",
+        fontsize=10,
+    )
+    legend(ax, fontsize=8)
     return ax
 
 
@@ -67,17 +74,19 @@ def deviation_axes(ax, ratios: pd.DataFrame):
     """|ratio/x - 1| on every tail plane against rho_k, with the first-order prediction."""
     data = ratios[(ratios["density"] >= 1e-20) & (ratios["ratio_over_x"] != 1.0)]
     dev = (data["ratio_over_x"] - 1.0).abs()
-    points = ax.scatter(data["density"], dev, c=np.log10(data["x"]), s=6, cmap="viridis")
+    points = ax.scatter(data["density"], dev, c=np.log10(data["x"]), s=6, cmap=truncated_cmap())
     ax.plot(data["density"], data["first_order"].abs(), "k+", ms=3, mew=0.5,
             label=r"first order $(1+\alpha)(\rho_k-\rho_{k+1})$")  # fmt: skip
     ax.set_xscale("log")
     ax.set_yscale("log")
-    ax.set_xlabel(r"tail density $\rho_k$ (fraction of plane capacity)")
+    ax.set_xlabel(rf"tail density $\rho_k$ {DENSITY}")
     ax.set_ylabel(r"$|\rho_{k+1}/(x\rho_k) - 1|$")
     ax.set_ylim(1e-17, 1e-1)
-    ax.set_title(r"approach of the tail ratio to x (floor $\sim 10^{-14}$: round-off)")
-    ax.figure.colorbar(points, ax=ax, label=r"$\log_{10} x$")
-    ax.legend(fontsize=8, loc="upper left")
+    ax.set_title(
+        r"(d) approach of the tail ratio to x (floor $\sim 10^{-14}$: round-off)", fontsize=10
+    )
+    ax.figure.colorbar(points, ax=ax, label=r"$\log_{10} x$ (gravity ratio)")
+    legend(ax, fontsize=8, loc="upper left")
     return ax
 
 
