@@ -1,4 +1,10 @@
-"""Figure of the lyapunov study: F(t) and -dF/dt for ODE and KMC; dS/dE against log(1/x)."""
+"""Figure of the lyapunov study: F(t) and -dF/dt for ODE and KMC; dS/dE = log(1/x).
+
+Panels: (a) F(t) - F_stationary, master equation and KMC (mean of F over replicas, with its
+predicted equipartition excess, and F of the mean density); (b) the dissipation rate -dF/dt;
+(c) the residual of the stationary identity dS/dE = log(1/x), max over bonds, against x for
+both species; (d) the same residual along the master equation in time.
+"""
 
 from __future__ import annotations
 
@@ -8,9 +14,9 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
-from ._common import save
+from ._common import GRAVITY, PALETTE, TIME, legend, save
 
-_SPECIES = (("small", "C0", "o"), ("big", "C3", "s"))
+_SPECIES = (("small", PALETTE[0], "o"), ("big", PALETTE[1], "s"))
 
 
 def free_energy_axes(ax, frame: pd.DataFrame, summary: pd.DataFrame):
@@ -22,7 +28,7 @@ def free_energy_axes(ax, frame: pd.DataFrame, summary: pd.DataFrame):
     floor = np.inf
     for (capacity, group), colour in zip(
         frame[frame["source"] == "kmc"].groupby("capacity"),
-        ("C1", "C2", "C4", "C5", "C6"),
+        PALETTE[2:],
         strict=False,
     ):
         row = summary[summary["capacity"] == capacity].iloc[0]
@@ -50,12 +56,11 @@ def free_energy_axes(ax, frame: pd.DataFrame, summary: pd.DataFrame):
         floor = min(floor, level)
     if np.isfinite(floor):
         ax.set_ylim(floor / 30.0, None)
-    ax.set_xlabel("time t (move attempts per grain)")
+    ax.plot([], [], "k--", lw=0.9, label=r"predicted excess of $\langle F\rangle$ (equipartition)")
+    ax.set_xlabel(TIME)
     ax.set_ylabel(r"$F(t) - F_\infty$ (dimensionless, per site of a plane)")
-    ax.set_title(
-        r"Lyapunov functional; dashed: equipartition excess of $\langle F\rangle$", fontsize=10
-    )
-    ax.legend(fontsize=7, loc="lower left", ncol=2)
+    ax.set_title("(a) the Lyapunov functional relaxes to its stationary minimum", fontsize=10)
+    legend(ax, loc="lower left", ncol=2)
     return ax
 
 
@@ -72,7 +77,7 @@ def rate_axes(ax, frame: pd.DataFrame):
     )
     for (capacity, group), colour in zip(
         frame[frame["source"] == "kmc"].groupby("capacity"),
-        ("C1", "C2", "C4", "C5", "C6"),
+        PALETTE[2:],
         strict=False,
     ):
         keep = -group["dF_dt"] > 2.0 * group["dF_dt_sem"]
@@ -90,91 +95,60 @@ def rate_axes(ax, frame: pd.DataFrame):
     positive = rate[rate > 0]
     if len(positive):
         ax.set_ylim(max(float(positive.min()), float(positive.max()) * 1e-12), None)
-    ax.set_xlabel("time t (move attempts per grain)")
+    ax.set_xlabel(TIME)
     ax.set_ylabel(r"$-dF/dt$ (per site and unit time)")
-    ax.set_title(r"$dF/dt \leq 0$ (Eq. functional2)", fontsize=10)
-    ax.legend(fontsize=7, loc="lower left")
+    ax.set_title("(b) F never increases: $-dF/dt \\geq 0$ along the dynamics", fontsize=10)
+    legend(ax, loc="lower left")
     return ax
 
 
+def _residual(rows: pd.DataFrame) -> np.ndarray:
+    """max over bonds |dS/dE - log(1/x)| from the min and max columns (NaN where zero)."""
+    gamma = rows["log_inv_x"].to_numpy(float)
+    worst = np.maximum(np.abs(rows["dS_dE_min"] - gamma), np.abs(rows["dS_dE_max"] - gamma))
+    return np.where(worst > 0, worst, np.nan)
+
+
 def slope_axes(ax, slopes: pd.DataFrame):
-    """Stationary dS/dE of both species against log(1/x) with the identity line."""
-    styles = {  # (marker, size, filled): overlapping points stay visible
-        ("stationary", "small"): ("o", 10, True),
-        ("stationary", "big"): ("s", 5, True),
-        ("ode", "small"): ("+", 12, False),
-        ("ode", "big"): ("x", 9, False),
+    """Stationary residual max over bonds |dS/dE - log(1/x)| against x, per species and source."""
+    styles = {  # (marker, size, filled, line): overlapping points stay visible
+        ("stationary", "small"): ("o", 9, False, "-"),
+        ("stationary", "big"): ("s", 5, True, "-"),
+        ("ode", "small"): ("+", 11, False, ":"),
+        ("ode", "big"): ("x", 8, False, ":"),
     }
-    names = {"stationary": "exact stationary profile", "ode": "master equation, long t"}
+    names = {"stationary": "exact stationary profile", "ode": "master equation at long t"}
     for source in ("stationary", "ode"):
         data = slopes[slopes["source"] == source]
         for species, colour, _ in _SPECIES:
-            rows = data[data["species"] == species]
-            marker, size, filled = styles[(source, species)]
-            err = [rows["dS_dE_mean"] - rows["dS_dE_min"], rows["dS_dE_max"] - rows["dS_dE_mean"]]
-            ax.errorbar(
-                rows["log_inv_x"],
-                rows["dS_dE_mean"],
-                yerr=err,
-                fmt=marker,
-                color=colour,
-                ms=size,
-                mfc=colour if filled else "none",
-                mew=1.5,
-                capsize=2,
-                label=f"{species}, {names[source]}",
-            )
-    span = np.array([0.0, float(slopes["log_inv_x"].max()) * 1.08])
-    ax.plot(span, span, "k--", lw=1, label=r"$dS/dE = \log(1/x)$ (Eq. temp2)")
-    worst = float(
-        np.max(
-            np.abs(slopes[["dS_dE_min", "dS_dE_max"]].to_numpy() - slopes[["log_inv_x"]].to_numpy())
-        )
-    )
-    ax.text(
-        0.97,
-        0.04,
-        rf"max $|dS/dE - \log(1/x)|$ over bonds = {worst:.1e}",
-        transform=ax.transAxes,
-        ha="right",
-        fontsize=8,
-    )
-    ax.set_xlim(0, span[1])
-    ax.set_ylim(0, span[1])
-    ax.set_xlabel(r"$\log(1/x)$ (inverse temperature of the tapping)")
-    ax.set_ylabel(r"$dS/dE$ at stationarity (bond mean, bar: min-max)")
-    ax.set_title("Both species share one temperature (Eqs. temp, temp2)", fontsize=10)
-    ax.legend(fontsize=7, loc="upper left")
+            rows = data[data["species"] == species].sort_values("x")
+            marker, size, filled, line = styles[(source, species)]
+            ax.semilogy(rows["x"], _residual(rows), ls=line, marker=marker, color=colour, ms=size,
+                        mfc=colour if filled else "none", mew=1.5, lw=0.8,
+                        label=f"{species} grains, {names[source]}")  # fmt: skip
+    ax.set_xlabel(GRAVITY + " (both species)")
+    ax.set_ylabel(r"max over bonds $|dS/dE - \log(1/x)|$ (dimensionless)")
+    ax.set_title("(c) at stationarity dS/dE = log(1/x) on every bond, both species:\n"
+                 "the residual is at round-off level", fontsize=10)  # fmt: skip
+    legend(ax, loc="upper right")
     return ax
 
 
 def slope_time_axes(ax, series: pd.DataFrame):
-    """dS/dE along the master equation: bond mean and min-max band, per species."""
+    """max over bonds |dS/dE - log(1/x)| along the master equation, per species (log-log)."""
     gamma = float(series["log_inv_x"].iloc[0])
     for species, colour, _ in _SPECIES:
         rows = series[series["species"] == species]
-        ax.fill_between(
-            rows["time"],
-            rows["dS_dE_min"],
-            rows["dS_dE_max"],
-            color=colour,
-            alpha=0.2,
-            lw=0,
-            label=f"{species}: min-max over bonds",
-        )
-        ax.semilogx(
-            rows["time"],
-            rows["dS_dE_mean"],
-            color=colour,
-            lw=1.4,
-            label=f"{species}: mean over bonds",
-        )
-    ax.axhline(gamma, color="k", ls="--", lw=1, label=rf"$\log(1/x) = {gamma:.3f}$")
-    ax.set_ylim(0, 4.0 * gamma)
-    ax.set_xlabel("time t (move attempts per grain)")
-    ax.set_ylabel(r"$dS/dE = S'_i(k+1) - S'_i(k)$")
-    ax.set_title("Relaxation makes dS/dE uniform (master equation)", fontsize=10)
-    ax.legend(fontsize=7, loc="upper right")
+        ax.loglog(rows["time"], _residual(rows), color=colour, lw=1.5,
+                  label=f"{species} grains: max over bonds")  # fmt: skip
+        gap = np.abs(rows["dS_dE_mean"] - gamma).to_numpy()
+        ax.loglog(rows["time"], np.where(gap > 0, gap, np.nan), color=colour, lw=1.0, ls="--",
+                  label=f"{species} grains: bond mean")  # fmt: skip
+    ax.set_xlabel(TIME)
+    ax.set_ylabel(rf"$|dS/dE - \log(1/x)|$, $\log(1/x) = {gamma:.3f}$")
+    ax.set_title("(d) relaxation makes dS/dE = log(1/x) on every bond (master equation)",
+                 fontsize=10)  # fmt: skip
+    legend(ax, loc="lower left")
     return ax
 
 
