@@ -8,14 +8,12 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
-from ._common import save
-
-_MARKERS = ("o", "s", "^", "D", "v", "P", "X")
+from ._common import DENSITY, MARKERS, legend, ordered_colours, power_law_guides, save, value_ticks
 
 
 def _eps_styles(eps_values):
-    colours = plt.cm.plasma(np.linspace(0.0, 0.8, max(len(eps_values), 2)))
-    return {e: (colours[i], _MARKERS[i % len(_MARKERS)]) for i, e in enumerate(eps_values)}
+    colours = ordered_colours(len(eps_values))
+    return {e: (colours[i], MARKERS[i % len(MARKERS)]) for i, e in enumerate(eps_values)}
 
 
 def profiles_axes(ax, profiles: pd.DataFrame):
@@ -23,8 +21,8 @@ def profiles_axes(ax, profiles: pd.DataFrame):
     eps_values = sorted(profiles["eps"].unique(), reverse=True)
     fine = profiles[profiles["eps"] == eps_values[-1]]
     taus = sorted(profiles["tau"].unique())
-    colours = plt.cm.viridis(np.linspace(0.0, 0.9, max(len(taus), 2)))
-    markers = {e: _MARKERS[i % len(_MARKERS)] for i, e in enumerate(eps_values)}
+    colours = ordered_colours(len(taus), "viridis", 0.75)
+    markers = {e: MARKERS[i % len(MARKERS)] for i, e in enumerate(eps_values)}
     for tau, colour in zip(taus, colours, strict=False):
         line = fine[fine["tau"] == tau]
         ax.plot(
@@ -36,10 +34,10 @@ def profiles_axes(ax, profiles: pd.DataFrame):
     for eps in eps_values[:3]:
         ax.plot([], [], markers[eps], color="k", mfc="none", ms=4,
                 label=rf"master eq., $\epsilon$ = {eps:g}")  # fmt: skip
-    ax.set_xlabel(r"height $X = \epsilon (k + 1/2)$")
-    ax.set_ylabel(r"density $u$ (fraction of plane capacity)")
-    ax.set_title("discrete profiles collapse on the PDE")
-    ax.legend(fontsize=7)
+    ax.set_xlabel(r"height $X = \epsilon (k + 1/2)$ (column height units)")
+    ax.set_ylabel(f"density $u$ {DENSITY}")
+    ax.set_title("(a) master-equation profiles (markers) collapse on the PDE (lines)")
+    legend(ax)
     return ax
 
 
@@ -56,10 +54,10 @@ def scaled_error_axes(ax, profiles: pd.DataFrame):
                 ms=3, color=colour, lw=0.8, markevery=max(1, len(pts) // 25),
                 label=rf"$\epsilon$ = {eps:g}")  # fmt: skip
     ax.axhline(0.0, color="k", lw=0.5)
-    ax.set_xlabel(r"height $X$")
-    ax.set_ylabel(r"$(\rho_k - u(X_k, \tau)) / \epsilon^2$")
-    ax.set_title(rf"error profile scaled by $\epsilon^2$ at $\tau$ = {tau:g}")
-    ax.legend(fontsize=7)
+    ax.set_xlabel(r"height $X$ (column height units)")
+    ax.set_ylabel(r"$(\rho_k - u(X_k, \tau)) / \epsilon^2$ (density / spacing$^2$)")
+    ax.set_title(rf"(b) error scaled by $\epsilon^2$ at $\tau$ = {tau:g}: one curve, second order")
+    legend(ax)
     return ax
 
 
@@ -76,10 +74,10 @@ def free_energy_axes(ax, energy: pd.DataFrame):
         ax.plot(data["tau"], data["F"], "--", marker=marker, ms=3, color=colour, lw=0.8,
                 markevery=3, label=rf"master, $\epsilon$ = {eps:g}")  # fmt: skip
     ax.set_xscale("log")
-    ax.set_xlabel(r"continuum time $\tau = \epsilon^2 t / 2$ ($t$ in attempts per grain)")
+    ax.set_xlabel(r"continuum time $\tau = \epsilon^2 t / 2$ ($t$ in move attempts per grain)")
     ax.set_ylabel(r"free energy $F$ ($\epsilon F_K + \gamma\epsilon M/2$ for the master eq.)")
-    ax.set_title(r"$F(\tau)$ never increases (Eq. cahn)")
-    ax.legend(fontsize=7)
+    ax.set_title(r"(c) the free energy $F(\tau)$ never increases; master eq. $\to$ PDE")
+    legend(ax)
     return ax
 
 
@@ -95,14 +93,12 @@ def convergence_axes(ax, convergence: pd.DataFrame):
         line = ax.loglog(eps, err, marker + "-", label=f"{label}, slope {slope:.2f}")[0]
         power, log_prefactor = np.polyfit(np.log(eps), np.log(err), 1)
         ax.loglog(eps, np.exp(log_prefactor) * eps**power, ":", color=line.get_color(), lw=1.2)
-    ax.loglog(eps, convergence["max_error"].iloc[0] * (eps / eps[0]) ** 2, "k--", lw=0.8,
-              label=r"$\propto \epsilon^2$")  # fmt: skip
-    ax.set_xticks(eps, [f"{e:g}" for e in eps])
-    ax.minorticks_off()
+    power_law_guides(ax, eps, float(convergence["max_error"].iloc[0]), (2.0,), r"\epsilon")
+    value_ticks(ax, eps)
     ax.set_xlabel(r"plane spacing $\epsilon$ (column height / number of planes)")
-    ax.set_ylabel("max error (density; free energy)")
-    ax.set_title("master equation -> PDE at second order")
-    ax.legend(fontsize=7)
+    ax.set_ylabel("largest error (density; free energy)")
+    ax.set_title(r"(d) master equation $\to$ PDE at second order in $\epsilon$")
+    legend(ax)
     return ax
 
 
