@@ -1,10 +1,11 @@
 """Figure of the compaction study: the KMC on the ODE's curve over fifteen decades at small x.
 
 Panels: (a) 1 - mean density of the lowest planes against time (fixed x and x = 0; ODE lines,
-exact KMC as far as its budget reached, accelerated KMC to the end, error bars one sem), (b)
-the KMC's relative deviation from the ODE there, (c) bulk density with Knight et al.'s fit,
-(d) tracer mean-square displacement and mean height of the grains, (e) energy and the Lyapunov
-functional F, (f) bulk density against the number of taps.
+exact KMC as far as its budget reached, accelerated KMC to the end, error bars one sem; this
+panel's legend serves (b) and (c) too), (b) bulk density with Knight et al.'s fit, (c) energy
+and the Lyapunov functional F, (d) the KMC's relative deviation from the ODE in (a), (e) tracer
+mean-square displacement and mean height of the grains, (f) bulk density against the number
+of taps.
 """
 
 from __future__ import annotations
@@ -17,19 +18,18 @@ import pandas as pd
 
 from kinetic.fits import knight_law
 
-from ._common import save
+from ._common import TIME, legend, save
 
 COLOURS = {"fixed_x": "C0", "x_zero": "C3", "taps": "C2"}
 LABELS = {"fixed_x": "fixed x", "x_zero": "x = 0", "taps": "taps"}
 MARKERS = {"kmc": ("o", "exact KMC"), "kmc_accelerated": ("s", "accelerated KMC")}
-TIME_LABEL = "time t (attempts per grain)"
 
 
 def _select(data: pd.DataFrame, protocol: str, solver: str) -> pd.DataFrame:
     return data[(data.protocol == protocol) & (data.solver == solver)]
 
 
-def curve_axes(ax, data, observable, protocols, clock="time", transform=None):
+def curve_axes(ax, data, observable, protocols, clock="time", transform=None, show_legend=True):
     """ODE lines and KMC points (error bars: one sem) of one observable against ``clock``.
 
     ``transform`` maps values (and leaves sems alone: it must be a shift or a sign change).
@@ -51,8 +51,19 @@ def curve_axes(ax, data, observable, protocols, clock="time", transform=None):
             )  # fmt: skip
     if clock == "time":
         ax.set_xscale("log")
-    ax.legend(fontsize=7)
+    if show_legend:
+        legend(ax)
     return ax
+
+
+def _legend_of(ax, *words, **kwargs):
+    """A legend of the entries whose label contains one of ``words``."""
+    handles, labels = ax.get_legend_handles_labels()
+    keep = [
+        (h, lab) for h, lab in zip(handles, labels, strict=True) if any(w in lab for w in words)
+    ]
+    if keep:
+        legend(ax, [h for h, _ in keep], [lab for _, lab in keep], **kwargs)
 
 
 def deviation_axes(ax, data, observable):
@@ -73,9 +84,9 @@ def deviation_axes(ax, data, observable):
     ax.axhline(0.0, color="k", lw=0.8)
     ax.axhspan(-0.5, 0.5, color="0.85", zorder=0, label="within 0.5 %")
     ax.set_xscale("log")
-    ax.set_xlabel(TIME_LABEL)
+    ax.set_xlabel(TIME)
     ax.set_ylabel("KMC vs ODE: relative deviation of\n1 - mean density, lowest planes (%)")
-    ax.legend(fontsize=7)
+    legend(ax)
     return ax
 
 
@@ -96,12 +107,12 @@ def tracer_axes(ax, tracers: pd.DataFrame):
     twin.plot(ode.time, ode.mean_height, color="C1", lw=1.2, label="centre of mass, ODE")
     ax.set_xscale("log")
     ax.set_yscale("log")
-    ax.set_xlabel(TIME_LABEL)
+    ax.set_xlabel(TIME)
     ax.set_ylabel("tracer mean-square displacement (planes$^2$)", color="C4")
     twin.set_ylabel("mean height of the grains (planes)", color="C1")
     lines, labels = ax.get_legend_handles_labels()
     more, names = twin.get_legend_handles_labels()
-    ax.legend(lines + more, labels + names, fontsize=7, loc="upper left")
+    legend(ax, lines + more, labels + names, loc="center right")
     return ax
 
 
@@ -122,9 +133,8 @@ def knight_overlay(ax, fits: pd.DataFrame, protocol: str, observable: str, t: np
         knight_law(window, p["rho_inf"], p["drho"], p["B"], p["tau"]),
         "k--",
         lw=0.9,
-        label="Knight fit (ODE)",
+        label="Knight et al.'s law fitted to the ODE",
     )
-    ax.legend(fontsize=7)
     return ax
 
 
@@ -146,37 +156,38 @@ def plot(outdir: Path) -> list[Path]:
     ax = curve_axes(axes[0, 0], data, "lowest_planes_density", ("fixed_x", "x_zero"),
                     transform=lambda v: 1.0 - v)  # fmt: skip
     ax.set_yscale("log")
-    ax.set_xlabel(TIME_LABEL)
-    ax.set_ylabel("1 - mean density of the 10 lowest planes")
-    ax.set_title("(a) compaction over fifteen decades", fontsize=9)
+    ax.set_xlabel(TIME)
+    ax.set_ylabel("1 - mean density of the 10 lowest planes\n(empty fraction, log axis)")
+    ax.set_title("(a) compaction over fifteen decades (legend also for (b), (c))", fontsize=9)
 
-    ax = deviation_axes(axes[1, 0], data, "lowest_planes_density")
-    capacity = _capacity(outdir)
-    ax.set_title(f"(b) KMC (L = {capacity}) against the ODE; the exact chain's own finite-L"
-                 " bias is O(1/L)", fontsize=9)  # fmt: skip
-
-    ax = curve_axes(axes[0, 1], data, "bulk_density", ("fixed_x", "x_zero"))
+    ax = curve_axes(axes[0, 1], data, "bulk_density", ("fixed_x", "x_zero"), show_legend=False)
     knight_overlay(ax, fits, "fixed_x", "bulk_density", t)
-    ax.set_xlabel(TIME_LABEL)
-    ax.set_ylabel(r"bulk density $M/(2\langle k\rangle+1)$")
-    ax.set_title("(c) bulk density", fontsize=9)
+    _legend_of(ax, "Knight", loc="lower right")
+    ax.set_xlabel(TIME)
+    ax.set_ylabel(r"bulk density $M/(2\langle k\rangle+1)$ (occupied fraction of a plane)")
+    ax.set_title("(b) bulk density", fontsize=9)
 
-    ax = tracer_axes(axes[1, 1], tracers)
-    ax.set_title("(d) tracers at fixed x", fontsize=9)
-
-    ax = curve_axes(axes[0, 2], data, "energy", ("fixed_x", "x_zero"))
-    ax.set_xlabel(TIME_LABEL)
+    ax = curve_axes(axes[0, 2], data, "energy", ("fixed_x", "x_zero"), show_legend=False)
+    ax.set_xlabel(TIME)
     ax.set_ylabel(r"energy $E=\sum_k k\rho_k$ (planes)")
     twin = ax.twinx()
     fixed = _select(data, "fixed_x", "ode")
     twin.plot(fixed.time, fixed.free_energy, color="k", lw=1, ls=":", label="F (ODE, fixed x)")
     twin.set_ylabel("Lyapunov functional F (dimensionless)")
-    twin.legend(fontsize=7, loc="lower left")
-    ax.set_title("(e) energy and F", fontsize=9)
+    legend(twin, loc="upper right")
+    ax.set_title("(c) energy (markers and coloured lines) and F (dotted)", fontsize=9)
+
+    ax = deviation_axes(axes[1, 0], data, "lowest_planes_density")
+    capacity = _capacity(outdir)
+    ax.set_title(f"(d) KMC (L = {capacity}) against the ODE in (a); the exact chain's own"
+                 " finite-L bias is O(1/L)", fontsize=9)  # fmt: skip
+
+    ax = tracer_axes(axes[1, 1], tracers)
+    ax.set_title("(e) tracers at fixed x", fontsize=9)
 
     ax = curve_axes(axes[1, 2], data, "bulk_density", ("taps",), clock="tap")
     ax.set_xscale("log")
     ax.set_xlabel("number of taps")
-    ax.set_ylabel("bulk density at the end of each rest")
+    ax.set_ylabel("bulk density at the end of each rest\n(occupied fraction of a plane)")
     ax.set_title("(f) taps", fontsize=9)
     return save(fig, outdir / "compaction")

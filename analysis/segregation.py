@@ -1,4 +1,4 @@
-"""Figure of the segregation study: the paper's Fig. segfig, the index in time, the gravity map."""
+"""Figure of the segregation study: the paper's Fig. 1, the index in time, the gravity map."""
 
 from __future__ import annotations
 
@@ -9,13 +9,13 @@ import numpy as np
 import pandas as pd
 from matplotlib.colors import TwoSlopeNorm
 
-from ._common import save
+from ._common import DENSITY, PALETTE, TIME, save
 
-_SPECIES = (("rho_big", "big", "C3"), ("rho_small", "small", "C0"))
+_SPECIES = (("rho_big", "big", PALETTE[1]), ("rho_small", "small", PALETTE[0]))
 
 
 def profile_axes(ax, profiles: pd.DataFrame):
-    """rho^b_k and rho^s_k against rho_k: Eq. solution (lines), ODE (+), KMC (points, 1 sem)."""
+    """rho^b_k, rho^s_k against rho_k: exact stationary solution (lines), ODE (+), KMC (points)."""
     curve = profiles[profiles["source"] == "solution"]
     stationary = profiles[profiles["source"] == "stationary"]
     ode = profiles[profiles["source"] == "ode"]
@@ -28,7 +28,7 @@ def profile_axes(ax, profiles: pd.DataFrame):
                 curve[column],
                 color=colour,
                 lw=1.4,
-                label=f"${symbol}$ ({name}), stationary Eq. solution",
+                label=f"${symbol}$ ({name} grains), exact stationary solution",
             )
         else:
             ax.plot(
@@ -36,7 +36,7 @@ def profile_axes(ax, profiles: pd.DataFrame):
                 stationary[column],
                 color=colour,
                 lw=1.4,
-                label=f"${symbol}$ ({name}), stationary",
+                label=f"${symbol}$ ({name} grains), exact stationary profile",
             )
         ax.plot(
             ode["rho_total"],
@@ -45,7 +45,7 @@ def profile_axes(ax, profiles: pd.DataFrame):
             color=colour,
             ms=7,
             mew=1.0,
-            label=f"{name}, master equation, t = long",
+            label=f"{name} grains, master equation at long t",
         )
         ax.errorbar(
             kmc["rho_total"],
@@ -58,13 +58,11 @@ def profile_axes(ax, profiles: pd.DataFrame):
             mfc="white",
             capsize=1.5,
             elinewidth=0.8,
-            label=f"{name}, KMC ensemble (1 sem)",
+            label=f"{name} grains, KMC ensemble (1 sem)",
         )
-    ax.set_xlabel(
-        r"total density $\rho_k = \rho^s_k + \alpha\,\rho^b_k$ (fraction of plane capacity)"
-    )
-    ax.set_ylabel("species density (fraction of plane capacity)")
-    ax.set_title("Stationary profile: big grains fill the dilute (upper) planes", fontsize=10)
+    ax.set_xlabel(r"total density $\rho_k = \rho^s_k + \alpha\,\rho^b_k$ " + DENSITY)
+    ax.set_ylabel(f"species density {DENSITY}")
+    ax.set_title("(a) the paper's Fig. 1: big grains fill the dilute (upper) planes", fontsize=10)
     ax.set_xlim(0, None)
     ax.set_ylim(0, None)
     ax.annotate(
@@ -98,19 +96,19 @@ def index_time_axes(ax, series: pd.DataFrame, summary: pd.DataFrame):
         yerr=kmc["sem"],
         fmt="o",
         ms=3.5,
-        color="C1",
+        color=PALETTE[2],
         capsize=2,
         label=f"KMC, L = {int(summary['kmc_capacity'].iloc[0])}, "
         f"{int(summary['kmc_replicas'].iloc[0])} replicas (1 sem)",
     )
     value = float(summary["stationary_index"].iloc[0])
     ax.axhline(value, color="grey", ls="--", lw=1, label=f"stationary: {value:.3f}")
-    ax.set_xlabel("time t (move attempts per grain)")
+    ax.set_xlabel(TIME)
     ax.set_ylabel(
         r"segregation index $(\langle k\rangle_b-\langle k\rangle_s)"
         r"/(\langle k\rangle_b+\langle k\rangle_s+1)$"
     )
-    ax.set_title("From a mixed start to the segregated state", fontsize=10)
+    ax.set_title("(b) from a mixed start to the segregated state", fontsize=10)
     ax.legend(fontsize=7, loc="upper left")
     return ax
 
@@ -130,11 +128,13 @@ def gravity_grid_axes(ax, grid: pd.DataFrame):
     if values.size <= 100:
         for j, y in enumerate(ys):
             for i, x in enumerate(xs):
-                ax.text(x, y, f"{values[j, i]:.2f}", ha="center", va="center", fontsize=7)
+                ax.text(x, y, f"{values[j, i]:.2f}", ha="center", va="center", fontsize=7,
+                        color="white" if abs(values[j, i]) > 0.6 * bound else "black")  # fmt: skip
     ax.figure.colorbar(mesh, ax=ax, label="stationary segregation index (> 0: big on top)")
-    ax.set_xlabel(r"$x_s = p_{up}/p_{down}$ of small grains")
-    ax.set_ylabel(r"$x_b = p_{up}/p_{down}$ of big grains")
-    ax.set_title("Big grains on top (red) or at the bottom (blue); black: index = 0", fontsize=10)
+    ax.set_xlabel(r"gravity ratio of small grains $x_s = p_{up}/p_{down}$")
+    ax.set_ylabel(r"gravity ratio of big grains $x_b = p_{up}/p_{down}$")
+    ax.set_title("(c) big grains on top (red) or at the bottom (blue); black: index = 0",
+                 fontsize=10)  # fmt: skip
     ax.legend(fontsize=7, loc="lower right")
     return ax
 
