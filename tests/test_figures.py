@@ -1,0 +1,179 @@
+"""Every study's figure, drawn from its smoke-size CSVs: it builds without warnings, every axes
+has labels in words, no title or label cites a LaTeX label of the paper ("Eq. temp2",
+"segfig") or a raw config key ("model.x"), no legend repeats a label, no line is drawn in a
+pale colour, and each figure has the panel that shows its study's claim."""
+
+from __future__ import annotations
+
+import importlib
+import re
+
+import matplotlib
+import numpy as np
+import pytest
+from matplotlib.colors import to_rgb
+from matplotlib.image import AxesImage
+
+from kinetic.workflow.cli import main
+
+matplotlib.use("Agg")
+
+SLOW = pytest.mark.slow  # the two studies whose smoke runs take 10-20 s
+STUDIES = [
+    pytest.param("annealing", marks=SLOW),
+    pytest.param("compaction", marks=SLOW),
+    "continuum",
+    "kmc_vs_ode",
+    "lyapunov",
+    "segregation",
+    "stationary",
+    "sweep",
+]
+# The paper's LaTeX labels (\label{...}) and how a figure would cite them.
+LATEX_LABEL = re.compile(
+    r"\b(Eqs?|Fig)\.\s*[A-Za-z]|segfig|temp2|funcmono|dymo|cahn|drho|n-plan|continuum[12]"
+)
+RAW_KEY = re.compile(r"\b(model|kmc|initial|sweep|times)\.[a-z_]+")
+PALE = 0.75  # sRGB luminance above which a line is hard to see on white
+
+
+def _luminance(colour) -> float:
+    r, g, b = to_rgb(colour)
+    return 0.2126 * r + 0.7152 * g + 0.0722 * b
+
+
+@pytest.fixture(scope="module")
+def figures(tmp_path_factory):
+    """study -> (list of figures drawn, files written); each study run once at smoke size."""
+    cache = {}
+
+    def draw(study: str):
+        if study not in cache:
+            outdir = tmp_path_factory.mktemp(study)
+            args = ["run", study, "--smoke", "-o", str(outdir), "--no-progress", "--no-plot"]
+            assert main(args) == 0
+            module = importlib.import_module(f"kinetic.analysis.{study}")
+            drawn = []
+            original = module.save
+
+            def capture(fig, stem):
+                drawn.append(fig)
+                return original(fig, stem)
+
+            module.save = capture
+            try:
+                files = module.plot(outdir)
+            finally:
+                module.save = original
+            cache[study] = (drawn, files)
+        return cache[study]
+
+    return draw
+
+
+def _plot_axes(fig):
+    """The data axes of a figure (colour bars left out)."""
+    return [ax for ax in fig.axes if ax.axison and not hasattr(ax, "_colorbar")]
+
+
+def _texts(fig) -> list[str]:
+    texts = [t.get_text() for t in fig.texts]
+    for ax in fig.axes:
+        texts += [ax.get_title(), ax.get_xlabel(), ax.get_ylabel()]
+        texts += [t.get_text() for t in ax.texts]
+        if ax.get_legend() is not None:
+            texts += [t.get_text() for t in ax.get_legend().get_texts()]
+    return texts
+
+
+@pytest.mark.parametrize("study", STUDIES)
+def test_figure_builds_and_reads(figures, study):
+    drawn, files = figures(study)
+    assert len(drawn) >= 1
+    assert sorted(p.suffix for p in files) == [".pdf", ".png"]
+    assert all(p.stat().st_size > 0 for p in files)
+    for fig in drawn:
+        for ax in _plot_axes(fig):
+            twin = any(
+                other is not ax and other.get_position().bounds == ax.get_position().bounds
+                for other in fig.axes
+            )
+            assert ax.get_ylabel().strip(), f"{study}: axes without a y label"
+            assert twin or ax.get_xlabel().strip(), f"{study}: axes without an x label"
+        for text in _texts(fig):
+            assert not LATEX_LABEL.search(text), f"{study}: LaTeX label in {text!r}"
+            assert not RAW_KEY.search(text), f"{study}: raw config key in {text!r}"
+
+
+@pytest.mark.parametrize("study", STUDIES)
+def test_no_legend_repeats_a_label(figures, study):
+    for fig in figures(study)[0]:
+        legends = [ax.get_legend() for ax in fig.axes] + list(fig.legends)
+        for legend in filter(None, legends):
+            labels = [t.get_text() for t in legend.get_texts()]
+            assert len(labels) == len(set(labels)), f"{study}: repeated legend label {labels}"
+        entries = [
+            tuple(t.get_text() for t in legend.get_texts()) for legend in filter(None, legends)
+        ]
+        assert len(entries) == len(set(entries)), f"{study}: one legend drawn twice"
+
+
+@pytest.mark.parametrize("study", STUDIES)
+def test_no_pale_lines_or_colour_maps(figures, study):
+    for fig in figures(study)[0]:
+        for ax in _plot_axes(fig):
+            for line in ax.get_lines():
+                visible = line.get_linestyle() not in ("None", "") or line.get_marker() not in (
+                    "None", "", None,
+                )  # fmt: skip
+                if visible:
+                    assert _luminance(line.get_color()) < PALE, (
+                        f"{study}: pale line {line.get_label()!r} ({line.get_color()})"
+                    )
+            for mappable in ax.collections + ax.images:
+                if mappable.get_array() is not None and mappable.cmap.name != "RdBu_r":
+                    assert _luminance(mappable.cmap(1.0)) < PALE, f"{study}: pale colour map"
+
+
+def _axes_with(fig, word: str):
+    return [ax for ax in _plot_axes(fig) if word in ax.get_ylabel() or word in ax.get_title()]
+
+
+def test_kmc_vs_ode_has_a_z_panel_with_two_sigma_lines(figures):
+    (fig,), _ = figures("kmc_vs_ode")
+    panels = [ax for ax in _plot_axes(fig) if ax.get_ylabel().startswith("z = ")]
+    assert panels
+    for ax in panels:
+        levels = {round(float(line.get_ydata()[0]), 6) for line in ax.get_lines()
+                  if len(set(np.ravel(line.get_ydata()))) == 1 and len(line.get_ydata())}  # fmt: skip
+        assert {-2.0, 2.0} <= levels
+
+
+def test_sweep_shows_z_over_the_grid_in_words(figures):
+    (fig,), _ = figures("sweep")
+    heat = [ax for ax in _plot_axes(fig) if any(isinstance(i, AxesImage) for i in ax.images)]
+    assert heat, "no z heat map"
+    assert "gravity ratio" in heat[0].get_xlabel()
+    assert "frustration" in heat[0].get_ylabel()
+
+
+def test_lyapunov_identity_is_a_residual_on_a_log_axis(figures):
+    (fig,), _ = figures("lyapunov")
+    panels = _axes_with(fig, "dS/dE")
+    assert len(panels) == 2
+    assert all(ax.get_yscale() == "log" for ax in panels)
+
+
+@SLOW
+def test_annealing_branches_are_distinguishable(figures):
+    from kinetic.analysis.annealing import branch_style
+
+    styles = [branch_style(c, d, 3) for c in (1, 2, 3) for d in ("up", "down")]
+    keys = {(s["color"], s["ls"], round(s["lw"], 3)) for s in styles}
+    assert len(keys) == len(styles)
+    assert len({s["label"] for s in styles}) == len(styles)
+    (fig,), _ = figures("annealing")
+    labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    for cycle in (1, 2, 3):
+        for direction in ("up", "down"):
+            assert any(label.startswith(f"cycle {cycle} {direction}") for label in labels)
