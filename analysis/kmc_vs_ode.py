@@ -95,9 +95,11 @@ def z_axes(ax, profiles: pd.DataFrame, column: str = "z"):
     ax.set_xlabel(f"{PLANE}; every observation time")
     reference = "master equation" if column == "z" else "master eq. + 1/L correction"
     ax.set_ylabel(f"z = (KMC mean - {reference}) / sem")
-    letter = "(c)" if column == "z" else "(d)"
-    ax.set_title(f"{letter} z-scores against the {reference}")
-    legend(ax, ncol=2)
+    if column == "z":
+        ax.set_title(f"(c) z-scores against the {reference}")
+        legend(ax, ncol=2)
+    else:
+        ax.set_title(f"(d) z-scores against the {reference} (markers as in (c))")
     return ax
 
 

@@ -144,8 +144,8 @@ def test_kmc_vs_ode_has_a_z_panel_with_two_sigma_lines(figures):
     panels = [ax for ax in _plot_axes(fig) if ax.get_ylabel().startswith("z = ")]
     assert panels
     for ax in panels:
-        levels = {round(float(line.get_ydata()[0]), 6) for line in ax.get_lines()
-                  if len(set(np.ravel(line.get_ydata()))) == 1 and len(line.get_ydata())}  # fmt: skip
+        flat = [np.ravel(line.get_ydata()) for line in ax.get_lines()]
+        levels = {round(float(y[0]), 6) for y in flat if y.size and np.all(y == y[0])}
         assert {-2.0, 2.0} <= levels
 
 
