@@ -138,7 +138,7 @@ def run(ctx: RunContext) -> None:
     ode = solve_master(model, rho0, times, protocol=protocol, rtol=1e-9, atol=1e-13)
     if not ode.success:
         raise RuntimeError(f"master equation failed: {ode.status}")
-    ode_bulk = np.ravel(bulk_density(ode.density))
+    ode_bulk = np.ravel(bulk_density(model, ode.density))
     rows = _rows("ode", labels, s["levels"], times, ode_bulk, np.full(times.size, np.nan))
 
     per_batch = s["replicas"] // s["batches"]
@@ -155,7 +155,7 @@ def run(ctx: RunContext) -> None:
             )  # fmt: skip
             if not kmc.success:
                 raise RuntimeError(f"KMC task {task} stopped early: {kmc.status}")
-            bulk = bulk_density(kmc.replicas)  # (replicas, times)
+            bulk = bulk_density(model, kmc.replicas)  # (replicas, times)
             frame = pd.DataFrame({
                 "replica": np.repeat(b * per_batch + np.arange(per_batch), times.size),
                 "time": np.tile(times, per_batch),
@@ -177,7 +177,7 @@ def run(ctx: RunContext) -> None:
 
     mass = float(rho0.sum())
     for x in s["levels"]:
-        eq = float(bulk_density(stationary_profile(model.with_x(float(x)), mass)))
+        eq = float(bulk_density(model, stationary_profile(model.with_x(float(x)), mass)))
         rows.append({"solver": "stationary", "cycle": 0, "direction": "equilibrium", "x": x,
                      "bulk_density": eq, "sem": np.nan, "time": np.inf})  # fmt: skip
     ctx.write_csv("branches.csv", pd.DataFrame(rows))

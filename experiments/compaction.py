@@ -64,10 +64,10 @@ TRACERS = ("msd", "mean_height")
 def observables(model, density: np.ndarray, lowest: int) -> dict[str, np.ndarray]:
     """Observables of densities with shape (..., n_species, n_planes)."""
     values = {
-        "bottom_density": bottom_density(density),
-        "lowest_planes_density": lowest_planes_density(density, lowest),
-        "bulk_density": bulk_density(density),
-        "energy": energy(density),
+        "bottom_density": bottom_density(model, density),
+        "lowest_planes_density": lowest_planes_density(model, density, lowest),
+        "bulk_density": bulk_density(model, density),
+        "energy": energy(model, density),
     }
     if np.all(model.x > 0):
         values["free_energy"] = free_energy(model, density)
@@ -138,7 +138,7 @@ def run(ctx: RunContext) -> None:
         if name == "fixed_x":
             tracers.append(pd.DataFrame({
                 "solver": "ode", "time": obs_times,
-                "mean_height": centre_of_mass(ode.density)[:, 0],
+                "mean_height": centre_of_mass(proto_model, ode.density)[:, 0],
             }))  # fmt: skip
         for solver, settings_for in runs.items():
             if solver == "kmc_accelerated" and name != "fixed_x":

@@ -82,7 +82,7 @@ def run(ctx: RunContext) -> None:
         frames.append(_solution_curve(model, h0, float(model.volume_fraction(stationary)[0])))
     ctx.write_csv("profiles.csv", pd.concat(frames, ignore_index=True))
 
-    index_ode = segregation_index(ode.density)
+    index_ode = segregation_index(model, ode.density)
     n_rep = kmc_index.shape[0]
     time_frame = pd.concat([
         pd.DataFrame({"source": "ode", "time": times, "segregation_index": index_ode,
@@ -95,11 +95,11 @@ def run(ctx: RunContext) -> None:
 
     ctx.write_csv("gravity_grid.csv", _gravity_grid(ctx, cfg, masses))
 
-    centre = centre_of_mass(stationary)
+    centre = centre_of_mass(model, stationary)
     summary = {
         "m_small": masses[0],
         "m_big": masses[1],
-        "stationary_index": float(segregation_index(stationary)),
+        "stationary_index": float(segregation_index(model, stationary)),
         "stationary_centre_small": centre[0],
         "stationary_centre_big": centre[1],
         "stationary_rho0": float(model.volume_fraction(stationary)[0]),
@@ -144,7 +144,7 @@ def _kmc_ensemble(ctx: RunContext, model: Model, rho0: np.ndarray, times: np.nda
             )  # fmt: skip
             per_replica = kmc.replicas  # (R, T, S, K)
             ids = start + np.arange(size)
-            index = segregation_index(per_replica)  # (R, T)
+            index = segregation_index(model, per_replica)  # (R, T)
             ctx.write_csv(index_part, pd.DataFrame({
                 "replica": np.repeat(ids, times.size),
                 "time": np.tile(kmc.times, size),
@@ -251,8 +251,8 @@ def _gravity_grid(ctx: RunContext, cfg, masses: np.ndarray) -> pd.DataFrame:
             for x_big in xs_big:
                 model = model_from_config(cfg["model"], n_planes=n_planes, x=x_small, x_big=x_big)
                 profile = stationary_profile(model, (float(masses[0]), float(masses[1])))
-                index = float(segregation_index(profile))
-                centre = centre_of_mass(profile)
+                index = float(segregation_index(model, profile))
+                centre = centre_of_mass(model, profile)
                 rows.append({
                     "x_small": x_small, "x_big": x_big, "segregation_index": index,
                     "big_on_top": index > 0, "centre_small": centre[0], "centre_big": centre[1],

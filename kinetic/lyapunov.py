@@ -13,24 +13,9 @@ from __future__ import annotations
 import numpy as np
 
 from .model import Model
+from .observables import profiles as _density
 
 __all__ = ["entropy_slope", "free_energy", "free_energy_rate"]
-
-
-def _density(model: Model, density) -> np.ndarray:
-    arr = np.asarray(density, dtype=float)
-    if (
-        arr.ndim >= 1
-        and arr.shape[-1] == model.n_planes
-        and (arr.ndim == 1 or arr.shape[-2] != model.n_species)
-    ):
-        arr = arr[..., None, :]
-    if arr.shape[-2:] != (model.n_species, model.n_planes):
-        raise ValueError(
-            f"density must have trailing shape (n_species, n_planes) = "
-            f"({model.n_species}, {model.n_planes}), got {np.shape(density)}"
-        )
-    return arr
 
 
 def _gamma(model: Model) -> np.ndarray:
@@ -40,9 +25,12 @@ def _gamma(model: Model) -> np.ndarray:
 
 
 def free_energy(model: Model, density) -> np.ndarray:
-    """F of Eqs. (functional, functional2); ``density`` of shape (..., n_species, n_planes).
+    """F of Eqs. (functional, functional2): dimensionless, per site of a plane.
 
-    Returns an array of the leading shape (a float for a single profile).
+    ``density`` has trailing shape exactly (n_species, n_planes), or is ``(n_planes,)`` for a
+    one-species model, or is a :class:`~kinetic.Trajectory` (the shape rule of
+    :mod:`kinetic.observables`; anything else raises ``ValueError``).  Returns an array of the
+    leading shape (a float for a single profile).
     """
     rho = _density(model, density)
     gamma = _gamma(model)

@@ -4,9 +4,13 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
+
+if TYPE_CHECKING:
+    from .model import Model
 
 __all__ = ["Trajectory"]
 
@@ -90,3 +94,97 @@ class Trajectory:
                     per.append(block)
             frame = pd.concat([frame, *per], ignore_index=True)
         return frame
+
+    def observables(
+        self, model: Model | None = None, *, lowest: int = 10, replicas: bool = True
+    ) -> pd.DataFrame:
+        """Every observable per time (and per replica): one tidy frame.
+
+        Parameters
+        ----------
+        model : Model, optional
+            The model the trajectory was computed with (x may differ: the free energy is that
+            of ``model``'s x).  Default: rebuilt from ``metadata["model"]`` (monodisperse and
+            bidisperse models; a general model's f and g are not stored, so pass it).  A model
+            whose species, number of planes or parameters other than x differ raises
+            ``ValueError``.
+        lowest : int
+            Number of planes averaged by ``lowest_planes_density`` (1 <= lowest <= n_planes).
+        replicas : bool
+            With ``True`` (default) a trajectory that carries ``replicas`` (KMC) gives one row
+            per replica and time, with the replica's index in the column ``replica``: average
+            those rows for ensemble means (a nonlinear observable of the mean density is not
+            the mean of the observable).  Otherwise the rows are those of ``density``.
+
+        Returns
+        -------
+        DataFrame
+            Columns ``time`` (the model's time unit, one move attempt per grain;
+            docs/physics.md), ``replica`` (replica rows only), then
+
+            - ``mass_<species>``: grains of each species, in planes' worth (sum_k rho^i_k),
+            - ``energy``: sum_k k rho_k over all grains, in plane spacings x planes' worth,
+            - ``centre_of_mass_<species>``: mean plane index of each species (0 = bottom),
+            - ``bottom_density``, ``lowest_planes_density``, ``bulk_density``: occupied
+              volume fractions (dimensionless, in [0, 1]) of plane 0, of the lowest
+              ``lowest`` planes and of the packing, M / (2<k> + 1) (docs/physics.md
+              "Compaction"),
+            - ``segregation_index`` (two species only): dimensionless, in (-1, 1), > 0 when
+              big grains sit above small ones,
+            - ``free_energy``: the Lyapunov functional F of :func:`kinetic.free_energy`
+              (dimensionless, per site), NaN when some x = 0 (F needs log(1/x)).
+
+            Rows after an early stop (``status`` not ``"success"``) hold NaN.
+        """
+        from . import lyapunov, observables
+
+        if model is None:
+            model = _model_from_metadata(self.metadata)
+        observables.check_trajectory(model, self)
+        per_replica = replicas and self.replicas is not None
+        density = np.asarray(self.replicas if per_replica else self.density, dtype=float)
+        rows = density.shape[:-2]
+        frame: dict[str, np.ndarray] = {"time": np.broadcast_to(self.times, rows).ravel()}
+        if per_replica:
+            frame["replica"] = np.repeat(np.arange(rows[0]), rows[1])
+
+        def per_species(name: str, values: np.ndarray) -> None:
+            for i, label in enumerate(self.species):
+                frame[f"{name}_{label}"] = values[..., i].ravel()
+
+        with np.errstate(invalid="ignore", divide="ignore"):
+            per_species("mass", observables.mass(model, density))
+            frame["energy"] = observables.energy(model, density).ravel()
+            per_species("centre_of_mass", observables.centre_of_mass(model, density))
+            frame["bottom_density"] = observables.bottom_density(model, density).ravel()
+            frame["lowest_planes_density"] = observables.lowest_planes_density(
+                model, density, lowest
+            ).ravel()
+            frame["bulk_density"] = observables.bulk_density(model, density).ravel()
+            if model.n_species == 2:
+                frame["segregation_index"] = observables.segregation_index(model, density).ravel()
+            frame["free_energy"] = (
+                lyapunov.free_energy(model, density).ravel()
+                if np.all(model.x > 0.0)
+                else np.full(int(np.prod(rows)), np.nan)
+            )
+        return pd.DataFrame(frame)
+
+
+def _model_from_metadata(metadata: Mapping) -> Model:
+    """The monodisperse or bidisperse model that ``metadata["model"]`` describes."""
+    from .model import Model
+
+    described = metadata.get("model") if isinstance(metadata, Mapping) else None
+    kind = described.get("kind") if isinstance(described, Mapping) else None
+    if kind == "monodisperse":
+        return Model.monodisperse(
+            described["n_planes"], described["x"], described["alpha"], described["d0"]
+        )
+    if kind == "bidisperse":
+        x_small, x_big = described["x"]
+        return Model.bidisperse(described["n_planes"], x_small, described["alpha"], x_big)
+    raise ValueError(
+        "model: pass the model the trajectory was computed with (its metadata describes "
+        f"{'no model' if kind is None else f'a {kind} model, which it cannot rebuild'})"
+    )

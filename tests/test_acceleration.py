@@ -540,8 +540,8 @@ def test_transient_matches_the_exact_chain():
     exact = simulate_kmc(model, rho, times, seed=81, **kwargs)
     observables = {
         "lowest": lambda r: lowest_planes(r.replicas),
-        "bulk": lambda r: kinetic.bulk_density(r.replicas),
-        "energy": lambda r: kinetic.energy(r.replicas),
+        "bulk": lambda r: kinetic.bulk_density(model, r.replicas),
+        "energy": lambda r: kinetic.energy(model, r.replicas),
     }
     for algorithm, seed in (("tree", 82), ("composition", 83)):
         fast = simulate_kmc(model, rho, times, seed=seed, algorithm=algorithm,
@@ -572,7 +572,7 @@ def test_long_run_follows_the_master_equation_to_1e12(x):
     times = np.logspace(6, 12, 13)
     counts = {L: kmc_module.counts_from_density(model, np.full(40, 0.375), L) for L in (500, 1000)}
     ode = solve_master(model, counts[1000] / 1000, times, rtol=1e-8, atol=1e-12, top_tolerance=1.0)
-    reference = {"lowest": lowest_planes(ode.density), "bulk": kinetic.bulk_density(ode.density)}
+    reference = {"lowest": lowest_planes(ode.density), "bulk": kinetic.bulk_density(model, ode.density)}
     samples = {}
     for L, seed in ((500, 91), (1000, 92)):
         run = simulate_kmc(model, counts[L], times, capacity=L, replicas=32, seed=seed,
@@ -580,7 +580,7 @@ def test_long_run_follows_the_master_equation_to_1e12(x):
         assert run.success
         samples[L] = {
             "lowest": lowest_planes(run.replicas),
-            "bulk": kinetic.bulk_density(run.replicas),
+            "bulk": kinetic.bulk_density(model, run.replicas),
         }
     limit = z_threshold(2 * times.size)
     for name, ref in reference.items():
@@ -608,10 +608,10 @@ def test_bidisperse_transient_matches_the_exact_chain():
     assert fast.stats["events"] < exact.stats["events"] / 2
     limit = z_threshold(4 * times.size)
     for observable in (
-        kinetic.segregation_index,
-        lambda d: kinetic.bulk_density(d, model.sizes),
-        lambda d: kinetic.centre_of_mass(d)[..., 0],
-        lambda d: kinetic.centre_of_mass(d)[..., 1],
+        lambda d: kinetic.segregation_index(model, d),
+        lambda d: kinetic.bulk_density(model, d),
+        lambda d: kinetic.centre_of_mass(model, d)[..., 0],
+        lambda d: kinetic.centre_of_mass(model, d)[..., 1],
     ):
         z = two_sample_z(observable(fast.replicas), observable(exact.replicas))
         assert np.abs(z).max() < limit, z

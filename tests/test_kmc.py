@@ -70,7 +70,7 @@ def test_tap_protocol_matches_master_equation():
     z = _z_scores(kmc, ode)
     assert np.max(np.abs(z)) < 4.5, np.max(np.abs(z))
     # the x = 0 rests really are rests: in every replica grains only move down during them
-    energy = kinetic.energy(kmc.replicas)  # (replicas, times)
+    energy = kinetic.energy(model, kmc.replicas)  # (replicas, times)
     assert np.all(energy[:, 1::2] < energy[:, 0::2])
 
 
@@ -177,7 +177,7 @@ def test_tracking_does_not_change_the_trajectory_law_and_reports_tracers():
     times = [1.0, 4.0]
     kmc = simulate_kmc(model, rho0, times, capacity=40, replicas=4, seed=2, track_grains=True)
     # the mean height of the tracers is exactly the centre of mass of the counts
-    com = kinetic.centre_of_mass(kmc.replicas).mean(axis=0)
+    com = kinetic.centre_of_mass(model, kmc.replicas).mean(axis=0)
     np.testing.assert_allclose(kmc.tracers["mean_height"], com, rtol=1e-12)
     assert np.all(kmc.tracers["msd"] >= 0)
     assert kmc.tracers["msd"][1, 0] > kmc.tracers["msd"][0, 0]

@@ -309,7 +309,7 @@ def test_tracked_grains_same_law_as_tree():
     kwargs = {"capacity": 30, "replicas": 600, "track_grains": True}
     tree = simulate_kmc(model, rho, [1.0, 4.0], seed=5, algorithm="tree", **kwargs)
     comp = simulate_kmc(model, rho, [1.0, 4.0], seed=6, algorithm="composition", **kwargs)
-    com = kinetic.centre_of_mass(comp.replicas).mean(axis=0)
+    com = kinetic.centre_of_mass(model, comp.replicas).mean(axis=0)
     np.testing.assert_allclose(comp.tracers["mean_height"], com, rtol=1e-12)
     diff = comp.tracers["msd"] - tree.tracers["msd"]
     se = np.hypot(comp.tracers["msd_sem"], tree.tracers["msd_sem"])

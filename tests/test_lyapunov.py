@@ -431,8 +431,10 @@ def test_lyapunov_functions_broadcast_over_time(rng):
     assert entropy_slope(model, traj.density).shape == (2, 2, 9)
     assert np.ndim(free_energy(model, traj.final)) == 0
     mono = Model.monodisperse(10, 0.5)
-    profiles = rng.uniform(0.1, 0.5, (3, 10))  # (..., n_planes) for one species
+    profiles = rng.uniform(0.1, 0.5, (3, 1, 10))  # a stack keeps its species axis
     assert free_energy(mono, profiles).shape == (3,)
+    with pytest.raises(ValueError, match=r"needs its species axis"):
+        free_energy(mono, profiles[:, 0])  # (3, 10) is also a three-species profile
 
 
 @pytest.mark.parametrize("function", [free_energy, free_energy_rate, entropy_slope])

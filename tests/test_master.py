@@ -164,7 +164,7 @@ def test_solution_relaxes_towards_gravity():
     rho0[0, 5:11] = 0.3
     rho0[1, 5:11] = 0.2
     traj = solve_master(model, rho0, np.logspace(-2, 8, 20))
-    height = kinetic.centre_of_mass(traj.density)
+    height = kinetic.centre_of_mass(model, traj.density)
     assert np.all(height[-1] < height[0])
 
 
@@ -346,7 +346,7 @@ def test_step_protocol_matches_piecewise_hand_integration():
         np.testing.assert_allclose(traj.density[:, 0], ref, atol=2e-8, err_msg=method)
     # the rest really was a rest: between 10 and 200 the energy only falls
     rest = solve_master(model, rho0, np.linspace(10, 200, 40), protocol=protocol)
-    energies = kinetic.energy(rest.density)
+    energies = kinetic.energy(model, rest.density)
     assert np.all(np.diff(energies) < 0)
 
 
@@ -418,7 +418,7 @@ def test_zero_gravity_ratio_model_only_falls():
     rho0[4:9] = 0.5
     traj = solve_master(model, rho0, np.logspace(-3, 10, 30))
     assert traj.success
-    assert np.all(np.diff(kinetic.energy(traj.density)) <= 1e-12)
+    assert np.all(np.diff(kinetic.energy(model, traj.density)) <= 1e-12)
     assert np.all(traj.density[:, 0, 9:] == 0.0)  # nothing ever reaches above the start
 
 

@@ -299,8 +299,8 @@ def test_constrained_minimum_of_f_is_the_stationary_profile_bidisperse(x_big):
 def test_big_grains_end_on_top(alpha, x):
     model = Model.bidisperse(50, x, alpha)
     rho = stationary_profile(model, (3.0, 1.0))
-    assert segregation_index(rho) > 0
-    centre = kinetic.centre_of_mass(rho)
+    assert segregation_index(model, rho) > 0
+    centre = kinetic.centre_of_mass(model, rho)
     assert centre[1] > centre[0]
     # the ratio rho_b/rho_s = h0 h(u) grows upwards (saturating where u -> 0)
     share = rho[1] / rho[0]
@@ -310,9 +310,10 @@ def test_big_grains_end_on_top(alpha, x):
 
 def test_equal_sizes_do_not_segregate():
     """alpha = 1: the two species are identical, so they stay mixed in proportion."""
-    rho = stationary_profile(Model.bidisperse(30, 0.5, 1.0), (2.0, 1.0))
+    model = Model.bidisperse(30, 0.5, 1.0)
+    rho = stationary_profile(model, (2.0, 1.0))
     np.testing.assert_allclose(rho[1], rho[0] / 2, rtol=1e-10)
-    assert abs(segregation_index(rho)) < 1e-10
+    assert abs(segregation_index(model, rho)) < 1e-10
 
 
 @pytest.mark.parametrize(("x", "x_big"), [(0.5, None), (0.5, 0.2), (0.3, 0.8), (0.9, 0.6)])

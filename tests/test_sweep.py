@@ -189,7 +189,7 @@ def test_block_result_is_the_seeded_ensemble():
     np.testing.assert_allclose(result.density.mean, direct.density, rtol=0, atol=1e-15)
     np.testing.assert_allclose(result.density.sem, direct.sem, rtol=1e-12, atol=1e-15)
     np.testing.assert_array_equal(
-        result.observables["bulk_density"], kinetic.bulk_density(direct.replicas)
+        result.observables["bulk_density"], kinetic.bulk_density(model, direct.replicas)
     )
     assert result.events == direct.stats["events"]
     assert result.fingerprint == task.fingerprint()
@@ -301,7 +301,7 @@ def test_point_files_hold_all_replicas_of_the_point(tmp_path):
     np.testing.assert_allclose(frame["sem"], sem.ravel(), rtol=1e-10, atol=1e-15)
     observables = pd.read_csv(tmp_path / "points" / f"{point.slug}.observables.csv")
     bulk = observables[observables["observable"] == "bulk_density"]
-    per_replica = kinetic.bulk_density(replicas)
+    per_replica = kinetic.bulk_density(model, replicas)
     np.testing.assert_allclose(bulk["kmc"], per_replica.mean(axis=0), rtol=1e-13)
     np.testing.assert_allclose(
         bulk["kmc_sem"], per_replica.std(axis=0, ddof=1) / np.sqrt(8), rtol=1e-10

@@ -158,11 +158,11 @@ def replica_observables(model, replicas: np.ndarray) -> dict[str, np.ndarray]:
     from ..observables import bulk_density, centre_of_mass, segregation_index
 
     out = {
-        "bulk_density": bulk_density(replicas, model.sizes),
-        "centre_of_mass": centre_of_mass(replicas),
+        "bulk_density": bulk_density(model, replicas),
+        "centre_of_mass": centre_of_mass(model, replicas),
     }
     if model.n_species == 2:
-        out["segregation_index"] = segregation_index(replicas)
+        out["segregation_index"] = segregation_index(model, replicas)
     return out
 
 
