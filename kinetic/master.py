@@ -16,6 +16,7 @@ import scipy.sparse as sp
 from scipy.integrate import solve_ivp
 
 from . import _validate
+from ._column import ColumnTooShortWarning, check_column
 from ._kernels import master_rodas
 from .functions import FrustratedMobility, Function, Identity, UserFunction
 from .model import Model
@@ -34,10 +35,6 @@ class NegativeDensityWarning(UserWarning):
 
 #: excursions below 0 larger than this many ``atol`` (and than 1e-10) are reported
 NEGATIVE_DENSITY_TOLERANCE = 1e3
-
-
-class ColumnTooShortWarning(UserWarning):
-    """The top plane holds non-negligible mass: the column is too short for the lid to be inert."""
 
 
 class _MasterSystem:
@@ -146,8 +143,11 @@ def solve_master(
         integrators accept any model; BDF and Radau use the sparse analytic Jacobian, LSODA its
         banded form.  ``"auto"`` (default) picks rodas4 when it applies, else BDF.
     top_tolerance : float
-        A :class:`ColumnTooShortWarning` is issued if the top plane's occupied fraction exceeds
-        this at any observation time.
+        A :class:`ColumnTooShortWarning` is issued if the top plane's occupied volume fraction
+        exceeds this at the last observation time, or at any observation time when the exact
+        stationary state (same masses) of a gravity ratio x > 0 that the run holds exceeds it
+        too.  A transient through the top plane in a tall enough column (the start of a
+        uniform profile) is not reported.  ``top_tolerance >= 1`` disables the check.
 
     Returns
     -------
@@ -161,7 +161,8 @@ def solve_master(
     NegativeDensityWarning
         When ``clipped`` exceeds ``1000 atol`` (and 1e-10): the integration lost accuracy.
     ColumnTooShortWarning
-        See ``top_tolerance``.
+        See ``top_tolerance``; the message gives the top plane's volume fraction, the
+        threshold and their ratio.
     """
     if not isinstance(model, Model):
         raise ValueError("model must be a kinetic.Model")
@@ -218,14 +219,7 @@ def solve_master(
             NegativeDensityWarning,
             stacklevel=2,
         )
-    top = model.volume_fraction(done)[..., -1] if filled else np.zeros(1)
-    if np.nanmax(top, initial=0.0) > top_tolerance:
-        warnings.warn(
-            f"top plane holds volume fraction {np.nanmax(top):.3g} > top_tolerance = "
-            f"{top_tolerance:g}: the column is too short, add planes",
-            ColumnTooShortWarning,
-            stacklevel=2,
-        )
+    check_column(model, protocol, rho0, obs[:filled], done, top_tolerance)
     metadata = {
         "solver": "master",
         "model": model.describe(),
