@@ -40,7 +40,7 @@ __all__ = [
 _FREE_PARAMETERS = ("x", "x_big")
 
 
-def profiles(model: Model, density: object, name: str = "density") -> np.ndarray:
+def profiles(model: Model, density: object) -> np.ndarray:
     """``density`` as a float array of trailing shape ``(n_species, n_planes)``.
 
     A :class:`Trajectory` is checked against ``model`` (species, and the model parameters its
@@ -62,11 +62,11 @@ def profiles(model: Model, density: object, name: str = "density") -> np.ndarray
         hint = ""
         if s == 1 and arr.ndim >= 2 and arr.shape[-1] == k:
             hint = (
-                f": a stack of one-species profiles needs its species axis, {name}[..., None, :] "
+                f": a stack of one-species profiles needs its species axis, density[..., None, :] "
                 f"of shape {arr.shape[:-1] + expected}"
             )
         raise ValueError(
-            f"{name} must have shape (..., n_species, n_planes) = (..., {s}, {k}) (a profile "
+            f"density must have shape (..., n_species, n_planes) = (..., {s}, {k}) (a profile "
             f"({s}, {k}), a trajectory (n_times, {s}, {k}), replicas (n_replicas, n_times, {s}, "
             f"{k})){one}; got {arr.shape}{hint}"
         )

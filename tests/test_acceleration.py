@@ -572,7 +572,7 @@ def test_long_run_follows_the_master_equation_to_1e12(x):
     times = np.logspace(6, 12, 13)
     counts = {L: kmc_module.counts_from_density(model, np.full(40, 0.375), L) for L in (500, 1000)}
     ode = solve_master(model, counts[1000] / 1000, times, rtol=1e-8, atol=1e-12, top_tolerance=1.0)
-    reference = {"lowest": lowest_planes(ode.density), "bulk": kinetic.bulk_density(model, ode.density)}
+    reference = {"lowest": lowest_planes(ode.density), "bulk": kinetic.bulk_density(model, ode)}
     samples = {}
     for L, seed in ((500, 91), (1000, 92)):
         run = simulate_kmc(model, counts[L], times, capacity=L, replicas=32, seed=seed,
