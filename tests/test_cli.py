@@ -1,6 +1,7 @@
 """The command line: listing, running, plotting, and one-line errors without tracebacks."""
 
 import json
+import shutil
 import subprocess
 import sys
 
@@ -198,8 +199,18 @@ def test_same_seed_same_csv_and_seed_flag_changes_it(tmp_path):
     assert a != (tmp_path / "c" / "profiles.csv").read_bytes()
 
 
-def test_compaction_smoke_end_to_end(tmp_path):
-    assert main(["run", "compaction", "--smoke", "-o", str(tmp_path), "--no-progress"]) == 0
+def test_plot_redraws_a_finished_run(smoke_run, tmp_path):
+    out = shutil.copytree(smoke_run("stationary"), tmp_path / "run")
+    for figure in out.glob("stationary.*"):
+        figure.unlink()
+    assert main(["plot", str(out)]) == 0
+    for ext in ("png", "pdf"):
+        path = out / f"stationary.{ext}"
+        assert path.is_file() and path.stat().st_size > 10_000
+
+
+def test_compaction_smoke_end_to_end(smoke_run):
+    tmp_path = smoke_run("compaction")
     data = pd.read_csv(tmp_path / "observables.csv")
     assert set(data.protocol) == {"fixed_x", "x_zero", "taps"}
     taps = data[data.protocol == "taps"]  # one row per tap: the smoke size has 60 taps
@@ -240,7 +251,6 @@ def test_compaction_smoke_end_to_end(tmp_path):
         & (fits.observable == "bulk_density")
     ]
     assert knight.converged.all() and (knight.stderr >= 0).all()
-    assert (tmp_path / "compaction.png").is_file()
 
 
 def test_task_seeds_are_distinct_and_stable(tmp_path):

@@ -5,7 +5,6 @@ pale colour, and each figure has the panel that shows its study's claim."""
 
 from __future__ import annotations
 
-import importlib
 import re
 
 import matplotlib
@@ -14,14 +13,11 @@ import pytest
 from matplotlib.colors import to_rgb
 from matplotlib.image import AxesImage
 
-from kinetic.workflow.cli import main
-
 matplotlib.use("Agg")
 
-SLOW = pytest.mark.slow  # the two studies whose smoke runs take 10-20 s
 STUDIES = [
-    pytest.param("annealing", marks=SLOW),
-    pytest.param("compaction", marks=SLOW),
+    "annealing",
+    "compaction",
     "continuum",
     "kmc_vs_ode",
     "lyapunov",
@@ -42,33 +38,10 @@ def _luminance(colour) -> float:
     return 0.2126 * r + 0.7152 * g + 0.0722 * b
 
 
-@pytest.fixture(scope="module")
-def figures(tmp_path_factory):
-    """study -> (list of figures drawn, files written); each study run once at smoke size."""
-    cache = {}
-
-    def draw(study: str):
-        if study not in cache:
-            outdir = tmp_path_factory.mktemp(study)
-            args = ["run", study, "--smoke", "-o", str(outdir), "--no-progress", "--no-plot"]
-            assert main(args) == 0
-            module = importlib.import_module(f"kinetic.analysis.{study}")
-            drawn = []
-            original = module.save
-
-            def capture(fig, stem):
-                drawn.append(fig)
-                return original(fig, stem)
-
-            module.save = capture
-            try:
-                files = module.plot(outdir)
-            finally:
-                module.save = original
-            cache[study] = (drawn, files)
-        return cache[study]
-
-    return draw
+@pytest.fixture
+def figures(smoke_figures):
+    """study -> (list of figures drawn, files written), from the session's smoke runs."""
+    return smoke_figures
 
 
 def _plot_axes(fig):
@@ -103,6 +76,14 @@ def test_figure_builds_and_reads(figures, study):
         for text in _texts(fig):
             assert not LATEX_LABEL.search(text), f"{study}: LaTeX label in {text!r}"
             assert not RAW_KEY.search(text), f"{study}: raw config key in {text!r}"
+
+
+@pytest.mark.parametrize("study", STUDIES)
+def test_png_and_pdf_are_written_beside_the_csvs(figures, smoke_run, study):
+    _, files = figures(study)
+    for ext in ("png", "pdf"):
+        path = smoke_run(study) / f"{study}.{ext}"
+        assert path in files and path.is_file() and path.stat().st_size > 10_000
 
 
 @pytest.mark.parametrize("study", STUDIES)
@@ -164,7 +145,6 @@ def test_lyapunov_identity_is_a_residual_on_a_log_axis(figures):
     assert all(ax.get_yscale() == "log" for ax in panels)
 
 
-@SLOW
 def test_annealing_branches_are_distinguishable(figures):
     from kinetic.analysis.annealing import branch_style
 

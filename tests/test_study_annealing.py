@@ -9,6 +9,8 @@ state), and on the way down the density rises as x falls.
 """
 
 import json
+import shutil
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -21,11 +23,8 @@ CAPACITY = 100
 
 
 @pytest.fixture(scope="module")
-def out(tmp_path_factory):
-    outdir = tmp_path_factory.mktemp("annealing")
-    args = ["run", "annealing", "--smoke", "-o", str(outdir), "--no-progress", "--workers", "2"]
-    assert main(args) == 0
-    return outdir
+def out(smoke_run):
+    return smoke_run("annealing")
 
 
 @pytest.fixture(scope="module")
@@ -93,7 +92,8 @@ def test_kmc_follows_the_master_equation(branches):
     assert second["bulk_density"] - first["bulk_density"] > 4.0 * combined
 
 
-def test_resume_skips_finished_tasks_and_reproduces(out, branches):
+def test_resume_skips_finished_tasks_and_reproduces(out, branches, tmp_path):
+    out = Path(shutil.copytree(out, tmp_path / "run", copy_function=shutil.copy2))
     tasks = json.loads((out / "meta.json").read_text())["tasks"]
     assert sorted(tasks) == ["kmc_batch0", "kmc_batch1"]
     assert tasks["kmc_batch0"]["events"] != tasks["kmc_batch1"]["events"]  # own seeds
@@ -104,10 +104,3 @@ def test_resume_skips_finished_tasks_and_reproduces(out, branches):
     assert [p.stat().st_mtime_ns for p in parts] == stamps  # the KMC tasks were not rerun
     again = pd.read_csv(out / "branches.csv")
     pd.testing.assert_frame_equal(again, branches)
-
-
-def test_plot_writes_png_and_pdf(out):
-    assert main(["plot", str(out)]) == 0
-    for ext in ("png", "pdf"):
-        path = out / f"annealing.{ext}"
-        assert path.is_file() and path.stat().st_size > 10_000

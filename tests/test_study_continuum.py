@@ -9,14 +9,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from kinetic.workflow.cli import main
-
 
 @pytest.fixture(scope="module")
-def out(tmp_path_factory):
-    outdir = tmp_path_factory.mktemp("continuum")
-    assert main(["run", "continuum", "--smoke", "-o", str(outdir), "--no-progress"]) == 0
-    return outdir
+def out(smoke_run):
+    return smoke_run("continuum")
 
 
 def test_profile_error_falls_at_second_order(out):
@@ -63,10 +59,3 @@ def test_free_energy_never_increases_and_maps_at_second_order(out):
         later = rate.index >= 0.01
         gaps.append(np.max(np.abs(rate[later] - pde[later]) / np.abs(pde[later]).max()))
     assert gaps[0] < 0.1 and np.all(np.array(gaps[:-1]) / np.array(gaps[1:]) > 3.0), gaps
-
-
-def test_plot_writes_png_and_pdf(out):
-    assert main(["plot", str(out)]) == 0
-    for ext in ("png", "pdf"):
-        path = out / f"continuum.{ext}"
-        assert path.is_file() and path.stat().st_size > 10_000

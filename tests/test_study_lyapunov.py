@@ -13,14 +13,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from kinetic.workflow.cli import main
-
 
 @pytest.fixture(scope="module")
-def outdir(tmp_path_factory):
-    out = tmp_path_factory.mktemp("lyapunov")
-    assert main(["run", "lyapunov", "--smoke", "-o", str(out), "--no-progress"]) == 0
-    return out
+def outdir(smoke_run):
+    return smoke_run("lyapunov")
 
 
 @pytest.fixture(scope="module")
@@ -91,10 +87,3 @@ def test_entropy_slope_becomes_uniform_in_time(outdir):
         assert spread[0] > 1.0  # the initial block is far from equilibrium
         assert spread[-1] < 1e-6
         assert rows["dS_dE_mean"].iloc[-1] == pytest.approx(rows["log_inv_x"].iloc[-1], abs=1e-6)
-
-
-def test_plot_writes_png_and_pdf(outdir):
-    assert main(["plot", str(outdir)]) == 0
-    for ext in ("png", "pdf"):
-        path = outdir / f"lyapunov.{ext}"
-        assert path.is_file() and path.stat().st_size > 10_000

@@ -15,16 +15,12 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from kinetic.workflow.cli import main
-
 ALPHA = 2.0
 
 
 @pytest.fixture(scope="module")
-def outdir(tmp_path_factory):
-    out = tmp_path_factory.mktemp("segregation")
-    assert main(["run", "segregation", "--smoke", "-o", str(out), "--no-progress"]) == 0
-    return out
+def outdir(smoke_run):
+    return smoke_run("segregation")
 
 
 @pytest.fixture(scope="module")
@@ -109,10 +105,3 @@ def test_gravity_grid_has_both_signs(outdir):
     assert np.all(np.diff(table.to_numpy(), axis=1) > 0)
     assert np.all(np.diff(table.to_numpy(), axis=0) < 0)
     assert (grid["top_volume"] < 1e-3).all()  # the lid is irrelevant
-
-
-def test_plot_writes_png_and_pdf(outdir):
-    assert main(["plot", str(outdir)]) == 0
-    for ext in ("png", "pdf"):
-        path = outdir / f"segregation.{ext}"
-        assert path.is_file() and path.stat().st_size > 10_000

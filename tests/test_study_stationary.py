@@ -8,16 +8,12 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from kinetic.workflow.cli import main
-
 ALPHA, D0 = 1.0, 1.0
 
 
 @pytest.fixture(scope="module")
-def out(tmp_path_factory):
-    outdir = tmp_path_factory.mktemp("stationary")
-    assert main(["run", "stationary", "--smoke", "-o", str(outdir), "--no-progress"]) == 0
-    return outdir
+def out(smoke_run):
+    return smoke_run("stationary")
 
 
 @pytest.fixture(scope="module")
@@ -93,10 +89,3 @@ def test_asymptotic_forms_use_the_corrected_m_star(profiles, out):
     # With the prefactor D0 e^{-alpha} the tail form is exact up to O(rho_k).
     np.testing.assert_allclose(group["tail_asymptotic"].to_numpy()[tail], rho[tail], rtol=1e-9)
     assert np.all(np.isnan(group["tail_asymptotic"].to_numpy()[k < m_star]))
-
-
-def test_plot_writes_png_and_pdf(out):
-    assert main(["plot", str(out)]) == 0
-    for ext in ("png", "pdf"):
-        path = out / f"stationary.{ext}"
-        assert path.is_file() and path.stat().st_size > 10_000
