@@ -5,8 +5,11 @@
 * Identity activity with frustrated mobility ``g = d0 (1-u)^p exp(-a/(1-u))``:
   ``S = rho log d0 - p((1-rho) log(1-rho) + rho) + a log(1-rho) - rho log rho + rho``;
   for p = 1 this is ``rho log((1-rho)/rho) + (a-1) log(1-rho) + rho log d0`` (docs/physics.md).
-* Bidisperse (Eq. entropy, up to a constant): with ``u = rho^s + alpha rho^b``,
-  ``S = sum_i [-rho_i (log rho_i - 1)] - (1-u) log(1-u) - u + log(1-u)``.
+* Several species with identity activities and mobilities ``g_i = g_i(0) h(u)^{s_i}``:
+  ``S = sum_i [rho_i log g_i(0) - rho_i (log rho_i - 1)] + int_0^u log h``; for the bidisperse
+  model (Eq. entropy) ``u = rho^s + alpha rho^b`` and this is
+  ``S = sum_i [-rho_i (log rho_i - 1)] - (1-u) log(1-u) - u + log(1-u)`` (see
+  :meth:`kinetic.Model.entropy`).
 * Any other single-species model: ``S(rho) = int_0^rho log(g/f)`` by a cached quadrature table.
 """
 
@@ -30,16 +33,18 @@ def frustrated_entropy(rho: np.ndarray, d0: float, alpha: float, power: float) -
     return out
 
 
-def bidisperse_entropy(small: np.ndarray, big: np.ndarray, size_big: float) -> np.ndarray:
-    """Closed-form S of Eq. (entropy) for mobilities ``D^i = (1-u)^{s_i} exp(-s_i/(1-u))``."""
-    small = np.clip(np.asarray(small, dtype=float), 0.0, None)
-    big = np.clip(np.asarray(big, dtype=float), 0.0, None)
-    u = np.clip(small + size_big * big, 0.0, 1.0)
+def frustrated_volume_entropy(u: np.ndarray, power: float, alpha: float) -> np.ndarray:
+    """``int_0^u log h`` for ``h(v) = (1-v)^power exp(-alpha v/(1-v))``, i.e.
+    ``-power((1-u) log(1-u) + u) + alpha log(1-u) + alpha u``: the volume part of the entropy
+    of species with frustrated mobilities ``g_i = g_i(0) h^{s_i}``."""
+    u = np.clip(np.asarray(u, dtype=float), 0.0, 1.0)
     hole = 1.0 - u
     with np.errstate(divide="ignore"):
         log_hole = np.where(hole > 0, np.log(np.where(hole > 0, hole, 1.0)), -np.inf)
-    grains = -(xlogy(small, small) - small) - (xlogy(big, big) - big)
-    return grains - xlogy(hole, hole) - u + log_hole
+    out = -power * (xlogy(hole, hole) + u) + alpha * u
+    if alpha != 0.0:
+        out = out + alpha * log_hole
+    return out
 
 
 class QuadratureEntropy:

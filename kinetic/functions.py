@@ -39,6 +39,21 @@ class Function:
         with np.errstate(divide="ignore"):
             return np.log(self(u))
 
+    def log_derivative(self, u: np.ndarray) -> np.ndarray:
+        """``d log self / du = self'(u) / self(u)``; where that ratio is not finite (``self``
+        underflows), a centred difference of :meth:`log`."""
+        u = np.asarray(u, dtype=float)
+        flat = np.atleast_1d(u)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            out = np.asarray(self.derivative(flat) / self(flat), dtype=float)
+            bad = ~np.isfinite(out)
+            if np.any(bad):
+                at = flat[bad]
+                h = _FD_STEP * np.maximum(np.minimum(at, 1.0 - at), 1e-12)
+                lo, hi = np.clip(at - h, 0.0, 1.0), np.clip(at + h, 0.0, 1.0)
+                out[bad] = (self.log(hi) - self.log(lo)) / np.maximum(hi - lo, 1e-300)
+        return out.reshape(u.shape)
+
     def describe(self) -> dict:
         """Parameters for run metadata."""
         raise NotImplementedError

@@ -14,14 +14,16 @@ the lid.  All three solvers (master equation, KMC, continuum) read the same mode
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from types import MappingProxyType
 
 import numpy as np
+from scipy.special import xlogy
 
 from . import _validate
-from ._entropy import QuadratureEntropy, bidisperse_entropy, frustrated_entropy
+from ._entropy import QuadratureEntropy, frustrated_entropy, frustrated_volume_entropy
 from .functions import FrustratedMobility, Function, Identity, UserFunction
 
 __all__ = ["Model", "Species"]
@@ -71,6 +73,22 @@ class Model:
 
     Densities are arrays of shape ``(n_species, n_planes)``: the fraction of plane k's capacity
     filled by species i (grains of species i per site).
+
+    A model may also be built by hand, ``Model(n_planes, species, kind)`` with ``kind`` a free
+    label (e.g. ``"custom"``); everything that reads a model (master equation, KMC, stationary
+    profiles, free energy, linear noise) then works from the species alone, never from
+    ``kind``.  Construction checks what that needs and raises ``ValueError`` otherwise:
+
+    * every size is >= 1 (a grain fills at least one site) and every x is in [0, 1];
+    * activities are :class:`~kinetic.Identity` or :class:`~kinetic.UserFunction`, mobilities
+      :class:`~kinetic.FrustratedMobility` or :class:`~kinetic.UserFunction`; user functions
+      pass the checks of :meth:`general`;
+    * with several species, every activity is the identity (the stationary states are then
+      ``rho^i_k = c_i x_i^k g_i(u_k)``) and the mobilities are ``g_i(u) = g_i(0) h(u)^{s_i}``
+      for one function h (checked on a 1000-point grid of [0, 1) to 1e-8): the condition for
+      an entropy ``S`` with ``dS/drho^i = log(g_i(u)/rho^i)`` to exist, i.e. for the Lyapunov
+      functional of :func:`kinetic.free_energy` (docs/physics.md: ``D^b = (D^s)^alpha`` gives
+      the bidisperse model its entropy).
     """
 
     n_planes: int
@@ -78,6 +96,25 @@ class Model:
     kind: str
     parameters: Mapping = field(default_factory=dict)
     _entropy: Callable | None = field(default=None, repr=False)
+
+    def __post_init__(self) -> None:
+        _validate.integer("n_planes", self.n_planes, minimum=2)
+        if not isinstance(self.kind, str) or not self.kind:
+            raise ValueError(f"kind must be a non-empty string (a label), got {self.kind!r}")
+        species = self.species
+        if isinstance(species, Species):
+            species = (species,)
+        species = tuple(species) if isinstance(species, list | tuple) else None
+        if not species or not all(isinstance(s, Species) for s in species):
+            raise ValueError("species must be a non-empty tuple of kinetic.Species")
+        object.__setattr__(self, "species", species)
+        names = [s.name for s in species]
+        if len(set(names)) != len(names) or not all(isinstance(n, str) for n in names):
+            raise ValueError(f"species names must be distinct strings, got {names}")
+        for sp_ in species:
+            _check_species(sp_, label="" if len(species) == 1 else f" of species {sp_.name!r}")
+        if len(species) > 1:
+            _check_several_species(species)
 
     # ---------------------------------------------------------------- constructors
     @classmethod
@@ -159,7 +196,6 @@ class Model:
         x = _validate.real("x", x, low=0.0, high=1.0)
         f_fun = UserFunction(f, df, "f", log_f)
         g_fun = UserFunction(g, dg, "g", log_g)
-        _check_user_functions(f_fun, g_fun)
         grain = Species("grain", 1.0, x, f_fun, g_fun)
         params = {
             "n_planes": n_planes,
@@ -279,48 +315,140 @@ class Model:
         return out
 
     def entropy(self, density: np.ndarray) -> np.ndarray:
-        """Entropy S of every plane (paper Eqs. funcmono, entropy, funcmonogen), shape (..., K)."""
-        density = np.asarray(density, dtype=float)
-        if self.kind == "monodisperse":
-            mob = self.species[0].mobility
-            return frustrated_entropy(density[..., 0, :], mob.d0, mob.alpha, mob.power)
-        if self.kind == "bidisperse":
-            return bidisperse_entropy(density[..., 0, :], density[..., 1, :], self.sizes[1])
-        return self._quadrature_entropy(density[..., 0, :])
+        """Entropy S of every plane (paper Eqs. funcmono, entropy, funcmonogen), shape (..., K).
 
-    def _quadrature_entropy(self, rho: np.ndarray) -> np.ndarray:
-        if self._entropy is None:
+        One species: ``S(rho) = int_0^rho log(g/f)``, in closed form for the built-in functions
+        and by quadrature otherwise.  Several species (identity activities, mobilities
+        ``g_i = g_i(0) h^{s_i}``, checked at construction):
+
+            S = sum_i [rho^i log g_i(0) - rho^i log rho^i + rho^i] + int_0^u log h,
+
+        so that ``dS/drho^i = log(g_i(u)/rho^i)``; ``int_0^u log h`` is closed-form for
+        frustrated mobilities (this is Eq. entropy for the bidisperse model) and a quadrature
+        of ``log(g_0(v)/g_0(0))/s_0`` otherwise.
+        """
+        density = np.asarray(density, dtype=float)
+        if self.n_species == 1:
             sp = self.species[0]
+            if isinstance(sp.activity, Identity) and isinstance(sp.mobility, FrustratedMobility):
+                mob = sp.mobility
+                return frustrated_entropy(density[..., 0, :], mob.d0, mob.alpha, mob.power)
+            return self._cached_entropy()(density[..., 0, :])
+        rho = np.clip(density, 0.0, None)
+        log_g0 = np.array([float(s.mobility.log(np.zeros(1))[0]) for s in self.species])
+        grains = np.einsum("i,...ik->...k", log_g0, rho) - np.sum(xlogy(rho, rho) - rho, axis=-2)
+        return grains + self._cached_entropy()(np.clip(self.volume_fraction(rho), 0.0, 1.0))
+
+    def _cached_entropy(self) -> Callable[[np.ndarray], np.ndarray]:
+        """One species: ``rho -> int_0^rho log(g/f)``; several: ``u -> int_0^u log h``."""
+        if self._entropy is not None:
+            return self._entropy
+        first = self.species[0]
+        mobs = [s.mobility for s in self.species]
+        if self.n_species == 1:
 
             def log_ratio(s):
                 with np.errstate(divide="ignore"):
-                    return sp.mobility.log(s) - sp.activity.log(s)
+                    return first.mobility.log(s) - first.activity.log(s)
 
-            object.__setattr__(self, "_entropy", QuadratureEntropy(log_ratio))
-        return self._entropy(rho)
+            entropy = QuadratureEntropy(log_ratio)
+        elif all(isinstance(m, FrustratedMobility) for m in mobs):
+            power, alpha = first.mobility.power / first.size, first.mobility.alpha / first.size
+            entropy = functools.partial(frustrated_volume_entropy, power=power, alpha=alpha)
+        else:
+            log_g0 = float(first.mobility.log(np.zeros(1))[0])
+
+            def log_h(v):
+                with np.errstate(divide="ignore"):
+                    return (first.mobility.log(v) - log_g0) / first.size
+
+            entropy = QuadratureEntropy(log_h)
+        object.__setattr__(self, "_entropy", entropy)
+        return entropy
 
 
-def _check_user_functions(f: UserFunction, g: UserFunction) -> None:
-    grid = np.linspace(0.0, 1.0, 1001)
-    for name, fun in (("f", f), ("g", g)):
-        try:
-            values = np.asarray(fun(grid), dtype=float)
-        except Exception as exc:  # a user function that cannot take an array
+def _check_species(species: Species, label: str) -> None:
+    """What a hand-built species needs (the constructors build valid ones)."""
+    _validate.real(f"size{label}", species.size, low=1.0)
+    _validate.real(f"x{label}", species.x, low=0.0, high=1.0)
+    act, mob = species.activity, species.mobility
+    if not isinstance(act, Identity | UserFunction):
+        raise ValueError(
+            f"activity{label} must be kinetic.Identity or a kinetic.UserFunction (wrap a "
+            f"callable in UserFunction), got {type(act).__name__}"
+        )
+    if not isinstance(mob, FrustratedMobility | UserFunction):
+        raise ValueError(
+            f"mobility{label} must be kinetic.FrustratedMobility or a kinetic.UserFunction "
+            f"(wrap a callable in UserFunction), got {type(mob).__name__}"
+        )
+    if isinstance(mob, FrustratedMobility):
+        _validate.real(f"mobility d0{label}", mob.d0, low=0.0, low_open=True)
+        _validate.real(f"mobility alpha{label}", mob.alpha, low=0.0)
+        _validate.real(f"mobility power{label}", mob.power, low=0.0)
+    for role, fun in (("f", act), ("g", mob)):
+        if isinstance(fun, UserFunction):
+            _check_user_function(fun, role, label)
+
+
+#: relative tolerance of the entropy condition g_i = g_i(0) h^{s_i} on the grid
+_ENTROPY_CONDITION_TOL = 1e-8
+
+
+def _check_several_species(species: tuple[Species, ...]) -> None:
+    for sp_ in species:
+        if not isinstance(sp_.activity, Identity):
             raise ValueError(
-                f"{name} must be a vectorised function of a NumPy array: {exc}"
-            ) from exc
-        if values.shape != grid.shape or not np.all(np.isfinite(values)):
-            raise ValueError(f"{name} must return finite values of the same shape on [0, 1]")
-        if np.any(values < 0):
-            raise ValueError(f"{name} must be >= 0 on [0, 1]")
-    fv, gv = f(grid), g(grid)
-    tol_f = 1e-12 * max(1.0, float(np.max(fv)))
-    tol_g = 1e-12 * max(1.0, float(np.max(gv)))
-    if np.any(np.diff(fv) < -tol_f):
-        raise ValueError("f must be non-decreasing on [0, 1] (activity grows with density)")
-    if np.any(np.diff(gv) > tol_g):
-        raise ValueError("g must be non-increasing on [0, 1] (mobility falls with density)")
-    if abs(fv[0]) > tol_f or fv[-1] <= 0:
-        raise ValueError("f must satisfy f(0) = 0 (an empty plane sends nothing) and f(1) > 0")
-    if abs(gv[-1]) > tol_g or gv[0] <= 0:
-        raise ValueError("g must satisfy g(1) = 0 (a full plane accepts nothing) and g(0) > 0")
+                f"activity of species {sp_.name!r} must be kinetic.Identity: a model of several "
+                f"species needs f_i(rho) = rho (one clock per grain), for which its stationary "
+                f"states rho^i_k = c_i x_i^k g_i(u_k) and its entropy are known; a user "
+                f"activity is supported for one species (Model.general)"
+            )
+    grid = np.linspace(0.0, 1.0, 1001)[:-1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        shapes = [(s.mobility.log(grid) - s.mobility.log(np.zeros(1))[0]) / s.size for s in species]
+        for sp_, shape in zip(species[1:], shapes[1:], strict=True):
+            both_inf = np.isneginf(shape) & np.isneginf(shapes[0])
+            gap = np.where(both_inf, 0.0, np.abs(shape - shapes[0]))
+            bad = ~(gap <= _ENTROPY_CONDITION_TOL * (1.0 + np.abs(shapes[0])))
+            if np.any(bad):
+                u = float(grid[np.argmax(bad)])
+                raise ValueError(
+                    f"mobility of species {sp_.name!r} must be g(u) = g(0) h(u)^size with the "
+                    f"h of species {species[0].name!r} (log(g_i/g_i(0))/s_i the same for every "
+                    f"species; docs/physics.md: D^b = (D^s)^alpha): otherwise the model has no "
+                    f"entropy and no Lyapunov functional; it differs at u = {u:.3g}"
+                )
+
+
+def _check_user_function(fun: UserFunction, role: str, label: str = "") -> None:
+    """Activity (``role = "f"``) or mobility (``"g"``) checks on a 1001-point grid of [0, 1]."""
+    name = f"{role}{label}"
+    grid = np.linspace(0.0, 1.0, 1001)
+    try:
+        values = np.asarray(fun(grid), dtype=float)
+    except Exception as exc:  # a user function that cannot take an array
+        raise ValueError(f"{name} must be a vectorised function of a NumPy array: {exc}") from exc
+    if values.shape != grid.shape or not np.all(np.isfinite(values)):
+        raise ValueError(f"{name} must return finite values of the same shape on [0, 1]")
+    if np.any(values < 0):
+        raise ValueError(f"{name} must be >= 0 on [0, 1]")
+    tol = 1e-12 * max(1.0, float(np.max(values)))
+    if role == "f":
+        if np.any(np.diff(values) < -tol):
+            raise ValueError(
+                f"{name} must be non-decreasing on [0, 1] (activity grows with density)"
+            )
+        if abs(values[0]) > tol or values[-1] <= 0:
+            raise ValueError(
+                f"{name} must satisfy f(0) = 0 (an empty plane sends nothing) and f(1) > 0"
+            )
+    else:
+        if np.any(np.diff(values) > tol):
+            raise ValueError(
+                f"{name} must be non-increasing on [0, 1] (mobility falls with density)"
+            )
+        if abs(values[-1]) > tol or values[0] <= 0:
+            raise ValueError(
+                f"{name} must satisfy g(1) = 0 (a full plane accepts nothing) and g(0) > 0"
+            )

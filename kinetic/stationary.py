@@ -7,11 +7,12 @@ unique root, found here in the logit variable ``z = log(rho/(1-rho))`` (Newton s
 bisection for built-in mobilities, bisection otherwise); ``lambda`` is fixed from the mass by
 Brent's method.
 
-Bidisperse (Eq. solution): ``rho^i_k = c_i x_i^k D^i(u_k)``; each plane solves
-``u = sum_i s_i c_i x_i^k D^i(u)`` (increasing left side, decreasing right side) and
-``(log c_s, log c_b)`` are fixed from the two species' masses by a damped Newton iteration with
-the exact mass Jacobian (the mass map is the gradient of a convex function, so its Jacobian is
-symmetric positive definite), with nested Brent iterations as a fallback.
+Several species (Eq. solution; bidisperse or hand-built, identity activities, any mobilities
+``g_i = g_i(0) h^{s_i}``): ``rho^i_k = c_i x_i^k g_i(u_k)``; each plane solves
+``u = sum_i s_i c_i x_i^k g_i(u)`` (increasing left side, decreasing right side) and the
+``log c_i`` are fixed from the species' masses by a damped Newton iteration with the exact mass
+Jacobian (the mass map is the gradient of a convex function, so its Jacobian is symmetric
+positive definite), with nested Brent iterations as a fallback for two species.
 """
 
 from __future__ import annotations
@@ -36,10 +37,10 @@ def stationary_profile(model: Model, mass: float | tuple[float, float]) -> np.nd
     ----------
     model : Model
         Any model; x must be > 0 (x = 0 has the step :func:`step_profile` as its limit).
-    mass : float or (float, float)
-        Total mass ``M = sum_k rho_k`` in planes for one species (0 < M < n_planes); for the
-        bidisperse model the pair ``(m_small, m_big)`` of grains per plane capacity, with
-        occupied volume ``m_small + alpha m_big < n_planes``.
+    mass : float or sequence of float
+        Total mass ``M = sum_k rho_k`` in planes for one species (0 < M < n_planes); for
+        several species one mass per species in grains per plane capacity (the bidisperse
+        pair ``(m_small, m_big)``), with occupied volume ``sum_i s_i m_i < n_planes``.
 
     Returns
     -------
@@ -56,16 +57,20 @@ def stationary_profile(model: Model, mass: float | tuple[float, float]) -> np.nd
         return _one_species(model, total)[None, :]
     masses = np.asarray(mass, dtype=float)
     if masses.shape != (model.n_species,):
-        raise ValueError(f"mass must be a pair (m_small, m_big) for the {model.kind} model")
-    for name, value in zip(("mass[0]", "mass[1]"), masses, strict=True):
-        _validate.real(name, float(value), low=0.0, low_open=True)
+        count = "a pair" if model.n_species == 2 else f"{model.n_species} values"
+        raise ValueError(
+            f"mass must be {count}, one per species {model.species_names}, for the "
+            f"{model.kind} model, got {mass!r}"
+        )
+    for i, value in enumerate(masses):
+        _validate.real(f"mass[{i}]", float(value), low=0.0, low_open=True)
     volume = float(model.sizes @ masses)
     if volume >= model.n_planes:
         raise ValueError(
-            f"mass: occupied volume m_small + alpha m_big = {volume:g} must be < n_planes = "
-            f"{model.n_planes}"
+            f"mass: occupied volume sum_i size_i m_i (m_small + alpha m_big) = {volume:g} must "
+            f"be < n_planes = {model.n_planes}"
         )
-    return _two_species(model, masses)
+    return _several_species(model, masses)
 
 
 def step_profile(n_planes: int, mass: float) -> np.ndarray:
@@ -152,9 +157,9 @@ def _bracket(fun, start: float) -> tuple[float, float]:
 
 
 # ------------------------------------------------------------------ two species
-def _two_species(model: Model, masses: np.ndarray) -> np.ndarray:
-    """Newton on (log c_s, log c_b) with the exact mass Jacobian; nested Brent as fallback."""
-    solver = _TwoSpecies(model)
+def _several_species(model: Model, masses: np.ndarray) -> np.ndarray:
+    """Newton on the log c_i with the exact mass Jacobian; nested Brent as fallback (S = 2)."""
+    solver = _SeveralSpecies(model)
     # The plane at the top of the packing (k ~ occupied volume V) has c_i x_i^V ~ O(1).
     volume = float(model.sizes @ masses)
     log_c = model.gamma * volume + np.log(masses / masses.sum())
@@ -179,10 +184,14 @@ def _two_species(model: Model, masses: np.ndarray) -> np.ndarray:
                 return rho
             break
         log_c, rho, jac = trial, rho_t, jac_t
+    if model.n_species != 2:
+        raise RuntimeError(
+            f"the stationary profile of {model.n_species} species did not converge (Newton)"
+        )
     return solver.nested(masses)
 
 
-class _TwoSpecies:
+class _SeveralSpecies:
     """Plane-by-plane solution of ``u = sum_i s_i c_i x_i^k g_i(u)`` (Eq. solution)."""
 
     def __init__(self, model: Model):
@@ -194,7 +203,14 @@ class _TwoSpecies:
     def _dlog_mobility(self, hole: np.ndarray) -> np.ndarray:
         """d log g_i / du at ``1 - u = hole``."""
         hole = np.maximum(hole, 1e-150)
-        return np.stack([-(m.power / hole + m.alpha / hole**2) for m in self.mobs])
+        return np.stack(
+            [
+                -(m.power / hole + m.alpha / hole**2)
+                if isinstance(m, FrustratedMobility)
+                else m.log_derivative(1.0 - hole)
+                for m in self.mobs
+            ]
+        )
 
     def volume(self, log_c: np.ndarray) -> np.ndarray:
         """logit of the occupied fraction u_k of every plane (safeguarded Newton)."""

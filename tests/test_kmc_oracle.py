@@ -32,9 +32,6 @@ N_REF = 2000  # reference replicas (pure Python, ~10 us per event)
 N_ENGINE = 4000  # engine replicas
 ALGORITHMS = ("tree", "rejection")
 
-HAS_ENGINE = hasattr(kinetic, "simulate_kmc")
-engine = pytest.mark.skipif(not HAS_ENGINE, reason="kinetic.simulate_kmc not written yet")
-
 
 # ============================================================================ statistics
 def z_threshold(n_comparisons: int) -> float:
@@ -454,7 +451,6 @@ def refuses(model: Model, algorithm: str) -> bool:
     )
 
 
-@engine
 @pytest.mark.parametrize("algorithm", ALGORITHMS)
 @pytest.mark.parametrize("name", list(CASES))
 def test_engine_matches_exact_law_and_reference(name, algorithm):
@@ -465,27 +461,21 @@ def test_engine_matches_exact_law_and_reference(name, algorithm):
         with pytest.raises(ValueError, match="rejection"):
             engine_counts(case.model, case.initial, case.capacity, case.times, 10, seed, algorithm)
         return
-    try:
-        counts, _ = engine_counts(
-            case.model,
-            case.initial,
-            case.capacity,
-            case.times,
-            N_ENGINE,
-            seed,
-            algorithm,
-            protocol=case.protocol,
-        )
-    except (ValueError, NotImplementedError, TypeError) as exc:
-        if case.model.kind != "custom":
-            raise
-        pytest.skip(f"engine refuses a hand-built two-species Model: {exc}")
+    counts, _ = engine_counts(
+        case.model,
+        case.initial,
+        case.capacity,
+        case.times,
+        N_ENGINE,
+        seed,
+        algorithm,
+        protocol=case.protocol,
+    )
     states, probs = exact_law(name)
     check_against_law(counts, states, probs, f"engine {algorithm} {name} vs exact law")
     check_two_samples(counts, reference_sample(name), f"engine {algorithm} {name} vs reference")
 
 
-@engine
 @pytest.mark.parametrize("algorithm", ALGORITHMS)
 @pytest.mark.parametrize("name", list(STATIONARY))
 def test_engine_long_time_law_matches_product_form(name, algorithm):
@@ -509,7 +499,6 @@ def test_engine_long_time_law_matches_product_form(name, algorithm):
     check_against_law(counts, states[:, None, :], pi[None, :], f"{name} stationary means")
 
 
-@engine
 @pytest.mark.parametrize("algorithm", ALGORITHMS)
 def test_engine_bidisperse_long_time_law(algorithm):
     """Bidisperse: no product form; the engine at T = 800 vs the generator's null vector."""
@@ -524,7 +513,6 @@ def test_engine_bidisperse_long_time_law(algorithm):
     check_against_law(counts, states, pi[None, :], f"bidisperse stationary {algorithm}")
 
 
-@engine
 @pytest.mark.parametrize("algorithm", ALGORITHMS)
 def test_engine_conserves_integers_per_replica(algorithm):
     """Every replica, every time: integer counts, species totals conserved, 0 <= u <= L."""
@@ -554,7 +542,6 @@ def test_engine_conserves_integers_per_replica(algorithm):
     assert np.all(np.asarray(events) >= 0) and np.sum(events) > 0
 
 
-@engine
 @pytest.mark.parametrize("algorithm", ALGORITHMS)
 def test_engine_seed_reproducible_and_float_initial(algorithm):
     """Same seed: same replicas; SeedSequence seeds; a 1-D density initial state is accepted."""
@@ -577,7 +564,6 @@ def test_engine_seed_reproducible_and_float_initial(algorithm):
         assert len({r.tobytes() for r in c[:, -1]}) > 1  # replicas are independent
 
 
-@engine
 @pytest.mark.parametrize("algorithm", ALGORITHMS)
 def test_engine_x_zero_only_moves_down(algorithm):
     """During the x = 0 rests of a tap protocol the energy sum_j j n_j never increases."""
@@ -595,7 +581,6 @@ def test_engine_x_zero_only_moves_down(algorithm):
     assert np.any(np.diff(energy, axis=1)[:, ~resting] > 0)  # the taps do lift grains
 
 
-@engine
 @pytest.mark.slow
 @pytest.mark.parametrize("algorithm", ALGORITHMS)
 @pytest.mark.parametrize("name", list(CASES))
@@ -603,7 +588,9 @@ def test_engine_matches_exact_law_high_statistics(name, algorithm):
     """Ten times the replicas of the default test, against the exact law only (power ~ 3x)."""
     case = CASES[name]
     if refuses(case.model, algorithm):
-        pytest.skip("rejection needs the identity activity (checked in the default test)")
+        with pytest.raises(ValueError, match="rejection"):
+            engine_counts(case.model, case.initial, case.capacity, case.times, 10, 1, algorithm)
+        return
     counts, _ = engine_counts(
         case.model,
         case.initial,
