@@ -13,7 +13,7 @@ import warnings
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.integrate import solve_ivp
+from scipy.integrate import BDF, LSODA, Radau
 
 from . import _validate
 from ._kernels import master_rodas
@@ -142,9 +142,32 @@ def solve_master(
         Tolerances of the stiff integrator; ``atol`` applies to densities (fractions of a plane).
     method : {"auto", "rodas4", "BDF", "Radau", "LSODA"}
         ``"rodas4"``: the compiled L-stable Rosenbrock integrator of
-        :mod:`kinetic._kernels.master_rodas` (built-in mobilities only; the fastest).  The scipy
-        integrators accept any model; BDF and Radau use the sparse analytic Jacobian, LSODA its
-        banded form.  ``"auto"`` (default) picks rodas4 when it applies, else BDF.
+        :mod:`kinetic._kernels.master_rodas` (built-in functions only).  The scipy integrators
+        accept any model; BDF and Radau use the sparse analytic Jacobian, LSODA its banded
+        form.  ``"auto"`` (default) follows :func:`auto_method`, chosen by measurement
+        (``benchmarks/bench_master.py``, AMD EPYC, 2 cores shared with other jobs, load 3-5,
+        OPENBLAS_NUM_THREADS=1; long run x = 0.1 to t = 1e12, 24 outputs, default
+        tolerances; median wall seconds of 3 interleaved runs, ``n = 1`` marked ``*``)::
+
+            model        K     rodas4    BDF     LSODA   Radau
+            mono        50      0.044    1.38    0.94    3.24
+            mono       200      0.38     1.95    1.74    4.46
+            mono      1000      7.8      9.9    16.1*     -
+            mono      2000     21.0*    15.9*   16.0*     -
+            bidisperse 100      0.19     1.53    0.99    3.43
+            bidisperse 500      3.6      9.0     4.5      -
+            bidisperse 1000    15.1*    26.6*   12.2      -
+            general     50       -       0.87    4.75    2.14
+            general    200       -       9.4     11.0     4.2
+
+        so rodas4 up to 1400 planes for one species (log-interpolated crossover with BDF
+        between 1000 and 2000) and 700 for two (between 500 and 1000; then LSODA); for user
+        functions BDF up to 100 planes and Radau above, where BDF and LSODA also lost
+        accuracy (max errors 1e-3 and 5e-6 against 9e-10 for Radau at 200 planes: the
+        clipped user activity cannot drive a negative excursion back).  Short runs (x = 0.5 to
+        t = 10) cost < 0.15 s with every method and do not change the choice (rodas4 was the
+        fastest for built-in functions at every size; LSODA 2-3x faster than BDF for user
+        functions, in absolute terms 0.03 s).  The chosen method is in ``stats["method"]``.
     top_tolerance : float
         A :class:`ColumnTooShortWarning` is issued if the top plane's occupied fraction exceeds
         this at any observation time.
@@ -152,9 +175,11 @@ def solve_master(
     Returns
     -------
     Trajectory
-        ``density`` of shape (n_times, n_species, n_planes); ``stats`` holds function and
-        Jacobian evaluations, wall time, the largest relative mass error and ``clipped``, the
-        largest round-off excursion below 0 removed from ``density``.
+        ``density`` of shape (n_times, n_species, n_planes); ``stats`` holds ``steps`` (the
+        integrator's accepted steps, for every method), ``rejected`` (rejected steps: counted
+        by rodas4, None for the scipy methods, which do not expose them), function and
+        Jacobian evaluations, the ``method`` used, wall time, the largest relative mass error
+        and ``clipped``, the largest round-off excursion below 0 removed from ``density``.
 
     Warns
     -----
@@ -174,14 +199,16 @@ def solve_master(
     protocol = Protocol.resolve(protocol, model.x, model.n_species)
 
     if method == "auto":
-        method = "rodas4" if _builtin_functions(model) else "BDF"
+        method = auto_method(model)
     elif method == "rodas4" and not _builtin_functions(model):
         raise ValueError("method 'rodas4' needs built-in mobilities; use 'BDF' for user f, g")
 
     start = _time.perf_counter()
     out = np.full((obs.size, model.n_species, model.n_planes), np.nan)
     y = _MasterSystem.pack(rho0)
-    status, counts = "success", {"nfev": 0, "njev": 0, "steps": 0, "rejected": 0}
+    # rejected steps are counted by the RODAS4 kernel only (scipy does not expose them)
+    rejected = 0 if method == "rodas4" else None
+    status, counts = "success", {"nfev": 0, "njev": 0, "steps": 0, "rejected": rejected}
     filled = 0
     if obs[0] == 0.0:
         out[0] = rho0
@@ -239,8 +266,31 @@ def solve_master(
         "wall_time": _time.perf_counter() - start,
         "mass_error": mass_error,
         "clipped": clipped,
+        "method": method,
     }
     return Trajectory(obs, out, model.species_names, status, metadata, stats=stats)
+
+
+#: "auto": the largest column (planes) for which RODAS4 is chosen, by number of species
+AUTO_RODAS4_PLANES = {1: 1400, 2: 700}
+#: "auto" with user functions: BDF up to this many planes, Radau above
+AUTO_USER_BDF_PLANES = 100
+
+
+def auto_method(model: Model) -> str:
+    """The integrator ``solve_master(method="auto")`` uses for ``model`` (by measurement).
+
+    Built-in functions (identity activity, frustrated mobility): ``"rodas4"`` for columns of
+    at most ``AUTO_RODAS4_PLANES[n_species]`` planes, above that ``"BDF"`` for one species and
+    ``"LSODA"`` for more.  User functions: ``"BDF"`` up to ``AUTO_USER_BDF_PLANES`` planes,
+    ``"Radau"`` above.  See :func:`solve_master` for the measurements behind these numbers.
+    """
+    if _builtin_functions(model):
+        limit = AUTO_RODAS4_PLANES.get(model.n_species, AUTO_RODAS4_PLANES[2])
+        if model.n_planes <= limit:
+            return "rodas4"
+        return "BDF" if model.n_species == 1 else "LSODA"
+    return "BDF" if model.n_planes <= AUTO_USER_BDF_PLANES else "Radau"
 
 
 def _builtin_functions(model: Model) -> bool:
@@ -302,35 +352,48 @@ class _RodasStepper:
         return state.ravel(), True, ""
 
 
+_SCIPY_SOLVERS = {"BDF": BDF, "Radau": Radau, "LSODA": LSODA}
+
+
 def _scipy_segment(model, y, t_start, t_stop, x, inside, out, counts, method, rtol, atol):
-    """One protocol segment with a scipy integrator and the sparse analytic Jacobian."""
+    """One protocol segment with a scipy integrator and the sparse analytic Jacobian.
+
+    The solver object is stepped by hand (what ``solve_ivp`` does inside) so that its steps
+    can be counted: each successful ``step()`` is one accepted step of BDF, Radau or LSODA
+    (LSODA is called with ``itask = 5``, one internal step).  scipy does not expose rejected
+    steps, so ``counts["rejected"]`` stays None for these methods.  Observations inside a step
+    come from the solver's dense output, exactly as with ``solve_ivp(t_eval=...)``.
+    """
     system = _MasterSystem(model, x, atol)
-    # The segment's end is always evaluated: it is the next segment's initial state.
-    t_eval = inside if inside.size and inside[-1] == t_stop else np.append(inside, t_stop)
     band = 2 * model.n_species - 1
     if method == "LSODA":
         kwargs = {"lband": band, "uband": band, "jac": _banded(system.jacobian, band)}
     else:
         kwargs = {"jac": system.jacobian}
-    result = solve_ivp(  # in time since the segment start, as for RODAS4
-        system.rhs,
-        (0.0, t_stop - t_start),
-        y,
-        method=method,
-        t_eval=t_eval - t_start,
-        rtol=rtol,
-        atol=atol,
-        **kwargs,
+    # in time since the segment start, as for RODAS4
+    local = inside - t_start
+    solver = _SCIPY_SOLVERS[method](
+        system.rhs, 0.0, y, t_stop - t_start, rtol=rtol, atol=atol, **kwargs
     )
-    counts["nfev"] += result.nfev
-    counts["njev"] += result.njev
-    counts["steps"] += len(result.t)
-    if not result.success:
-        t_fail = result.t[-1] if len(result.t) else t_start
-        return y, False, f"failed at t = {t_fail:.6g}: {result.message}"
-    for j in range(inside.size):
-        out[j] = system.unpack(result.y[:, j])
-    return result.y[:, -1].copy(), True, ""
+    filled = 0
+    while solver.status == "running":
+        message = solver.step()
+        if solver.status == "failed":
+            break
+        counts["steps"] += 1
+        last = int(np.searchsorted(local, solver.t, side="right"))
+        if last > filled:
+            at = local[filled:last]
+            values = solver.dense_output()(at).T if at[0] < solver.t else None
+            for j, t_obs in enumerate(at):
+                state = solver.y if t_obs == solver.t else values[j]
+                out[filled + j] = system.unpack(state)
+            filled = last
+    counts["nfev"] += solver.nfev
+    counts["njev"] += solver.njev
+    if solver.status == "failed":
+        return y, False, f"failed at t = {t_start + solver.t:.6g}: {message}"
+    return solver.y.copy(), True, ""
 
 
 def _banded(jac, band: int):

@@ -520,7 +520,7 @@ def test_trajectory_contents_and_method_choice():
     assert traj.stats["steps"] > 0 and traj.stats["nfev"] > 0
     assert traj.stats["mass_error"] < 1e-13
     general = solve_master(general_model(20), loose(20, 8), [1.0])
-    assert general.metadata["method"] == "BDF"
+    assert general.metadata["method"] == "BDF" == general.stats["method"]
     # a scalar time and a 1-D initial profile are accepted for one species
     assert solve_master(model, loose(20, 8), 3.0).density.shape == (1, 1, 20)
 
@@ -592,3 +592,56 @@ def test_large_negative_excursions_are_reported():
         loose = kinetic.solve_master(model, rho0, times, method="BDF", rtol=1e-3, atol=1e-6)
     assert loose.stats["clipped"] > 1e3 * 1e-6
     assert np.all(loose.density >= 0.0)
+
+
+# --------------------------------------------------------------------------- step counts
+@pytest.mark.parametrize("method", ["BDF", "Radau", "LSODA"])
+def test_scipy_steps_are_the_integrators_accepted_steps(method):
+    """``stats["steps"]`` is the number of accepted steps, not of outputs: equal to the step
+    count of ``solve_ivp`` without ``t_eval`` (which returns every step), far above the three
+    outputs of this stiff run, with the same densities as ``solve_ivp(t_eval=...)``."""
+    model = Model.monodisperse(30, 0.3, 1.0)
+    rho0 = loose(30, 15)
+    times = np.array([1.0, 1e4, 1e8])
+    traj = solve_master(model, rho0, times, method=method, top_tolerance=1.0)
+    system = kinetic.master._MasterSystem(model, model.x)
+    band = 1
+    jac = kinetic.master._banded(system.jacobian, band) if method == "LSODA" else system.jacobian
+    extra = {"lband": band, "uband": band} if method == "LSODA" else {}
+    y0 = system.pack(model.as_density(rho0))
+    kwargs = {"method": method, "rtol": 1e-8, "atol": 1e-12, "jac": jac, **extra}
+    every = solve_ivp(system.rhs, (0.0, times[-1]), y0, **kwargs)
+    at_times = solve_ivp(system.rhs, (0.0, times[-1]), y0, t_eval=times, **kwargs)
+    assert traj.stats["steps"] == every.t.size - 1
+    assert traj.stats["steps"] > 30 * times.size
+    assert traj.stats["nfev"] == at_times.nfev
+    assert traj.stats["rejected"] is None  # scipy does not expose rejected steps
+    np.testing.assert_allclose(traj.density[:, 0].T, at_times.y, rtol=0, atol=1e-13)
+
+
+def test_rodas_counts_accepted_and_rejected_steps():
+    model = Model.monodisperse(30, 0.3, 1.0)
+    traj = solve_master(model, loose(30, 15), [1.0, 1e4, 1e8], method="rodas4", top_tolerance=1)
+    assert traj.stats["steps"] > 30 * 3 and isinstance(traj.stats["rejected"], int)
+    # six stages per attempted step (one RHS call each): accepted + rejected attempts
+    assert traj.stats["nfev"] == 6 * (traj.stats["steps"] + traj.stats["rejected"])
+
+
+AUTO_CASES = [  # (model, documented choice of solve_master's "auto")
+    (Model.monodisperse(40, 0.5), "rodas4"),
+    (Model.monodisperse(1400, 0.5), "rodas4"),
+    (Model.monodisperse(1401, 0.5), "BDF"),
+    (Model.bidisperse(700, 0.5), "rodas4"),
+    (Model.bidisperse(701, 0.5), "LSODA"),
+    (general_model(100), "BDF"),
+    (general_model(101), "Radau"),
+]
+
+
+@pytest.mark.parametrize(("model", "expected"), AUTO_CASES, ids=lambda v: getattr(v, "kind", v))
+def test_auto_follows_the_documented_rule(model, expected):
+    assert kinetic.master.auto_method(model) == expected
+    rho0 = np.zeros((model.n_species, model.n_planes))
+    rho0[:, :10] = 0.2
+    traj = solve_master(model, rho0, [1e-3])
+    assert traj.stats["method"] == traj.metadata["method"] == expected
