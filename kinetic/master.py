@@ -165,9 +165,10 @@ def solve_master(
         functions BDF up to 100 planes and Radau above, where BDF and LSODA also lost
         accuracy (max errors 1e-3 and 5e-6 against 9e-10 for Radau at 200 planes: the
         clipped user activity cannot drive a negative excursion back).  Short runs (x = 0.5 to
-        t = 10) cost < 0.15 s with every method and do not change the choice (rodas4 was the
-        fastest for built-in functions at every size; LSODA 2-3x faster than BDF for user
-        functions, in absolute terms 0.03 s).  The chosen method is in ``stats["method"]``.
+        t = 10) cost < 0.15 s with every method and do not change the choice (rodas4 fastest
+        for built-in functions up to 1000 planes, LSODA by ~0.01 s at 2000 mono and 1000
+        bidisperse; LSODA 2-3x faster than BDF for user functions, in absolute terms
+        0.04 s).  The chosen method is in ``stats["method"]``.
     top_tolerance : float
         A :class:`ColumnTooShortWarning` is issued if the top plane's occupied fraction exceeds
         this at any observation time.
