@@ -15,6 +15,44 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
+# Parametrized variants that take several seconds each: a sibling variant of the same test
+# keeps its claim in the default suite, and CI runs these too (``-m slow``).  Whole tests
+# that are long carry ``@pytest.mark.slow`` where they are defined.
+SLOW_VARIANTS = {
+    "test_master.py::test_default_tolerance_is_accurate_from_1e_minus_3_to_1e14[rodas4-strong]",
+    "test_master.py::test_default_tolerance_is_accurate_from_1e_minus_3_to_1e14[rodas4-bi]",
+    "test_master.py::test_mass_is_conserved_and_densities_stay_physical[bi-Radau-taps]",
+    "test_master.py::test_mass_is_conserved_and_densities_stay_physical[bi-Radau-ramp]",
+    "test_master.py::test_scipy_methods_survive_late_protocol_switches[100000000.0-Radau]",
+    "test_master.py::test_scipy_methods_survive_late_protocol_switches[10000000000.0-Radau]",
+    "test_acceleration.py::test_the_exact_finite_L_stationary_law_is_kept[monodisperse]",
+    "test_resume.py::test_interrupted_run_resumes_bit_for_bit[15]",
+    "test_kmc_composition.py::test_matches_exact_law_of_the_chain[taps]",
+    "test_kmc_composition.py::test_matches_exact_law_of_the_chain[general]",
+    "test_kmc_composition.py::test_matches_exact_law_of_the_chain[bidisperse]",
+    "test_kmc_composition.py::test_same_law_as_tree[taps]",
+    "test_kmc_oracle.py::test_reference_long_time_law_matches_product_form[general]",
+    "test_kmc_oracle.py::test_reference_long_time_law_matches_product_form[mono_alpha0]",
+    "test_kmc_oracle.py::test_reference_matches_exact_transient_law[taps]",
+    "test_kmc_oracle.py::test_reference_matches_exact_transient_law[bidisperse_steps]",
+    "test_kmc_oracle.py::test_reference_matches_exact_transient_law[custom_overfill]",
+}
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(config, items):
+    """Mark :data:`SLOW_VARIANTS` slow (before ``-m`` selects); a listed variant that its
+    file no longer has is an error, so the list cannot silently go stale."""
+    ids = {item.nodeid.rsplit("/", 1)[-1]: item for item in items}
+    functions = {name.split("[")[0] for name in ids}
+    whole = not any("::" in arg for arg in config.args)  # no single tests asked for by id
+    missing = sorted(v for v in SLOW_VARIANTS if v.split("[")[0] in functions and v not in ids)
+    if whole and missing:
+        raise pytest.UsageError(f"conftest SLOW_VARIANTS names tests that do not exist: {missing}")
+    for name in SLOW_VARIANTS & set(ids):
+        ids[name].add_marker(pytest.mark.slow)
+
+
 @pytest.fixture
 def rng():
     """A seeded generator: tests draw their randomness from it, never from global state."""

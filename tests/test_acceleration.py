@@ -504,6 +504,7 @@ def test_the_exact_finite_L_stationary_law_is_kept(which):
     assert np.abs((mean_field - mean) / np.sqrt(var / replicas)).max() > 2 * limit
 
 
+@pytest.mark.slow  # long: runs in CI with -m slow
 def test_error_falls_as_the_margin_grows():
     """A collapsing column (x = 0.5) against the exact chain: the largest relative error of
     1 - <rho_0..9> over t <= 1e4 falls steeply with the margin (fitted log-log slope), and at

@@ -23,6 +23,35 @@ def _kinetic(*args, cwd=None):
     )
 
 
+# Tiny configs of two studies: the command line's folder and error handling does not depend on
+# a study's size, so these tests run in a fraction of a second each.
+TINY = (
+    'study = "kmc_vs_ode"\nseed = 1\n[model]\nn_planes = 6\nx = 0.5\n'
+    "[initial]\ndensity = 0.5\nfill = 0.5\n[times]\nvalues = [0.5, 5.0]\n"
+    "[kmc]\ncapacities = [10, 20]\nreplicas = 4\n"
+)
+TINY_OTHER = (
+    'study = "stationary"\n[model]\nn_planes = 20\nx = 0.5\n'
+    "[stationary]\nmass = 4.0\nprofile_x = [0.5]\nratio_x_count = 2\nratio_x_min = 0.1\n"
+)
+
+
+@pytest.fixture
+def tiny(tmp_path):
+    """Paths of the two tiny configs, in their own folder."""
+    folder = tmp_path / "configs"
+    folder.mkdir()
+    (folder / "tiny.toml").write_text(TINY)
+    (folder / "other.toml").write_text(TINY_OTHER)
+    return folder / "tiny.toml", folder / "other.toml"
+
+
+def _one_error_line(capsys) -> str:
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("kinetic: error:"), lines
+    return lines[0]
+
+
 def test_list_names_every_study_with_a_description(capsys):
     assert main(["list"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
@@ -50,16 +79,24 @@ def test_help_everywhere(args):
         ("study = 'kmc_vs_ode'\n[model]\nx = 0.5\n[times]\nvalues=[1.0]\n", "n_planes"),
     ],
 )
-def test_errors_are_one_line_and_nonzero(tmp_path, content, expected):
+def test_errors_are_one_line_and_nonzero(tmp_path, capsys, content, expected):
     config = tmp_path / "bad.toml"
     if content is not None:
         config.write_text(content)
-    result = _kinetic("run", str(config), "-o", str(tmp_path / "out"), "--no-progress")
-    assert result.returncode == 2
-    assert "Traceback" not in result.stderr
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("kinetic: error:"), result.stderr
-    assert expected in lines[0]
+    assert main(["run", str(config), "-o", str(tmp_path / "out"), "--no-progress"]) == 2
+    assert expected in _one_error_line(capsys)
+    assert not (tmp_path / "out").exists()
+
+
+def test_the_installed_command_prints_one_line_without_traceback(tmp_path):
+    """The real console entry point, in its own process: errors at the command line are one
+    line and status 2 (the in-process tests above check each message)."""
+    config = tmp_path / "bad.toml"
+    config.write_text("study = 'kmc_vs_ode'\n[model\nx = 1")
+    for args in (["run", str(config)], ["run", "no_such_study"], ["plot", str(tmp_path)]):
+        result = _kinetic(*args)
+        assert result.returncode == 2 and "Traceback" not in result.stderr, result.stderr
+        assert len(result.stderr.strip().splitlines()) == 1, result.stderr
 
 
 @pytest.mark.parametrize(
@@ -98,80 +135,77 @@ def _snapshot(folder):
     }
 
 
-def test_a_folder_holding_another_run_is_refused_and_left_untouched(tmp_path):
+def test_a_folder_holding_another_run_is_refused_and_left_untouched(tmp_path, tiny, capsys):
+    config, other = (str(p) for p in tiny)
     out = tmp_path / "run"
-    quick = ["--smoke", "-o", str(out), "--no-progress", "--no-plot"]
-    assert main(["run", "kmc_vs_ode", *quick]) == 0
+    quick = ["-o", str(out), "--no-progress", "--no-plot"]
+    assert main(["run", config, *quick]) == 0
     before = _snapshot(out)
-    for other in (["run", "lyapunov", *quick], ["run", "kmc_vs_ode", *quick, "--seed", "3"]):
-        result = _kinetic(*other)
-        assert result.returncode == 2 and "Traceback" not in result.stderr
-        lines = result.stderr.strip().splitlines()
-        assert len(lines) == 1 and "holds a finished smoke 'kmc_vs_ode' run" in lines[0], lines
-        assert "--overwrite" in lines[0]
+    for args in (["run", other, *quick], ["run", config, *quick, "--seed", "3"]):
+        capsys.readouterr()
+        assert main(args) == 2
+        line = _one_error_line(capsys)
+        assert "holds a finished 'kmc_vs_ode' run, seed 1" in line and "--overwrite" in line
         assert _snapshot(out) == before  # byte for byte, not even rewritten
     # a config refused by its schema, even with --overwrite or --resume, touches nothing
-    (tmp_path / "configs").mkdir()
     bad = tmp_path / "configs" / "bad.toml"
-    text = experiments.config_path("kmc_vs_ode").read_text()
-    bad.write_text(text.replace("alpha = 1.0", "aplha = 1.0"))
+    bad.write_text(TINY.replace("x = 0.5", "xx = 0.5"))
     for extra in ([], ["--overwrite"], ["--resume"]):
-        result = _kinetic("run", str(bad), *quick, *extra)
-        assert result.returncode == 2 and "did you mean 'alpha'?" in result.stderr
+        assert main(["run", str(bad), *quick, *extra]) == 2
+        assert "did you mean 'x'?" in _one_error_line(capsys)
         assert _snapshot(out) == before
-    assert main(["run", "kmc_vs_ode", *quick]) == 0  # the same run again is allowed
+    assert main(["run", config, *quick]) == 0  # the same run again is allowed
     # --overwrite removes the old results first: nothing of the old run survives
-    assert main(["run", "lyapunov", *quick, "--overwrite"]) == 0
-    assert json.loads((out / "meta.json").read_text())["study"] == "lyapunov"
-    assert not (out / "profiles.csv").exists()
+    assert main(["run", other, *quick, "--overwrite"]) == 0
+    assert json.loads((out / "meta.json").read_text())["study"] == "stationary"
+    assert not (out / "profiles.csv").read_text().startswith("time")  # the stationary one
+    assert not (out / "summary.csv").read_text().startswith("capacity")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["configs", "run"]  # no leftovers
 
 
-def test_a_folder_that_holds_no_run_is_never_used(tmp_path):
+def test_a_folder_that_holds_no_run_is_never_used(tmp_path, tiny, capsys):
     (tmp_path / "notes.txt").write_text("my thesis")
-    args = ["run", "kmc_vs_ode", "--smoke", "-o", str(tmp_path), "--no-progress"]
+    args = ["run", str(tiny[0]), "-o", str(tmp_path), "--no-progress"]
     for extra in ([], ["--overwrite"]):
-        result = _kinetic(*args, *extra)
-        assert result.returncode == 2 and "holds no kinetic run" in result.stderr
-    assert [p.name for p in tmp_path.iterdir()] == ["notes.txt"]
-    result = _kinetic(*args, "--resume", "--overwrite")
-    assert result.returncode == 2 and "not both" in result.stderr
+        assert main([*args, *extra]) == 2
+        assert "holds no kinetic run" in _one_error_line(capsys)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["configs", "notes.txt"]
+    assert main([*args, "--resume", "--overwrite"]) == 2
+    assert "not both" in _one_error_line(capsys)
 
 
-def test_a_run_refused_by_validation_creates_nothing(tmp_path):
+def test_a_run_refused_by_validation_creates_nothing(tmp_path, capsys):
     config = tmp_path / "bad.toml"
-    config.write_text(
-        "study = 'kmc_vs_ode'\n[model]\nn_planes = 10\nx = 2.0\n[times]\nvalues=[1.0]\n"
-    )
-    result = _kinetic("run", str(config), "-o", str(tmp_path / "out"), "--no-progress")
-    assert result.returncode == 2 and "x must be" in result.stderr
+    config.write_text(TINY.replace("x = 0.5", "x = 2.0"))
+    assert main(["run", str(config), "-o", str(tmp_path / "out"), "--no-progress"]) == 2
+    assert "x must be" in _one_error_line(capsys)
     assert not (tmp_path / "out").exists()
 
 
-def test_plot_of_an_unfinished_run_says_so_in_one_line(tmp_path):
-    assert main(["run", "kmc_vs_ode", "--smoke", "-o", str(tmp_path), "--no-progress"]) == 0
-    meta = json.loads((tmp_path / "meta.json").read_text())
-    (tmp_path / "meta.json").write_text(json.dumps({**meta, "complete": False}))
-    result = _kinetic("plot", str(tmp_path))
-    lines = result.stderr.strip().splitlines()
-    assert result.returncode == 2 and len(lines) == 1 and "unfinished" in lines[0], lines
-    (tmp_path / "meta.json").write_text(json.dumps(meta))
-    (tmp_path / "profiles.csv").unlink()
-    result = _kinetic("plot", str(tmp_path))
-    lines = result.stderr.strip().splitlines()
-    assert result.returncode == 2 and len(lines) == 1 and "missing profiles.csv" in lines[0], lines
+def test_plot_of_an_unfinished_run_says_so_in_one_line(tmp_path, tiny, capsys):
+    out = tmp_path / "run"
+    assert main(["run", str(tiny[0]), "-o", str(out), "--no-progress", "--no-plot"]) == 0
+    meta = json.loads((out / "meta.json").read_text())
+    (out / "meta.json").write_text(json.dumps({**meta, "complete": False}))
+    capsys.readouterr()
+    assert main(["plot", str(out)]) == 2
+    assert "unfinished" in _one_error_line(capsys)
+    (out / "meta.json").write_text(json.dumps(meta))
+    (out / "profiles.csv").unlink()
+    assert main(["plot", str(out)]) == 2
+    assert "missing profiles.csv" in _one_error_line(capsys)
 
 
-def test_unknown_builtin_and_plot_without_run(tmp_path):
-    result = _kinetic("run", "no_such_study")
-    assert result.returncode == 2 and "unknown study" in result.stderr
-    assert "Traceback" not in result.stderr
-    result = _kinetic("plot", str(tmp_path))
-    assert result.returncode == 2 and "no finished run" in result.stderr
+def test_unknown_builtin_and_plot_without_run(tmp_path, capsys):
+    assert main(["run", "no_such_study"]) == 2
+    assert "unknown study" in _one_error_line(capsys)
+    assert main(["plot", str(tmp_path)]) == 2
+    assert "no finished run" in _one_error_line(capsys)
 
 
-def test_kmc_vs_ode_smoke_end_to_end(tmp_path):
-    assert main(["run", "kmc_vs_ode", "--smoke", "-o", str(tmp_path), "--no-progress"]) == 0
+def test_kmc_vs_ode_smoke_end_to_end(smoke_run, smoke_figures):
+    tmp_path = smoke_run("kmc_vs_ode")
+    smoke_figures("kmc_vs_ode")
     profiles = pd.read_csv(tmp_path / "profiles.csv")
     assert {"time", "plane", "species", "capacity", "mean", "sem", "ode", "z"} <= set(profiles)
     summary = pd.read_csv(tmp_path / "summary.csv")
@@ -189,8 +223,8 @@ def test_kmc_vs_ode_smoke_end_to_end(tmp_path):
     assert (tmp_path / "kmc_vs_ode.pdf").is_file()
 
 
-def test_same_seed_same_csv_and_seed_flag_changes_it(tmp_path):
-    args = ["run", "kmc_vs_ode", "--smoke", "--no-progress", "--no-plot"]
+def test_same_seed_same_csv_and_seed_flag_changes_it(tmp_path, tiny):
+    args = ["run", str(tiny[0]), "--no-progress", "--no-plot"]
     assert main([*args, "-o", str(tmp_path / "a"), "--workers", "1"]) == 0
     assert main([*args, "-o", str(tmp_path / "b"), "--workers", "2"]) == 0
     assert main([*args, "-o", str(tmp_path / "c"), "--seed", "5"]) == 0

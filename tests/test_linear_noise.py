@@ -117,6 +117,7 @@ def test_covariance_keeps_the_masses_and_is_positive():
     np.testing.assert_allclose(big["mean"], out.mean_field[2, 1] + out.correction[2, 1])
 
 
+@pytest.mark.slow  # long: runs in CI with -m slow
 def test_the_three_steppers_agree_and_converge_at_second_order(monkeypatch):
     """Force each stepper on one problem (mono, loose start); the frozen-Jacobian steps converge
     at second order in the step (fitted), RK4 substeps agree with the fine solution."""

@@ -319,6 +319,7 @@ _GENERAL_SETTINGS = {
 }
 
 
+@pytest.mark.slow  # long: runs in CI with -m slow
 @settings(max_examples=20, deadline=timedelta(seconds=5), **_GENERAL_SETTINGS)
 @given(_general_cases())
 def test_f_never_increases_general_models(case):

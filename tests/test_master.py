@@ -208,6 +208,7 @@ def test_default_tolerance_is_accurate_from_1e_minus_3_to_1e14(kind, method):
     assert error.max() <= 1e-7, (LOG_TIMES[np.argmax(error)], error.max())
 
 
+@pytest.mark.slow  # long: runs in CI with -m slow
 def test_error_shrinks_with_tolerance():
     model, rho0 = Model.monodisperse(40, 0.5, 1.0), loose(40, 16)
     times = np.logspace(-2, 6, 12)
@@ -367,6 +368,7 @@ def test_protocol_segment_without_observations_and_zero_length_horizon():
     np.testing.assert_array_equal(only_zero.density[0, 0], rho0)
 
 
+@pytest.mark.slow  # long: runs in CI with -m slow
 def test_taps_protocol_matches_piecewise_hand_integration():
     model = Model.monodisperse(30, 0.5, 1.0)
     rho0 = loose(30, 12)

@@ -548,6 +548,7 @@ def test_cli_errors_are_one_line(tmp_path):
     assert result.returncode == 2 and "unknown table [initial]" in result.stderr
 
 
+@pytest.mark.slow  # long: runs in CI with -m slow
 def test_cli_sigint_then_resume_matches_uninterrupted(tmp_path):
     cfg = copy.deepcopy(BASE)
     # ~0.25 s per replica (2.5e6 events), 6 points: the first point is reduced (its ODE solved, its

@@ -31,6 +31,9 @@ import pytest
 
 distributed = pytest.importorskip("distributed")
 
+# A real scheduler and worker processes: about a minute in all, so run with -m slow (CI does).
+pytestmark = pytest.mark.slow
+
 REPO = Path(__file__).resolve().parents[1]
 RUN_TIMEOUT = 180.0  # seconds for one `kinetic run`: a hang fails instead of blocking CI
 START_TIMEOUT = 60.0  # seconds for the scheduler and the workers to come up
