@@ -3,10 +3,10 @@
 The column starts loose (a uniform block, docs/physics.md "Compaction") and x follows
 :meth:`kinetic.Protocol.ramp`: up through ``levels`` and back down, ``dwell`` per level, for
 ``cycles`` cycles.  At the end of every dwell the bulk density ``M / (2<k> + 1)``
-(:func:`kinetic.bulk_density`) is recorded for the master equation (Eq. n-plan, with the
-mobility of Eq. drho) and for the KMC ensemble (mean and standard error over replicas).  Beside
+(:func:`kinetic.bulk_density`) is recorded for the master equation (paper Eq. (1), with the
+mobility of paper Eq. (2)) and for the KMC ensemble (mean and standard error over replicas).  Beside
 them the bulk density of the stationary state at each level (the minimum of the Lyapunov
-functional, Eqs. functional, funcmono; :func:`kinetic.stationary_profile`) at the same mass.
+functional, paper Eqs. (3), (4); :func:`kinetic.stationary_profile`) at the same mass.
 
 What the study shows: the first up-branch is irreversible (the loose packing compacts while x
 rises, so its density first grows with x and then falls); once x has visited the top level,

@@ -1,4 +1,4 @@
-"""Compaction from a loose packing (paper Eqs. n-plan, drho): fifteen decades at small x.
+"""Compaction from a loose packing (paper Eqs. (1), (2)): fifteen decades at small x.
 
 Three protocols from the same loose start: fixed x, x = 0 (the relaxation phase of a tap) and
 taps (x = x0 for tau0, then x = 0 for ``rest``, observed at the end of each rest).  The ODE
@@ -11,7 +11,7 @@ for any to be scaled, so acceleration would change nothing.  The KMC starts from
 (:func:`kinetic.counts_from_density`) and every ODE starts from exactly that state.
 
 Observables: bottom density rho_0, mean of the lowest planes, bulk density M/(2<k>+1),
-energy sum k rho_k and the Lyapunov functional F (Eq. functional; undefined at x = 0, left
+energy sum k rho_k and the Lyapunov functional F (paper Eq. (3); undefined at x = 0, left
 empty); for the ODE, ``mean_height`` is the centre of mass sum k rho_k / M, which the tracers'
 mean height estimates.
 

@@ -1,6 +1,6 @@
 """Continuum limit: master-equation profiles at several eps collapse onto the PDE.
 
-Reproduces the diffusive limit of the paper (Eqs. continuum1, continuum2, cahn).  The PDE
+Reproduces the diffusive limit of the paper (Eqs. (19), (20), (21)).  The PDE
 
     d_tau u = d_X (D(u) d_X mu),   D = f g,   mu = beta X - log(g/f)(u)
 
@@ -8,14 +8,14 @@ is solved on ``0 <= X <= height`` with zero flux at the floor and the lid
 (:func:`kinetic.solve_continuum`, a fine grid of ``reference_cells`` cells).  For every eps the
 discrete model of ``K = height/eps`` planes with ``p_down - p_up = eps beta / 2``, i.e.
 ``x = (1 - eps beta/2)/(1 + eps beta/2)``, is integrated with :func:`kinetic.solve_master`
-(Eq. dymogen with f = rho and the mobility of Eq. drho) from ``u0(X_k)`` and observed at
+(paper Eq. (16) with f = rho and the mobility of paper Eq. (2)) from ``u0(X_k)`` and observed at
 master time ``t = 2 tau / eps^2``; plane k sits at the cell centre ``X_k = eps (k + 1/2)``
 (the floor condition is the face X = 0, the lid the face X = height), which makes the two agree
 to O(eps^2) (with ``X = eps k`` only to O(eps); see :mod:`kinetic.continuum`).
 
-Free energies.  The PDE's is ``F[u] = int (beta u X - S(u)) dX`` (Eq. continuum2), evaluated by
+Free energies.  The PDE's is ``F[u] = int (beta u X - S(u)) dX`` (paper Eq. (20)), evaluated by
 :func:`kinetic.continuum_free_energy` on its grid.  The discrete Lyapunov functional
-``F_K = sum_k (gamma k rho_k - S(rho_k))`` (Eqs. functional, funcmonogen; gamma = log(1/x))
+``F_K = sum_k (gamma k rho_k - S(rho_k))`` (paper Eqs. (3), (17); gamma = log(1/x))
 is mapped as
 
     F_mapped = eps F_K + gamma eps M / 2 = eps sum_k ((gamma/eps) X_k rho_k - S(rho_k)),
@@ -24,7 +24,7 @@ the midpoint rule of F with ``beta`` replaced by ``gamma/eps = beta (1 + (eps be
 ...)``: it differs from F[u] by O(eps^2) and, being the discrete Lyapunov functional up to the
 factor eps and a constant (M is conserved), it never increases.  Its rate is
 ``dF_mapped/dtau = eps (dt/dtau) dF_K/dt = (2/eps) dF_K/dt`` (:func:`kinetic.free_energy_rate`);
-the PDE's is :func:`kinetic.continuum_dissipation` (Eq. cahn).
+the PDE's is :func:`kinetic.continuum_dissipation` (paper Eq. (21)).
 
 Outputs: ``profiles.csv`` (eps, tau, X, u_discrete, u_pde: the PDE interpolated by a cubic
 spline at X_k), ``free_energy.csv`` (solver = master | pde, eps (the grid spacing for the PDE),

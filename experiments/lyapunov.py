@@ -1,14 +1,15 @@
 """The Lyapunov functional of the bidisperse model and its stationary temperature.
 
-The free energy of Eq. (functional2) with the entropy of Eq. (entropy),
+The free energy of paper Eq. (10) with the entropy of paper Eq. (11),
 
     F = sum_k [ sum_i gamma_i k rho^i_k - S(rho^s_k, rho^b_k) ],   gamma_i = log(1/x_i),
 
-(the energy counts grains: docs/physics.md) decreases along the master equation (Eq. dymo) with the
-exact rate ``dF/dt = -sum (A - B) log(A/B) <= 0`` (:func:`kinetic.free_energy_rate`) and is
-minimal, at fixed masses, in the stationary state (:func:`kinetic.stationary_profile`).  There
-``dS/dE = S'_i(k+1) - S'_i(k) = log(1/x)`` on every bond and for both species (Eqs. temp,
-temp2): ``log(1/x)`` plays the part of an inverse temperature.
+(the energy counts grains: docs/physics.md) decreases along the master equation (paper
+Eq. (9)) with the exact rate ``dF/dt = -sum (A - B) log(A/B) <= 0``
+(:func:`kinetic.free_energy_rate`) and is minimal, at fixed masses, in the stationary state
+(:func:`kinetic.stationary_profile`).  There
+``dS/dE = S'_i(k+1) - S'_i(k) = log(1/x)`` on every bond and for both species (paper Eqs. (14),
+(15)): ``log(1/x)`` plays the part of an inverse temperature.
 
 The study follows F(t) and dF/dt along the ODE and for KMC ensembles at several plane
 capacities L: the mean over replicas of F(replica density), which stays above the ODE by a
@@ -61,8 +62,8 @@ from kinetic.workflow.runs import RunContext
 from kinetic.workflow.schema import setting
 
 DESCRIPTION = (
-    "Lyapunov functional (Eq. functional2): F(t), dF/dt <= 0 for ODE and KMC; "
-    "stationary dS/dE = log(1/x) for both species (Eq. temp2)"
+    "Lyapunov functional (paper Eq. (10)): F(t), dF/dt <= 0 for ODE and KMC; "
+    "stationary dS/dE = log(1/x) for both species (paper Eq. (15))"
 )
 
 
@@ -240,7 +241,7 @@ def _fluctuation_excess(density: np.ndarray, capacity: int) -> float:
 
 # ---------------------------------------------------------------------------- dS/dE
 def _slope_stats(model: Model, density: np.ndarray, min_density: float) -> list[dict]:
-    """dS/dE (Eq. temp) per species over the bonds where both species are present on both
+    """dS/dE (paper Eq. (14)) per species over the bonds where both species are present on both
     planes (above ``min_density``, so that tail round-off does not enter)."""
     slope = entropy_slope(model, density)  # (S, K-1)
     present = np.all(density > min_density, axis=0)

@@ -1,24 +1,24 @@
-"""Segregation of big grains on top of small ones in the bidisperse model (paper Fig. segfig).
+"""Segregation of big grains on top of small ones in the bidisperse model (paper Fig. 1).
 
 Big grains occupy ``alpha = 2`` sites and are more frustrated, ``D^b = (D^s)^alpha``
-(paper Eq. dymo).  The unique stationary state (Eq. solution) is
+(paper Eq. (9)).  The unique stationary state (paper Eq. (12)) is
 
     rho^b_k / rho^s_k = h0 h(rho_k),   h = D^b / D^s = (1-rho)^(alpha-1) exp(-(alpha-1)/(1-rho)),
 
 with ``rho_k = rho^s_k + alpha rho^b_k``: dense (low) planes hold small grains, dilute (high)
 planes big ones.  The study draws the paper's figure, rho^b_k and rho^s_k against rho_k, from
 three independent sources: the exact stationary profile (:func:`kinetic.stationary_profile`),
-the long-time state of the master equation (:func:`kinetic.solve_master`, Eq. dymo) and a late
+the long-time state of the master equation (:func:`kinetic.solve_master`, paper Eq. (9)) and a late
 KMC ensemble; follows the segregation index ``(<k>_b - <k>_s) / (<k>_b + <k>_s + 1)`` in time
 from a mixed start; and maps its stationary sign over separate gravity ratios
 (x_small, x_big) for the two species (the "rich phase space" the paper mentions after
-Eq. solution): big grains end on top (index > 0) unless they feel a much stronger gravity.
+paper Eq. (12)): big grains end on top (index > 0) unless they feel a much stronger gravity.
 
 Outputs
 -------
 ``profiles.csv``
     source (stationary, ode, kmc, solution), plane, rho_total, rho_small, rho_big and their
-    ``*_sem`` (KMC only).  ``solution`` is the continuous curve of Eq. solution with the h0
+    ``*_sem`` (KMC only).  ``solution`` is the continuous curve of paper Eq. (12) with the h0
     of the stationary profile (plane empty); ``kmc`` the ensemble at its last time.
 ``segregation_time.csv``
     source (ode, kmc), time, segregation_index, sem (KMC only).
@@ -55,7 +55,7 @@ from kinetic.workflow.runs import RunContext
 from kinetic.workflow.schema import setting
 
 DESCRIPTION = (
-    "Bidisperse segregation (Fig. segfig): rho^b, rho^s vs rho from stationary, ODE and KMC; "
+    "Bidisperse segregation (paper Fig. 1): rho^b, rho^s vs rho from stationary, ODE and KMC; "
     "index in time; sign over (x_small, x_big)"
 )
 
@@ -252,14 +252,14 @@ def _kmc_profile_frame(model: Model, final: np.ndarray) -> pd.DataFrame:
 
 
 def _log_h(model: Model, rho: np.ndarray) -> np.ndarray:
-    """``log h(rho) = log D^b(rho) - log D^s(rho)`` (Eq. solution)."""
+    """``log h(rho) = log D^b(rho) - log D^s(rho)`` (paper Eq. (12))."""
     small, big = model.species
     with np.errstate(divide="ignore"):
         return big.mobility.log(rho) - small.mobility.log(rho)
 
 
 def _h0(model: Model, stationary: np.ndarray) -> tuple[float, float]:
-    """h0 of Eq. solution on every plane holding grains, and its relative spread.
+    """h0 of paper Eq. (12) on every plane holding grains, and its relative spread.
 
     ``h0 = rho^b_k / (rho^s_k h(rho_k))`` must not depend on k when the two species feel the
     same gravity; with ``x_big != x_small`` it varies like ``(x_big/x_small)^k``.
@@ -272,7 +272,7 @@ def _h0(model: Model, stationary: np.ndarray) -> tuple[float, float]:
 
 
 def _solution_curve(model: Model, h0: float, rho_max: float, n: int = 400) -> pd.DataFrame:
-    """Eq. solution as a curve: ``rho^b = rho h0 h / (1 + alpha h0 h)``, ``rho^s = rho - alpha
+    """paper Eq. (12) as a curve: ``rho^b = rho h0 h / (1 + alpha h0 h)``, ``rho^s = rho - alpha
     rho^b``, for rho in (0, rho_max]."""
     alpha = float(model.sizes[1])
     rho = np.linspace(rho_max / n, rho_max, n)

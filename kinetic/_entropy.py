@@ -1,4 +1,4 @@
-"""Entropy densities S of one plane (paper Eqs. funcmono, entropy, funcmonogen).
+"""Entropy densities S of one plane (paper Eqs. (4), (11), (17)).
 
 ``S'(rho) = log(g(rho)/f(rho))`` fixes S up to a constant; we take S(0) = 0.
 
@@ -7,7 +7,7 @@
   for p = 1 this is ``rho log((1-rho)/rho) + (a-1) log(1-rho) + rho log d0`` (docs/physics.md).
 * Several species with identity activities and mobilities ``g_i = g_i(0) h(u)^{s_i}``:
   ``S = sum_i [rho_i log g_i(0) - rho_i (log rho_i - 1)] + int_0^u log h``; for the bidisperse
-  model (Eq. entropy) ``u = rho^s + alpha rho^b`` and this is
+  model (paper Eq. (11)) ``u = rho^s + alpha rho^b`` and this is
   ``S = sum_i [-rho_i (log rho_i - 1)] - (1-u) log(1-u) - u + log(1-u)`` (see
   :meth:`kinetic.Model.entropy`).
 * Any other single-species model: ``S(rho) = int_0^rho log(g/f)`` by a cached quadrature table.

@@ -1,11 +1,11 @@
-"""Continuum limit of the N-planes model (paper Eqs. continuum1, continuum2, cahn).
+"""Continuum limit of the N-planes model (paper Eqs. (19), (20), (21)).
 
 With ``X = eps k`` (up to the half-plane offset explained at the end), ``tau = eps^2 t / 2`` (the
-paper prints ``eps^2 k / 2``) and ``p_down - p_up = eps beta / 2``, the master equation (Eq.
-dymogen) of a one-species model tends to the nonlinear drift-diffusion equation
+paper prints ``eps^2 k / 2``) and ``p_down - p_up = eps beta / 2``, the master equation (paper Eq.
+(16)) of a one-species model tends to the nonlinear drift-diffusion equation
 
-    d_tau u = d_X Phi,   Phi = beta f g + g d_X f - f d_X g = D(u) d_X mu,          (continuum1)
-    D = f g,   mu = beta X - log(g/f)(u) = delta F / delta u,                       (continuum2)
+    d_tau u = d_X Phi,   Phi = beta f g + g d_X f - f d_X g = D(u) d_X mu,    (paper Eq. (19))
+    D = f g,   mu = beta X - log(g/f)(u) = delta F / delta u,                 (paper Eq. (20))
 
 on the column ``0 <= X <= height``, with the zero-flux (nonlinear Robin) condition ``Phi = 0`` at
 the floor and at the lid.  ``-Phi`` is the upward mass flux: gravity (``beta > 0``) pulls mass
@@ -13,7 +13,7 @@ toward ``X = 0``.  The free energy
 
     F[u] = int_0^height (beta u X - S(u)) dX,   S' = log(g/f),
 
-decreases: ``dF/dtau = -int D (d_X mu)^2 dX <= 0`` (Eq. cahn), and the stationary states are
+decreases: ``dF/dtau = -int D (d_X mu)^2 dX <= 0`` (paper Eq. (21)), and the stationary states are
 ``(f/g)(u) = C exp(-beta X)``.
 
 The scheme
@@ -45,7 +45,7 @@ Scharfetter-Gummel-type flux).  Hence
 * the sum of the right-hand side telescopes and every column of the analytic tridiagonal Jacobian
   sums to zero, so BDF/Radau conserve the mass ``h sum_j u_j`` to round-off.
 
-The scheme is the master equation itself, Eq. dymogen with ``x = exp(-beta h)`` observed at
+The scheme is the master equation itself, paper Eq. (16) with ``x = exp(-beta h)`` observed at
 ``t = 2 cosh(beta h / 2) tau / h^2``.  Conversely the discrete model of K planes with
 ``x = (1 - eps beta/2) / (1 + eps beta/2)`` is, up to O(eps^2) relative changes of gravity
 (``log(1/x) = beta eps (1 + O(eps^2))``) and of the time scale, this scheme with ``h = eps``:
@@ -141,7 +141,7 @@ def solve_continuum(
     atol: float = 1e-12,
     method: str = "BDF",
 ) -> Trajectory:
-    """Integrate the continuum equation (Eqs. continuum1, continuum2) from tau = 0.
+    """Integrate the continuum equation (paper Eqs. (19), (20)) from tau = 0.
 
     Conservative finite volumes with the exponentially fitted face flux of the module docstring
     and zero flux ``Phi = 0`` through the floor ``X = 0`` and the lid ``X = height``; a stiff
@@ -268,7 +268,7 @@ def solve_continuum(
 def continuum_free_energy(
     model: Model, u: np.ndarray, *, beta: float, height: float
 ) -> float | np.ndarray:
-    """Free energy ``F[u] = int (beta u X - S(u)) dX`` (Eq. continuum2) on the scheme's grid.
+    """Free energy ``F[u] = int (beta u X - S(u)) dX`` (paper Eq. (20)) on the scheme's grid.
 
     The midpoint rule on the cell centres, ``F_h = h sum_j (beta u_j X_j - S(u_j))``, is the
     functional that the semi-discrete scheme dissipates exactly (see
@@ -304,7 +304,7 @@ def continuum_free_energy(
 def continuum_dissipation(
     model: Model, u: np.ndarray, *, beta: float, height: float
 ) -> float | np.ndarray:
-    """``dF/dtau = -int D (d_X mu)^2 dX`` (Eq. cahn) as the scheme dissipates it, exactly.
+    """``dF/dtau = -int D (d_X mu)^2 dX`` (paper Eq. (21)) as the scheme dissipates it, exactly.
 
     With ``a_j, b_j`` of the module docstring and ``mu_{j+1} - mu_j = log(a_j / b_j)``,
 

@@ -1,12 +1,13 @@
 """The one-variable functions a model is built from: activities f and mobilities g.
 
-In the general N-planes model (paper Eq. dymogen) a grain of species i leaves plane k at a rate
+In the general N-planes model (paper Eq. (16)) a grain of species i leaves plane k at a rate
 proportional to an *activity* ``f_i(rho^i_k)`` and lands on plane k' with probability given by a
 *mobility* ``g_i(u_k')`` of the target's occupied volume fraction ``u``.  The built-in models use
 
 * the identity activity ``f(rho) = rho`` (every grain carries its own clock), and
-* the frustrated mobility ``g(u) = d0 (1-u)^p exp(-a/(1-u))`` (Eq. drho times the exclusion factor
-  ``(1-u)^p``; ``p = 1`` monodisperse, ``p = a = alpha`` for the big grains of Eq. dymo).
+* the frustrated mobility ``g(u) = d0 (1-u)^p exp(-a/(1-u))`` (paper Eq. (2) times the
+  exclusion factor ``(1-u)^p``; ``p = 1`` monodisperse, ``p = a = alpha`` for the big grains
+  of paper Eq. (9)).
 
 User functions are wrapped in :class:`UserFunction`.  Every function is vectorised, is evaluated
 on the physical range [0, 1] (arguments are clipped to it, which keeps the stiff solver's trial
@@ -83,7 +84,7 @@ class Identity(Function):
 
 @dataclass(frozen=True)
 class FrustratedMobility(Function):
-    """``g(u) = d0 (1-u)^power exp(-alpha/(1-u))``, zero at ``u = 1`` (paper Eq. drho).
+    """``g(u) = d0 (1-u)^power exp(-alpha/(1-u))``, zero at ``u = 1`` (paper Eq. (2)).
 
     Parameters
     ----------

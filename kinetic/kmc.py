@@ -4,8 +4,8 @@ Simulates the particle chain of docs/physics.md ("The particle model behind the 
 k has ``capacity`` = L sites; every grain carries a rate-1 clock, picks up (p_up) or down
 (p_down), and is accepted with probability ``g(n_target/L)`` (the target's occupancy before
 the move); a move through the floor or the lid, or one that would overfill the target, is
-rejected.  As L grows the ensemble mean obeys the master equation (paper Eqs. n-plan, dymo,
-dymogen) in the same time unit; fluctuations shrink like L^{-1/2}, the bias of the mean like
+rejected.  As L grows the ensemble mean obeys the master equation (paper Eqs. (1), (9),
+(16)) in the same time unit; fluctuations shrink like L^{-1/2}, the bias of the mean like
 L^{-1}.
 
 The Python layer validates, tabulates f and g over integer occupancies, seeds one

@@ -1,11 +1,11 @@
-"""The Lyapunov functional of the N-planes model (paper Eqs. functional, functional2, temp).
+"""The Lyapunov functional of the N-planes model (paper Eqs. (3), (10), (14)).
 
     F = sum_k [ sum_i gamma_i k rho^i_k - S(rho_k) ],   gamma_i = log(1/x_i),
     dF/dt = - sum_{i,k} (A^i_k - B^i_k) log(A^i_k / B^i_k) <= 0     (term by term).
 
 The energy counts grains, not volume (docs/physics.md: the paper's ``gamma n rho_k`` with
 ``rho = rho^s + alpha rho^b`` is a typo).  At stationarity every bond has
-``dS/dE = S'_i(k+1) - S'_i(k) = gamma_i`` (Eqs. temp, temp2).
+``dS/dE = S'_i(k+1) - S'_i(k) = gamma_i`` (paper Eqs. (14), (15)).
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ def _gamma(model: Model) -> np.ndarray:
 
 
 def free_energy(model: Model, density) -> np.ndarray:
-    """F of Eqs. (functional, functional2): dimensionless, per site of a plane.
+    """F of paper Eqs. (3), (10): dimensionless, per site of a plane.
 
     ``density`` has trailing shape exactly (n_species, n_planes), or is ``(n_planes,)`` for a
     one-species model, or is a :class:`~kinetic.Trajectory` (the shape rule of
@@ -60,10 +60,10 @@ def free_energy_rate(model: Model, density) -> np.ndarray:
 
 
 def entropy_slope(model: Model, density) -> np.ndarray:
-    """dS/dE of Eq. (temp) for every bond and species: ``S'_i(k+1) - S'_i(k)``.
+    """dS/dE of paper Eq. (14) for every bond and species: ``S'_i(k+1) - S'_i(k)``.
 
     Returns shape (..., n_species, n_planes - 1); equals ``log(1/x_i)`` at stationarity
-    (Eq. temp2).  Bonds touching an empty plane give +inf.
+    (paper Eq. (15)).  Bonds touching an empty plane give +inf.
     """
     rho = _density(model, density)
     slope = model.log_ratio(rho)

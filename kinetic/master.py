@@ -1,4 +1,4 @@
-"""Deterministic solver of the mean-field master equation (paper Eqs. n-plan, dymo, dymogen).
+"""Deterministic solver of the mean-field master equation (paper Eqs. (1), (9), (16)).
 
 The state is packed plane-major, ``y[k * S + i] = rho^i_k``, so the Jacobian is block
 tridiagonal with S x S blocks (bandwidth 2S - 1).  Both the right-hand side and the Jacobian
@@ -127,7 +127,7 @@ def solve_master(
     Parameters
     ----------
     model : Model
-        The N-planes model (Eq. n-plan, dymo or dymogen).
+        The N-planes model (paper Eqs. (1), (9) or (16)).
     initial : array_like, shape (n_species, n_planes) or (n_planes,)
         Densities at t = 0 (a 1-D array for a one-species model).
     times : array_like

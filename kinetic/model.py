@@ -1,4 +1,4 @@
-"""The N-planes model as data (paper Eqs. n-plan, dymo, dymogen; flux form of docs/physics.md).
+"""The N-planes model as data (paper Eqs. (1), (9), (16); flux form of docs/physics.md).
 
 A :class:`Model` is a column of ``n_planes`` stacked planes, plane 0 at the bottom, holding one
 or more grain species.  Species i has a size ``s_i`` (sites per grain), its own gravity ratio
@@ -119,7 +119,7 @@ class Model:
     # ---------------------------------------------------------------- constructors
     @classmethod
     def monodisperse(cls, n_planes: int, x: float, alpha: float = 1.0, d0: float = 1.0) -> Model:
-        """Eq. (n-plan): ``f = rho``, ``g = (1-rho) D(rho)``, ``D = d0 exp(-alpha/(1-rho))``.
+        """Paper Eq. (1): ``f = rho``, ``g = (1-rho) D(rho)``, ``D = d0 exp(-alpha/(1-rho))``.
 
         Parameters
         ----------
@@ -144,7 +144,7 @@ class Model:
     def bidisperse(
         cls, n_planes: int, x: float, alpha: float = 2.0, x_big: float | None = None
     ) -> Model:
-        """Eq. (dymo): small grains (one site) and big grains (``alpha`` sites), in that order.
+        """Paper Eq. (9): small grains (one site) and big grains (``alpha`` sites), in that order.
 
         ``D^s(u) = (1-u) exp(-1/(1-u))`` and ``D^b(u) = (1-u)^alpha exp(-alpha/(1-u))`` of the
         total volume fraction ``u = rho^s + alpha rho^b``.
@@ -182,7 +182,7 @@ class Model:
         log_f: Callable[[np.ndarray], np.ndarray] | None = None,
         log_g: Callable[[np.ndarray], np.ndarray] | None = None,
     ) -> Model:
-        """Eq. (dymogen) with user-supplied vectorised ``f`` (activity) and ``g`` (mobility).
+        """Paper Eq. (16) with user-supplied vectorised ``f`` (activity) and ``g`` (mobility).
 
         Checked on a 1001-point grid of [0, 1]: finite values, ``f >= 0`` non-decreasing with
         ``f(0) = 0`` and ``f(1) > 0``; ``g >= 0`` non-increasing with ``g(0) > 0`` and
@@ -315,7 +315,7 @@ class Model:
         return out
 
     def entropy(self, density: np.ndarray) -> np.ndarray:
-        """Entropy S of every plane (paper Eqs. funcmono, entropy, funcmonogen), shape (..., K).
+        """Entropy S of every plane (paper Eqs. (4), (11), (17)), shape (..., K).
 
         One species: ``S(rho) = int_0^rho log(g/f)``, in closed form for the built-in functions
         and by quadrature otherwise.  Several species (identity activities, mobilities
@@ -324,7 +324,7 @@ class Model:
             S = sum_i [rho^i log g_i(0) - rho^i log rho^i + rho^i] + int_0^u log h,
 
         so that ``dS/drho^i = log(g_i(u)/rho^i)``; ``int_0^u log h`` is closed-form for
-        frustrated mobilities (this is Eq. entropy for the bidisperse model) and a quadrature
+        frustrated mobilities (this is paper Eq. (11) for the bidisperse model) and a quadrature
         of ``log(g_0(v)/g_0(0))/s_0`` otherwise.
         """
         density = np.asarray(density, dtype=float)

@@ -13,7 +13,7 @@ with ``p_up = x p_down``, is solved by the product measure
 
 conditioned on the grain count ``N = sum_k n_k`` (canonical law).  For ``f = rho`` this is
 ``w_k(n) = x^(k n) / n! prod_{m<n} g(m/L)``: the finite-L counterpart of the mean-field
-stationary profile ``phi(rho_k) = phi(rho_0) x^k`` (paper, after Eq. funcmono), which it
+stationary profile ``phi(rho_k) = phi(rho_0) x^k`` (after paper Eq. (4)), which it
 approaches as L -> infinity with O(1/L) corrections to the mean and variances
 ``Var rho_k ~ Sigma_kk / L`` (see :func:`kinetic.linear_noise_stationary`).
 

@@ -1,13 +1,13 @@
 """Exact stationary states: the minimum of the Lyapunov functional at fixed mass.
 
-One species (paper, after Eq. funcmono; docs/physics.md "Stationary states"): detailed balance on
+One species (after paper Eq. (4); docs/physics.md "Stationary states"): detailed balance on
 every bond gives ``phi(rho_k) = phi(rho_0) x^k`` with ``phi = f/g``.  ``log phi`` is increasing,
 so with ``lambda = log phi(rho_0)`` each plane solves ``log phi(rho_k) = lambda - gamma k`` for a
 unique root, found here in the logit variable ``z = log(rho/(1-rho))`` (Newton safeguarded by
 bisection for built-in mobilities, bisection otherwise); ``lambda`` is fixed from the mass by
 Brent's method.
 
-Several species (Eq. solution; bidisperse or hand-built, identity activities, any mobilities
+Several species (paper Eq. (12); bidisperse or hand-built, identity activities, any mobilities
 ``g_i = g_i(0) h^{s_i}``): ``rho^i_k = c_i x_i^k g_i(u_k)``; each plane solves
 ``u = sum_i s_i c_i x_i^k g_i(u)`` (increasing left side, decreasing right side) and the
 ``log c_i`` are fixed from the species' masses by a damped Newton iteration with the exact mass
@@ -192,7 +192,7 @@ def _several_species(model: Model, masses: np.ndarray) -> np.ndarray:
 
 
 class _SeveralSpecies:
-    """Plane-by-plane solution of ``u = sum_i s_i c_i x_i^k g_i(u)`` (Eq. solution)."""
+    """Plane-by-plane solution of ``u = sum_i s_i c_i x_i^k g_i(u)`` (paper Eq. (12))."""
 
     def __init__(self, model: Model):
         self.sizes = model.sizes

@@ -3,7 +3,7 @@
 The particle chain of :func:`kinetic.simulate_kmc` is a density-dependent population process
 (Kurtz 1970; van Kampen, *Stochastic Processes in Physics and Chemistry*, ch. X): across bond
 (k, k+1) species i hops up at rate ``L A^i_k(rho)`` and down at rate ``L B^i_k(rho)``, with
-``A``, ``B`` the currents of the master equation (paper Eqs. n-plan, dymo, dymogen; see
+``A``, ``B`` the currents of the master equation (paper Eqs. (1), (9), (16); see
 :mod:`kinetic.model`) evaluated at ``rho = n / L``.  This holds exactly for the rate-1 clock
 (``act(n) = n = L rho``) and for any tabulated ``L f(n/L)``; the one difference -- the KMC
 rejects a big grain's move that would overfill its target, where ``D^b`` is already below
@@ -55,7 +55,7 @@ t = 1e4).
 
 The stationary covariance has a closed form (:func:`linear_noise_stationary`): where every bond
 is balanced species by species, ``J = -(Bn/2) H`` with ``H`` the Hessian of the Lyapunov
-functional (paper Eqs. functional, funcmonogen), and the fixed species masses remove one
+functional (paper Eqs. (3), (17)), and the fixed species masses remove one
 direction each: ``Sigma = H^-1 - H^-1 C (C^T H^-1 C)^-1 C^T H^-1`` (C: one column of ones per
 species).
 """

@@ -16,7 +16,7 @@ def loose(n_planes: int, filled: int, density: float = 0.5) -> np.ndarray:
 
 
 def general_model(n_planes: int, x: float = 0.5) -> Model:
-    """Eq. dymogen with f = r^2 and g = (1-r)^1.5 exp(-r), exact derivatives supplied."""
+    """paper Eq. (16) with f = r^2 and g = (1-r)^1.5 exp(-r), exact derivatives supplied."""
     return Model.general(
         n_planes,
         x,

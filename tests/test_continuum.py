@@ -1,4 +1,4 @@
-"""Tests of the continuum-limit solver (paper Eqs. continuum1, continuum2, cahn)."""
+"""Tests of the continuum-limit solver (paper Eqs. (19), (20), (21))."""
 
 import dataclasses
 
@@ -123,7 +123,7 @@ def test_free_energy_never_increases(name, beta, seed, n_cells):
 def test_dissipation_is_exact_derivative_of_semi_discrete_free_energy(
     name, beta, height, seed, n_cells
 ):
-    # dF_h/dtau = sum_j h mu_j du_j/dtau must equal the closed form, to round-off (Eq. cahn).
+    # dF_h/dtau = sum_j h mu_j du_j/dtau must equal the closed form, to round-off (paper Eq. (21)).
     model = MODELS[name]()
     u = np.random.default_rng(seed).uniform(0.01, 0.99, n_cells)
     scheme = _ContinuumScheme(model, beta, height, n_cells)
@@ -249,7 +249,7 @@ def test_jacobian_matches_finite_differences(name, rng):
 
 
 def test_scheme_is_the_master_equation_with_exponential_gravity():
-    # With n_cells = K and x = exp(-beta h), the scheme is Eq. dymogen in rescaled time:
+    # With n_cells = K and x = exp(-beta h), the scheme is paper Eq. (16) in rescaled time:
     # t = 2 cosh(beta h / 2) tau / h^2.  An exact cross-solver identity.
     beta, height, K = 1.5, 1.2, 12
     h = height / K

@@ -3,7 +3,7 @@ refused at construction.
 
 Oracles: the entropy written out here from its defining property ``dS/drho^i =
 log(g_i(u)/rho^i)`` (docs/physics.md "Lyapunov functional"), detailed balance on every bond at
-stationarity (``dS/dE = log(1/x_i)``, Eq. temp2), the long-time master equation, and the
+stationarity (``dS/dE = log(1/x_i)``, paper Eq. (15)), the long-time master equation, and the
 built-in constructors, whose species a hand-built model may reuse under any label.
 """
 

@@ -1,4 +1,4 @@
-"""The Lyapunov functional F and its exact rate dF/dt (paper Eqs. functional, funcmonogen).
+"""The Lyapunov functional F and its exact rate dF/dt (paper Eqs. (3), (17)).
 
 F is checked against docs/physics.md's closed forms (the paper's typos corrected), dF/dt against
 a finite-difference derivative of F along solutions, and "F never increases" by property tests

@@ -50,7 +50,7 @@ def test_free_energy_never_increases_and_maps_at_second_order(out):
     assert np.all(np.diff(conv["f_error"]) < 0)
     assert 1.8 < conv["f_slope"].iloc[0] < 2.2
     # The time factor: dF/dtau = (2/eps) dF_K/dt of the master equation matches the PDE's
-    # dissipation (Eq. cahn) up to O(eps^2); a wrong factor would leave an O(1) mismatch.
+    # dissipation (paper Eq. (21)) up to O(eps^2); a wrong factor would leave an O(1) mismatch.
     pde = energy[energy["solver"] == "pde"].set_index("tau")["dF_dtau"]
     gaps = []
     for eps in conv["eps"]:

@@ -34,7 +34,7 @@ def profiles(outdir):
 
 
 def test_big_grains_end_on_top_at_equal_gravity(summary):
-    # x_big = x_small: the Brazil-nut effect of Fig. segfig.
+    # x_big = x_small: the Brazil-nut effect of paper Fig. 1.
     assert summary["stationary_index"] > 0.1
     assert summary["stationary_centre_big"] > summary["stationary_centre_small"] + 1.0
     # The master equation's long-time state is the stationary profile (F has one minimum).
@@ -56,7 +56,7 @@ def test_stationary_profile_is_eq_solution(profiles, summary):
     bottom, top = st.iloc[0], st[st["rho_total"] > 1e-3].iloc[-1]
     assert bottom["rho_small"] > ALPHA * bottom["rho_big"]
     assert ALPHA * top["rho_big"] > top["rho_small"]
-    # The curve of Eq. solution passes through the plane values.
+    # The curve of paper Eq. (12) passes through the plane values.
     curve = profiles[profiles["source"] == "solution"].sort_values("rho_total")
     inside = rho > curve["rho_total"].min()
     np.testing.assert_allclose(

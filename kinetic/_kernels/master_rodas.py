@@ -1,6 +1,6 @@
 """Rosenbrock integrator (RODAS4) for the master equation with built-in mobilities.
 
-The right-hand side is the flux form of the N-planes master equation (paper Eqs. n-plan, dymo)
+The right-hand side is the flux form of the N-planes master equation (paper Eqs. (1), (9))
 with identity activities and frustrated mobilities ``g_i(u) = d0_i (1-u)^p_i exp(-a_i/(1-u))``.
 The Jacobian is block tridiagonal (S x S blocks, S species) and is factorised by block
 Thomas elimination.  The stage equations ``(I/(h gamma) - J) k_i = f(...) + sum_j C_ij k_j / h``
