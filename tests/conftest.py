@@ -36,6 +36,13 @@ SLOW_VARIANTS = {
     "test_kmc_oracle.py::test_reference_matches_exact_transient_law[taps]",
     "test_kmc_oracle.py::test_reference_matches_exact_transient_law[bidisperse_steps]",
     "test_kmc_oracle.py::test_reference_matches_exact_transient_law[custom_overfill]",
+    "test_kmc_oracle.py::test_engine_matches_exact_law_and_reference[taps-tree]",
+    "test_kmc_oracle.py::test_engine_matches_exact_law_and_reference[taps-rejection]",
+    "test_kmc_oracle.py::test_engine_matches_exact_law_and_reference[bidisperse_steps-tree]",
+    "test_kmc_oracle.py::test_engine_matches_exact_law_and_reference[bidisperse_steps-rejection]",
+    "test_kmc_oracle.py::test_engine_matches_exact_law_and_reference[custom_overfill-rejection]",
+    "test_kmc_oracle.py::test_engine_matches_exact_law_and_reference[mono_alpha0-tree]",
+    "test_kmc_oracle.py::test_engine_matches_exact_law_and_reference[mono_alpha0-rejection]",
 }
 
 
@@ -51,6 +58,11 @@ def pytest_collection_modifyitems(config, items):
         raise pytest.UsageError(f"conftest SLOW_VARIANTS names tests that do not exist: {missing}")
     for name in SLOW_VARIANTS & set(ids):
         ids[name].add_marker(pytest.mark.slow)
+    # under pytest-xdist (--dist loadgroup) every test reading a shared smoke run goes to the
+    # same process, so each study's smoke run is made once per session, not once per process
+    for item in items:
+        if {"smoke_run", "smoke_figures"} & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.xdist_group("smoke"))
 
 
 @pytest.fixture

@@ -327,6 +327,7 @@ def test_two_plane_compaction_ei_relation_any_mass():
     assert np.all((ratio > 0.8) & (ratio < 1.0))
 
 
+@pytest.mark.slow  # long: runs in CI with -m slow
 # --------------------------------------------------------------------------- protocols
 def test_step_protocol_matches_piecewise_hand_integration():
     """x = 0.5, then x = 0 (rest), then 0.8, then 0.3; observations on and next to switches."""

@@ -126,6 +126,7 @@ def test_interrupted_run_resumes_bit_for_bit(tmp_path, reference, signum):
     assert all(meta["versions"].values()) and meta["machine"]["cores"] >= 1
 
 
+@pytest.mark.slow  # long: runs in CI with -m slow
 def test_killed_run_leaves_no_truncated_csv_and_resumes(tmp_path, reference):
     config = tmp_path / "run.toml"
     config.write_text(CONFIG)
@@ -144,6 +145,7 @@ def test_killed_run_leaves_no_truncated_csv_and_resumes(tmp_path, reference):
     _same_results(out, reference)
 
 
+@pytest.mark.slow  # long: runs in CI with -m slow
 def test_resume_refuses_a_checkpoint_from_another_run(tmp_path):
     config = tmp_path / "run.toml"
     config.write_text(CONFIG)
@@ -168,20 +170,23 @@ def test_a_wall_budget_is_for_the_whole_run_across_resumes(tmp_path):
 
     model = Model.monodisperse(40, 0.1)
     rho = np.full(40, 0.375)
-    budget, path = 1.5, tmp_path / "ensemble.pkl"
+    # A cancel or a budget takes effect at the next pause point (every BLOCK_EVENTS events,
+    # ~0.5 s on one core, more on a loaded machine): the margins below allow 1 s of that.
+    budget, path = 3.0, tmp_path / "ensemble.pkl"
     kwargs = dict(capacity=1000, replicas=2, workers=2, seed=3, max_wall_time=budget,
                   checkpoint=path, checkpoint_interval=100.0)  # fmt: skip
     simulate_kmc(model, rho, [1.0], capacity=8, seed=0)  # compile outside the timings
     cancel = threading.Event()
-    timer = threading.Timer(0.6, cancel.set)
+    timer = threading.Timer(1.5, cancel.set)
     timer.start()
     with pytest.raises(Cancelled):
         simulate_kmc(model, rho, [1e12], cancel=cancel, **kwargs)
     spent = pickle.loads(path.read_bytes())["spent"]
-    assert 0.5 < spent < budget
+    assert 1.5 <= spent < budget
     resumed = simulate_kmc(model, rho, [1e12], **kwargs)
     assert resumed.status.startswith("budget")
     assert resumed.stats["wall_time_total"] >= budget
     total = spent + resumed.stats["wall_time"]
     assert resumed.stats["wall_time_total"] == pytest.approx(total, abs=0.05)
-    assert resumed.stats["wall_time"] < budget - spent + 0.5  # not a second full budget
+    # what was left, not a second full budget (budget - spent + 1 < budget as spent > 1)
+    assert resumed.stats["wall_time"] < budget - spent + 1.0

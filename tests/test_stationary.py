@@ -217,6 +217,7 @@ def test_stationary_profile_is_robust(x, mass, n_planes):
     _check_robust(x, mass, n_planes, 1.0)
 
 
+@pytest.mark.slow  # long: runs in CI with -m slow
 @pytest.mark.parametrize(
     ("x", "mass", "n_planes", "alpha"),
     [(1e-64, 1e4, 20_000, 1.0), (0.5, 1e4, 20_000, 3.0), (0.999, 1e4, 10_001, 0.0)],

@@ -532,20 +532,25 @@ def _write_config(path: Path, cfg) -> Path:
     return path
 
 
-def test_cli_errors_are_one_line(tmp_path):
+def test_cli_errors_are_one_line(tmp_path, capsys):
+    from kinetic.workflow.cli import main
+
+    def error(*args) -> str:
+        capsys.readouterr()
+        assert main([str(a) for a in args]) == 2
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("kinetic: error:"), lines
+        return lines[0]
+
     bad = config(grid={"model.x": [0.3, 2.0]})
-    result = _cli("run", _write_config(tmp_path / "bad.toml", bad), "-o", tmp_path / "o")
-    assert result.returncode == 2
-    assert result.stderr.count("\n") == 1 and '"model.x": [model] x must' in result.stderr
-    assert "Traceback" not in result.stderr and not (tmp_path / "o").exists()
-
-    result = _cli("run", "stationary", "--smoke", "-o", tmp_path / "s",
-                  "--scheduler", "tcp://127.0.0.1:1")  # fmt: skip
-    assert result.returncode == 2 and "'stationary' is no sweep" in result.stderr
-
+    path = _write_config(tmp_path / "bad.toml", bad)
+    assert '"model.x": [model] x must' in error("run", path, "-o", tmp_path / "o")
+    assert not (tmp_path / "o").exists()
+    line = error("run", "stationary", "-o", tmp_path / "s", "--scheduler", "tcp://127.0.0.1:1")
+    assert "'stationary' is no sweep" in line
     other = {**config(), "study": "stationary"}
-    result = _cli("run", _write_config(tmp_path / "other.toml", other), "-o", tmp_path / "t")
-    assert result.returncode == 2 and "unknown table [initial]" in result.stderr
+    path = _write_config(tmp_path / "other.toml", other)
+    assert "unknown table [initial]" in error("run", path, "-o", tmp_path / "t")
 
 
 @pytest.mark.slow  # long: runs in CI with -m slow
@@ -590,10 +595,9 @@ def test_cli_sigint_then_resume_matches_uninterrupted(tmp_path):
     assert_same_csvs(reference, out)
 
 
-def test_smoke_study_runs_and_plots(tmp_path):
-    result = _cli("run", "sweep", "--smoke", "-o", tmp_path, "--workers", "2",
-                  env={**os.environ, "KINETIC_SCHEDULER": ""})  # fmt: skip
-    assert result.returncode == 0, result.stderr
+def test_smoke_study_runs_and_plots(smoke_run, smoke_figures):
+    tmp_path = smoke_run("sweep")
+    smoke_figures("sweep")
     assert (tmp_path / "sweep.png").is_file() and (tmp_path / "summary.csv").is_file()
     cfg = load_config(config_path("sweep"), smoke=True)
     assert len(list((tmp_path / "points").glob("*.observables.csv"))) == len(Sweep(cfg).points)
