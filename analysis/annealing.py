@@ -20,6 +20,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
+from kinetic.comparison import z_score
+
 from ._common import DENSITY, GRAVITY, legend, save
 
 _FIRST = {"up": "#D55E00", "down": "#E69F00"}
@@ -180,8 +182,7 @@ def memory_axes(ax, branches: pd.DataFrame, samples: pd.DataFrame | None = None,
         else:
             mean = group["bulk_density"].to_numpy() - ref["bulk_density"].to_numpy()
             sem = np.hypot(group["sem"].to_numpy(), ref["sem"].to_numpy())
-        with np.errstate(divide="ignore", invalid="ignore"):
-            z = np.where(sem > 0, mean / sem, 0.0)
+        z = z_score(mean, 0.0, sem)
         ax.plot(x, z, ls=style["ls"], marker=">" if direction == "up" else "<", ms=5,
                 color=style["color"], lw=min(style["lw"], 2.0), label=style["label"])  # fmt: skip
     ax.set_xlabel(GRAVITY)

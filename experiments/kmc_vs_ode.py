@@ -33,6 +33,7 @@ from kinetic import (
     linear_noise_stationary,
     solve_master,
     stationary_law,
+    z_score,
 )
 from kinetic.fits import loglog_slope
 from kinetic.kmc import counts_from_density
@@ -131,15 +132,14 @@ def run(ctx: RunContext) -> None:
         parts.append(frame)
     profiles = pd.concat(parts, ignore_index=True)
     profiles["corrected"] = profiles["mean_field"] + profiles["correction"]
-    busy = profiles["sem"] > 0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        z = (profiles["mean"] - profiles["ode"]) / profiles["sem"]
-        z_corrected = (profiles["mean"] - profiles["corrected"]) / profiles["sem"]
-        # standard error of a Gaussian sample's standard deviation, sigma / sqrt(2 (R - 1))
-        std_se = profiles["theory_std"] / np.sqrt(2.0 * (replicas - 1))
-        z_std = (profiles["std"] - profiles["theory_std"]) / std_se
-    profiles["z"] = z.where(busy, 0.0)
-    profiles["z_corrected"] = z_corrected.where(busy, 0.0)
+    # z defined on every plane (also where every replica agrees: kinetic.z_score)
+    resolution = 1.0 / (profiles["capacity"] * replicas)
+    mean, sem = profiles["mean"], profiles["sem"]
+    profiles["z"] = z_score(mean, profiles["ode"], sem, resolution=resolution)
+    profiles["z_corrected"] = z_score(mean, profiles["corrected"], sem, resolution=resolution)
+    # standard error of a Gaussian sample's standard deviation, sigma / sqrt(2 (R - 1))
+    std_se = profiles["theory_std"] / np.sqrt(2.0 * (replicas - 1))
+    z_std = z_score(profiles["std"], profiles["theory_std"], std_se)
     root = np.sqrt(profiles["capacity"])
     profiles["scaled_std"] = root * profiles["std"]
     profiles["theory_scaled_std"] = root * profiles["theory_std"]

@@ -24,7 +24,7 @@ import json
 import numpy as np
 import pandas as pd
 
-from kinetic import solve_master
+from kinetic import solve_master, z_score
 from kinetic.workflow.executors import executor_for
 from kinetic.workflow.runs import RunContext
 from kinetic.workflow.sweep import (
@@ -101,7 +101,7 @@ def _profiles(result: PointResult, ode: np.ndarray, species) -> pd.DataFrame:
     frame["mean"] = mean.ravel()
     frame["sem"] = sem.ravel()
     frame["ode"] = ode.ravel()
-    frame["z"] = _z(frame["mean"], frame["ode"], frame["sem"])
+    frame["z"] = z_score(frame["mean"], frame["ode"], frame["sem"], resolution=_resolution(result))
     return frame
 
 
@@ -119,11 +119,10 @@ def _observables(result: PointResult, ode: dict, model) -> pd.DataFrame:
                 "kmc": stats.mean[:, j], "kmc_sem": stats.sem[:, j], "ode": exact[:, j],
             }))  # fmt: skip
     frame = pd.concat(parts, ignore_index=True)
-    frame["z"] = _z(frame["kmc"], frame["ode"], frame["kmc_sem"])
+    frame["z"] = z_score(frame["kmc"], frame["ode"], frame["kmc_sem"])
     return frame
 
 
-def _z(value, reference, sem):
-    with np.errstate(divide="ignore", invalid="ignore"):
-        z = (value - reference) / sem
-    return z.where(sem > 0, 0.0)
+def _resolution(result: PointResult) -> float:
+    """The smallest change of a point's mean density: one grain in one replica."""
+    return 1.0 / (result.point.config["kmc"]["capacity"] * result.replicas)

@@ -10,6 +10,7 @@ should find.
 
 from ._ensemble import Cancelled, Interrupted
 from .acceleration import BondScaling
+from .comparison import compare, standard_error, z_score
 from .continuum import (
     cell_centres,
     continuum_dissipation,
@@ -60,6 +61,7 @@ __all__ = [
     "bulk_density",
     "cell_centres",
     "centre_of_mass",
+    "compare",
     "continuum_dissipation",
     "continuum_free_energy",
     "continuum_stationary",
@@ -76,7 +78,9 @@ __all__ = [
     "simulate_kmc",
     "solve_continuum",
     "solve_master",
+    "standard_error",
     "stationary_law",
     "stationary_profile",
     "step_profile",
+    "z_score",
 ]

@@ -1,0 +1,108 @@
+"""Comparing an ensemble with a reference: standard errors and z-scores defined everywhere.
+
+``z = (mean - reference) / sem`` is the discrepancy in standard errors, but an ensemble's
+sample standard error can be 0 where every replica shows the same value: an empty plane, a
+frozen one, the exact starting state.  Dividing there gives infinities that say nothing (the
+ODE puts 1e-12 of a grain in a plane the replicas left empty).  :func:`z_score` defines z
+there from the ensemble's *resolution*, the smallest change of the mean it can show: one grain
+in one of R replicas at capacity L moves a mean density by ``r = 1/(L R)``.  At ``sem = 0``
+the standard error used is ``sqrt(r max(|mean|, |reference|))``, that of a Poisson count
+of grains summed over the replicas, i.e. the noise an ensemble of that size must show at
+that density:
+
+* a plane the ODE fills with 1e-12 of a grain and every replica leaves empty has
+  ``z = sqrt(L R 1e-12) ~ 0``;
+* a plane where the ODE expects 100 grains in all but none was seen has ``z = -10``.
+
+With ``resolution = 0`` (unknown) z is 0 where ``mean == reference`` (to round-off, a relative
+1e-12) and ``+-inf`` where they differ.  A NaN standard error (fewer than two replicas)
+gives NaN.  No warning is raised.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from .trajectory import Trajectory
+
+__all__ = ["compare", "standard_error", "z_score"]
+
+
+def standard_error(samples, axis: int = 0) -> np.ndarray:
+    """Standard error of the mean over ``axis``: ``std(ddof=1) / sqrt(n)``; NaN if n < 2."""
+    samples = np.asarray(samples, dtype=float)
+    n = samples.shape[axis]
+    if n < 2:
+        return np.full(np.delete(samples.shape, axis), np.nan)
+    return samples.std(axis=axis, ddof=1) / np.sqrt(n)
+
+
+def z_score(mean, reference, sem, *, resolution=0.0) -> np.ndarray:
+    """``(mean - reference) / sem``, with ``sem = 0`` defined by the ensemble's resolution.
+
+    Parameters
+    ----------
+    mean, reference, sem : array_like
+        Broadcastable arrays (or pandas Series: the result is then a Series on their index).
+    resolution : float or array_like
+        The smallest change of the mean the ensemble can show, >= 0 (``1 / (L R)`` for the
+        mean density of R replicas at capacity L; see the module docstring); broadcastable.
+
+    Returns
+    -------
+    ndarray or Series
+        z everywhere: finite where ``sem > 0``, or where ``sem = 0`` and ``resolution > 0``;
+        0 / ``+-inf`` where ``sem = 0``, ``resolution = 0`` and the values agree / differ;
+        NaN where ``sem`` is NaN.
+    """
+    r = np.asarray(resolution, dtype=float)
+    if not np.all(np.isfinite(r) & (r >= 0)):
+        raise ValueError(f"resolution must be finite numbers >= 0, got {resolution!r}")
+    index = mean.index if isinstance(mean, pd.Series) else None
+    m, ref, s = (np.asarray(a, dtype=float) for a in (mean, reference, sem))
+    diff = m - ref
+    floor = np.sqrt(r * np.maximum(np.abs(m), np.abs(ref)))
+    scale = np.where(s > 0, s, floor)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z = np.where(scale > 0, diff / np.where(scale > 0, scale, 1.0), np.sign(diff) * np.inf)
+    # equal to round-off (the same start computed two ways): no discrepancy at all
+    z = np.where(np.abs(diff) <= 1e-12 * np.maximum(np.abs(m), np.abs(ref)), 0.0, z)
+    z = np.where(np.isnan(s) | np.isnan(diff), np.nan, z)
+    return pd.Series(z, index=index) if index is not None else z
+
+
+def compare(ensemble: Trajectory, reference) -> pd.DataFrame:
+    """One tidy frame comparing a KMC ensemble with a reference, plane by plane.
+
+    Parameters
+    ----------
+    ensemble : Trajectory
+        From :func:`kinetic.simulate_kmc` (its ``sem`` and ``metadata`` capacity and
+        replicas give the resolution of :func:`z_score`).
+    reference : Trajectory or array_like
+        A reference at the same times (e.g. :func:`kinetic.solve_master`), or densities of
+        shape ``ensemble.density.shape``.
+
+    Returns
+    -------
+    DataFrame
+        ``time, plane, species, mean, sem, reference, z`` (densities in occupied fraction,
+        z in standard errors), the row order of :meth:`Trajectory.to_frame`.
+    """
+    if ensemble.sem is None:
+        raise ValueError("ensemble must be a KMC Trajectory with a standard error (sem)")
+    values = reference.density if isinstance(reference, Trajectory) else np.asarray(reference)
+    if isinstance(reference, Trajectory) and not np.array_equal(reference.times, ensemble.times):
+        raise ValueError("reference must be observed at the ensemble's times")
+    if values.shape != ensemble.density.shape:
+        raise ValueError(
+            f"reference must have the ensemble's shape {ensemble.density.shape}, got {values.shape}"
+        )
+    capacity = ensemble.metadata.get("capacity")
+    replicas = ensemble.metadata.get("replicas")
+    resolution = 1.0 / (capacity * replicas) if capacity and replicas else 0.0
+    frame = ensemble.to_frame().rename(columns={"density": "mean"})
+    frame["reference"] = np.transpose(values, (1, 0, 2)).ravel()
+    frame["z"] = z_score(frame["mean"], frame["reference"], frame["sem"], resolution=resolution)
+    return frame
