@@ -36,6 +36,7 @@ from kinetic import (
     bulk_density,
     counts_from_density,
     solve_master,
+    standard_error,
     stationary_profile,
 )
 from kinetic.workflow.config import (
@@ -167,11 +168,10 @@ def run(ctx: RunContext) -> None:
     per_batch = kmc_cfg.replicas // kmc_cfg.batches
     parts = []
     for b in range(kmc_cfg.batches):
-        task = f"kmc_batch{b}"
-        part = f"parts/kmc_batch{b}.csv"
-        if not ctx.done(task):
-            # Explicit seed: RunContext.seed_for keeps only the first 8 bytes of each key, so
-            # the task names "kmc_batch0", "kmc_batch1", ... would all get the same stream.
+        task, part = f"kmc_batch{b}", f"parts/kmc_batch{b}.csv"
+
+        def batch(task=task, part=part, b=b):
+            # each batch draws from its own stream, seeded by ("kmc", b)
             kmc = ctx.kmc(
                 task, model, counts, times, capacity=kmc_cfg.capacity, replicas=per_batch,
                 protocol=protocol, algorithm=kmc_cfg.algorithm, seed=ctx.seed_for("kmc", b),
@@ -184,18 +184,17 @@ def run(ctx: RunContext) -> None:
                 "time": np.tile(times, per_batch),
                 "bulk_density": bulk.ravel(),
             })  # fmt: skip
-            ctx.write_csv(part, frame)
-            ctx.finish(
-                task, events=kmc.stats["events"], wall_time=kmc.stats["wall_time"],
-                capacity=kmc_cfg.capacity, replicas=per_batch,
-            )  # fmt: skip
-        parts.append(ctx.read_csv(part))
+            record = {"events": kmc.stats["events"], "wall_time": kmc.stats["wall_time"],
+                      "capacity": kmc_cfg.capacity, "replicas": per_batch}  # fmt: skip
+            return {part: frame}, record
+
+        parts.append(ctx.task(task, batch)[part])
     samples = pd.concat(parts, ignore_index=True).pivot(
         index="replica", columns="time", values="bulk_density"
     )
     values = samples.to_numpy()
     kmc_mean = values.mean(axis=0)
-    kmc_sem = values.std(axis=0, ddof=1) / np.sqrt(values.shape[0])
+    kmc_sem = standard_error(values)
     rows += _rows("kmc", labels, levels, times, kmc_mean, kmc_sem)
 
     mass = float(rho0.sum())

@@ -43,6 +43,7 @@ from kinetic import (
     free_energy,
     lowest_planes_density,
     solve_master,
+    standard_error,
 )
 from kinetic.fits import fit_compaction_laws
 from kinetic.workflow.config import (
@@ -179,19 +180,24 @@ def run(ctx: RunContext) -> None:
             part = f"parts/{task}.csv"
             tracer_part = f"parts/{task}.tracers.csv"
             track = name == "fixed_x"
-            if not ctx.done(task):
+
+            def ensemble(task=task, part=part, tracer_part=tracer_part, name=name, solver=solver,
+                         proto_model=proto_model, protocol=protocol, obs_times=obs_times,
+                         track=track, settings_for=settings_for):  # fmt: skip
                 kmc = ctx.kmc(
                     task, proto_model, counts, obs_times, protocol=protocol, capacity=capacity,
                     algorithm=algorithm, track_grains=track, **settings_for,
                 )  # fmt: skip
                 frame = _kmc_frame(name, solver, proto_model, kmc, lowest)
-                ctx.write_csv(part, _with_taps(frame, protocol))
+                out = {part: _with_taps(frame, protocol)}
                 if track:
-                    ctx.write_csv(tracer_part, _tracer_frame(solver, kmc))
-                ctx.finish(task, protocol=name, solver=solver, **kmc_record(kmc))
-            frames.append(ctx.read_csv(part))
+                    out[tracer_part] = _tracer_frame(solver, kmc)
+                return out, {"protocol": name, "solver": solver, **kmc_record(kmc)}
+
+            results = ctx.task(task, ensemble)
+            frames.append(results[part])
             if track:
-                tracers.append(ctx.read_csv(tracer_part))
+                tracers.append(results[tracer_part])
             record = ctx.info["tasks"][task]
             reach.append(_reach_row(name, solver, record, float(obs_times[-1]), capacity,
                                     settings_for["replicas"]))  # fmt: skip
@@ -207,7 +213,7 @@ def _kmc_frame(protocol: str, solver: str, model, kmc, lowest: int) -> pd.DataFr
     frame = pd.DataFrame({"protocol": protocol, "solver": solver, "time": kmc.times})
     for key, value in observables(model, kmc.replicas, lowest).items():
         frame[key] = value.mean(axis=0)
-        frame[f"{key}_sem"] = _sem(value)
+        frame[f"{key}_sem"] = standard_error(value)
     return frame
 
 
@@ -237,12 +243,6 @@ def _reach_row(
         **{f"bond_scaling_{k}": v for k, v in settings.items() if k != "method"},
         "guard_trips": record.get("guard_trips", 0),
     }
-
-
-def _sem(values: np.ndarray) -> np.ndarray:
-    if values.shape[0] < 2:
-        return np.full(values.shape[1:], np.nan)
-    return values.std(axis=0, ddof=1) / np.sqrt(values.shape[0])
 
 
 def _with_taps(frame: pd.DataFrame, protocol) -> pd.DataFrame:

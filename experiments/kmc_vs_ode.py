@@ -32,6 +32,7 @@ from kinetic import (
     linear_noise,
     linear_noise_stationary,
     solve_master,
+    standard_error,
     stationary_law,
     z_score,
 )
@@ -101,26 +102,21 @@ def run(ctx: RunContext) -> None:
     for capacity in capacities:
         # the KMC starts from whole grains; its references start from exactly that state
         counts = counts_from_density(model, rho0, capacity)
-        task = f"kmc_L{capacity}"
-        part = f"parts/profiles_L{capacity}.csv"
-        if not ctx.done(task):
+        task, part = f"kmc_L{capacity}", f"parts/profiles_L{capacity}.csv"
+
+        def ensemble(task=task, part=part, capacity=capacity, counts=counts):
             kmc = ctx.kmc(
                 task, model, counts, times, capacity=capacity, replicas=replicas,
                 algorithm=algorithm,
             )  # fmt: skip
             frame = kmc.to_frame().rename(columns={"density": "mean"})
             frame.insert(3, "capacity", capacity)
-            spread = kmc.replicas.std(axis=0, ddof=1)
-            frame["std"] = _tidy(spread)
-            ctx.write_csv(part, frame)
-            ctx.finish(
-                task,
-                events=kmc.stats["events"],
-                wall_time=kmc.stats["wall_time"],
-                capacity=capacity,
-                replicas=replicas,
-            )
-        frame = ctx.read_csv(part)
+            frame["std"] = _tidy(kmc.replicas.std(axis=0, ddof=1))
+            record = {"events": kmc.stats["events"], "wall_time": kmc.stats["wall_time"],
+                      "capacity": capacity, "replicas": replicas}  # fmt: skip
+            return {part: frame}, record
+
+        frame = ctx.task(task, ensemble)[part]
         ode = solve_master(
             model, counts / capacity, times, rtol=1e-10, atol=1e-14, top_tolerance=1.0
         )
@@ -189,9 +185,9 @@ def _fluctuations(ctx: RunContext, model, rho0, table: FluctuationsTable, algori
     for capacity in capacities:
         counts = counts_from_density(model, rho0, capacity)
         grains = int(counts.sum())
-        task = f"fluctuations_L{capacity}"
-        part = f"parts/fluctuations_L{capacity}.csv"
-        if not ctx.done(task):
+        task, part = f"fluctuations_L{capacity}", f"parts/fluctuations_L{capacity}.csv"
+
+        def sample(task=task, part=part, capacity=capacity, counts=counts):
             kmc = ctx.kmc(
                 task, model, counts, times, capacity=capacity, replicas=replicas,
                 algorithm=algorithm,
@@ -206,11 +202,12 @@ def _fluctuations(ctx: RunContext, model, rho0, table: FluctuationsTable, algori
                     "plane": np.arange(values.shape[1]),
                     "quantity": quantity,
                     "kmc": capacity * values.sum(axis=0) / (len(values) - 1),
-                    "kmc_se": capacity * values.std(axis=0, ddof=1) / np.sqrt(len(values)),
+                    "kmc_se": capacity * standard_error(values),
                 }))  # fmt: skip
-            ctx.write_csv(part, pd.concat(frames, ignore_index=True))
-            ctx.finish(task, events=kmc.stats["events"], wall_time=kmc.stats["wall_time"])
-        frame = ctx.read_csv(part)
+            record = {"events": kmc.stats["events"], "wall_time": kmc.stats["wall_time"]}
+            return {part: pd.concat(frames, ignore_index=True)}, record
+
+        frame = ctx.task(task, sample)[part]
         exact = stationary_law(model, grains, capacity)
         grand = stationary_law(model, grains, capacity, ensemble="grand")
         gauss = linear_noise_stationary(model, grains / capacity, capacity=capacity)

@@ -51,6 +51,7 @@ from kinetic import (
     free_energy,
     free_energy_rate,
     solve_master,
+    standard_error,
     stationary_profile,
 )
 from kinetic.workflow.config import (
@@ -151,17 +152,17 @@ def run(ctx: RunContext) -> None:
         else:
             start = solve_master(model, counts / capacity, times, **tolerances)
             f_reference, final = free_energy(model, start.density), start.final
-        if not ctx.done(task):
+
+        def ensemble(task=task, part=part, capacity=capacity, counts=counts):
             kmc = ctx.kmc(
                 task, model, counts, kmc_times, capacity=capacity, replicas=replicas,
                 algorithm=kmc_cfg.algorithm,
             )  # fmt: skip
-            ctx.write_csv(part, _kmc_free_energy(model, kmc.times, kmc.replicas, capacity))
-            ctx.finish(
-                task, events=kmc.stats["events"], wall_time=kmc.stats["wall_time"],
-                capacity=capacity, replicas=replicas, status=kmc.status,
-            )  # fmt: skip
-        frame = ctx.read_csv(part)
+            record = {"events": kmc.stats["events"], "wall_time": kmc.stats["wall_time"],
+                      "capacity": capacity, "replicas": replicas, "status": kmc.status}  # fmt: skip
+            return {part: _kmc_free_energy(model, kmc.times, kmc.replicas, capacity)}, record
+
+        frame = ctx.task(task, ensemble)[part]
         frames.append(frame)
         reference = np.interp(frame["time"], times, f_reference)
         stationary = frame["time"] >= late
@@ -214,7 +215,7 @@ def _kmc_free_energy(model: Model, times, replicas: np.ndarray, capacity: int) -
     return pd.DataFrame({
         "source": "kmc", "capacity": capacity, "time": times,
         "F": per_replica.mean(axis=0),
-        "F_sem": per_replica.std(axis=0, ddof=1) / np.sqrt(n_rep),
+        "F_sem": standard_error(per_replica),
         "F_of_mean": f_of_mean, "F_of_mean_sem": jackknife(f_loo),
         "dF_dt": rate, "dF_dt_sem": jackknife(rate_loo),
     })  # fmt: skip

@@ -43,6 +43,7 @@ from kinetic import (
     counts_from_density,
     segregation_index,
     solve_master,
+    standard_error,
     stationary_profile,
 )
 from kinetic.workflow.config import (
@@ -142,7 +143,7 @@ def run(ctx: RunContext) -> None:
                       "sem": np.nan}),
         pd.DataFrame({"source": "kmc", "time": kmc_times,
                       "segregation_index": kmc_index.mean(axis=0),
-                      "sem": kmc_index.std(axis=0, ddof=1) / np.sqrt(n_rep)}),
+                      "sem": standard_error(kmc_index)}),
     ], ignore_index=True)  # fmt: skip
     ctx.write_csv("segregation_time.csv", time_frame)
 
@@ -162,7 +163,7 @@ def run(ctx: RunContext) -> None:
         "ode_final_time": float(times[-1]),
         "ode_max_abs_deviation": float(np.max(np.abs(ode.final - stationary))),
         "kmc_final_index": float(kmc_index[:, -1].mean()),
-        "kmc_final_index_sem": float(kmc_index[:, -1].std(ddof=1) / np.sqrt(n_rep)),
+        "kmc_final_index_sem": float(standard_error(kmc_index[:, -1])),
         "kmc_final_time": float(kmc_times[-1]),
         "kmc_capacity": kmc_cfg.capacity,
         "kmc_replicas": n_rep,
@@ -188,7 +189,9 @@ def _kmc_ensemble(ctx: RunContext, model: Model, counts: np.ndarray, times: np.n
         task = f"kmc_batch{batch}"
         index_part = f"parts/kmc_index_b{batch}.csv"
         final_part = f"parts/kmc_final_b{batch}.csv"
-        if not ctx.done(task):
+
+        def ensemble(task=task, index_part=index_part, final_part=final_part, start=start,
+                     size=size):  # fmt: skip
             kmc = ctx.kmc(
                 task, model, counts, times, capacity=capacity, replicas=int(size),
                 algorithm=algorithm,
@@ -196,24 +199,28 @@ def _kmc_ensemble(ctx: RunContext, model: Model, counts: np.ndarray, times: np.n
             per_replica = kmc.replicas  # (R, T, S, K)
             ids = start + np.arange(size)
             index = segregation_index(model, per_replica)  # (R, T)
-            ctx.write_csv(index_part, pd.DataFrame({
-                "replica": np.repeat(ids, times.size),
-                "time": np.tile(kmc.times, size),
-                "segregation_index": index.ravel(),
-            }))  # fmt: skip
             final = per_replica[:, -1]
-            ctx.write_csv(final_part, pd.DataFrame({
-                "replica": np.repeat(ids, model.n_planes),
-                "plane": np.tile(np.arange(model.n_planes), size),
-                "rho_small": final[:, 0].ravel(),
-                "rho_big": final[:, 1].ravel(),
-            }))  # fmt: skip
-            ctx.finish(
-                task, events=kmc.stats["events"], wall_time=kmc.stats["wall_time"],
-                capacity=capacity, replicas=int(size), status=kmc.status,
-            )  # fmt: skip
-        index_parts.append(ctx.read_csv(index_part))
-        final_parts.append(ctx.read_csv(final_part))
+            frames = {
+                index_part: pd.DataFrame({
+                    "replica": np.repeat(ids, times.size),
+                    "time": np.tile(kmc.times, size),
+                    "segregation_index": index.ravel(),
+                }),
+                final_part: pd.DataFrame({
+                    "replica": np.repeat(ids, model.n_planes),
+                    "plane": np.tile(np.arange(model.n_planes), size),
+                    "rho_small": final[:, 0].ravel(),
+                    "rho_big": final[:, 1].ravel(),
+                }),
+            }  # fmt: skip
+            record = {"events": kmc.stats["events"], "wall_time": kmc.stats["wall_time"],
+                      "capacity": capacity, "replicas": int(size),
+                      "status": kmc.status}  # fmt: skip
+            return frames, record
+
+        frames = ctx.task(task, ensemble)
+        index_parts.append(frames[index_part])
+        final_parts.append(frames[final_part])
     index = pd.concat(index_parts).pivot(
         index="replica", columns="time", values="segregation_index"
     )
@@ -242,12 +249,11 @@ def _profile_frame(source: str, model: Model, density: np.ndarray) -> pd.DataFra
 def _kmc_profile_frame(model: Model, final: np.ndarray) -> pd.DataFrame:
     """Ensemble mean and sem over replicas of the last KMC profile."""
     total = model.volume_fraction(final)  # (R, K)
-    n_rep = final.shape[0]
     frame = _profile_frame("kmc", model, final.mean(axis=0))
     frame["rho_total"] = total.mean(axis=0)
-    frame["rho_total_sem"] = total.std(axis=0, ddof=1) / np.sqrt(n_rep)
-    frame["rho_small_sem"] = final[:, 0].std(axis=0, ddof=1) / np.sqrt(n_rep)
-    frame["rho_big_sem"] = final[:, 1].std(axis=0, ddof=1) / np.sqrt(n_rep)
+    frame["rho_total_sem"] = standard_error(total)
+    frame["rho_small_sem"] = standard_error(final[:, 0])
+    frame["rho_big_sem"] = standard_error(final[:, 1])
     return frame
 
 
@@ -296,7 +302,8 @@ def _gravity_grid(ctx: RunContext, cfg: Config, masses: np.ndarray) -> pd.DataFr
     parts = []
     for i, x_small in enumerate(xs_small):
         task, part = f"grid_{i}", f"parts/gravity_grid_{i}.csv"
-        if not ctx.done(task):
+
+        def row(part=part, x_small=x_small):
             rows = []
             for x_big in xs_big:
                 model = cfg.model.build(n_planes=n_planes, x=x_small, x_big=x_big)
@@ -308,7 +315,7 @@ def _gravity_grid(ctx: RunContext, cfg: Config, masses: np.ndarray) -> pd.DataFr
                     "big_on_top": index > 0, "centre_small": centre[0], "centre_big": centre[1],
                     "top_volume": float(model.volume_fraction(profile)[-1]),
                 })  # fmt: skip
-            ctx.write_csv(part, pd.DataFrame(rows))
-            ctx.finish(task, x_small=x_small, n_planes=n_planes)
-        parts.append(ctx.read_csv(part))
+            return {part: pd.DataFrame(rows)}, {"x_small": x_small, "n_planes": n_planes}
+
+        parts.append(ctx.task(task, row)[part])
     return pd.concat(parts, ignore_index=True)

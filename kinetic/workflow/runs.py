@@ -14,7 +14,7 @@ import json
 import platform
 import subprocess
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -230,6 +230,24 @@ class RunContext:
         atomic_write_text(self._progress_file, json.dumps(state, indent=1))
         checkpoint = self.checkpoint_path(task)
         checkpoint.unlink(missing_ok=True)
+
+    def task(
+        self, name: str, compute: Callable[[], tuple[Mapping[str, pd.DataFrame], Mapping]]
+    ) -> dict[str, pd.DataFrame]:
+        """A resumable task: CSV files computed once, then read back.
+
+        ``compute()`` returns ``({file: frame}, record)``: the task's CSV files (paths under
+        the output directory) and what ``meta.json`` keeps of it.  The first time the files
+        are written atomically and the task is recorded done (its record lists the files);
+        a resumed run skips ``compute``.  Either way the frames come back as read from the
+        files, so a fresh and a resumed run go on from the same numbers.
+        """
+        if not self.done(name):
+            frames, record = compute()
+            for file, frame in frames.items():
+                self.write_csv(file, frame)
+            self.finish(name, **record, files=list(frames))
+        return {file: self.read_csv(file) for file in self._done[name]["files"]}
 
     @property
     def checkpoint_dir(self) -> Path:
