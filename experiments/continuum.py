@@ -43,11 +43,11 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
-from scipy.interpolate import CubicSpline
 
 from kinetic import (
     continuum_dissipation,
     continuum_free_energy,
+    continuum_on_planes,
     free_energy,
     free_energy_rate,
     solve_continuum,
@@ -157,13 +157,18 @@ def run(ctx: RunContext) -> None:
     beta, height, taus, u0 = s["beta"], s["height"], s["taus"], s["u0"]
     base = cfg.model.build()
 
+    # The PDE does not depend on eps: solve it once, from the finest discrete model (its
+    # x and n_planes fix beta and height; times are that model's t = 2 tau / eps^2).
+    def discrete_model(eps: float):
+        return cfg.model.build(n_planes=round(height / eps), x=discrete_x(eps, beta))
+
+    finest = s["eps"][-1]
     pde = solve_continuum(
-        base, u0, taus, beta=beta, height=height, n_cells=s["cells"], rtol=1e-12, atol=1e-14
-    )
+        discrete_model(finest), u0, 2.0 * taus / finest**2, eps=finest, n_cells=s["cells"],
+        rtol=1e-12, atol=1e-14,
+    )  # fmt: skip
     if not pde.success:
         raise RuntimeError(f"continuum solver failed: {pde.status}")
-    centres = pde.stats["cell_centres"]
-    splines = [CubicSpline(centres, pde.density[i, 0]) for i in range(taus.size)]
     f_pde = continuum_free_energy(base, pde.density, beta=beta, height=height)
     rate_pde = continuum_dissipation(base, pde.density, beta=beta, height=height)
     energies = [pd.DataFrame({
@@ -174,17 +179,16 @@ def run(ctx: RunContext) -> None:
     profiles, rows = [], []
     show = np.isin(taus, s["profile_tau"])
     for eps in s["eps"]:
-        n_planes = round(height / eps)
-        x = discrete_x(eps, beta)
-        model = cfg.model.build(n_planes=n_planes, x=x)
-        X = eps * (np.arange(n_planes) + 0.5)
+        model = discrete_model(eps)
+        # The PDE at this model's planes X = eps (k + 1/2) and times t = 2 tau / eps^2.
+        on_planes = continuum_on_planes(pde, model)
+        X, u_pde = on_planes.coordinates, on_planes.density[:, 0, :]
         master = solve_master(
-            model, u0(X), 2.0 * taus / eps**2, rtol=1e-12, atol=1e-14, top_tolerance=1.0
+            model, u0(X), on_planes.times, rtol=1e-12, atol=1e-14, top_tolerance=1.0
         )  # the lid is part of the model: the PDE has its zero-flux face at X = height
         if not master.success:
             raise RuntimeError(f"master equation failed at eps = {eps}: {master.status}")
         u = master.density[:, 0, :]
-        u_pde = np.stack([spline(X) for spline in splines])
         for i in np.flatnonzero(show):
             profiles.append(pd.DataFrame({
                 "eps": eps, "tau": taus[i], "X": X, "u_discrete": u[i], "u_pde": u_pde[i],
@@ -199,8 +203,8 @@ def run(ctx: RunContext) -> None:
         }))  # fmt: skip
         rows.append({
             "eps": eps,
-            "n_planes": n_planes,
-            "x": x,
+            "n_planes": model.n_planes,
+            "x": float(model.species[0].x),
             "max_error": float(np.abs(u - u_pde)[show & (taus > 0.0)].max()),
             "f_error": float(np.abs(f_mapped - f_pde).max()),
         })  # fmt: skip

@@ -14,6 +14,7 @@ from .continuum import (
     cell_centres,
     continuum_dissipation,
     continuum_free_energy,
+    continuum_on_planes,
     continuum_stationary,
     solve_continuum,
 )
@@ -62,6 +63,7 @@ __all__ = [
     "centre_of_mass",
     "continuum_dissipation",
     "continuum_free_energy",
+    "continuum_on_planes",
     "continuum_stationary",
     "counts_from_density",
     "energy",

@@ -63,6 +63,7 @@ from collections.abc import Callable
 import numpy as np
 import scipy.sparse as sp
 from scipy.integrate import solve_ivp
+from scipy.interpolate import CubicSpline
 from scipy.optimize import brentq
 from scipy.special import expit
 
@@ -74,6 +75,7 @@ __all__ = [
     "cell_centres",
     "continuum_dissipation",
     "continuum_free_energy",
+    "continuum_on_planes",
     "continuum_stationary",
     "solve_continuum",
 ]
@@ -134,35 +136,55 @@ def solve_continuum(
     initial: np.ndarray | Callable[[np.ndarray], np.ndarray],
     times: np.ndarray,
     *,
-    beta: float,
-    height: float,
-    n_cells: int,
+    eps: float | None = None,
+    beta: float | None = None,
+    height: float | None = None,
+    n_cells: int | None = None,
     rtol: float = 1e-8,
     atol: float = 1e-12,
     method: str = "BDF",
 ) -> Trajectory:
-    """Integrate the continuum equation (paper Eqs. (19), (20)) from tau = 0.
+    """Integrate the continuum equation (paper Eqs. (19), (20)) from time 0.
 
     Conservative finite volumes with the exponentially fitted face flux of the module docstring
     and zero flux ``Phi = 0`` through the floor ``X = 0`` and the lid ``X = height``; a stiff
     implicit integrator (scipy ``solve_ivp``) with the analytic sparse tridiagonal Jacobian.
 
+    Two parameterisations, exclusive:
+
+    * ``eps`` (the continuum limit of a discrete model): ``model``'s ``x`` and ``n_planes`` fix
+      ``beta = (2/eps) (1 - x)/(1 + x)`` (i.e. ``p_down - p_up = eps beta / 2``) and
+      ``height = eps n_planes``, and ``times`` are the discrete model's time t (one move
+      attempt per grain, as in :func:`kinetic.solve_master`), integrated in
+      ``tau = eps^2 t / 2``.  :func:`continuum_on_planes` then reads the result at the planes'
+      ``X = eps (k + 1/2)``, comparable with ``solve_master(model, ...).density``;
+    * ``beta`` and ``height`` (the PDE on its own): ``model`` supplies only f and g, and
+      ``times`` are the continuum time tau.
+
     Parameters
     ----------
     model : Model
         A one-species model (monodisperse or general); ``f`` is the species' activity and ``g``
-        its mobility.  Bidisperse models are refused.
+        its mobility.  Bidisperse models are refused.  With ``eps``, its ``x`` must be > 0
+        (``eps beta / 2 = (1 - x)/(1 + x) < 1``).
     initial : array_like, shape (n_cells,) or (1, n_cells), or callable
-        Cell averages of u at tau = 0, in [0, 1]; or a vectorised function of X whose cell
+        Cell averages of u at time 0, in [0, 1]; or a vectorised function of X whose cell
         averages are taken by 4-point Gauss-Legendre quadrature on every cell.
     times : array_like
-        Strictly increasing observation times tau >= 0 (the continuum time ``eps^2 t / 2``).
-    beta : float
-        Scaled gravity ``beta = 2 (p_down - p_up) / eps``, any finite real (> 0 pulls mass down).
-    height : float
-        Column height > 0; the domain is ``0 <= X <= height``.
-    n_cells : int
-        Number of cells >= 3 (``h = height / n_cells``).
+        Strictly increasing observation times >= 0: the discrete time t with ``eps``, the
+        continuum time tau with ``beta`` and ``height``.
+    eps : float, optional
+        Plane spacing > 0 of the discrete model that ``model`` describes.
+    beta : float, optional
+        Scaled gravity ``beta = 2 (p_down - p_up) / eps``, any finite real (> 0 pulls mass
+        down); only without ``eps``.
+    height : float, optional
+        Column height > 0; the domain is ``0 <= X <= height``; only without ``eps``.
+    n_cells : int, optional
+        Number of cells >= 3 (``h = height / n_cells``); required without ``eps``.  With
+        ``eps`` the default is ``5 n_planes``: an odd multiple of ``n_planes``, so every plane's
+        ``X = eps (k + 1/2)`` is a cell centre, and the grid error (O((eps/5)^2)) is small next
+        to the O(eps^2) distance between the discrete model and the PDE.
     rtol, atol : float
         Tolerances of the integrator (``atol`` applies to u).
     method : {"BDF", "Radau"}
@@ -171,33 +193,34 @@ def solve_continuum(
     Returns
     -------
     Trajectory
-        ``density`` of shape (n_times, 1, n_cells): cell averages, clipped to [0, 1] (the
-        largest excursion removed is ``stats["clipped"]``).  ``stats["cell_centres"]`` (and
-        ``metadata["cell_centres"]``) hold the X of every cell, for plotting u(X);
+        ``times`` as given (t with ``eps``, tau without); ``density`` of shape
+        (n_times, 1, n_cells): cell averages, clipped to [0, 1] (the largest excursion removed
+        is ``stats["clipped"]``); ``coordinates`` holds the cell centres X, for plotting u(X).
+        ``status`` is ``"success"`` or ``"failed at t = ...: <integrator message>"`` (``tau``
+        without ``eps``; later rows are NaN).  ``metadata`` holds ``beta``, ``height``,
+        ``n_cells``, ``eps`` (``None`` without it) and ``tau_scale``: the continuum time of
+        every row is ``tau = tau_scale * times`` (``eps^2 / 2``, or 1 without ``eps``).
         ``stats["mass_error"]`` is the largest relative deviation of ``h sum_j u_j`` from its
         initial value; ``stats`` also holds ``nfev``, ``njev``, ``nlu`` and ``wall_time``.
 
     Raises
     ------
     ValueError
-        For a bidisperse ``model``, ``n_cells < 3``, ``height <= 0``, a non-finite ``beta``, an
-        ``initial`` state with NaN or values outside [0, 1], non-increasing ``times``, or an
-        unknown ``method``.
+        For a bidisperse ``model``; ``eps <= 0``, ``model.x = 0``, or ``beta`` or ``height``
+        given with ``eps``; without ``eps``, a missing ``beta``, ``height`` or ``n_cells``;
+        ``n_cells < 3``, ``height <= 0``, a non-finite ``beta``, an ``initial`` state with NaN
+        or values outside [0, 1], non-increasing ``times``, or an unknown ``method``.
 
     Notes
     -----
-    The model's own ``x`` and ``n_planes`` are not used: gravity enters through ``beta`` and
-    the grid through ``n_cells``.  To compare with the discrete model of K planes with
-    ``p_down - p_up = eps beta / 2`` (``x = (1 - eps beta/2) / (1 + eps beta/2)``), take
-    ``height = K eps``, read plane k at the cell centre ``X = eps (k + 1/2)`` (the floor's zero
-    flux sits on the face below plane 0, the lid's on the face above plane K-1) and master time
-    ``t = 2 tau / eps^2``; the two agree to O(eps^2).  Placing plane k at ``X = eps k`` instead
-    shifts the column by half a plane and gives only O(eps).
+    The discrete model of K planes with ``p_down - p_up = eps beta / 2`` and the PDE with
+    ``height = K eps`` agree to O(eps^2) when plane k is read at the cell centre
+    ``X = eps (k + 1/2)`` (the floor's zero flux sits on the face below plane 0, the lid's on
+    the face above plane K-1) at ``t = 2 tau / eps^2``.  Placing plane k at ``X = eps k``
+    instead shifts the column by half a plane and gives only O(eps).
     """
     _check_model(model)
-    beta = _validate.real("beta", beta)
-    height = _validate.real("height", height, low=0.0, low_open=True)
-    n_cells = _validate.integer("n_cells", n_cells, minimum=3)
+    beta, height, n_cells, eps = _scaling(model, eps, beta, height, n_cells)
     obs = _validate.times("times", times)
     rtol = _validate.real("rtol", rtol, low=0.0, low_open=True, high=1.0)
     atol = _validate.real("atol", atol, low=0.0, low_open=True)
@@ -205,19 +228,22 @@ def solve_continuum(
         raise ValueError(f"method must be one of {_METHODS}, got {method!r}")
     scheme = _ContinuumScheme(model, beta, height, n_cells)
     u0 = _initial_state(initial, scheme.centres, scheme.h)
+    tau_scale = 1.0 if eps is None else 0.5 * eps**2
+    time_name = "tau" if eps is None else "t"
+    taus = tau_scale * obs
 
     start = _time.perf_counter()
     out = np.full((obs.size, 1, n_cells), np.nan)
     status, nfev, njev, nlu = "success", 0, 0, 0
-    if obs[-1] == 0.0:
+    if taus[-1] == 0.0:
         out[0, 0] = u0
     else:
         result = solve_ivp(
             scheme.rhs,
-            (0.0, obs[-1]),
+            (0.0, taus[-1]),
             u0,
             method=method,
-            t_eval=obs,
+            t_eval=taus,
             rtol=rtol,
             atol=atol,
             jac=scheme.jacobian,
@@ -226,8 +252,8 @@ def solve_continuum(
         got = result.y.shape[1]
         out[:got, 0, :] = result.y.T
         if not result.success:
-            last = result.t[-1] if result.t.size else 0.0
-            status = f"failed at tau = {last:.6g}: {result.message}"
+            last = result.t[-1] / tau_scale if result.t.size else 0.0
+            status = f"failed at {time_name} = {last:.6g}: {result.message}"
 
     done = np.isfinite(out[:, 0, 0])
     with np.errstate(invalid="ignore"):
@@ -241,10 +267,11 @@ def solve_continuum(
     metadata = {
         "solver": "continuum",
         "model": model.describe(),
+        "eps": eps,
         "beta": beta,
         "height": height,
         "n_cells": n_cells,
-        "cell_centres": scheme.centres.tolist(),
+        "tau_scale": tau_scale,
         "rtol": rtol,
         "atol": atol,
         "method": method,
@@ -260,9 +287,107 @@ def solve_continuum(
         "clipped": max(0.0, below, above),
         "clipped_below": max(0.0, below),
         "clipped_above": max(0.0, above),
-        "cell_centres": scheme.centres.copy(),
     }
-    return Trajectory(obs, out, model.species_names, status, metadata, stats=stats)
+    return Trajectory(
+        obs,
+        out,
+        model.species_names,
+        status,
+        metadata,
+        stats=stats,
+        coordinates=scheme.centres.copy(),
+    )
+
+
+def continuum_on_planes(pde: Trajectory, model: Model) -> Trajectory:
+    """The continuum solution read at the planes of a discrete model: compare with solve_master.
+
+    ``model`` has K = ``n_planes`` planes filling the PDE's column, so its spacing is
+    ``eps = height / K``, plane k sits at ``X = eps (k + 1/2)`` and its time is
+    ``t = 2 tau / eps^2``.  The PDE's cell values are interpolated there by a cubic spline
+    through the cell centres (exact, to round-off, where a plane's X is a centre: ``n_cells``
+    an odd multiple of K, as by default in :func:`solve_continuum` with ``eps``).  So, with
+    ``pde = solve_continuum(model, u0, times, eps=eps)``,
+    ``continuum_on_planes(pde, model).density`` is comparable, row by row, with
+    ``solve_master(model, u0(X_k), times).density``; they agree to O(eps^2).
+
+    Parameters
+    ----------
+    pde : Trajectory
+        A result of :func:`solve_continuum` (either parameterisation).
+    model : Model
+        A one-species discrete model with the PDE's f and g and gravity: its x must give the
+        PDE's ``beta = (2/eps) (1 - x)/(1 + x)`` (relative tolerance 1e-9), and
+        ``n_planes <= n_cells`` (the grid must resolve the planes).  Its K may differ from the
+        model the PDE was solved with: the result is then at that K's planes and time t.
+
+    Returns
+    -------
+    Trajectory
+        ``times``: the discrete model's t of every row of ``pde``; ``density`` of shape
+        (n_times, 1, n_planes) (NaN rows stay NaN); ``coordinates``: the planes'
+        ``X = eps (k + 1/2)``; ``status`` and ``stats`` of ``pde``; ``metadata`` of ``pde``
+        with ``solver = "continuum_on_planes"``, the model and its ``eps`` and ``tau_scale``.
+
+    Raises
+    ------
+    ValueError
+        If ``pde`` is not a continuum result, ``model`` is not one-species, has other f or g
+        (its description, apart from ``n_planes`` and ``x``, differs), another gravity, or
+        more planes than the PDE has cells.
+    """
+    meta = pde.metadata if isinstance(pde, Trajectory) else {}
+    if meta.get("solver") != "continuum" or pde.coordinates is None:
+        raise ValueError("pde must be a Trajectory returned by kinetic.solve_continuum")
+    _check_model(model)
+    n_planes, height, beta = model.n_planes, float(meta["height"]), float(meta["beta"])
+
+    def functions(described: dict) -> dict:
+        return {k: v for k, v in described.items() if k not in ("n_planes", "x")}
+
+    if functions(model.describe()) != functions(meta["model"]):
+        raise ValueError(
+            f"model must have the PDE's f and g: it is {functions(model.describe())}, the PDE's "
+            f"{functions(meta['model'])}"
+        )
+    if n_planes > pde.n_planes:
+        raise ValueError(
+            f"model has n_planes = {n_planes} > the PDE's n_cells = {pde.n_planes}: the grid "
+            f"must resolve the planes"
+        )
+    eps = height / n_planes
+    x = float(model.species[0].x)
+    model_beta = 2.0 / eps * (1.0 - x) / (1.0 + x)
+    if not np.isclose(model_beta, beta, rtol=1e-9, atol=1e-12):
+        raise ValueError(
+            f"model.x = {x:.12g} gives beta = (2/eps)(1 - x)/(1 + x) = {model_beta:.12g} at "
+            f"eps = height/n_planes = {eps:.6g}; the PDE has beta = {beta:.12g} "
+            f"(x = {_x_of(beta, eps):.12g})"
+        )
+    planes = eps * (np.arange(n_planes) + 0.5)
+    out = np.full((pde.times.size, 1, n_planes), np.nan)
+    done = np.all(np.isfinite(pde.density[:, 0, :]), axis=-1)
+    if np.any(done):
+        spline = CubicSpline(pde.coordinates, pde.density[done, 0, :], axis=1)
+        out[done, 0, :] = np.clip(spline(planes), 0.0, 1.0)
+    tau_scale = 0.5 * eps**2
+    metadata = {
+        **meta,
+        "solver": "continuum_on_planes",
+        "model": model.describe(),
+        "eps": eps,
+        "tau_scale": tau_scale,
+        "pde_tau_scale": meta["tau_scale"],
+    }
+    return Trajectory(
+        pde.times * (meta["tau_scale"] / tau_scale),
+        out,
+        model.species_names,
+        pde.status,
+        metadata,
+        stats=dict(pde.stats),
+        coordinates=planes,
+    )
 
 
 def continuum_free_energy(
@@ -409,6 +534,47 @@ def continuum_stationary(
 
 
 # --------------------------------------------------------------------------- helpers
+def _x_of(beta: float, eps: float) -> float:
+    """``x = (1 - eps beta/2)/(1 + eps beta/2)``: the inverse of ``beta = (2/eps)(1-x)/(1+x)``."""
+    return (1.0 - 0.5 * eps * beta) / (1.0 + 0.5 * eps * beta)
+
+
+def _scaling(
+    model: Model,
+    eps: object,
+    beta: object,
+    height: object,
+    n_cells: object,
+) -> tuple[float, float, int, float | None]:
+    """``(beta, height, n_cells, eps)`` of :func:`solve_continuum`'s two parameterisations."""
+    if eps is None:
+        for name, value in (("beta", beta), ("height", height), ("n_cells", n_cells)):
+            if value is None:
+                raise ValueError(
+                    f"{name} is required without eps (or give eps, and beta and height follow "
+                    f"from the model's x and n_planes)"
+                )
+        beta = _validate.real("beta", beta)
+        height = _validate.real("height", height, low=0.0, low_open=True)
+        return beta, height, _validate.integer("n_cells", n_cells, minimum=3), None
+    for name, value in (("beta", beta), ("height", height)):
+        if value is not None:
+            raise ValueError(
+                f"{name}: give either eps (beta and height then follow from the model's x and "
+                f"n_planes) or beta and height, not both"
+            )
+    eps = _validate.real("eps", eps, low=0.0, low_open=True)
+    x = float(model.species[0].x)
+    if not x > 0.0:
+        raise ValueError(
+            f"model.x must be in (0, 1] for the continuum limit (eps beta / 2 = (1 - x)/(1 + x) "
+            f"must be < 1), got x = {x}"
+        )
+    n_cells = 5 * model.n_planes if n_cells is None else n_cells
+    n_cells = _validate.integer("n_cells", n_cells, minimum=3)
+    return 2.0 / eps * (1.0 - x) / (1.0 + x), eps * model.n_planes, n_cells, eps
+
+
 def _check_model(model: object) -> None:
     if not isinstance(model, Model):
         raise ValueError("model must be a kinetic.Model")

@@ -38,6 +38,10 @@ class Trajectory:
     tracers : mapping or None
         Tracer observables of tracked grains (KMC with ``track_grains``): arrays of shape
         (n_times, n_species) named ``msd``, ``mean_height`` and their ``*_sem``.
+    coordinates : ndarray or None
+        Position of every column of ``density``, shape (n_planes,): the continuum solver's
+        cell centres X (:func:`kinetic.solve_continuum`).  ``None`` for the discrete solvers,
+        whose columns are the planes k = 0, ..., n_planes - 1.
     """
 
     times: np.ndarray
@@ -49,6 +53,7 @@ class Trajectory:
     replicas: np.ndarray | None = None
     stats: Mapping = field(default_factory=dict)
     tracers: Mapping | None = None
+    coordinates: np.ndarray | None = None
 
     @property
     def success(self) -> bool:

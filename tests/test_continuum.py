@@ -14,6 +14,7 @@ from kinetic.continuum import (
     cell_centres,
     continuum_dissipation,
     continuum_free_energy,
+    continuum_on_planes,
     continuum_stationary,
     solve_continuum,
 )
@@ -336,7 +337,7 @@ def _master_versus_pde(identification):
         rtol=1e-12,
         atol=1e-14,
     )
-    spline = CubicSpline(ref.stats["cell_centres"], ref.final[0])
+    spline = CubicSpline(ref.coordinates, ref.final[0])
     eps_values = np.array([0.2, 0.1, 0.05, 0.025])
     errors = []
     for eps in eps_values:
@@ -375,6 +376,166 @@ def test_plane_at_eps_k_is_only_first_order():
     assert 0.7 < slope < 1.3, (slope, errors)
 
 
+# --------------------------------------------------------------------------- from a discrete model
+def _discrete(eps, beta=1.0, height=2.0, alpha=1.0):
+    """K = height/eps planes with p_down - p_up = eps beta / 2."""
+    x = (1 - eps * beta / 2) / (1 + eps * beta / 2)
+    return kinetic.Model.monodisperse(round(height / eps), x, alpha=alpha)
+
+
+def _planes(model):
+    eps = 2.0 / model.n_planes  # height 2
+    return eps * (np.arange(model.n_planes) + 0.5)
+
+
+def test_one_line_comparison_with_solve_master_is_second_order():
+    # solve_continuum takes beta and height from the model and eps, and its times are t: the
+    # comparison with solve_master is one line.  Same setting as _master_versus_pde (tau = 0.5).
+    u0 = _smooth(2.0)
+    eps_values = np.array([0.2, 0.1, 0.05, 0.025])
+    errors = []
+    for eps in eps_values:
+        model = _discrete(eps)
+        t = [0.0, 1.0 / eps**2]
+        tol = {"rtol": 1e-12, "atol": 1e-14}
+        pde = solve_continuum(model, u0, t, eps=eps, **tol)
+        master = kinetic.solve_master(model, u0(_planes(model)), t, top_tolerance=1.0, **tol)
+        assert pde.success and master.success
+        assert pde.times.tolist() == t and pde.metadata["tau_scale"] == pytest.approx(eps**2 / 2)
+        errors.append(np.abs(continuum_on_planes(pde, model).density - master.density).max())
+    slope = _fitted_slope(eps_values, errors)
+    # Measured: errors 7.2e-4, 1.9e-4, 4.7e-5, 1.2e-5 (the 2000-cell reference's, to 2 digits);
+    # slope 1.98.  With tau = eps^2 t (no 1/2) the error is O(1) and does not fall.
+    assert 1.8 < slope < 2.3, (slope, errors)
+    assert errors[-1] < 2e-5
+
+
+def test_eps_parameterisation_is_the_beta_height_one_in_time_t():
+    eps, n = 0.1, 60
+    model = _discrete(eps, beta=1.5)
+    t = np.array([0.0, 30.0, 200.0])
+    tol = {"rtol": 1e-11, "atol": 1e-14}
+    from_model = solve_continuum(model, _smooth(2.0), t, eps=eps, n_cells=n, **tol)
+    x = model.species[0].x
+    beta = 2 / eps * (1 - x) / (1 + x)
+    assert from_model.metadata["beta"] == pytest.approx(1.5, rel=1e-14)
+    assert from_model.metadata["height"] == pytest.approx(2.0, rel=1e-14)
+    assert from_model.metadata["eps"] == eps
+    direct = solve_continuum(
+        model, _smooth(2.0), eps**2 * t / 2, beta=beta, height=2.0, n_cells=n, **tol
+    )
+    np.testing.assert_array_equal(from_model.times, t)
+    np.testing.assert_allclose(from_model.density, direct.density, atol=1e-10)
+    np.testing.assert_allclose(from_model.coordinates, direct.coordinates, rtol=1e-14)
+    # The default grid is 5 cells per plane.
+    assert solve_continuum(model, _smooth(2.0), [0.0], eps=eps).n_planes == 5 * model.n_planes
+
+
+def test_on_planes_samples_the_centres_and_keeps_the_time():
+    model = _discrete(0.2)
+    pde = solve_continuum(model, _smooth(2.0), [0.0, 10.0, 50.0], eps=0.2, n_cells=30)
+    planes = continuum_on_planes(pde, model)
+    # n_cells = 3 K: plane k is the centre of cell 3k + 1, where the spline is the cell value.
+    np.testing.assert_allclose(planes.density, pde.density[:, :, 1::3], rtol=1e-14, atol=1e-15)
+    np.testing.assert_allclose(planes.coordinates, _planes(model), rtol=1e-14)
+    np.testing.assert_array_equal(planes.times, pde.times)
+    assert planes.status == pde.status and planes.metadata["solver"] == "continuum_on_planes"
+
+
+def test_on_planes_of_another_spacing_converts_the_time():
+    # One PDE, read at a coarser model's planes and time t = 2 tau / eps^2, is that model's PDE.
+    fine, coarse = _discrete(0.05), _discrete(0.1)
+    tol = {"rtol": 1e-12, "atol": 1e-14, "n_cells": 120}
+    taus = np.array([0.0, 0.05, 0.4])
+    pde = solve_continuum(fine, _smooth(2.0), 2 * taus / 0.05**2, eps=0.05, **tol)
+    own = solve_continuum(coarse, _smooth(2.0), 2 * taus / 0.1**2, eps=0.1, **tol)
+    read = continuum_on_planes(pde, coarse)
+    np.testing.assert_allclose(read.times, own.times, rtol=1e-14)
+    np.testing.assert_allclose(read.density, continuum_on_planes(own, coarse).density, atol=1e-9)
+    assert read.density.shape == (3, 1, 20)
+    # The beta-height parameterisation (times tau) reads the same way.
+    direct = solve_continuum(fine, _smooth(2.0), taus, beta=1.0, height=2.0, **tol)
+    np.testing.assert_allclose(continuum_on_planes(direct, coarse).times, own.times, rtol=1e-14)
+
+
+def test_failure_status_is_in_time_t_and_leaves_nan_rows(monkeypatch):
+    import kinetic.continuum as module
+
+    real = module.solve_ivp
+
+    def stops_early(fun, span, y0, *, t_eval, **kwargs):
+        result = real(fun, (span[0], t_eval[1]), y0, t_eval=t_eval[:2], **kwargs)
+        result.success, result.message = False, "step size too small (forced)"
+        return result
+
+    monkeypatch.setattr(module, "solve_ivp", stops_early)
+    model = _discrete(0.2)
+    pde = solve_continuum(model, _smooth(2.0), [0.0, 50.0, 100.0], eps=0.2, n_cells=10)
+    assert not pde.success
+    assert pde.status == "failed at t = 50: step size too small (forced)"
+    assert np.isnan(pde.density[2]).all() and np.isfinite(pde.density[:2]).all()
+    planes = continuum_on_planes(pde, model)
+    assert planes.status == pde.status
+    assert np.isnan(planes.density[2]).all() and np.isfinite(planes.density[:2]).all()
+    direct = solve_continuum(model, _smooth(2.0), [0.0, 0.5, 1.0], beta=1.0, height=2.0, n_cells=10)
+    assert direct.status.startswith("failed at tau = 0.5:")
+
+
+@pytest.mark.parametrize(
+    ("change", "name"),
+    [
+        ({"eps": 0.0}, "eps"),
+        ({"eps": -0.1}, "eps"),
+        ({"eps": np.nan}, "eps"),
+        ({"eps": 0.2, "beta": 1.0}, "beta"),
+        ({"eps": 0.2, "height": 2.0}, "height"),
+        ({"eps": 0.2, "n_cells": 2}, "n_cells"),
+        ({"beta": 1.0, "height": 2.0}, "n_cells"),
+        ({"height": 2.0, "n_cells": 10}, "beta"),
+        ({"beta": 1.0, "n_cells": 10}, "height"),
+        ({}, "beta"),
+    ],
+)
+def test_bad_scaling_names_the_parameter(change, name):
+    with pytest.raises(ValueError, match=name):
+        solve_continuum(_discrete(0.2), _smooth(2.0), [0.0, 1.0], **change)
+
+
+def test_bad_models_for_the_limit_are_refused():
+    # x = 0 is eps beta / 2 = 1: no continuum limit.
+    with pytest.raises(ValueError, match=r"model\.x .*\(0, 1\]"):
+        solve_continuum(kinetic.Model.monodisperse(10, 0.0), _smooth(2.0), [0.0, 1.0], eps=0.2)
+    with pytest.raises(ValueError, match="model"):
+        solve_continuum(kinetic.Model.bidisperse(10, 0.5), _smooth(2.0), [0.0, 1.0], eps=0.2)
+    # x = 1 is no gravity, beta = 0: allowed.
+    flat = solve_continuum(kinetic.Model.monodisperse(10, 1.0), _smooth(2.0), [0.0], eps=0.2)
+    assert flat.metadata["beta"] == 0.0
+
+
+@pytest.mark.parametrize(
+    ("model", "name"),
+    [
+        (_discrete(0.1, beta=1.2), r"model\.x"),  # other gravity
+        (_discrete(0.1, alpha=2.0), "model"),  # other g
+        (_discrete(0.02), "n_planes"),  # 100 planes, 50 cells
+        (kinetic.Model.bidisperse(20, 0.5), "model"),
+    ],
+)
+def test_on_planes_refuses_a_model_of_another_pde(model, name):
+    pde = solve_continuum(_discrete(0.1), _smooth(2.0), [0.0, 1.0], eps=0.1, n_cells=50)
+    with pytest.raises(ValueError, match=name):
+        continuum_on_planes(pde, model)
+
+
+def test_on_planes_refuses_a_discrete_trajectory():
+    model = _discrete(0.2)
+    master = kinetic.solve_master(
+        model, _smooth(2.0)(_planes(model)), [0.0, 1.0], top_tolerance=1.0
+    )
+    with pytest.raises(ValueError, match="pde"):
+        continuum_on_planes(master, model)
+
+
 # --------------------------------------------------------------------------- result object
 def test_trajectory_layout_and_metadata():
     model = MODELS["frustrated"]()
@@ -383,11 +544,13 @@ def test_trajectory_layout_and_metadata():
     assert traj.density.shape == (3, 1, 8)
     assert traj.species == model.species_names
     np.testing.assert_array_equal(traj.density[0, 0], u0)
-    np.testing.assert_allclose(traj.stats["cell_centres"], (np.arange(8) + 0.5) / 4)
+    np.testing.assert_allclose(traj.coordinates, (np.arange(8) + 0.5) / 4)
+    assert "cell_centres" not in traj.stats
     meta = traj.metadata
     assert meta["model"] == model.describe()
     assert (meta["beta"], meta["height"], meta["n_cells"]) == (1.0, 2.0, 8)
-    np.testing.assert_allclose(meta["cell_centres"], traj.stats["cell_centres"])
+    # Without eps there is no discrete model: the times are tau.
+    assert (meta["eps"], meta["tau_scale"]) == (None, 1.0)
     for key in ("nfev", "njev", "nlu", "wall_time", "mass_error", "clipped"):
         assert key in traj.stats
     frame = traj.to_frame()
