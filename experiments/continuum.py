@@ -4,14 +4,16 @@ Reproduces the diffusive limit of the paper (Eqs. (19), (20), (21)).  The PDE
 
     d_tau u = d_X (D(u) d_X mu),   D = f g,   mu = beta X - log(g/f)(u)
 
-is solved on ``0 <= X <= height`` with zero flux at the floor and the lid
-(:func:`kinetic.solve_continuum`, a fine grid of ``reference_cells`` cells).  For every eps the
-discrete model of ``K = height/eps`` planes with ``p_down - p_up = eps beta / 2``, i.e.
+is solved on ``0 <= X <= height`` with zero flux at the floor and the lid, once
+(:func:`kinetic.solve_continuum` with ``eps`` = the finest spacing, whose discrete model fixes
+beta and height; a fine grid of ``reference_cells`` cells).  For every eps the discrete model
+of ``K = height/eps`` planes with ``p_down - p_up = eps beta / 2``, i.e.
 ``x = (1 - eps beta/2)/(1 + eps beta/2)``, is integrated with :func:`kinetic.solve_master`
 (paper Eq. (16) with f = rho and the mobility of paper Eq. (2)) from ``u0(X_k)`` and observed at
 master time ``t = 2 tau / eps^2``; plane k sits at the cell centre ``X_k = eps (k + 1/2)``
 (the floor condition is the face X = 0, the lid the face X = height), which makes the two agree
 to O(eps^2) (with ``X = eps k`` only to O(eps); see :mod:`kinetic.continuum`).
+:func:`kinetic.continuum_on_planes` gives the PDE at those X_k and times.
 
 Free energies.  The PDE's is ``F[u] = int (beta u X - S(u)) dX`` (paper Eq. (20)), evaluated by
 :func:`kinetic.continuum_free_energy` on its grid.  The discrete Lyapunov functional
