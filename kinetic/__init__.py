@@ -15,6 +15,7 @@ from .continuum import (
     cell_centres,
     continuum_dissipation,
     continuum_free_energy,
+    continuum_on_planes,
     continuum_stationary,
     solve_continuum,
 )
@@ -64,6 +65,7 @@ __all__ = [
     "compare",
     "continuum_dissipation",
     "continuum_free_energy",
+    "continuum_on_planes",
     "continuum_stationary",
     "counts_from_density",
     "energy",
