@@ -203,19 +203,21 @@ def run(ctx: RunContext) -> None:
 
 
 def _kmc_frame(protocol: str, solver: str, model, kmc, lowest: int) -> pd.DataFrame:
-    """Ensemble means and sems of the observables of every replica."""
-    frame = pd.DataFrame({"protocol": protocol, "solver": solver, "time": kmc.times})
-    for key, value in observables(model, kmc.replicas, lowest).items():
+    """Ensemble means and sems of the observables of every replica, at the times reached."""
+    reached = kmc.observed  # a budget-stopped run's later rows are NaN: not written
+    frame = pd.DataFrame({"protocol": protocol, "solver": solver, "time": kmc.times[:reached]})
+    for key, value in observables(model, kmc.replicas[:, :reached], lowest).items():
         frame[key] = value.mean(axis=0)
         frame[f"{key}_sem"] = _sem(value)
     return frame
 
 
 def _tracer_frame(solver: str, kmc) -> pd.DataFrame:
-    frame = pd.DataFrame({"solver": solver, "time": kmc.times})
+    reached = kmc.observed
+    frame = pd.DataFrame({"solver": solver, "time": kmc.times[:reached]})
     for key in TRACERS:
-        frame[key] = kmc.tracers[key][:, 0]
-        frame[f"{key}_sem"] = kmc.tracers[f"{key}_sem"][:, 0]
+        frame[key] = kmc.tracers[key][:reached, 0]
+        frame[f"{key}_sem"] = kmc.tracers[f"{key}_sem"][:reached, 0]
     return frame
 
 

@@ -24,12 +24,11 @@ import json
 import numpy as np
 import pandas as pd
 
-from kinetic import solve_master
+from kinetic import Trajectory, solve_master
 from kinetic.workflow.executors import executor_for
 from kinetic.workflow.runs import RunContext
 from kinetic.workflow.sweep import (
     Moments,
-    PointResult,
     Sweep,
     SweepConfig,
     kmc_inputs,
@@ -43,24 +42,25 @@ DESCRIPTION = "KMC ensembles over a parameter grid vs the master equation (local
 
 
 def point_reducer(ctx: RunContext, sweep: Sweep):
-    """The function :func:`kinetic.workflow.sweep.run_sweep` calls for each finished point: it
-    solves the master equation at the point and writes the point's two CSV files."""
+    """The function :func:`kinetic.workflow.sweep.run_sweep` calls for each finished point's
+    :class:`kinetic.Trajectory`: it solves the master equation at the point and writes the
+    point's two CSV files."""
     keys = list(sweep.grid)
 
-    def reduce_point(result: PointResult) -> None:
-        point = result.point
-        model, rho0, times, protocol, _ = kmc_inputs(point.config)
+    def reduce_point(kmc: Trajectory) -> None:
+        point = kmc.metadata["sweep"]
+        model, rho0, times, protocol, _ = kmc_inputs(point["config"])
         ode = solve_master(
             model, rho0, times, protocol=protocol, rtol=1e-10, atol=1e-14, top_tolerance=1.0
         )
-        profiles = _profiles(result, ode.density, model.species_names)
-        observables = _observables(result, replica_observables(model, ode.density[None]), model)
+        profiles = _profiles(kmc, ode.density)
+        observables = _observables(kmc, replica_observables(model, ode.density[None]), model)
         for frame in (profiles, observables):
             for i, key in enumerate(keys):
-                frame.insert(i, key, _cell(point.values[key]))
-            frame["replicas"] = result.replicas
-        ctx.write_csv(f"points/{point.slug}.observables.csv", observables)
-        ctx.write_csv(f"points/{point.slug}.csv", profiles)
+                frame.insert(i, key, _cell(point["values"][key]))
+            frame["replicas"] = kmc.metadata["replicas"]
+        ctx.write_csv(f"points/{point['slug']}.observables.csv", observables)
+        ctx.write_csv(f"points/{point['slug']}.csv", profiles)
 
     return reduce_point
 
@@ -91,10 +91,10 @@ def _cell(value):
     return json.dumps(value) if isinstance(value, list) else value
 
 
-def _profiles(result: PointResult, ode: np.ndarray, species) -> pd.DataFrame:
-    mean, sem = result.density.mean, result.density.sem
+def _profiles(kmc: Trajectory, ode: np.ndarray) -> pd.DataFrame:
+    mean, sem = kmc.density, kmc.sem
     index = pd.MultiIndex.from_product(
-        [result.times, list(species), np.arange(mean.shape[-1])],
+        [kmc.times, list(kmc.species), np.arange(mean.shape[-1])],
         names=["time", "species", "plane"],
     ).to_frame(index=False)
     frame = index[["time", "plane", "species"]].copy()
@@ -105,17 +105,17 @@ def _profiles(result: PointResult, ode: np.ndarray, species) -> pd.DataFrame:
     return frame
 
 
-def _observables(result: PointResult, ode: dict, model) -> pd.DataFrame:
+def _observables(kmc: Trajectory, ode: dict, model) -> pd.DataFrame:
     """Mean and sem of the per-replica observables; the same observables of the ODE profile."""
     parts = []
-    for name, per_replica in result.observables.items():
+    for name, per_replica in kmc.stats["replica_observables"].items():
         samples = per_replica.reshape(*per_replica.shape[:2], -1)  # (R, T, columns)
         exact = ode[name].reshape(*ode[name].shape[:2], -1)[0]  # (T, columns)
         stats = Moments.of(samples)
         labels = ["all"] if per_replica.ndim == 2 else list(model.species_names)
         for j, species in enumerate(labels):
             parts.append(pd.DataFrame({
-                "time": result.times, "observable": name, "species": species,
+                "time": kmc.times, "observable": name, "species": species,
                 "kmc": stats.mean[:, j], "kmc_sem": stats.sem[:, j], "ode": exact[:, j],
             }))  # fmt: skip
     frame = pd.concat(parts, ignore_index=True)

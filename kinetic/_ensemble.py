@@ -71,7 +71,10 @@ def run_ensemble(
 
     With ``checkpoint``: state is loaded from it if it exists (refusing a file from a
     different run), saved atomically every ``checkpoint_interval`` seconds and when SIGINT or
-    SIGTERM arrives; the signal then raises :class:`Interrupted` after the save.  Setting
+    SIGTERM arrives (handlers installed for the run, on the main thread, and restored after
+    it); the signal then raises :class:`Interrupted` after the save.  Without a checkpoint no
+    handler is installed: SIGINT raises ``KeyboardInterrupt`` as usual (the replicas stop at
+    their next pause point before it propagates).  Setting
     ``cancel`` (from any thread) stops the replicas at their next pause point and raises
     :class:`Cancelled`, also after the save.
     """
@@ -138,17 +141,23 @@ def run_ensemble(
             }  # fmt: skip
             atomic_write_bytes(checkpoint, pickle.dumps(blob, protocol=5))
 
-    previous = _install_handlers(stop, state)
+    # only a checkpointed run has something to save on a signal: without one, the process's
+    # handlers are left alone and Ctrl-C raises KeyboardInterrupt as usual
+    previous = None if checkpoint is None else _install_handlers(stop, state)
     try:
         while True:
             pending = [r for r in range(replicas) if r not in finished]
             if pending:
                 with ThreadPoolExecutor(max_workers=max(1, min(workers, len(pending)))) as pool:
-                    for r, kind, out in pool.map(work, pending):
-                        if kind == "done":
-                            finished[r] = out
-                        elif kind == "paused":
-                            partial[r] = out
+                    try:
+                        for r, kind, out in pool.map(work, pending):
+                            if kind == "done":
+                                finished[r] = out
+                            elif kind == "paused":
+                                partial[r] = out
+                    except BaseException:  # KeyboardInterrupt: let the workers pause, then go
+                        stop.set()
+                        raise
             if not stop.is_set():
                 break
             save()

@@ -209,6 +209,7 @@ def solve_continuum(
     start = _time.perf_counter()
     out = np.full((obs.size, 1, n_cells), np.nan)
     status, nfev, njev, nlu = "success", 0, 0, 0
+    code = Trajectory.STATUS_SUCCESS
     if obs[-1] == 0.0:
         out[0, 0] = u0
     else:
@@ -228,6 +229,7 @@ def solve_continuum(
         if not result.success:
             last = result.t[-1] if result.t.size else 0.0
             status = f"failed at tau = {last:.6g}: {result.message}"
+            code = Trajectory.STATUS_FAILED
 
     done = np.isfinite(out[:, 0, 0])
     with np.errstate(invalid="ignore"):
@@ -262,7 +264,9 @@ def solve_continuum(
         "clipped_above": max(0.0, above),
         "cell_centres": scheme.centres.copy(),
     }
-    return Trajectory(obs, out, model.species_names, status, metadata, stats=stats)
+    return Trajectory(
+        obs, out, model.species_names, status, metadata, stats=stats, status_code=code
+    )
 
 
 def continuum_free_energy(

@@ -150,7 +150,10 @@ def simulate_kmc(
         come from the same call), and it is rewritten atomically every
         ``checkpoint_interval`` seconds, when ``max_wall_time`` runs out and on SIGINT or
         SIGTERM (which then raise :class:`kinetic.Interrupted`).  A resumed run gives the
-        same numbers, bit for bit, as one never interrupted.
+        same numbers, bit for bit, as one never interrupted.  Only a checkpointed run (the
+        ``kinetic`` CLI always asks for one) installs SIGINT/SIGTERM handlers, for the
+        duration of the call; without ``checkpoint`` the process's handlers are untouched and
+        Ctrl-C raises ``KeyboardInterrupt`` as usual.
     checkpoint_interval : float
         Seconds of wall clock between checkpoints.
     max_wall_time : float, optional
@@ -186,8 +189,11 @@ def simulate_kmc(
         ``scaling_min`` (smallest factor of any replica), ``scaling_median`` (median over
         replicas of each replica's median factor) and ``scaled_bonds`` (mean number of
         bonds with a factor < 1), and over the run ``stages`` and ``guard_trips`` (summed
-        over replicas); ``metadata["acceleration"]`` holds the settings.  Under a budget,
-        only the observation times reached by every replica are returned.
+        over replicas); ``metadata["acceleration"]`` holds the settings.  Under a budget
+        every requested time keeps its row: the times not reached by every replica hold NaN
+        (in ``density``, ``sem``, ``replicas``, ``tracers`` and the per-time ``stats``),
+        ``observed`` counts the rows reached and ``status_code`` is
+        ``Trajectory.STATUS_BUDGET``.
     """
     if not isinstance(model, Model):
         raise ValueError("model must be a kinetic.Model")
@@ -245,19 +251,23 @@ def simulate_kmc(
     results = [
         outcome.finished[r]
         if r in outcome.finished
-        else _partial_result(outcome.partial.get(r), model.n_planes, model.n_species)
+        else _partial_result(outcome.partial.get(r), obs.size, model.n_planes, model.n_species)
         for r in range(replicas)
     ]
     reached = min(res.observed for res in results)
-    status = "success"
+    status, code = "success", Trajectory.STATUS_SUCCESS
     if reached < obs.size:
         t_reached = float(obs[reached - 1]) if reached else 0.0
         status = (
             f"budget: stopped after {outcome.spent:.3g} s of wall time, observed up to "
             f"t = {t_reached:g}"
         )
+        code = Trajectory.STATUS_BUDGET
 
-    density = np.stack([res.counts[:reached] for res in results]).astype(float) / capacity
+    # one row per requested time; rows not reached by every replica are NaN
+    density = _unreached_nan(
+        np.stack([res.counts for res in results]).astype(float) / capacity, reached
+    )
     density = np.moveaxis(density, -1, -2)  # (R, T, K, S) -> (R, T, S, K)
     mean = density.mean(axis=0)
     sem = _sem(density)
@@ -265,8 +275,8 @@ def simulate_kmc(
     attempts = int(sum(res.attempts for res in results))
     tracers = None
     if track:
-        msd = np.stack([res.msd[:reached] for res in results])
-        height = np.stack([res.height[:reached] for res in results])
+        msd = _unreached_nan(np.stack([res.msd for res in results]), reached)
+        height = _unreached_nan(np.stack([res.height for res in results]), reached)
         tracers = {
             "msd": msd.mean(axis=0),
             "msd_sem": _sem(msd),
@@ -282,7 +292,7 @@ def simulate_kmc(
         "workers": n_workers,
     }
     if settings is not None:
-        stats.update(_scaling_stats(results, reached, model.n_planes))
+        stats.update(_scaling_stats(results, reached, obs.size, model.n_planes))
     metadata = {
         "solver": "kmc",
         "model": model.describe(),
@@ -298,7 +308,7 @@ def simulate_kmc(
         "acceleration": None if settings is None else settings.describe(),
     }
     return Trajectory(
-        obs[:reached],
+        obs,
         mean,
         model.species_names,
         status,
@@ -307,7 +317,15 @@ def simulate_kmc(
         replicas=density,
         stats=stats,
         tracers=tracers,
+        status_code=code,
     )
+
+
+def _unreached_nan(per_replica: np.ndarray, reached: int) -> np.ndarray:
+    """``per_replica`` (R, T, ...) as floats with the rows from ``reached`` on set to NaN."""
+    out = np.array(per_replica, dtype=float)
+    out[:, reached:] = np.nan
+    return out
 
 
 def _fingerprint(
@@ -323,26 +341,33 @@ def _fingerprint(
     return hashlib.sha256(repr(parts).encode()).hexdigest()
 
 
-def _partial_result(replica, n_planes: int, n_species: int) -> _ReplicaResult:
+def _partial_result(replica, n_obs: int, n_planes: int, n_species: int) -> _ReplicaResult:
     """What a paused (or never started) replica has observed so far."""
     if replica is None:
-        empty = np.zeros((0, n_planes, n_species), dtype=np.int64)
-        none = np.zeros((0, n_species))
+        empty = np.zeros((n_obs, n_planes, n_species), dtype=np.int64)
+        none = np.zeros((n_obs, n_species))
         return _ReplicaResult(empty, 0, 0, none, none, observed=0)
     return replica.result()
 
 
-def _scaling_stats(results, reached: int, n_planes: int) -> dict:
-    """Ensemble summary of the bond factors at every observation time reached."""
-    none = np.ones((reached, n_planes - 1))  # a replica that never started (reached = 0)
+def _scaling_stats(results, reached: int, n_obs: int, n_planes: int) -> dict:
+    """Ensemble summary of the bond factors at every observation time (NaN where some
+    replica did not reach it)."""
+    none = np.ones((n_obs, n_planes - 1))  # a replica that never started (reached = 0)
     factors = np.stack(
-        [none if res.bond_factors is None else res.bond_factors[:reached] for res in results]
+        [none if res.bond_factors is None else res.bond_factors for res in results]
     )  # (R, T, K-1)
+    factors = factors[:, :reached]
+    pad = np.full(n_obs - reached, np.nan)
     return {
-        "bond_factors": np.median(factors, axis=0),
-        "scaling_min": factors.min(axis=(0, 2)),
-        "scaling_median": np.median(np.median(factors, axis=2), axis=0),
-        "scaled_bonds": np.count_nonzero(factors < 1.0, axis=2).mean(axis=0),
+        "bond_factors": np.concatenate(
+            [np.median(factors, axis=0), np.full((n_obs - reached, n_planes - 1), np.nan)]
+        ),
+        "scaling_min": np.concatenate([factors.min(axis=(0, 2)), pad]),
+        "scaling_median": np.concatenate([np.median(np.median(factors, axis=2), axis=0), pad]),
+        "scaled_bonds": np.concatenate(
+            [np.count_nonzero(factors < 1.0, axis=2).mean(axis=0), pad]
+        ),
         "stages": int(sum(res.stages for res in results)),
         "guard_trips": int(sum(res.trips for res in results)),
     }

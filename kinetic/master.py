@@ -181,6 +181,8 @@ def solve_master(
         by rodas4, None for the scipy methods, which do not expose them), function and
         Jacobian evaluations, the ``method`` used, wall time, the largest relative mass error
         and ``clipped``, the largest round-off excursion below 0 removed from ``density``.
+        If the integrator fails, ``status`` gives its message, ``status_code`` is
+        ``Trajectory.STATUS_FAILED`` and the rows after the last time reached are NaN.
 
     Warns
     -----
@@ -211,6 +213,7 @@ def solve_master(
     # rejected steps are counted by the RODAS4 kernel only (scipy does not expose them)
     rejected = 0 if method == "rodas4" else None
     status, counts = "success", {"nfev": 0, "njev": 0, "steps": 0, "rejected": rejected}
+    code = Trajectory.STATUS_SUCCESS
     filled = 0
     if obs[0] == 0.0:
         out[0] = rho0
@@ -228,7 +231,7 @@ def solve_master(
                 model, y, t_start, t_stop, x, inside, out[filled:], counts, method, rtol, atol
             )
         if not ok:
-            status = message
+            status, code = message, Trajectory.STATUS_FAILED
             break
         filled += inside.size
 
@@ -263,7 +266,9 @@ def solve_master(
         "clipped": clipped,
         "method": method,
     }
-    return Trajectory(obs, out, model.species_names, status, metadata, stats=stats)
+    return Trajectory(
+        obs, out, model.species_names, status, metadata, stats=stats, status_code=code
+    )
 
 
 #: "auto": the largest column (planes) for which RODAS4 is chosen, by number of species

@@ -19,11 +19,26 @@ __all__ = ["Trajectory"]
 class Trajectory:
     """Densities observed at requested times, from any solver.
 
+    Every solver (:func:`kinetic.solve_master`, :func:`kinetic.simulate_kmc`,
+    :func:`kinetic.solve_continuum`, the points of a sweep) returns one, with the same
+    conventions:
+
+    - ``times`` are the requested observation times, all of them, in the model's time unit;
+    - a run that stops early (a wall-clock budget, an integrator failure) still has one row
+      per requested time: the rows it reached hold its results, the rows after them hold NaN
+      (``density``, ``sem``, ``replicas``, ``tracers`` and per-time ``stats`` alike);
+      ``observed`` counts the rows reached, ``status`` says why it stopped and
+      ``status_code`` is one of the ``STATUS_*`` codes;
+    - a run that is cancelled or interrupted (``cancel``, SIGINT, SIGTERM) raises
+      (:class:`kinetic.Cancelled`, :class:`kinetic.Interrupted`) instead of returning.
+
     Attributes
     ----------
     times : ndarray, shape (n_times,)
+        The requested observation times.
     density : ndarray, shape (n_times, n_species, n_planes)
-        The solution (deterministic solvers) or the ensemble mean (KMC).
+        The solution (deterministic solvers) or the ensemble mean (KMC); NaN rows after an
+        early stop.
     species : tuple of str
     status : str
         ``"success"``, or a message saying why the run stopped early (later rows are NaN).
@@ -38,7 +53,21 @@ class Trajectory:
     tracers : mapping or None
         Tracer observables of tracked grains (KMC with ``track_grains``): arrays of shape
         (n_times, n_species) named ``msd``, ``mean_height`` and their ``*_sem``.
+    status_code : int
+        :attr:`STATUS_SUCCESS` (0) with ``status == "success"``; otherwise
+        :attr:`STATUS_BUDGET` (1, a wall-clock budget ran out), :attr:`STATUS_CANCELLED`
+        (2, reserved for a stop on request that returns a result) or :attr:`STATUS_FAILED`
+        (3, the integrator failed).
     """
+
+    #: the run reached every requested time
+    STATUS_SUCCESS = 0
+    #: a wall-clock budget ran out (``simulate_kmc(max_wall_time=...)``)
+    STATUS_BUDGET = 1
+    #: stopped on request; the solvers raise instead, so no solver returns this code today
+    STATUS_CANCELLED = 2
+    #: the integrator failed (step size underflow, a non-finite right-hand side, ...)
+    STATUS_FAILED = 3
 
     times: np.ndarray
     density: np.ndarray
@@ -49,10 +78,36 @@ class Trajectory:
     replicas: np.ndarray | None = None
     stats: Mapping = field(default_factory=dict)
     tracers: Mapping | None = None
+    status_code: int = 0
+
+    def __post_init__(self) -> None:
+        if self.status_code not in _STATUS_CODES:
+            raise ValueError(f"status_code must be one of {_STATUS_CODES}, got {self.status_code!r}")
+        if (self.status_code == 0) != (self.status == "success"):
+            raise ValueError(
+                f"status_code = {self.status_code} does not match status = {self.status!r}: "
+                'code 0 goes with "success" and only with it'
+            )
+        if np.shape(self.density)[:1] != np.shape(self.times):
+            raise ValueError(
+                f"density must have one row per time ({np.size(self.times)}), got shape "
+                f"{np.shape(self.density)}"
+            )
 
     @property
     def success(self) -> bool:
-        return self.status == "success"
+        """True when the run reached every requested time (``status_code == 0``)."""
+        return self.status_code == self.STATUS_SUCCESS
+
+    @property
+    def observed(self) -> int:
+        """Number of leading rows the run reached: ``n_times`` on success, fewer after an
+        early stop (the rows after them hold NaN)."""
+        if self.success:
+            return int(np.size(self.times))
+        finite = np.isfinite(np.asarray(self.density, dtype=float)).reshape(len(self.times), -1)
+        reached = finite.all(axis=1)
+        return int(np.argmin(reached)) if not reached.all() else int(reached.size)
 
     @property
     def n_planes(self) -> int:
@@ -169,6 +224,14 @@ class Trajectory:
                 else np.full(int(np.prod(rows)), np.nan)
             )
         return pd.DataFrame(frame)
+
+
+_STATUS_CODES = (
+    Trajectory.STATUS_SUCCESS,
+    Trajectory.STATUS_BUDGET,
+    Trajectory.STATUS_CANCELLED,
+    Trajectory.STATUS_FAILED,
+)
 
 
 def _model_from_metadata(metadata: Mapping) -> Model:

@@ -410,7 +410,7 @@ def test_budget_interrupted_run_resumes_from_checkpoint(tmp_path, monkeypatch):
     path = tmp_path / "cr.pkl"
     cut = simulate_kmc(model, rho, times, checkpoint=path, max_wall_time=0.1 * full.stats[
         "wall_time"], **kw)  # fmt: skip
-    assert cut.status.startswith("budget") and cut.times.size < times.size and path.is_file()
+    assert cut.status.startswith("budget") and cut.observed < times.size and path.is_file()
     resumed = simulate_kmc(model, rho, times, checkpoint=path, **kw)
     assert resumed.status == "success"
     assert np.array_equal(resumed.replicas, full.replicas)

@@ -93,15 +93,16 @@ def kmc_record(run) -> dict:
     """What ``meta.json`` keeps of a KMC run: how far it got, the events it executed, its
     status and, with acceleration, the settings and the scaling it used at its last time."""
     stats = run.stats
+    reached = run.observed
     record = {
-        "time_reached": float(run.times[-1]) if run.times.size else 0.0,
+        "time_reached": float(run.times[reached - 1]) if reached else 0.0,
         "status": run.status,
         "events": int(stats["events"]),
         "wall_time": float(stats.get("wall_time_total", stats["wall_time"])),
         "acceleration": run.metadata.get("acceleration"),
     }
     if record["acceleration"] is not None:
-        last = -1 if run.times.size else None
+        last = reached - 1 if reached else None
         record.update(
             stages=int(stats["stages"]),
             guard_trips=int(stats["guard_trips"]),

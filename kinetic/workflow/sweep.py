@@ -45,6 +45,7 @@ import numpy as np
 
 from .._atomic import atomic_write_bytes, atomic_write_text
 from ..acceleration import BondScaling
+from ..trajectory import Trajectory
 from .config import (
     Algorithm,
     BondScalingTable,
@@ -286,6 +287,52 @@ class PointResult:
     def replicas(self) -> int:
         return self.density.n
 
+    def trajectory(self) -> Trajectory:
+        """The point as a :class:`kinetic.Trajectory`, like :func:`kinetic.simulate_kmc`'s.
+
+        ``times`` the point's observation times, ``density`` and ``sem`` the ensemble mean
+        and its standard error over all replicas (bit for bit ``density.mean`` and
+        ``density.sem``), ``status`` ``"success"``; ``replicas`` is None (the blocks keep
+        moments, not per-replica densities).  ``metadata`` holds the model, protocol and KMC
+        settings as ``simulate_kmc``'s does (``replicas`` the number of replicas) and
+        ``metadata["sweep"]`` the point: ``values`` (dotted key -> value), ``slug``,
+        ``config`` (the point's full config) and ``blocks`` (their number).  ``stats`` holds
+        ``events`` and ``replica_observables``, the per-replica observables of every block
+        in block order (:func:`replica_observables`: arrays (n_replicas, n_times[,
+        n_species])).
+        """
+        from ..protocol import Protocol
+
+        settings = parse(PointConfig, self.point.config)
+        model = settings.model.build()
+        protocol = None if settings.protocol is None else settings.protocol.build()
+        acceleration = settings.kmc.acceleration_settings()
+        metadata = {
+            "solver": "kmc",
+            "model": model.describe(),
+            "protocol": Protocol.resolve(protocol, model.x, model.n_species).describe(),
+            "capacity": settings.kmc.capacity,
+            "replicas": self.replicas,
+            "algorithm": settings.kmc.algorithm,
+            "acceleration": None if acceleration is None else acceleration.describe(),
+            "sweep": {
+                "values": dict(self.point.values),
+                "slug": self.point.slug,
+                "config": dict(self.point.config),
+                "blocks": len(self.blocks),
+            },
+        }
+        stats = {"events": self.events, "replica_observables": dict(self.observables)}
+        return Trajectory(
+            self.times,
+            self.density.mean,
+            model.species_names,
+            "success",
+            metadata,
+            sem=self.density.sem,
+            stats=stats,
+        )
+
     @classmethod
     def from_blocks(cls, point: SweepPoint, blocks: Sequence[BlockResult]) -> PointResult:
         density = blocks[0].density
@@ -494,7 +541,7 @@ def _worker_name() -> str:
 def run_sweep(
     ctx,
     sweep: Sweep,
-    reduce_point: Callable[[PointResult], None],
+    reduce_point: Callable[[Trajectory], None],
     executor,
 ) -> dict:
     """Run every task of ``sweep`` on ``executor`` and reduce each point as it completes.
@@ -506,9 +553,10 @@ def run_sweep(
         ``"point:<slug>"``; finished blocks are kept in ``blocks/`` until their point is done.
     sweep : Sweep
     reduce_point : callable
-        Called in this process, once per point, with its :class:`PointResult` (blocks
-        combined in block order); it writes the point's outputs.  Which process computed each
-        block goes to ``points/<slug>.blocks.json``.
+        Called in this process, once per point, with the point's :class:`kinetic.Trajectory`
+        (:meth:`PointResult.trajectory`: blocks combined in block order; the point's values,
+        slug and config in ``metadata["sweep"]``); it writes the point's outputs.  Which
+        process computed each block goes to ``points/<slug>.blocks.json``.
     executor : kinetic.workflow.executors.LocalExecutor or DaskExecutor
         Or any object with ``kind``, ``address`` and ``run(tasks, on_result, *,
         algorithms)`` (optionally ``workers_info()``).
@@ -553,7 +601,7 @@ def run_sweep(
     def finish_point(slug: str) -> None:
         point, blocks = by_slug[slug], waiting.pop(slug)
         result = PointResult.from_blocks(point, [blocks[b] for b in range(n_blocks)])
-        reduce_point(result)
+        reduce_point(result.trajectory())
         # which worker computed which block: beside the CSVs, not in them (not reproducible)
         atomic_write_text(_provenance_path(ctx.outdir, point), json.dumps(result.blocks))
         ctx.finish(
