@@ -365,9 +365,7 @@ def _scaling_stats(results, reached: int, n_obs: int, n_planes: int) -> dict:
         ),
         "scaling_min": np.concatenate([factors.min(axis=(0, 2)), pad]),
         "scaling_median": np.concatenate([np.median(np.median(factors, axis=2), axis=0), pad]),
-        "scaled_bonds": np.concatenate(
-            [np.count_nonzero(factors < 1.0, axis=2).mean(axis=0), pad]
-        ),
+        "scaled_bonds": np.concatenate([np.count_nonzero(factors < 1.0, axis=2).mean(axis=0), pad]),
         "stages": int(sum(res.stages for res in results)),
         "guard_trips": int(sum(res.trips for res in results)),
     }

@@ -82,7 +82,9 @@ class Trajectory:
 
     def __post_init__(self) -> None:
         if self.status_code not in _STATUS_CODES:
-            raise ValueError(f"status_code must be one of {_STATUS_CODES}, got {self.status_code!r}")
+            raise ValueError(
+                f"status_code must be one of {_STATUS_CODES}, got {self.status_code!r}"
+            )
         if (self.status_code == 0) != (self.status == "success"):
             raise ValueError(
                 f"status_code = {self.status_code} does not match status = {self.status!r}: "
