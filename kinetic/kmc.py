@@ -358,14 +358,17 @@ def _scaling_stats(results, reached: int, n_obs: int, n_planes: int) -> dict:
         [none if res.bond_factors is None else res.bond_factors for res in results]
     )  # (R, T, K-1)
     factors = factors[:, :reached]
-    pad = np.full(n_obs - reached, np.nan)
+    per_time = {
+        "bond_factors": np.median(factors, axis=0),
+        "scaling_min": factors.min(axis=(0, 2)),
+        "scaling_median": np.median(np.median(factors, axis=2), axis=0),
+        "scaled_bonds": np.count_nonzero(factors < 1.0, axis=2).mean(axis=0),
+    }
     return {
-        "bond_factors": np.concatenate(
-            [np.median(factors, axis=0), np.full((n_obs - reached, n_planes - 1), np.nan)]
-        ),
-        "scaling_min": np.concatenate([factors.min(axis=(0, 2)), pad]),
-        "scaling_median": np.concatenate([np.median(np.median(factors, axis=2), axis=0), pad]),
-        "scaled_bonds": np.concatenate([np.count_nonzero(factors < 1.0, axis=2).mean(axis=0), pad]),
+        **{
+            key: np.concatenate([value, np.full((n_obs - reached, *value.shape[1:]), np.nan)])
+            for key, value in per_time.items()
+        },
         "stages": int(sum(res.stages for res in results)),
         "guard_trips": int(sum(res.trips for res in results)),
     }
