@@ -54,7 +54,8 @@ class Trajectory:
         Tracer observables of tracked grains (KMC with ``track_grains``): arrays of shape
         (n_times, n_species) named ``msd``, ``mean_height`` and their ``*_sem``.
     status_code : int
-        :attr:`STATUS_SUCCESS` (0) with ``status == "success"``; otherwise
+        :attr:`STATUS_SUCCESS` (0) with ``status == "success"`` (the default for that
+        status; another status defaults to :attr:`STATUS_FAILED`); otherwise
         :attr:`STATUS_BUDGET` (1, a wall-clock budget ran out), :attr:`STATUS_CANCELLED`
         (2, reserved for a stop on request that returns a result) or :attr:`STATUS_FAILED`
         (3, the integrator failed).
@@ -78,9 +79,12 @@ class Trajectory:
     replicas: np.ndarray | None = None
     stats: Mapping = field(default_factory=dict)
     tracers: Mapping | None = None
-    status_code: int = 0
+    status_code: int | None = None
 
     def __post_init__(self) -> None:
+        if self.status_code is None:  # a hand-made trajectory: inferred from the message
+            code = self.STATUS_SUCCESS if self.status == "success" else self.STATUS_FAILED
+            object.__setattr__(self, "status_code", code)
         if self.status_code not in _STATUS_CODES:
             raise ValueError(
                 f"status_code must be one of {_STATUS_CODES}, got {self.status_code!r}"

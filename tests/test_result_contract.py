@@ -27,8 +27,10 @@ from kinetic.workflow.sweep import Sweep, kmc_inputs, run_sweep
 def test_status_code_must_match_the_status():
     times, density = np.array([1.0]), np.zeros((1, 1, 3))
     assert Trajectory(times, density, ("grains",)).status_code == Trajectory.STATUS_SUCCESS
+    failed = Trajectory(times, density, ("grains",), "failed: by hand")  # code inferred
+    assert failed.status_code == Trajectory.STATUS_FAILED and not failed.success
     with pytest.raises(ValueError, match="status_code = 0 does not match"):
-        Trajectory(times, density, ("grains",), "budget: stopped")
+        Trajectory(times, density, ("grains",), "budget: stopped", status_code=0)
     with pytest.raises(ValueError, match="does not match"):
         Trajectory(times, density, ("grains",), status_code=Trajectory.STATUS_BUDGET)
     with pytest.raises(ValueError, match="status_code must be one of"):
