@@ -235,6 +235,7 @@ def solve_continuum(
     start = _time.perf_counter()
     out = np.full((obs.size, 1, n_cells), np.nan)
     status, nfev, njev, nlu = "success", 0, 0, 0
+    code = Trajectory.STATUS_SUCCESS
     if taus[-1] == 0.0:
         out[0, 0] = u0
     else:
@@ -254,6 +255,7 @@ def solve_continuum(
         if not result.success:
             last = result.t[-1] / tau_scale if result.t.size else 0.0
             status = f"failed at {time_name} = {last:.6g}: {result.message}"
+            code = Trajectory.STATUS_FAILED
 
     done = np.isfinite(out[:, 0, 0])
     with np.errstate(invalid="ignore"):
@@ -296,6 +298,7 @@ def solve_continuum(
         metadata,
         stats=stats,
         coordinates=scheme.centres.copy(),
+        status_code=code,
     )
 
 
@@ -387,6 +390,7 @@ def continuum_on_planes(pde: Trajectory, model: Model) -> Trajectory:
         metadata,
         stats=dict(pde.stats),
         coordinates=planes,
+        status_code=pde.status_code,
     )
 
 
