@@ -555,15 +555,18 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
 
 @pytest.mark.slow  # long: runs in CI with -m slow
 def test_cli_sigint_then_resume_matches_uninterrupted(tmp_path):
+    """Ctrl-C of `kinetic run` mid-sweep: exit 130, then `--resume` gives the same bytes.
+
+    The first point is tiny (capacity 40: ~2e5 KMC events a replica) and the second one 75
+    times longer (capacity 3000: ~1.4e7 events, over a second, a replica), so SIGINT, sent as
+    soon as progress.json records the first point (after its ODE is solved, ~0.1 s, while the
+    worker thread goes on), always finds the second point running, on a fast machine as on a
+    slow one: the test asserts that the run was interrupted, never skips."""
     cfg = copy.deepcopy(BASE)
-    # ~0.25 s per replica (2.5e6 events), 6 points: the first point is reduced (its ODE solved, its
-    # files written) while the worker thread goes on, so the remaining points must take much
-    # longer than that for SIGINT, sent when the first point is recorded, to land mid-sweep
-    cfg["kmc"]["capacity"] = 2000
-    cfg["times"] = {"values": [10.0, 5000.0]}
-    grid = {"model.x": [0.5, 0.6, 0.7, 0.8, 0.9, 1.0]}
-    cfg["sweep"] = {"replicas": 2, "block": 1, "grid": grid}
+    cfg["times"] = {"values": [10.0, 20000.0]}
+    cfg["sweep"] = {"replicas": 2, "block": 1, "grid": {"kmc.capacity": [40, 3000]}}
     path = _write_config(tmp_path / "sweep.toml", cfg)
+    short, long = (p.slug for p in Sweep(cfg).points)
     reference = tmp_path / "reference"
     assert _cli("run", path, "-o", reference, "--no-plot", "--workers", "2").returncode == 0
 
@@ -573,25 +576,29 @@ def test_cli_sigint_then_resume_matches_uninterrupted(tmp_path):
         [sys.executable, "-m", "kinetic.workflow.cli", "run", str(path), "-o", str(out),
          "--no-plot", "--workers", "1"], stderr=subprocess.PIPE, text=True, env=env,
     )  # fmt: skip
-    deadline = time.monotonic() + 120
-    while not (out / "progress.json").is_file():  # written when the first point is done
-        assert proc.poll() is None, proc.stderr.read()
-        assert time.monotonic() < deadline
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
-    if proc.returncode == 0:
-        pytest.skip("the sweep finished before SIGINT arrived (machine too fast for this size)")
-    assert proc.returncode == 130, err
+    try:
+        deadline = time.monotonic() + 120
+        while not (out / "progress.json").is_file():  # written when the first point is done
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "no point finished"
+            time.sleep(0.02)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
+    assert proc.returncode == 130, (proc.returncode, err)
     assert "--resume" in err and "Traceback" not in err
     done = json.loads((out / "progress.json").read_text())["tasks"]
-    assert 1 <= len(done) < 6
+    assert list(done) == [f"point:{short}"]  # the long point was cut short
+    assert not (out / "points" / f"{long}.observables.csv").exists()
 
     result = _cli("run", path, "-o", out, "--no-plot", "--resume")
     assert result.returncode == 0, result.stderr
     meta = json.loads((out / "meta.json").read_text())
-    assert meta["sweep"]["points_skipped"] == len(done)
-    assert meta["sweep"]["tasks_run"] < meta["sweep"]["tasks"]
+    assert meta["sweep"]["points_skipped"] == 1
+    assert meta["sweep"]["tasks_run"] == 2 and meta["sweep"]["blocks_reused"] == 0
     assert_same_csvs(reference, out)
 
 
