@@ -478,10 +478,17 @@ def test_unreachable_scheduler(dead_scheduler_run):
 
 def test_interrupted_client_resumes_on_the_cluster(cluster, tmp_path):
     """Ctrl-C of `kinetic run --scheduler`: exit 130, the cluster's tasks are cancelled, and
-    `--resume` finishes the sweep with the same bytes as a local run."""
+    `--resume` finishes the sweep with the same bytes as a local run.
+
+    The first point is tiny (capacity 50: ~2.5e5 KMC events a block) and the second one 60 times
+    longer (capacity 3000: ~1.5e7 events, over a second, in each of its 4 blocks), and Dask runs
+    tasks in the order they were submitted, so SIGINT, sent as soon as progress.json records the
+    first point, always finds the second one running: the test asserts the interruption, on a
+    fast machine as on a slow one, and never skips."""
     config = tmp_path / "slow.toml"
-    # three points: SIGINT, sent when the first is recorded, must find the others still running
-    config.write_text(SLOW_CONFIG.replace('"model.x" = [0.5, 0.6]', '"model.x" = [0.5, 0.6, 0.7]'))
+    grid = '"kmc.capacity" = [50, 3000]'
+    config.write_text(SLOW_CONFIG.replace('"model.x" = [0.5, 0.6]', grid).replace(
+        f"block = {SLOW_BLOCK}", "block = 1"))  # fmt: skip
     out = tmp_path / "dask"
     proc = subprocess.Popen(
         _command(config, out, "--scheduler", cluster.address), stdout=subprocess.PIPE,
@@ -492,17 +499,17 @@ def test_interrupted_client_resumes_on_the_cluster(cluster, tmp_path):
         while not (out / "progress.json").is_file():  # the first point is done
             assert proc.poll() is None, proc.communicate()
             assert time.monotonic() < deadline, "no point finished"
-            time.sleep(0.05)
+            time.sleep(0.02)
         proc.send_signal(signal.SIGINT)
         _, stderr = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait(10)
-    if proc.returncode == 0:
-        pytest.skip("the sweep finished before SIGINT arrived")
-    assert proc.returncode == 130, stderr
+    assert proc.returncode == 130, (proc.returncode, stderr)
     assert "--resume" in stderr and "Traceback" not in stderr
+    done = json.loads((out / "progress.json").read_text())["tasks"]
+    assert list(done) == ["point:kmc.capacity=50"]  # the long point was cut short
     with cluster.client() as client:  # the interrupted client's tasks do not linger
         deadline = time.monotonic() + 30
         while any(client.processing().values()):
@@ -511,11 +518,12 @@ def test_interrupted_client_resumes_on_the_cluster(cluster, tmp_path):
 
     _ok(_kinetic(config, out, "--scheduler", cluster.address, "--resume"), cluster.logs())
     sweep = _sweep_meta(out)
-    assert 1 <= sweep["points_skipped"] < 3 and sweep["tasks_run"] < sweep["tasks"]
-    _assert_replicas(out, 3, SLOW_REPLICAS, SLOW_BLOCK)
+    assert sweep["points_skipped"] == 1 and sweep["blocks_reused"] == 0
+    assert sweep["tasks_run"] == SLOW_REPLICAS
+    _assert_replicas(out, 2, SLOW_REPLICAS, 1)
     reference = tmp_path / "local"
     _ok(_kinetic(config, reference, "--workers", "2"))
-    _assert_same_outputs(out, reference, 3)
+    _assert_same_outputs(out, reference, 2)
 
 
 def test_workers_with_other_code_are_refused(cluster, monkeypatch):
