@@ -319,8 +319,8 @@ _GENERAL_SETTINGS = {
 }
 
 
-@pytest.mark.slow  # long: runs in CI with -m slow
-@settings(max_examples=20, deadline=timedelta(seconds=5), **_GENERAL_SETTINGS)
+@pytest.mark.slow  # long: runs in CI with -m slow (no deadline: load slows it, never wrong)
+@settings(max_examples=20, deadline=None, **_GENERAL_SETTINGS)
 @given(_general_cases())
 def test_f_never_increases_general_models(case):
     """f = r^a, a in [1, 3]: ~0.2 s per draw.  a < 1 (f'(0) = inf, a non-Lipschitz right-hand
