@@ -27,6 +27,7 @@ SLOW_VARIANTS = {
     "test_master.py::test_scipy_methods_survive_late_protocol_switches[10000000000.0-Radau]",
     "test_acceleration.py::test_the_exact_finite_L_stationary_law_is_kept[monodisperse]",
     "test_resume.py::test_interrupted_run_resumes_bit_for_bit[15]",
+    "test_resume.py::test_interrupted_run_resumes_bit_for_bit[2]",
     "test_kmc_composition.py::test_matches_exact_law_of_the_chain[taps]",
     "test_kmc_composition.py::test_matches_exact_law_of_the_chain[general]",
     "test_kmc_composition.py::test_matches_exact_law_of_the_chain[bidisperse]",
@@ -43,6 +44,11 @@ SLOW_VARIANTS = {
     "test_kmc_oracle.py::test_engine_matches_exact_law_and_reference[custom_overfill-rejection]",
     "test_kmc_oracle.py::test_engine_matches_exact_law_and_reference[mono_alpha0-tree]",
     "test_kmc_oracle.py::test_engine_matches_exact_law_and_reference[mono_alpha0-rejection]",
+    "test_kmc_oracle.py::test_engine_matches_exact_law_and_reference[mono_alpha1-rejection]",
+    "test_kmc_oracle.py::test_engine_matches_exact_law_and_reference[bidisperse-rejection]",
+    "test_linear_noise.py::test_exact_transient_law_approaches_the_expansion_like_one_over_l[bidisperse]",
+    "test_master.py::test_default_tolerance_is_accurate_from_1e_minus_3_to_1e14[rodas4-mono]",
+    "test_master.py::test_scipy_steps_are_the_integrators_accepted_steps[Radau]",
 }
 
 

@@ -102,6 +102,7 @@ def test_bad_acceleration_arguments():
         simulate_kmc(model, rho, [1.0], capacity=10, algorithm="rejection", acceleration=NEVER)
 
 
+@pytest.mark.slow  # long: runs in CI with -m slow
 def test_default_settings_are_recorded():
     model = Model.monodisperse(6, 0.3)
     run = simulate_kmc(model, loose(6, 3), [1.0], capacity=10, seed=1, acceleration="bond-scaling")

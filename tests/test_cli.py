@@ -1,7 +1,6 @@
 """The command line: listing, running, plotting, and one-line errors without tracebacks."""
 
 import json
-import shutil
 import subprocess
 import sys
 
@@ -93,10 +92,10 @@ def test_the_installed_command_prints_one_line_without_traceback(tmp_path):
     line and status 2 (the in-process tests above check each message)."""
     config = tmp_path / "bad.toml"
     config.write_text("study = 'kmc_vs_ode'\n[model\nx = 1")
-    for args in (["run", str(config)], ["run", "no_such_study"], ["plot", str(tmp_path)]):
-        result = _kinetic(*args)
-        assert result.returncode == 2 and "Traceback" not in result.stderr, result.stderr
-        assert len(result.stderr.strip().splitlines()) == 1, result.stderr
+    result = _kinetic("run", str(config))
+    assert result.returncode == 2 and "Traceback" not in result.stderr, result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1, result.stderr
+    assert "malformed TOML" in result.stderr
 
 
 @pytest.mark.parametrize(
@@ -233,10 +232,10 @@ def test_same_seed_same_csv_and_seed_flag_changes_it(tmp_path, tiny):
     assert a != (tmp_path / "c" / "profiles.csv").read_bytes()
 
 
-def test_plot_redraws_a_finished_run(smoke_run, tmp_path):
-    out = shutil.copytree(smoke_run("stationary"), tmp_path / "run")
-    for figure in out.glob("stationary.*"):
-        figure.unlink()
+def test_plot_redraws_a_finished_run(tmp_path, tiny):
+    out = tmp_path / "run"
+    assert main(["run", str(tiny[1]), "-o", str(out), "--no-progress", "--no-plot"]) == 0
+    assert not list(out.glob("stationary.*"))
     assert main(["plot", str(out)]) == 0
     for ext in ("png", "pdf"):
         path = out / f"stationary.{ext}"

@@ -84,6 +84,7 @@ def test_full_and_empty_cells_stay_in_unit_interval(name):
     assert traj.final[0, -1] > 0.0
 
 
+@pytest.mark.slow  # long: runs in CI with -m slow
 # --------------------------------------------------------------------------- free energy
 @settings(max_examples=12, deadline=None)
 @given(

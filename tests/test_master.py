@@ -388,6 +388,7 @@ def test_taps_protocol_matches_piecewise_hand_integration():
     assert np.all(np.diff(traj.density[:, 0, 0]) > 0)
 
 
+@pytest.mark.slow  # long: runs in CI with -m slow
 def test_bidisperse_protocol_with_two_columns():
     """A 2-column protocol drives the two species separately; x = 0 for both is a rest."""
     model = Model.bidisperse(25, 0.5, 2.0)
