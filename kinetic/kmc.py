@@ -33,6 +33,7 @@ from ._ensemble import run_ensemble
 from ._kernels import kmc as _kernel
 from ._kernels import kmc_composition as _composition
 from .acceleration import BondScaling, ScalingClock, ScalingPlan, resolve_acceleration
+from .comparison import standard_error
 from .functions import Identity
 from .model import Model
 from .protocol import Protocol
@@ -270,7 +271,7 @@ def simulate_kmc(
     )
     density = np.moveaxis(density, -1, -2)  # (R, T, K, S) -> (R, T, S, K)
     mean = density.mean(axis=0)
-    sem = _sem(density)
+    sem = standard_error(density)
     events = int(sum(res.events for res in results))
     attempts = int(sum(res.attempts for res in results))
     tracers = None
@@ -279,9 +280,9 @@ def simulate_kmc(
         height = _unreached_nan(np.stack([res.height for res in results]), reached)
         tracers = {
             "msd": msd.mean(axis=0),
-            "msd_sem": _sem(msd),
+            "msd_sem": standard_error(msd),
             "mean_height": height.mean(axis=0),
-            "mean_height_sem": _sem(height),
+            "mean_height_sem": standard_error(height),
         }
     stats = {
         "events": events,
@@ -372,12 +373,6 @@ def _scaling_stats(results, reached: int, n_obs: int, n_planes: int) -> dict:
         "stages": int(sum(res.stages for res in results)),
         "guard_trips": int(sum(res.trips for res in results)),
     }
-
-
-def _sem(samples: np.ndarray) -> np.ndarray:
-    if samples.shape[0] < 2:
-        return np.full(samples.shape[1:], np.nan)
-    return samples.std(axis=0, ddof=1) / np.sqrt(samples.shape[0])
 
 
 def _initial_counts(model: Model, initial, capacity: int) -> np.ndarray:

@@ -188,6 +188,7 @@ def _list() -> int:
 def _show(name: str) -> int:
     """Print study ``name``'s built-in config in full, every key documented."""
     from kinetic import experiments
+    from kinetic.workflow.config import read_toml
     from kinetic.workflow.schema import render
 
     module = experiments.study_module(name)
@@ -199,19 +200,12 @@ def _show(name: str) -> int:
         f"Run it with: kinetic run FILE.toml"
     )
     text = render(settings, header=header)
-    smoke = _read_smoke(path)
+    smoke = read_toml(path).get("smoke", {})
     if smoke:
         text += "\n\n# --smoke merges these overrides (same keys as above)\n"
         text += _render_overrides(smoke, "smoke")
     print(text)
     return 0
-
-
-def _read_smoke(path: Path) -> dict:
-    import tomllib
-
-    with path.open("rb") as handle:
-        return tomllib.load(handle).get("smoke", {})
 
 
 def _render_overrides(table: dict, where: str) -> str:

@@ -65,7 +65,7 @@ __all__ = [
     "load_config",
     "load_settings",
     "merge",
-    "settings_from_mapping",
+    "read_toml",
 ]
 
 Algorithm = Literal["tree", "composition", "rejection"]
@@ -298,7 +298,7 @@ class EnsembleConfig(StudyConfig):
 # ------------------------------------------------------------------ reading files
 def load_config(path: str | Path, *, smoke: bool = False) -> dict:
     """Read a TOML config as a plain mapping; with ``smoke`` merge its ``[smoke]`` overrides."""
-    config = _read_toml(path)
+    config = read_toml(path)
     overrides = config.pop("smoke", {})
     if smoke:
         config = merge(config, overrides)
@@ -311,7 +311,7 @@ def load_settings(path: str | Path, schema: type, *, smoke: bool = False):
     The ``[smoke]`` overrides are checked (keys and types) whether or not ``smoke`` is set,
     and with ``smoke`` the merged config is checked as a whole.
     """
-    raw = _read_toml(path)
+    raw = read_toml(path)
     try:
         overrides = raw.pop("smoke", {})
         parse(schema, overrides, "smoke", partial=True)
@@ -320,12 +320,8 @@ def load_settings(path: str | Path, schema: type, *, smoke: bool = False):
         raise ConfigError(f"{path}: {exc}") from None
 
 
-def settings_from_mapping(schema: type, config: Mapping):
-    """``config`` checked against ``schema`` (the ``smoke`` table is not allowed here)."""
-    return parse(schema, config)
-
-
-def _read_toml(path: str | Path) -> dict:
+def read_toml(path: str | Path) -> dict:
+    """The TOML document at ``path`` as a plain mapping, ``[smoke]`` included."""
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"config file not found: {path}")

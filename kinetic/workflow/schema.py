@@ -87,7 +87,7 @@ def parse(
         Naming the key, the table and, for an unknown key, the nearest valid one.
     """
     if not isinstance(raw, Mapping):
-        raise ConfigError(f"{_table(where)} must be a table, got {_what(raw)}")
+        raise ConfigError(f"{_table(where)} must be a table, got {_shown(raw)}")
     fields = {f.name: f for f in dataclasses.fields(schema)}
     hints = typing.get_type_hints(schema)
     for key, value in raw.items():
@@ -128,19 +128,19 @@ def _coerce(annotation, value, where: str, name: str, field, partial: bool):
         return parse(annotation, value, _join(where, name), partial=partial)
     if origin is dict:
         if not isinstance(value, Mapping):
-            raise ConfigError(f"{_table(_join(where, name))} must be a table, got {_what(value)}")
+            raise ConfigError(f"{_table(_join(where, name))} must be a table, got {_shown(value)}")
         out = {}
         for key, item in value.items():
             if not isinstance(item, list) or not item:
                 raise ConfigError(
                     f'{_table(_join(where, name))} "{key}" must be a non-empty array of '
-                    f"values, got {_what(item)}"
+                    f"values, got {_shown(item)}"
                 )
             out[key] = tuple(item)
         return out
     if origin is tuple:
         if not isinstance(value, list | tuple):
-            raise ConfigError(f"{label} must be an array, got {_what(value)}")
+            raise ConfigError(f"{label} must be an array, got {_shown(value)}")
         if not value:
             raise ConfigError(f"{label} must be a non-empty array")
         items = tuple(_scalar(args[0], v, f"{label}[{i}]", field) for i, v in enumerate(value))
@@ -237,14 +237,6 @@ def _join(where: str, name: str) -> str:
 
 def _message(exc: Exception) -> str:
     return str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-
-
-def _what(value) -> str:
-    if isinstance(value, Mapping):
-        return "a table"
-    if isinstance(value, list | tuple):
-        return "an array"
-    return _shown(value)
 
 
 def _shown(value) -> str:

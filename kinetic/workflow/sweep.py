@@ -374,7 +374,7 @@ class Sweep:
             if len({json.dumps(_plain(v), sort_keys=True) for v in values}) != len(values):
                 raise ConfigError(f'[sweep.grid] "{key}" lists a value twice')
             self.grid[key] = list(values)
-        points = []
+        points, self._variants = [], set()
         for combo in itertools.product(*self.grid.values()):
             values = dict(zip(self.grid, combo, strict=True))
             merged = _with_overrides(base, values)
@@ -384,6 +384,8 @@ class Sweep:
                 slug = SweepPoint(values, merged).slug
                 raise ConfigError(f"sweep point {slug}: {exc}") from None
             points.append(SweepPoint(values, to_dict(settings)))
+            accelerated = settings.kmc.acceleration == "bond-scaling"
+            self._variants.add(settings.kmc.algorithm + ("+bond-scaling" if accelerated else ""))
         self.points: tuple[SweepPoint, ...] = tuple(points)
         slugs = [p.slug for p in self.points]
         if len(set(slugs)) != len(slugs):
@@ -411,12 +413,7 @@ class Sweep:
     def algorithms(self) -> set[str]:
         """The kernel variants the points run: an algorithm, ``+bond-scaling`` when
         accelerated (see :func:`warm_up_kernels`)."""
-        variants = set()
-        for point in self.points:
-            kmc = parse(PointConfig, point.config).kmc
-            suffix = "+bond-scaling" if kmc.acceleration == "bond-scaling" else ""
-            variants.add(kmc.algorithm + suffix)
-        return variants
+        return set(self._variants)
 
     def describe(self) -> dict:
         return {"replicas": self.replicas, "block": self.block, "grid": self.grid}
