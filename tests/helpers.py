@@ -25,3 +25,25 @@ def general_model(n_planes: int, x: float = 0.5) -> Model:
         df=lambda r: 2 * r,
         dg=lambda r: -np.exp(-r) * (1.5 * np.sqrt(1 - r) + (1 - r) ** 1.5),
     )
+
+
+def interrupt_after_first_point(proc, outdir, timeout: float = 120.0) -> str:
+    """Send SIGINT to a running ``kinetic run`` sweep as soon as ``outdir/progress.json``
+    records its first finished point; return its stderr once it has exited (killed if it
+    had not within 60 s).  The test asserts what the interruption left."""
+    import signal
+    import time
+
+    try:
+        deadline = time.monotonic() + timeout
+        while not (outdir / "progress.json").is_file():  # written when the first point is done
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "no point finished"
+            time.sleep(0.02)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
+    return err

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import interrupt_after_first_point
 from kinetic.experiments import config_path, study_module
 
 import kinetic
@@ -576,18 +577,7 @@ def test_cli_sigint_then_resume_matches_uninterrupted(tmp_path):
         [sys.executable, "-m", "kinetic.workflow.cli", "run", str(path), "-o", str(out),
          "--no-plot", "--workers", "1"], stderr=subprocess.PIPE, text=True, env=env,
     )  # fmt: skip
-    try:
-        deadline = time.monotonic() + 120
-        while not (out / "progress.json").is_file():  # written when the first point is done
-            assert proc.poll() is None, proc.communicate()
-            assert time.monotonic() < deadline, "no point finished"
-            time.sleep(0.02)
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(10)
+    err = interrupt_after_first_point(proc, out)
     assert proc.returncode == 130, (proc.returncode, err)
     assert "--resume" in err and "Traceback" not in err
     done = json.loads((out / "progress.json").read_text())["tasks"]

@@ -28,6 +28,7 @@ from collections import defaultdict
 from pathlib import Path
 
 import pytest
+from helpers import interrupt_after_first_point
 
 distributed = pytest.importorskip("distributed")
 
@@ -494,18 +495,7 @@ def test_interrupted_client_resumes_on_the_cluster(cluster, tmp_path):
         _command(config, out, "--scheduler", cluster.address), stdout=subprocess.PIPE,
         stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, env=_env(), cwd=tmp_path, text=True,
     )  # fmt: skip
-    try:
-        deadline = time.monotonic() + 120
-        while not (out / "progress.json").is_file():  # the first point is done
-            assert proc.poll() is None, proc.communicate()
-            assert time.monotonic() < deadline, "no point finished"
-            time.sleep(0.02)
-        proc.send_signal(signal.SIGINT)
-        _, stderr = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(10)
+    stderr = interrupt_after_first_point(proc, out)
     assert proc.returncode == 130, (proc.returncode, stderr)
     assert "--resume" in stderr and "Traceback" not in stderr
     done = json.loads((out / "progress.json").read_text())["tasks"]
