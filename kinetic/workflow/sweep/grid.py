@@ -1,0 +1,162 @@
+"""The grid of a sweep: its parameter points and the tasks (blocks of replicas) of each."""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..config import ConfigError, merge
+from ..runs import jsonable as _plain
+from ..schema import parse, to_dict
+from .config import PointConfig, SweepConfig
+
+__all__ = ["Sweep", "SweepPoint", "SweepTask"]
+
+
+@dataclass(frozen=True)
+class SweepPoint:
+    """One parameter point: its swept values (dotted key -> value) and its full config."""
+
+    values: Mapping[str, Any]
+    config: Mapping[str, Any]
+
+    @property
+    def slug(self) -> str:
+        """A file-name-safe, human-readable name, e.g. ``model.x=0.3_kmc.capacity=100``."""
+        return "_".join(f"{key}={_format_value(v)}" for key, v in self.values.items())
+
+    def seed_words(self) -> tuple[int, ...]:
+        """Four 32-bit words hashed from the point's values (key order does not matter)."""
+        canonical = json.dumps(_plain(dict(self.values)), sort_keys=True)
+        digest = hashlib.sha256(canonical.encode()).digest()
+        return tuple(int.from_bytes(digest[i : i + 4], "little") for i in range(0, 16, 4))
+
+
+@dataclass(frozen=True)
+class SweepTask:
+    """One block of replicas of one point: everything a worker needs, as plain data."""
+
+    key: str  # "<slug>/b<block>"
+    config: Mapping[str, Any]
+    block: int
+    replicas: int
+    entropy: int
+    spawn_key: tuple[int, ...]
+
+    @property
+    def seed(self) -> np.random.SeedSequence:
+        return np.random.SeedSequence(self.entropy, spawn_key=self.spawn_key)
+
+    def fingerprint(self) -> str:
+        parts = [_plain(dict(self.config)), self.block, self.replicas, self.entropy]
+        return hashlib.sha256(repr([*parts, list(self.spawn_key)]).encode()).hexdigest()
+
+
+class Sweep:
+    """The grid, replicas and blocks a config's ``[sweep]`` table declares.
+
+    Parameters
+    ----------
+    config : SweepConfig or mapping
+        The whole study config, with a ``[sweep]`` table (a mapping is checked against
+        :class:`SweepConfig`).  Every grid key must name a key of the point's tables, every
+        value must suit that key, and every point must be a valid :class:`PointConfig`.
+    """
+
+    def __init__(self, config: SweepConfig | Mapping):
+        if isinstance(config, Mapping):
+            config = parse(SweepConfig, config)
+        table = config.sweep
+        self.replicas = table.replicas
+        self.block = table.replicas if table.block is None else table.block
+        base = to_dict(config)
+        del base["sweep"]
+        self.grid: dict[str, list] = {}
+        for key, values in table.grid.items():
+            _check_grid_key(key, values)
+            if len({json.dumps(_plain(v), sort_keys=True) for v in values}) != len(values):
+                raise ConfigError(f'[sweep.grid] "{key}" lists a value twice')
+            self.grid[key] = list(values)
+        points, self._variants = [], set()
+        for combo in itertools.product(*self.grid.values()):
+            values = dict(zip(self.grid, combo, strict=True))
+            merged = _with_overrides(base, values)
+            try:
+                settings = parse(PointConfig, merged)
+            except ConfigError as exc:
+                slug = SweepPoint(values, merged).slug
+                raise ConfigError(f"sweep point {slug}: {exc}") from None
+            points.append(SweepPoint(values, to_dict(settings)))
+            accelerated = settings.kmc.acceleration == "bond-scaling"
+            self._variants.add(settings.kmc.algorithm + ("+bond-scaling" if accelerated else ""))
+        self.points: tuple[SweepPoint, ...] = tuple(points)
+        slugs = [p.slug for p in self.points]
+        if len(set(slugs)) != len(slugs):
+            raise ConfigError(
+                "[sweep.grid] values give two points the same name; make them distinct"
+            )
+
+    def block_sizes(self) -> list[int]:
+        """Replicas in each block of a point: ``block`` each, the remainder last."""
+        full, rest = divmod(self.replicas, self.block)
+        return [self.block] * full + ([rest] if rest else [])
+
+    def tasks(self, point: SweepPoint, seed: int) -> list[SweepTask]:
+        """The tasks of ``point`` under study seed ``seed``."""
+        words = point.seed_words()
+        return [
+            SweepTask(f"{point.slug}/b{b}", point.config, b, n, int(seed), (*words, b))
+            for b, n in enumerate(self.block_sizes())
+        ]
+
+    @property
+    def n_tasks(self) -> int:
+        return len(self.points) * len(self.block_sizes())
+
+    def algorithms(self) -> set[str]:
+        """The kernel variants the points run: an algorithm, ``+bond-scaling`` when
+        accelerated (see :func:`warm_up_kernels`)."""
+        return set(self._variants)
+
+    def describe(self) -> dict:
+        return {"replicas": self.replicas, "block": self.block, "grid": self.grid}
+
+
+def _check_grid_key(key: str, values: Sequence) -> None:
+    """Refuse a grid key that names no key of a point's tables, or values that do not suit
+    it (each value is checked as the key's own value would be)."""
+    parts = key.split(".")
+    if len(parts) < 2 or not all(parts):
+        raise ConfigError(
+            f'[sweep.grid] key "{key}" must be "table.key" naming a key of a config table; '
+            "the seed and study cannot be swept"
+        )
+    for value in values:
+        try:
+            parse(PointConfig, _with_overrides({}, {key: value}), partial=True)
+        except ConfigError as exc:
+            raise ConfigError(f'[sweep.grid] "{key}": {exc}') from None
+
+
+def _with_overrides(base: Mapping, values: Mapping[str, Any]) -> dict:
+    overrides: dict = {}
+    for key, value in values.items():
+        *path, leaf = key.split(".")
+        node = overrides
+        for part in path:
+            node = node.setdefault(part, {})
+        node[leaf] = value
+    return merge(base, overrides)
+
+
+def _format_value(value) -> str:
+    if isinstance(value, list):
+        return ",".join(_format_value(v) for v in value)
+    text = repr(value) if isinstance(value, float) else str(value)
+    return "".join(c if c.isalnum() or c in "-+.,e" else "-" for c in text)
