@@ -6,7 +6,9 @@ without grain tracking; 1 and 2 workers; the sum-tree algorithm (default) and, i
 ``composition`` column, composition-rejection (one worker, no tracking, its runs alternating
 with those of the ``1 worker`` tree figure; ``c/tree`` the ratio).  Each figure is the median
 of several runs; the machine is shared, so read ratios measured in the same run rather than
-absolute numbers.
+absolute numbers.  A last line measures the cost of a kernel call: a small column observed
+at 20000 times (a few events between observations), as kernel calls per second and events
+per second.
 
     python benchmarks/bench_kmc.py            # full table (a few minutes)
     python benchmarks/bench_kmc.py --quick    # K = 100 and 1e4 only, fewer repeats
@@ -98,6 +100,20 @@ def numpy_gillespie(model, rho, n_events: int, seed: int = 0) -> float:
     return n_events / (time.perf_counter() - start)
 
 
+def call_overhead(repeats: int, n_times: int = 20_000) -> tuple[float, float]:
+    """Median kernel calls per second and events per second when every observation time
+    ends a kernel call a few events after it started (K = 10, L = 20, one replica)."""
+    model = kinetic.Model.monodisperse(10, 0.5, alpha=1.0)
+    rho = initial_state(model, 0.5)
+    times = np.linspace(0.1, 0.1 * n_times, n_times)
+    calls, events = [], []
+    for r in range(repeats):
+        run = kinetic.simulate_kmc(model, rho, times, capacity=20, seed=r + 1)
+        calls.append(n_times / run.stats["wall_time"])
+        events.append(run.stats["events"] / run.stats["wall_time"])
+    return float(np.median(calls)), float(np.median(events))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer sizes and repeats")
@@ -151,6 +167,11 @@ def main() -> None:
                     f"{composition / one:>6.2f}",
                     flush=True,
                 )
+    calls, events = call_overhead(repeats)
+    print(
+        f"# kernel-call overhead (K = 10, L = 20, 20000 observation times): "
+        f"{calls:.3e} calls/s, {events:.3e} events/s"
+    )
 
 
 if __name__ == "__main__":
