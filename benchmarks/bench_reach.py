@@ -92,16 +92,19 @@ def prototype_run(model, counts0, times, capacity, seed, target, stage_events=20
     bond = np.ones(n_planes - 1)
     fires = np.zeros((2, n_planes - 1), dtype=np.int64)
     # guard[0] = 2 never trips; guard[2] = 1 holds the factors fixed during a kernel call
-    state = (bond, np.ones((1, 2 * capacity + 1)), fires, np.array([2.0, 1.0, 1.0]))
+    scaling = kmc_kernels.Scaling(
+        bond, np.ones((1, 2 * capacity + 1)), fires, np.array([2.0, 1.0, 1.0])
+    )
+    state = kmc_kernels.State(counts, occ)
+    rates = kmc_kernels.Rates(tables.act, tables.mob, tables.sizes, p_up, p_down)
     rng = np.random.Generator(np.random.PCG64(seed))
     t, events, in_stage = 0.0, 0, 0
     out = np.zeros((len(times), model.n_species, n_planes))
     for i, t_obs in enumerate(times):
         while t < t_obs:
             t, moved, _ = kmc_kernels.advance_tree(
-                counts, occ, tables.act, tables.mob, tables.sizes, p_up, p_down, tree, t, t_obs,
-                stage_events - in_stage, rng, False, members, state,
-            )  # fmt: skip
+                state, rates, tree, t, t_obs, stage_events - in_stage, rng, False, members, scaling
+            )
             events += moved
             in_stage += moved
             if in_stage >= stage_events:

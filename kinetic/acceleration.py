@@ -191,7 +191,8 @@ class ScalingClock:
     """One replica's bond-scaling state: the factors, the stage, the guard's counters.
 
     Everything the continuation depends on is here, so a replica pickled between kernel
-    calls resumes bit for bit.  ``kernel_state`` is the tuple the kernels take.
+    calls resumes bit for bit.  ``kernel_state`` is the :class:`~kinetic._kernels.kmc.Scaling`
+    the kernels take.
     """
 
     def __init__(self, plan: ScalingPlan, n_planes: int):
@@ -212,8 +213,8 @@ class ScalingClock:
         self.trips = 0
 
     @property
-    def kernel_state(self) -> tuple:
-        return (self.bond, self.sigma, self.fires, self.guard)
+    def kernel_state(self) -> _kmc_kernel.Scaling:
+        return _kmc_kernel.Scaling(self.bond, self.sigma, self.fires, self.guard)
 
     def start_segment(self, segment: int, t_start: float, p_up, p_down) -> None:
         """A new protocol segment (or the start of the run): new rates, the clock restarts."""

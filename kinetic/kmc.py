@@ -506,50 +506,52 @@ class _Replica:
             t_stop, p_up, p_down, index, segment, t_start = chunks[self.chunk]
             if clock is not None and segment != clock.segment:
                 clock.start_segment(segment, t_start, p_up, p_down)
+            rates = _kernel.Rates(tables.act, tables.mob, tables.sizes, p_up, p_down)
             while self.t < t_stop:
                 if pause is not None and pause():
                     return
                 if clock is None:
-                    self._kernel(tables, t_stop, p_up, p_down)
+                    self._kernel(rates, t_stop)
                 else:
-                    self._scaled_kernel(tables, t_stop, p_up, p_down)
+                    self._scaled_kernel(rates, t_stop)
             if index >= 0:
                 self._observe(index)
             self.chunk += 1
             if on_chunk is not None:
                 on_chunk()
 
-    def _scaled_kernel(self, tables, t_stop, p_up, p_down) -> None:
+    def _scaled_kernel(self, rates, t_stop) -> None:
         """One kernel call under bond scaling: up to the end of the stage at most; then the
         next stage, or a restart of the clock if the guard tripped."""
         clock = self.clock
         t_call = min(t_stop, clock.stage_end)
-        tripped = self._kernel(tables, t_call, p_up, p_down, clock.kernel_state)
+        tripped = self._kernel(rates, t_call, clock.kernel_state)
         if tripped >= 0:
             clock.trips += 1
             clock.restart(self.t)
         elif self.t >= clock.stage_end:
             clock.next_stage(self.counts, self.occ)
 
-    def _kernel(self, tables, t_stop, p_up, p_down, scaling=None) -> int:
+    def _kernel(self, rates, t_stop, scaling=None) -> int:
         """One kernel call towards t_stop; returns the bond that tripped the guard or -1."""
         tripped = -1
+        state = _kernel.State(self.counts, self.occ)
         if self.algorithm == "tree":
             self.t, moved, tripped = _kernel.advance_tree(
-                self.counts, self.occ, tables.act, tables.mob, tables.sizes, p_up, p_down,
-                self.tree, self.t, t_stop, BLOCK_EVENTS, self.rng, self.track, self.members,
-                scaling,
+                state, rates, self.tree, self.t, t_stop, BLOCK_EVENTS, self.rng, self.track,
+                self.members, scaling,
             )  # fmt: skip
         elif self.algorithm == "composition":
+            # a checkpoint written before the work arrays were a Workspace holds a plain tuple
+            work = _composition.Workspace(*self.work)
             self.t, moved, tripped = _composition.advance_composition(
-                self.counts, self.occ, tables.act, tables.mob, tables.sizes, p_up, p_down,
-                self.t, t_stop, BLOCK_EVENTS, self.rng, self.track, self.members, scaling,
-                *self.work,
+                state, rates, self.t, t_stop, BLOCK_EVENTS, self.rng, self.track, self.members,
+                scaling, work,
             )  # fmt: skip
         else:
             self.t, moved, tried = _kernel.advance_rejection(
-                self.counts, self.occ, tables.mob, tables.sizes, p_up, p_down,
-                self.grain_species, self.grain_plane, self.t, t_stop, BLOCK_EVENTS, self.rng,
+                state, rates, self.grain_species, self.grain_plane, self.t, t_stop,
+                BLOCK_EVENTS, self.rng,
             )  # fmt: skip
             self.attempts += tried
         self.events += moved

@@ -163,7 +163,10 @@ def test_kernels_keep_every_factor_and_plane_rate_current(algorithm, kind, rng):
     bond = np.ones(n_planes - 1)
     kmc_kernels.set_bond_factors(bond, counts, occ, sigma)
     fires = np.zeros((2, n_planes - 1), dtype=np.int64)
-    scaling = (bond, sigma, fires, np.array([1.0, 1e18, 0.0]))  # a guard that never trips
+    guard = np.array([1.0, 1e18, 0.0])  # a guard that never trips
+    scaling = kmc_kernels.Scaling(bond, sigma, fires, guard)
+    state = kmc_kernels.State(counts, occ)
+    rates = kmc_kernels.Rates(tables.act, tables.mob, tables.sizes, p_up, p_down)
     generator = np.random.default_rng(5)
     members = np.zeros((1, 1, 1), dtype=np.int32)
     tree = np.zeros(2 * 16)
@@ -172,24 +175,19 @@ def test_kernels_keep_every_factor_and_plane_rate_current(algorithm, kind, rng):
     for _ in range(60):
         if algorithm == "tree":
             t, moved, _ = kmc_kernels.advance_tree(
-                counts, occ, tables.act, tables.mob, tables.sizes, p_up, p_down, tree, t,
-                math.inf, 7, generator, False, members, scaling,
-            )  # fmt: skip
+                state, rates, tree, t, math.inf, 7, generator, False, members, scaling
+            )
             stored = tree[16 : 16 + n_planes]
         else:
             t, moved, _ = composition_kernels.advance_composition(
-                counts, occ, tables.act, tables.mob, tables.sizes, p_up, p_down, t, math.inf,
-                7, generator, False, members, scaling, *work,
-            )  # fmt: skip
-            stored = work[0]
+                state, rates, t, math.inf, 7, generator, False, members, scaling, work
+            )
+            stored = work.rate
         moved_total += moved
         expected = [bond_factor(k, counts, occ, sigma) for k in range(n_planes - 1)]
         assert np.array_equal(bond, expected), "a factor is stale"
-        rates = [
-            plane_rate(j, counts, occ, tables.act, tables.mob, p_up, p_down, bond)
-            for j in range(n_planes)
-        ]
-        np.testing.assert_allclose(stored, rates, rtol=1e-12, err_msg="a plane rate is stale")
+        exact = [plane_rate(j, state, rates, bond) for j in range(n_planes)]
+        np.testing.assert_allclose(stored, exact, rtol=1e-12, err_msg="a plane rate is stale")
     assert moved_total == 60 * 7 and np.all(counts.sum(axis=0) == n0.sum(axis=1))
 
 
@@ -245,10 +243,9 @@ def test_scaled_plane_rates_are_the_chain_rates_times_the_bond_factors(rng):
     expected = np.zeros(model.n_planes)
     for rate, _, source, target in rc.transitions(model, n, capacity):
         expected[source] += rate * bond[min(source, target)]
-    got = [
-        plane_rate(j, counts, occ, tables.act, tables.mob, p_up, p_down, bond)
-        for j in range(model.n_planes)
-    ]
+    state = kmc_kernels.State(counts, occ)
+    rates = kmc_kernels.Rates(tables.act, tables.mob, tables.sizes, p_up, p_down)
+    got = [plane_rate(j, state, rates, bond) for j in range(model.n_planes)]
     np.testing.assert_allclose(got, expected, rtol=1e-12)
 
 
@@ -424,18 +421,20 @@ def test_guard_bookkeeping():
     guard = np.array([0.5, 4.0, 0.0])
     bond = np.array([0.5, 1.0, 0.5])
     fires = np.zeros((2, n_planes - 1), dtype=np.int64)
+    state = kmc_kernels.State(counts, occ)
+    scaling = kmc_kernels.Scaling(bond, sigma, fires, guard)
     # three down hops across bond 0 (plane 1 -> 0): counted, below the firing threshold
     for _ in range(3):
-        assert after_move(1, 0, counts, occ, bond, sigma, fires, guard) == -1
+        assert after_move(1, 0, state, scaling) == -1
     assert fires[:, 0].tolist() == [0, 3]
-    assert after_move(1, 0, counts, occ, bond, sigma, fires, guard) == 0  # 4 hops, net 4
+    assert after_move(1, 0, state, scaling) == 0  # 4 hops, net 4
     fires[:] = 0
     for _ in range(4):  # bond 1 is unscaled (factor 1): never trips
-        after_move(2, 1, counts, occ, bond, sigma, fires, guard)
+        after_move(2, 1, state, scaling)
     fires[:] = 0
     bond[1] = 0.5
     for source, target in [(1, 2), (2, 1), (1, 2), (2, 1)]:  # balanced: never trips
-        assert after_move(source, target, counts, occ, bond, sigma, fires, guard) == -1
+        assert after_move(source, target, state, scaling) == -1
     # the neighbouring factors follow the stage table (guard[2] == 0); an empty bond is 1
     assert bond[0] == 0.5 and bond[2] == 1.0
 

@@ -23,6 +23,7 @@ from scipy import stats
 import kinetic
 from kinetic import Model, Protocol, counts_from_density, simulate_kmc
 from kinetic import kmc as kmc_module
+from kinetic._kernels import kmc as kmc_kernels
 from kinetic._kernels import kmc_composition as cr
 from kinetic._kernels.kmc import _plane_rate
 from kinetic.rates import rate_tables
@@ -146,21 +147,17 @@ def check_workspace(replica):
     rate, block_of, pos, slots, start, gsum, upper, _, _ = replica.work
     tables = replica.tables
     _, p_up, p_down, *_ = replica.chunks[replica.chunk - 1]
-    counts, occ = replica.counts, replica.occ
-    n_planes = counts.shape[0]
-    exact = np.array(
-        [
-            plane_rate(j, counts, occ, tables.act, tables.mob, p_up, p_down, None)
-            for j in range(n_planes)
-        ]
-    )
+    state = kmc_kernels.State(replica.counts, replica.occ)
+    rates = kmc_kernels.Rates(tables.act, tables.mob, tables.sizes, p_up, p_down)
+    n_planes = replica.counts.shape[0]
+    exact = np.array([plane_rate(j, state, rates, None) for j in range(n_planes)])
     assert np.array_equal(rate, exact), "stored rates differ from the state's"
     assert start[0] == 0 and start[-1] == n_planes and np.all(np.diff(start) >= 0)
     assert np.array_equal(np.sort(slots), np.arange(n_planes)), "slots is not a permutation"
     assert np.array_equal(pos[slots], np.arange(n_planes))
     block_at = np.searchsorted(start, np.arange(n_planes), side="right") - 1
     assert np.array_equal(block_of[slots], block_at), "plane outside its block"
-    e_top = math.frexp(rate_bound(tables.act, tables.mob, p_up, p_down))[1]
+    e_top = math.frexp(rate_bound(rates))[1]
     for j in range(n_planes):
         want = 0 if exact[j] == 0 else 1 + min(e_top - math.frexp(exact[j])[1], cr.TAIL)
         assert block_of[j] == want, f"plane {j} of rate {exact[j]:g} in block {block_of[j]}"

@@ -27,7 +27,13 @@ Three algorithms simulate the same chain:
   ``mob[i, occ[target]]``.  Simple, slower where acceptance is low; used for validation.
 
 All kernels are pure functions on arrays plus a ``numpy.random.Generator``; they return at
-``t_stop`` (the waiting time that crosses it is discarded, exact by memorylessness).
+``t_stop`` (the waiting time that crosses it is discarded, exact by memorylessness).  Their
+arrays travel in named tuples: :class:`State` (the integer state, changed in place),
+:class:`Rates` (the rate tables and the hop probabilities of the current protocol segment)
+and :class:`Scaling` (the bond-scaling state).  Inside the compiled code a field is read like
+a local variable, so the events per second are those of flat arguments; only the call itself
+costs a few microseconds more (Numba types a named tuple in Python, field by field), once per
+observation time - the last line of ``benchmarks/bench_kmc.py`` measures it.
 
 The tree and composition kernels take an optional bond-scaling state (``scaling``, None for
 the exact chain): a factor per bond multiplying both directions of every hop across it
@@ -38,15 +44,40 @@ factor in it.
 
 from __future__ import annotations
 
+from collections import namedtuple
+
 import numpy as np
 from numba import njit
 
+State = namedtuple("State", ["counts", "occ"])
+State.__doc__ = """The chain's integer state, changed in place by the kernels.
+
+``counts`` (K, S) int64: grains of species i on plane j; ``occ`` (K,) int64: occupied sites
+``sum_i size_i counts[j, i]`` of plane j."""
+
+Rates = namedtuple("Rates", ["act", "mob", "sizes", "p_up", "p_down"])
+Rates.__doc__ = """Everything a hop rate depends on besides the state.
+
+``act`` and ``mob`` (S, L+1) and ``sizes`` (S,) int64 are the model's rate tables
+(:class:`kinetic.rates.RateTables`); ``p_up`` and ``p_down`` (S,) the hop probabilities of the
+current protocol segment."""
+
+Scaling = namedtuple("Scaling", ["bond", "sigma", "fires", "guard"])
+Scaling.__doc__ = """The bond-scaling state a kernel call reads and updates (None: exact chain).
+
+``bond`` (K-1): the current factor of every bond; ``sigma`` (S, 2L+1): the stage table of
+:func:`bond_factor`; ``fires`` (2, K-1) int64: up and down hops per bond since the stage
+began; ``guard`` (3,): net-transfer fraction and hop count that trip a scaled bond, and a flag
+(nonzero: factors held fixed).  See :func:`_after_scaled_move`."""
+
 
 @njit(cache=True, nogil=True, inline="always")
-def _plane_rate(j, counts, occ, act, mob, p_up, p_down, bond):
+def _plane_rate(j, state, rates, bond):
     """Total exit rate of plane j; ``bond`` (None: the exact chain) scales both directions
     of every hop across bond (k, k+1) by ``bond[k]``.  ``bond is None`` is resolved when
     Numba compiles, so the exact chain runs the unscaled code, unchanged."""
+    counts, occ = state.counts, state.occ
+    act, mob, p_up, p_down = rates.act, rates.mob, rates.p_up, rates.p_down
     n_planes, n_species = counts.shape
     total = 0.0
     for i in range(n_species):
@@ -67,9 +98,11 @@ def _plane_rate(j, counts, occ, act, mob, p_up, p_down, bond):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _pick_channel(j, r, counts, occ, act, mob, p_up, p_down, bond):
+def _pick_channel(j, r, state, rates, bond):
     """The channel (species, target plane) of plane j that ``r``, uniform on [0, rate of j),
     falls in: species-major, up before down, the order :func:`_plane_rate` sums them in."""
+    counts, occ = state.counts, state.occ
+    act, mob, p_up, p_down = rates.act, rates.mob, rates.p_up, rates.p_down
     n_planes, n_species = counts.shape
     last_i = -1
     last_target = -1
@@ -125,9 +158,9 @@ def set_bond_factors(bond, counts, occ, sigma):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _after_scaled_move(j, target, counts, occ, bond, sigma, fires, guard):
-    """Book-keeping of a hop j -> target under bond scaling; returns the bond whose guard
-    tripped, or -1.
+def _after_scaled_move(j, target, state, scaling):
+    """Book-keeping of a hop j -> target under bond scaling (a :class:`Scaling`); returns the
+    bond whose guard tripped, or -1.
 
     The hop changes the invariants of the two neighbouring bonds only, whose factors are
     recomputed from ``sigma`` (unless ``guard[2] != 0``: factors held fixed by the caller).
@@ -136,6 +169,8 @@ def _after_scaled_move(j, target, counts, occ, bond, sigma, fires, guard):
     exceeds ``guard[0]`` of them is no longer quasi-equilibrated: it trips the guard
     (``guard[0] >= 1`` never trips).
     """
+    counts, occ = state.counts, state.occ
+    bond, sigma, fires, guard = scaling.bond, scaling.sigma, scaling.fires, scaling.guard
     b = min(j, target)
     if guard[2] == 0.0:
         if b > 0:
@@ -151,10 +186,10 @@ def _after_scaled_move(j, target, counts, occ, bond, sigma, fires, guard):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _refresh(tree, leaf_offset, low, high, counts, occ, act, mob, p_up, p_down, bond):
+def _refresh(tree, leaf_offset, low, high, state, rates, bond):
     """Recompute the leaves of planes low..high, then their ancestors level by level."""
     for plane in range(low, high + 1):
-        tree[leaf_offset + plane] = _plane_rate(plane, counts, occ, act, mob, p_up, p_down, bond)
+        tree[leaf_offset + plane] = _plane_rate(plane, state, rates, bond)
     first = (leaf_offset + low) >> 1
     last = (leaf_offset + high) >> 1
     while first >= 1:
@@ -165,13 +200,13 @@ def _refresh(tree, leaf_offset, low, high, counts, occ, act, mob, p_up, p_down, 
 
 
 @njit(cache=True, nogil=True)
-def build_tree(tree, counts, occ, act, mob, p_up, p_down, bond):
+def build_tree(tree, state, rates, bond):
     """Fill the sum tree (size 2P, leaves P..P+K-1) from scratch."""
-    n_planes = counts.shape[0]
+    n_planes = state.counts.shape[0]
     leaf_offset = tree.shape[0] // 2
     tree[:] = 0.0
     for j in range(n_planes):
-        tree[leaf_offset + j] = _plane_rate(j, counts, occ, act, mob, p_up, p_down, bond)
+        tree[leaf_offset + j] = _plane_rate(j, state, rates, bond)
     for node in range(leaf_offset - 1, 0, -1):
         tree[node] = tree[2 * node] + tree[2 * node + 1]
 
@@ -204,43 +239,30 @@ def planes_from_members(counts, members, grain_plane):
 
 
 @njit(cache=True, nogil=True)
-def advance_tree(
-    counts,
-    occ,
-    act,
-    mob,
-    sizes,
-    p_up,
-    p_down,
-    tree,
-    t,
-    t_stop,
-    max_events,
-    rng,
-    track,
-    members,
-    scaling,
-):
+def advance_tree(state, rates, tree, t, t_stop, max_events, rng, track, members, scaling):
     """Run the rejection-free chain from t towards t_stop; returns (t, events, tripped).
+
+    ``state`` (a :class:`State`) is changed in place; ``rates`` is a :class:`Rates`;
+    ``tree`` (2P floats, P the power of two >= K) is the sum tree's work array.
 
     Returns t = t_stop when the next waiting time crosses it, or the time of the last event
     after ``max_events`` events (the caller continues from there: the next waiting time is
     drawn afresh, exact by memorylessness).  With ``track`` the moving grain is a uniformly
     random member of the source plane and ``members`` follows every grain.
 
-    ``scaling`` is None (the exact chain; ``tripped`` is then -1) or the bond-scaling state
-    ``(bond, sigma, fires, guard)`` of :func:`_after_scaled_move`: ``bond`` (K-1) holds the
-    factors of the current stage (set by :func:`set_bond_factors`), kept up to date after
-    every hop.  The call returns early, right after the hop, when a scaled bond trips the
-    guard; ``tripped`` is then that bond.
+    ``scaling`` is None (the exact chain; ``tripped`` is then -1) or the bond-scaling state, a
+    :class:`Scaling`: ``scaling.bond`` (K-1) holds the factors of the current stage (set by
+    :func:`set_bond_factors`), kept up to date after every hop.  The call returns early,
+    right after the hop, when a scaled bond trips the guard; ``tripped`` is then that bond.
     """
     if scaling is None:
         bond = None
     else:
-        bond = scaling[0]
+        bond = scaling.bond
+    counts, occ, sizes = state.counts, state.occ, rates.sizes
     n_planes = counts.shape[0]
     leaf_offset = tree.shape[0] // 2
-    build_tree(tree, counts, occ, act, mob, p_up, p_down, bond)
+    build_tree(tree, state, rates, bond)
     events = 0
     tripped = -1
     while events < max_events:
@@ -265,7 +287,7 @@ def advance_tree(
         j = node - leaf_offset
         if r >= tree[node]:
             r = tree[node] * 0.9999999999999999
-        chosen, target = _pick_channel(j, r, counts, occ, act, mob, p_up, p_down, bond)
+        chosen, target = _pick_channel(j, r, state, rates, bond)
         if track:
             _move_grain(j, target, chosen, counts, members, rng)
         counts[j, chosen] -= 1
@@ -274,42 +296,31 @@ def advance_tree(
         occ[target] += sizes[chosen]
         events += 1
         if scaling is not None:
-            tripped = _after_scaled_move(
-                j, target, counts, occ, bond, scaling[1], scaling[2], scaling[3]
-            )
+            tripped = _after_scaled_move(j, target, state, scaling)
         low = min(j, target) - 1
         high = max(j, target) + 1
         if low < 0:
             low = 0
         if high > n_planes - 1:
             high = n_planes - 1
-        _refresh(tree, leaf_offset, low, high, counts, occ, act, mob, p_up, p_down, bond)
+        _refresh(tree, leaf_offset, low, high, state, rates, bond)
         if tripped >= 0:
             return t, events, tripped
     return t, events, tripped
 
 
 @njit(cache=True, nogil=True)
-def advance_rejection(
-    counts,
-    occ,
-    mob,
-    sizes,
-    p_up,
-    p_down,
-    grain_species,
-    grain_plane,
-    t,
-    t_stop,
-    max_events,
-    rng,
-):
+def advance_rejection(state, rates, grain_species, grain_plane, t, t_stop, max_events, rng):
     """Run the attempt-and-accept chain from t towards t_stop.
 
     Every grain attempts at rate 1: the next attempt comes after Exp(N) and is made by a
-    uniformly random grain.  Returns (t, accepted moves, attempts); t < t_stop after
-    ``max_events`` attempts, as in :func:`advance_tree`.
+    uniformly random grain (``grain_species[g]``, ``grain_plane[g]``: grain g's species and
+    plane, kept up to date).  Returns (t, accepted moves, attempts); t < t_stop after
+    ``max_events`` attempts, as in :func:`advance_tree`.  ``rates.act`` is not read (every
+    grain carries a rate-1 clock).
     """
+    counts, occ = state.counts, state.occ
+    mob, sizes, p_up = rates.mob, rates.sizes, rates.p_up
     n_planes = counts.shape[0]
     n_grains = grain_plane.size
     events = 0

@@ -55,6 +55,7 @@ times, switches, every ``max_events`` events), points fixed by the chain alone.
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 import numpy as np
 from numba import njit
@@ -80,13 +81,18 @@ STAT_SHIFTS = 7  # block boundaries crossed by planes changing group
 N_STATS = 8
 
 
-def workspace(n_planes: int) -> tuple[np.ndarray, ...]:
-    """The kernel's work arrays for a column of ``n_planes`` planes (O(n_planes) memory).
+Workspace = namedtuple(
+    "Workspace", ["rate", "block_of", "pos", "slots", "start", "gsum", "upper", "order", "stats"]
+)
+Workspace.__doc__ = (
+    """The work arrays of :func:`advance_composition` (made by :func:`workspace`)."""
+)
 
-    Returns ``(rate, block_of, pos, slots, start, gsum, upper, order, stats)``, the trailing
-    arguments of :func:`advance_composition`.
-    """
-    return (
+
+def workspace(n_planes: int) -> Workspace:
+    """The kernel's work arrays for a column of ``n_planes`` planes (O(n_planes) memory):
+    the ``work`` argument of :func:`advance_composition`."""
+    return Workspace(
         np.zeros(n_planes),  # rate: r_j, an exact function of the integer state
         np.zeros(n_planes, dtype=np.int64),  # block_of: block of plane j (0: zero rate)
         np.zeros(n_planes, dtype=np.int64),  # pos: index of plane j in slots
@@ -100,8 +106,10 @@ def workspace(n_planes: int) -> tuple[np.ndarray, ...]:
 
 
 @njit(cache=True, nogil=True)
-def rate_bound(act, mob, p_up, p_down):
-    """An upper bound of every plane rate, summed in :func:`_plane_rate`'s rounding order."""
+def rate_bound(rates):
+    """An upper bound of every plane rate, summed in :func:`_plane_rate`'s rounding order
+    (``rates`` a :class:`~kinetic._kernels.kmc.Rates`)."""
+    act, mob, p_up, p_down = rates.act, rates.mob, rates.p_up, rates.p_down
     bound = 0.0
     for i in range(act.shape[0]):
         a = act[i].max()
@@ -152,9 +160,10 @@ def _move(j, a, b, slots, pos, start):
 
 
 @njit(cache=True, nogil=True)
-def resum(rate, slots, start, gsum, order):
+def resum(work):
     """Every group sum afresh from its members' rates, and the search order by decreasing
     sum (ties by group index); returns the total."""
+    rate, slots, start, gsum, order = work.rate, work.slots, work.start, work.gsum, work.order
     total = 0.0
     for g in range(N_GROUPS):
         s = 0.0
@@ -175,14 +184,13 @@ def resum(rate, slots, start, gsum, order):
 
 
 @njit(cache=True, nogil=True)
-def build_blocks(
-    counts, occ, act, mob, p_up, p_down, bond, e_top, rate, block_of, pos, slots, start
-):
+def build_blocks(state, rates, bond, e_top, work):
     """Fill the blocks from scratch, each in plane order (a stable counting sort)."""
-    n_planes = counts.shape[0]
+    rate, block_of, pos, slots, start = work.rate, work.block_of, work.pos, work.slots, work.start
+    n_planes = state.counts.shape[0]
     start[:] = 0
     for j in range(n_planes):
-        r = _plane_rate(j, counts, occ, act, mob, p_up, p_down, bond)
+        r = _plane_rate(j, state, rates, bond)
         b = _block(r, e_top)
         rate[j] = r
         block_of[j] = b
@@ -198,59 +206,36 @@ def build_blocks(
 
 
 @njit(cache=True, nogil=True)
-def advance_composition(
-    counts,
-    occ,
-    act,
-    mob,
-    sizes,
-    p_up,
-    p_down,
-    t,
-    t_stop,
-    max_events,
-    rng,
-    track,
-    members,
-    scaling,
-    rate,
-    block_of,
-    pos,
-    slots,
-    start,
-    gsum,
-    upper,
-    order,
-    stats,
-):
+def advance_composition(state, rates, t, t_stop, max_events, rng, track, members, scaling, work):
     """Run the chain from t towards t_stop by composition-rejection; returns
     (t, events, tripped).
 
-    Same contract as :func:`kinetic._kernels.kmc.advance_tree`: t = t_stop when the next
-    waiting time crosses it (or no move is possible), else the time of the last of
-    ``max_events`` events, or of the hop that tripped the bond-scaling guard (``scaling``:
-    None for the exact chain, else ``(bond, sigma, fires, guard)`` as there).  With
+    Same contract and arguments as :func:`kinetic._kernels.kmc.advance_tree`: t = t_stop
+    when the next waiting time crosses it (or no move is possible), else the time of the last
+    of ``max_events`` events, or of the hop that tripped the bond-scaling guard (``scaling``:
+    None for the exact chain, else a :class:`~kinetic._kernels.kmc.Scaling`).  With
     ``track`` the moving grain is a uniformly random member of the source plane and
-    ``members`` follows every grain.  The trailing arrays come from :func:`workspace`; their
-    content on entry is irrelevant (rebuilt here).
+    ``members`` follows every grain.  ``work`` is a :class:`Workspace` from
+    :func:`workspace`; its content on entry is irrelevant (rebuilt here).
     """
     if scaling is None:
         bond = None
     else:
-        bond = scaling[0]
+        bond = scaling.bond
+    counts, occ, sizes = state.counts, state.occ, rates.sizes
+    rate, block_of, pos, slots, start = work.rate, work.block_of, work.pos, work.slots, work.start
+    gsum, upper, order, stats = work.gsum, work.upper, work.order, work.stats
     n_planes = counts.shape[0]
     stats[STAT_CALLS] += 1
     tripped = -1
-    bound = rate_bound(act, mob, p_up, p_down)  # factors are <= 1: still a bound
+    bound = rate_bound(rates)  # factors are <= 1: still a bound
     if bound <= 0.0:
         return t_stop, 0, tripped
     e_top = math.frexp(bound)[1]  # every plane rate is < 2^e_top
     for g in range(WINDOW):
         upper[g] = math.ldexp(1.0, e_top - g)
-    build_blocks(
-        counts, occ, act, mob, p_up, p_down, bond, e_top, rate, block_of, pos, slots, start
-    )
-    total = resum(rate, slots, start, gsum, order)
+    build_blocks(state, rates, bond, e_top, work)
+    total = resum(work)
     err = 0.0
     trials = 0
     steps = 0
@@ -261,7 +246,7 @@ def advance_composition(
             t = t_stop
             break
         if total <= 0.0 or err > total * ERROR_RATIO:
-            total = resum(rate, slots, start, gsum, order)
+            total = resum(work)
             err = 0.0
             stats[STAT_RESUMS] += 1
         dt = rng.standard_exponential() / total
@@ -309,7 +294,7 @@ def advance_composition(
                 r = (v - k) * bound_g  # given acceptance, uniform on [0, rate[j])
                 if r < rate[j]:
                     break
-        species, target = _pick_channel(j, r, counts, occ, act, mob, p_up, p_down, bond)
+        species, target = _pick_channel(j, r, state, rates, bond)
         if track:
             _move_grain(j, target, species, counts, members, rng)
         counts[j, species] -= 1
@@ -318,14 +303,12 @@ def advance_composition(
         occ[target] += sizes[species]
         events += 1
         if scaling is not None:
-            tripped = _after_scaled_move(
-                j, target, counts, occ, bond, scaling[1], scaling[2], scaling[3]
-            )
+            tripped = _after_scaled_move(j, target, state, scaling)
         # Update the planes within one bond of source and target.
         low = max(min(j, target) - 1, 0)
         high = min(max(j, target) + 1, n_planes - 1)
         for plane in range(low, high + 1):
-            new = _plane_rate(plane, counts, occ, act, mob, p_up, p_down, bond)
+            new = _plane_rate(plane, state, rates, bond)
             old = rate[plane]
             if new == old:
                 continue
