@@ -395,7 +395,11 @@ def continuum_on_planes(pde: Trajectory, model: Model) -> Trajectory:
 
 
 def continuum_free_energy(
-    model: Model, u: np.ndarray, *, beta: float, height: float
+    model: Model,
+    u: np.ndarray | Trajectory,
+    *,
+    beta: float | None = None,
+    height: float | None = None,
 ) -> float | np.ndarray:
     """Free energy ``F[u] = int (beta u X - S(u)) dX`` (paper Eq. (20)) on the scheme's grid.
 
@@ -407,11 +411,14 @@ def continuum_free_energy(
     ----------
     model : Model
         A one-species model.
-    u : array_like, shape (n_cells,), (1, n_cells), (n_times, n_cells) or (..., 1, n_cells)
-        Cell values in [0, 1]; a length-1 axis -2 is the species axis (as in
+    u : Trajectory, or array_like of shape (n_cells,), (1, n_cells), (n_times, n_cells) or
+        (..., 1, n_cells)
+        A :func:`solve_continuum` result (one value per time, ``beta`` and ``height`` from its
+        metadata), or cell values in [0, 1]; a length-1 axis -2 is the species axis (as in
         :func:`kinetic.free_energy`), so a :attr:`Trajectory.density` gives one value per time.
-    beta, height : float
-        As in :func:`solve_continuum`; ``n_cells`` is ``u.shape[-1]``.
+    beta, height : float, optional
+        As in :func:`solve_continuum` (required with an array); ``n_cells`` is ``u.shape[-1]``.
+        With a Trajectory they may be left out, or repeat its values (to 1e-12 relative).
 
     Returns
     -------
@@ -419,8 +426,7 @@ def continuum_free_energy(
         A float for a single profile, else an array of the leading shape.
     """
     _check_model(model)
-    beta = _validate.real("beta", beta)
-    height = _validate.real("height", height, low=0.0, low_open=True)
+    u, beta, height = _grid_of(u, beta, height)
     profile = _profile(u)
     n = profile.shape[-1]
     h = height / n
@@ -431,7 +437,11 @@ def continuum_free_energy(
 
 
 def continuum_dissipation(
-    model: Model, u: np.ndarray, *, beta: float, height: float
+    model: Model,
+    u: np.ndarray | Trajectory,
+    *,
+    beta: float | None = None,
+    height: float | None = None,
 ) -> float | np.ndarray:
     """``dF/dtau = -int D (d_X mu)^2 dX`` (paper Eq. (21)) as the scheme dissipates it, exactly.
 
@@ -448,19 +458,21 @@ def continuum_dissipation(
     ----------
     model : Model
         A one-species model.
-    u : array_like, shape (n_cells,), (1, n_cells), (n_times, n_cells) or (..., 1, n_cells)
-        Cell values in [0, 1], as in :func:`continuum_free_energy`.
-    beta, height : float
-        As in :func:`solve_continuum`; ``n_cells`` is ``u.shape[-1]``.
+    u : Trajectory or array_like
+        A :func:`solve_continuum` result or cell values in [0, 1], as in
+        :func:`continuum_free_energy`.
+    beta, height : float, optional
+        As in :func:`continuum_free_energy`.
 
     Returns
     -------
     float or ndarray
-        ``<= 0``; a float for a single profile, else an array of the leading shape.
+        ``<= 0``; a float for a single profile, else an array of the leading shape.  The rate
+        is per unit continuum time tau; a trajectory solved with ``eps`` has times t, and
+        ``dF/dt = metadata["tau_scale"] * dF/dtau``.
     """
     _check_model(model)
-    beta = _validate.real("beta", beta)
-    height = _validate.real("height", height, low=0.0, low_open=True)
+    u, beta, height = _grid_of(u, beta, height)
     profile = _profile(u)
     h = height / profile.shape[-1]
     species = model.species[0]
@@ -577,6 +589,31 @@ def _scaling(
     n_cells = 5 * model.n_planes if n_cells is None else n_cells
     n_cells = _validate.integer("n_cells", n_cells, minimum=3)
     return 2.0 / eps * (1.0 - x) / (1.0 + x), eps * model.n_planes, n_cells, eps
+
+
+def _grid_of(u, beta, height) -> tuple[np.ndarray, float, float]:
+    """(cell values, beta, height) of a functional's arguments: from a solve_continuum
+    Trajectory's metadata, or ``beta`` and ``height`` as given with an array."""
+    if isinstance(u, Trajectory):
+        meta = u.metadata
+        if meta.get("solver") != "continuum":
+            raise ValueError(
+                "u must be a solve_continuum result or an array of cell values; got a "
+                f"Trajectory of solver {meta.get('solver')!r}"
+            )
+        for name, given in (("beta", beta), ("height", height)):
+            if given is not None and not np.isclose(given, meta[name], rtol=1e-12, atol=0.0):
+                raise ValueError(
+                    f"{name} = {given!r} differs from the trajectory's {name} = {meta[name]!r}; "
+                    f"leave {name} out to use the trajectory's"
+                )
+        return u.density, meta["beta"], meta["height"]
+    for name, given in (("beta", beta), ("height", height)):
+        if given is None:
+            raise ValueError(f"{name} is required when u is an array of cell values")
+    beta = _validate.real("beta", beta)
+    height = _validate.real("height", height, low=0.0, low_open=True)
+    return u, beta, height
 
 
 def _check_model(model: object) -> None:

@@ -132,13 +132,18 @@ class Trajectory:
     def to_frame(self, *, replicas: bool = False) -> pd.DataFrame:
         """Tidy long frame with columns ``time, plane, species, density`` (+ ``sem``).
 
-        With ``replicas=True`` (stochastic runs) one row per replica is added with its index in
-        the column ``replica``; the ensemble rows then have ``replica = -1``.
+        ``plane`` is the column index k of ``density``.  A trajectory with
+        :attr:`coordinates` (the continuum solver's cells) also has the column ``X``, the
+        position of each cell, after ``plane``.  With ``replicas=True`` (stochastic runs) one
+        row per replica is added with its index in the column ``replica``; the ensemble rows
+        then have ``replica = -1``.
         """
         n_k = self.density.shape[-1]
         index = pd.MultiIndex.from_product(
             [self.times, np.arange(n_k)], names=["time", "plane"]
         ).to_frame(index=False)
+        if self.coordinates is not None:
+            index["X"] = np.asarray(self.coordinates, dtype=float)[index["plane"].to_numpy()]
         blocks = []
         for i, name in enumerate(self.species):
             block = index.copy()

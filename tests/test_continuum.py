@@ -645,3 +645,53 @@ def test_bidisperse_model_is_refused_everywhere():
 def test_bad_input_to_functionals_names_the_parameter(call, name):
     with pytest.raises(ValueError, match=name):
         call(MODELS["frustrated"]())
+
+
+# ----------------------------------------------------------- functionals of a PDE result
+LOWER_HALF = np.where(np.arange(16) < 8, 0.4, 0.0)  # a column tall enough at x = 0.2
+
+
+@pytest.mark.parametrize("functional", [continuum_free_energy, continuum_dissipation])
+def test_functionals_take_a_pde_trajectory_with_its_own_beta_and_height(functional):
+    """A solve_continuum result carries its beta and height: the functionals read them, in
+    both modes (the PDE on its own, and the continuum limit of a discrete model)."""
+    model = kinetic.Model.monodisperse(16, 0.2, alpha=1.0)
+    times = [0.0, 0.5, 4.0]
+    alone = solve_continuum(model, np.full(12, 0.4), times, beta=1.3, height=2.0, n_cells=12)
+    np.testing.assert_array_equal(
+        functional(model, alone), functional(model, alone.density, beta=1.3, height=2.0)
+    )
+    limit = solve_continuum(model, LOWER_HALF, times, eps=0.25, n_cells=16)
+    beta, height = limit.metadata["beta"], limit.metadata["height"]
+    assert height == pytest.approx(16 * 0.25)
+    np.testing.assert_array_equal(
+        functional(model, limit), functional(model, limit.density, beta=beta, height=height)
+    )
+
+
+@pytest.mark.parametrize("functional", [continuum_free_energy, continuum_dissipation])
+def test_functionals_refuse_a_trajectory_with_other_beta_or_height(functional):
+    model = kinetic.Model.monodisperse(16, 0.2, alpha=1.0)
+    pde = solve_continuum(model, np.full(10, 0.4), [0.0, 1.0], beta=1.3, height=2.0, n_cells=10)
+    # the same values may be repeated; other values are a mistake
+    assert np.array_equal(functional(model, pde, beta=1.3, height=2.0), functional(model, pde))
+    with pytest.raises(ValueError, match="beta"):
+        functional(model, pde, beta=1.0)
+    with pytest.raises(ValueError, match="height"):
+        functional(model, pde, height=3.0)
+    with pytest.raises(ValueError, match="beta"):
+        functional(model, pde.density, height=2.0)  # an array needs both
+    discrete = kinetic.solve_master(model, LOWER_HALF[None, :], [0.0, 1.0])
+    with pytest.raises(ValueError, match="solve_continuum"):
+        functional(model, discrete)
+
+
+def test_pde_frame_has_the_cell_positions():
+    model = kinetic.Model.monodisperse(16, 0.2, alpha=1.0)
+    pde = solve_continuum(model, LOWER_HALF, [0.0, 1.0], eps=0.25, n_cells=16)
+    frame = pde.to_frame()
+    assert list(frame.columns) == ["time", "plane", "X", "species", "density"]
+    np.testing.assert_array_equal(frame["X"], pde.coordinates[frame["plane"]])
+    np.testing.assert_allclose(pde.coordinates, 0.25 * (np.arange(16) + 0.5))
+    discrete = kinetic.solve_master(model, LOWER_HALF[None, :], [0.0, 1.0])
+    assert "X" not in discrete.to_frame().columns
