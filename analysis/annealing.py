@@ -20,7 +20,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
-from kinetic.comparison import z_score
+from kinetic.comparison import standard_error, z_score
 
 from ._common import DENSITY, GRAVITY, legend, save
 
@@ -177,7 +177,7 @@ def memory_axes(ax, branches: pd.DataFrame, samples: pd.DataFrame | None = None,
             diff = np.stack([
                 col(t) - col(u) for t, u in zip(group["time"], ref["time"], strict=True)
             ])  # fmt: skip
-            sem = diff.std(axis=1, ddof=1) / np.sqrt(diff.shape[1])
+            sem = standard_error(diff, axis=1)
             mean = diff.mean(axis=1)
         else:
             mean = group["bulk_density"].to_numpy() - ref["bulk_density"].to_numpy()
