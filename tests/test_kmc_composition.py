@@ -412,3 +412,22 @@ def test_budget_interrupted_run_resumes_from_checkpoint(tmp_path, monkeypatch):
     assert resumed.status == "success"
     assert np.array_equal(resumed.replicas, full.replicas)
     assert resumed.stats["events"] == full.stats["events"]
+
+
+def test_a_replica_pickled_with_plain_tuple_work_arrays_resumes_bit_for_bit():
+    """A checkpoint written before the work arrays were a ``Workspace`` holds a plain tuple;
+    a replica paused, given such a tuple and resumed draws the same numbers as one never
+    paused (the arrays' content is rebuilt by every call)."""
+    model = Model.bidisperse(12, 0.4)
+    initial = np.full((2, 12), 0.1)
+    times = [0.5, 2.0, 8.0, 30.0]
+    (whole,) = replicas_of(model, initial, 20, times, 1, seed=3)
+    whole.advance()
+    (paused,) = replicas_of(model, initial, 20, times, 1, seed=3)
+    calls = iter(range(10**6))
+    paused.advance(pause=lambda: next(calls) == 2)  # stop before the third kernel call
+    assert 0 < paused.chunk < len(paused.chunks)
+    old = pickle.loads(pickle.dumps(paused))
+    old.work = tuple(old.work)  # the pre-Workspace layout
+    old.advance()
+    assert np.array_equal(old.out, whole.out) and old.events == whole.events
