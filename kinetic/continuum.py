@@ -169,7 +169,9 @@ def solve_continuum(
         (``eps beta / 2 = (1 - x)/(1 + x) < 1``).
     initial : array_like, shape (n_cells,) or (1, n_cells), or callable
         Cell averages of u at time 0, in [0, 1]; or a vectorised function of X whose cell
-        averages are taken by 4-point Gauss-Legendre quadrature on every cell.
+        averages are taken by 4-point Gauss-Legendre quadrature on every cell.  To start from
+        the discrete model's plane densities (``solve_master``'s ``initial``), pass
+        ``n_cells=n_planes``: one cell per plane.
     times : array_like
         Strictly increasing observation times >= 0: the discrete time t with ``eps``, the
         continuum time tau with ``beta`` and ``height``.
@@ -227,6 +229,14 @@ def solve_continuum(
     if method not in _METHODS:
         raise ValueError(f"method must be one of {_METHODS}, got {method!r}")
     scheme = _ContinuumScheme(model, beta, height, n_cells)
+    if eps is not None and not callable(initial) and n_cells != model.n_planes:
+        shape = np.shape(initial)
+        if shape in ((model.n_planes,), (1, model.n_planes)):
+            raise ValueError(
+                f"initial has one value per plane (shape {shape}) but the PDE has n_cells = "
+                f"{n_cells} cells; pass n_cells={model.n_planes} to start from the planes' "
+                "densities (one cell per plane), or give initial as a function of X"
+            )
     u0 = _initial_state(initial, scheme.centres, scheme.h)
     tau_scale = 1.0 if eps is None else 0.5 * eps**2
     time_name = "tau" if eps is None else "t"

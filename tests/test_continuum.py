@@ -695,3 +695,13 @@ def test_pde_frame_has_the_cell_positions():
     np.testing.assert_allclose(pde.coordinates, 0.25 * (np.arange(16) + 0.5))
     discrete = kinetic.solve_master(model, LOWER_HALF[None, :], [0.0, 1.0])
     assert "X" not in discrete.to_frame().columns
+
+
+def test_plane_densities_start_the_pde_with_one_cell_per_plane():
+    """With eps, solve_master's initial state starts the PDE when n_cells = n_planes; with the
+    default 5 cells per plane the refusal says how."""
+    model = kinetic.Model.monodisperse(16, 0.2, alpha=1.0)
+    with pytest.raises(ValueError, match="n_cells=16"):
+        solve_continuum(model, LOWER_HALF, [0.0, 1.0], eps=0.25)
+    pde = solve_continuum(model, LOWER_HALF[None, :], [0.0, 1.0], eps=0.25, n_cells=16)
+    np.testing.assert_array_equal(pde.density[0, 0], LOWER_HALF)
