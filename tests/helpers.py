@@ -47,3 +47,40 @@ def interrupt_after_first_point(proc, outdir, timeout: float = 120.0) -> str:
             proc.kill()
             proc.wait(10)
     return err
+
+
+def kernel_started(monkeypatch):
+    """An event set when a KMC replica first enters a kernel call (``_Replica._kernel``, in
+    any thread): the progress marker after which an interrupt finds the replicas running."""
+    import threading
+
+    from kinetic import kmc as kmc_module
+
+    started = threading.Event()
+    real = kmc_module._Replica._kernel
+
+    def marked(self, *args, **kwargs):
+        started.set()
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(kmc_module._Replica, "_kernel", marked)
+    return started
+
+
+def sigint_main_thread_when(event, timeout: float = 120.0):
+    """Start a thread that sends SIGINT to the main thread once ``event`` is set; returns it
+    (its ``sent_at`` attribute is the ``time.perf_counter()`` of the signal, None if it never
+    went)."""
+    import signal
+    import threading
+    import time
+
+    def send():
+        if event.wait(timeout):
+            thread.sent_at = time.perf_counter()
+            signal.pthread_kill(threading.main_thread().ident, signal.SIGINT)
+
+    thread = threading.Thread(target=send, daemon=True)
+    thread.sent_at = None
+    thread.start()
+    return thread

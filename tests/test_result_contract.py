@@ -13,6 +13,7 @@ import threading
 
 import numpy as np
 import pytest
+from helpers import kernel_started, sigint_main_thread_when
 
 import kinetic
 from kinetic import Model, Trajectory, simulate_kmc, solve_master
@@ -146,24 +147,28 @@ class _Sentinel(Exception):
 
 def test_sigint_without_checkpoint_reaches_the_callers_handler(monkeypatch):
     """Without a checkpoint SIGINT goes to the process's own handler (here one raising a
-    sentinel; by default KeyboardInterrupt), and the replicas stop at their next pause."""
+    sentinel; by default KeyboardInterrupt), and the replicas stop at their next pause.
+
+    The signal goes once a replica is inside a kernel call, on a run sized to last hours
+    (t = 1e9), so it always lands while the replicas run."""
     monkeypatch.setattr(kmc_module, "BLOCK_EVENTS", 20_000)
+    started = kernel_started(monkeypatch)
 
     def handler(signum, frame):
         raise _Sentinel
 
     previous = signal.signal(signal.SIGINT, handler)
-    timer = threading.Timer(
-        0.5, lambda: signal.pthread_kill(threading.main_thread().ident, signal.SIGINT)
-    )
+    threads_before = threading.active_count()
     try:
-        timer.start()
+        sender = sigint_main_thread_when(started)
         with pytest.raises(_Sentinel):
             simulate_kmc(Model.monodisperse(8, 0.5), np.full(8, 0.4), [1e9], capacity=500,
                          replicas=2, workers=2, seed=1)  # fmt: skip
+        sender.join(10)
+        assert sender.sent_at is not None, "the replicas never started"
         assert signal.getsignal(signal.SIGINT) is handler
+        assert threading.active_count() <= threads_before  # the replicas' threads stopped
     finally:
-        timer.cancel()
         signal.signal(signal.SIGINT, previous)
 
 

@@ -10,7 +10,6 @@ import filecmp
 import json
 import os
 import re
-import signal
 import subprocess
 import sys
 import threading
@@ -19,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import interrupt_after_first_point
+from helpers import interrupt_after_first_point, kernel_started, sigint_main_thread_when
 from kinetic.experiments import config_path, study_module
 
 import kinetic
@@ -453,23 +452,25 @@ def test_rerun_without_resume_starts_over(tmp_path):
     assert meta["sweep"]["points_skipped"] == 0 and meta["sweep"]["tasks_run"] == 8
 
 
-def test_interrupt_stops_running_tasks_promptly():
-    """Ctrl-C while long tasks run: the pool's threads stop within a kernel call."""
+def test_interrupt_stops_running_tasks_promptly(monkeypatch):
+    """Ctrl-C while long tasks run: the pool's threads stop within a kernel call.  The signal
+    goes once a task's replica is inside a kernel call (each block would take minutes)."""
     cfg = copy.deepcopy(BASE)
     cfg["times"] = {"values": [1e6]}  # each block would take minutes
     cfg["kmc"]["capacity"] = 2000
     sweep = Sweep(cfg)
     tasks = [t for p in sweep.points for t in sweep.tasks(p, 1)]
     executor = LocalExecutor(2)
-    warm_up_kernels(("tree",))  # a cold Numba cache must not eat the interrupt's second
-    timer = threading.Timer(1.0, lambda: signal.pthread_kill(threading.main_thread().ident,
-                                                             signal.SIGINT))  # fmt: skip
-    start = time.perf_counter()
-    timer.start()
+    warm_up_kernels(("tree",))  # a cold Numba cache must not delay the stop
+    started = kernel_started(monkeypatch)
+    sender = sigint_main_thread_when(started)
     with pytest.raises(KeyboardInterrupt):
         executor.run(tasks, lambda result: None, algorithms=("tree",))
-    assert time.perf_counter() - start < 15.0
-    assert threading.active_count() <= 2  # main thread (+ the finished timer)
+    stopped = time.perf_counter()
+    sender.join(10)
+    assert sender.sent_at is not None, "no task started"
+    assert stopped - sender.sent_at < 15.0  # within a kernel call (about a second)
+    assert threading.active_count() <= 2  # main thread (+ the finished sender)
 
 
 def test_cancel_event_stops_simulate_kmc():
