@@ -66,7 +66,7 @@ def ensemble(model, counts, capacity, times, replicas, seed, acceleration):
     run = simulate_kmc(model, counts, times, capacity=capacity, replicas=replicas, seed=seed,
                        acceleration=acceleration)  # fmt: skip
     values = lowest(run.replicas)
-    return values.mean(axis=0), values.std(axis=0, ddof=1) / np.sqrt(replicas), run
+    return values.mean(axis=0), kinetic.standard_error(values), run
 
 
 def one_replica_wall(model, counts, capacity, times, acceleration, repeats):

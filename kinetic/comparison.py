@@ -23,14 +23,28 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
+from numpy.typing import ArrayLike
 
 from .trajectory import Trajectory
 
-__all__ = ["compare", "standard_error", "z_score"]
+__all__ = ["compare", "standard_error", "standard_error_of_moments", "z_score"]
 
 
-def standard_error(samples, axis: int = 0) -> np.ndarray:
-    """Standard error of the mean over ``axis``: ``std(ddof=1) / sqrt(n)``; NaN if n < 2."""
+def standard_error(samples: ArrayLike, axis: int = 0) -> np.ndarray:
+    """Standard error of the mean of ``samples`` over ``axis``.
+
+    Parameters
+    ----------
+    samples : array_like
+        Independent samples (e.g. replicas) along ``axis``.
+    axis : int
+        The samples' axis.
+
+    Returns
+    -------
+    ndarray
+        ``std(ddof=1) / sqrt(n)``, the shape of ``samples`` without ``axis``; NaN if n < 2.
+    """
     samples = np.asarray(samples, dtype=float)
     n = samples.shape[axis]
     if n < 2:
@@ -38,7 +52,26 @@ def standard_error(samples, axis: int = 0) -> np.ndarray:
     return samples.std(axis=axis, ddof=1) / np.sqrt(n)
 
 
-def z_score(mean, reference, sem, *, resolution=0.0) -> np.ndarray:
+def standard_error_of_moments(n: int, m2: ArrayLike) -> np.ndarray:
+    """Standard error of the mean of ``n`` samples from their sum of squared deviations.
+
+    The same quantity as :func:`standard_error`, from the moments that blocks of replicas
+    computed apart and combined exactly (the sweep's ``Moments``): ``sqrt(m2 / (n - 1) / n)``
+    with ``m2 = sum (sample - mean)^2``; NaN where n < 2.
+    """
+    m2 = np.asarray(m2, dtype=float)
+    if n < 2:
+        return np.full(np.shape(m2), np.nan)
+    return np.sqrt(m2 / (n - 1) / n)
+
+
+def z_score(
+    mean: ArrayLike | pd.Series,
+    reference: ArrayLike | pd.Series,
+    sem: ArrayLike | pd.Series,
+    *,
+    resolution: ArrayLike = 0.0,
+) -> np.ndarray | pd.Series:
     """``(mean - reference) / sem``, with ``sem = 0`` defined by the ensemble's resolution.
 
     Parameters

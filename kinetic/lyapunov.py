@@ -11,9 +11,11 @@ The energy counts grains, not volume (docs/physics.md: the paper's ``gamma n rho
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .model import Model
 from .observables import profiles as _density
+from .trajectory import Trajectory
 
 __all__ = ["entropy_slope", "free_energy", "free_energy_rate"]
 
@@ -24,13 +26,21 @@ def _gamma(model: Model) -> np.ndarray:
     return model.gamma
 
 
-def free_energy(model: Model, density) -> np.ndarray:
+def free_energy(model: Model, density: ArrayLike | Trajectory) -> np.ndarray:
     """F of paper Eqs. (3), (10): dimensionless, per site of a plane.
 
-    ``density`` has trailing shape exactly (n_species, n_planes), or is ``(n_planes,)`` for a
-    one-species model, or is a :class:`~kinetic.Trajectory` (the shape rule of
-    :mod:`kinetic.observables`; anything else raises ``ValueError``).  Returns an array of the
-    leading shape (a float for a single profile).
+    Parameters
+    ----------
+    model : Model
+    density : array_like or Trajectory
+        Trailing axes ``(n_species, n_planes)``, or ``(n_planes,)`` for one species (the
+        shape rule of :mod:`kinetic.observables`; any other shape raises ``ValueError``).
+
+    Returns
+    -------
+    ndarray or float
+        Dimensionless F per site of a plane, of the leading shape (a float for one
+        profile).
     """
     rho = _density(model, density)
     gamma = _gamma(model)
@@ -40,8 +50,22 @@ def free_energy(model: Model, density) -> np.ndarray:
     return out[()] if np.ndim(out) == 0 else out
 
 
-def free_energy_rate(model: Model, density) -> np.ndarray:
-    """The exact dF/dt = -sum (A - B) log(A/B) <= 0 along the master equation."""
+def free_energy_rate(model: Model, density: ArrayLike | Trajectory) -> np.ndarray:
+    """The exact dF/dt = -sum (A - B) log(A/B) <= 0 along the master equation.
+
+    Parameters
+    ----------
+    model : Model
+    density : array_like or Trajectory
+        Trailing axes ``(n_species, n_planes)``, or ``(n_planes,)`` for one species (the
+        shape rule of :mod:`kinetic.observables`; any other shape raises ``ValueError``).
+
+    Returns
+    -------
+    ndarray or float
+        dF/dt <= 0 per unit time t, of the leading shape (a float for one profile);
+        -inf where a bond carries a current one way only.
+    """
     rho = _density(model, density)
     _gamma(model)
     up, down = model.currents(np.clip(rho, 0.0, None))
@@ -59,11 +83,23 @@ def free_energy_rate(model: Model, density) -> np.ndarray:
     return out[()] if np.ndim(out) == 0 else out
 
 
-def entropy_slope(model: Model, density) -> np.ndarray:
+def entropy_slope(model: Model, density: ArrayLike | Trajectory) -> np.ndarray:
     """dS/dE of paper Eq. (14) for every bond and species: ``S'_i(k+1) - S'_i(k)``.
 
     Returns shape (..., n_species, n_planes - 1); equals ``log(1/x_i)`` at stationarity
     (paper Eq. (15)).  Bonds touching an empty plane give +inf.
+
+    Parameters
+    ----------
+    model : Model
+    density : array_like or Trajectory
+        Trailing axes ``(n_species, n_planes)``, or ``(n_planes,)`` for one species (the
+        shape rule of :mod:`kinetic.observables`; any other shape raises ``ValueError``).
+
+    Returns
+    -------
+    ndarray
+        Shape (..., n_species, n_planes - 1); +inf on bonds touching an empty plane.
     """
     rho = _density(model, density)
     slope = model.log_ratio(rho)

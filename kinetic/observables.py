@@ -20,6 +20,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from . import _validate
 from .model import Model
@@ -104,45 +105,123 @@ def check_trajectory(model: Model, traj: Trajectory) -> None:
             )
 
 
-def mass(model: Model, density) -> np.ndarray:
-    """``M_i = sum_k rho^i_k`` per species (planes' worth of grains), shape (..., n_species)."""
+def mass(model: Model, density: ArrayLike | Trajectory) -> np.ndarray:
+    """``M_i = sum_k rho^i_k`` per species (planes' worth of grains), shape (..., n_species).
+
+    Parameters
+    ----------
+    model : Model
+    density : array_like or Trajectory
+        Trailing axes ``(n_species, n_planes)``, or ``(n_planes,)`` for one species (the
+        shape rule of :mod:`kinetic.observables`; any other shape raises ``ValueError``).
+
+    Returns
+    -------
+    ndarray
+        Planes' worth of grains per species, shape (..., n_species).
+    """
     return profiles(model, density).sum(axis=-1)
 
 
-def bottom_density(model: Model, density) -> np.ndarray:
-    """Occupied volume fraction of plane 0, ``u_0``, shape (...)."""
+def bottom_density(model: Model, density: ArrayLike | Trajectory) -> np.ndarray:
+    """Occupied volume fraction of plane 0, ``u_0``, shape (...).
+
+    Parameters
+    ----------
+    model : Model
+    density : array_like or Trajectory
+        Trailing axes ``(n_species, n_planes)``, or ``(n_planes,)`` for one species (the
+        shape rule of :mod:`kinetic.observables`; any other shape raises ``ValueError``).
+
+    Returns
+    -------
+    ndarray
+        Occupied volume fraction of plane 0, shape (...).
+    """
     return model.volume_fraction(profiles(model, density))[..., 0]
 
 
-def lowest_planes_density(model: Model, density, n: int = 10) -> np.ndarray:
-    """Mean occupied volume fraction of the lowest ``n`` planes (1 <= n <= n_planes)."""
+def lowest_planes_density(model: Model, density: ArrayLike | Trajectory, n: int = 10) -> np.ndarray:
+    """Mean occupied volume fraction of the lowest ``n`` planes (1 <= n <= n_planes).
+
+    Parameters
+    ----------
+    model : Model
+    density : array_like or Trajectory
+        Trailing axes ``(n_species, n_planes)``, or ``(n_planes,)`` for one species (the
+        shape rule of :mod:`kinetic.observables`; any other shape raises ``ValueError``).
+    n : int
+        Number of planes, 1 <= n <= n_planes.
+
+    Returns
+    -------
+    ndarray
+        Mean occupied volume fraction of the lowest ``n`` planes, shape (...).
+    """
     if _validate.integer("n", n, minimum=1) > model.n_planes:
         raise ValueError(f"n must be an integer in [1, n_planes = {model.n_planes}], got {n}")
     return model.volume_fraction(profiles(model, density))[..., :n].mean(axis=-1)
 
 
-def energy(model: Model, density) -> np.ndarray:
-    """``E = sum_i sum_k k rho^i_k`` (grains, not volume; docs/physics.md), shape (...)."""
+def energy(model: Model, density: ArrayLike | Trajectory) -> np.ndarray:
+    """``E = sum_i sum_k k rho^i_k`` (grains, not volume; docs/physics.md), shape (...).
+
+    Parameters
+    ----------
+    model : Model
+    density : array_like or Trajectory
+        Trailing axes ``(n_species, n_planes)``, or ``(n_planes,)`` for one species (the
+        shape rule of :mod:`kinetic.observables`; any other shape raises ``ValueError``).
+
+    Returns
+    -------
+    ndarray
+        Grains x plane index summed over species, shape (...).
+    """
     rho = profiles(model, density)
     return (rho @ np.arange(model.n_planes)).sum(axis=-1)
 
 
-def centre_of_mass(model: Model, density) -> np.ndarray:
+def centre_of_mass(model: Model, density: ArrayLike | Trajectory) -> np.ndarray:
     """``<k>_i = sum_k k rho^i_k / M_i`` per species (a plane index), shape (..., n_species).
 
     NaN for a species with no grains.
+
+    Parameters
+    ----------
+    model : Model
+    density : array_like or Trajectory
+        Trailing axes ``(n_species, n_planes)``, or ``(n_planes,)`` for one species (the
+        shape rule of :mod:`kinetic.observables`; any other shape raises ``ValueError``).
+
+    Returns
+    -------
+    ndarray
+        Mean plane index per species, shape (..., n_species); NaN with no grains.
     """
     rho = profiles(model, density)
     with np.errstate(invalid="ignore", divide="ignore"):
         return (rho @ np.arange(model.n_planes)) / rho.sum(axis=-1)
 
 
-def bulk_density(model: Model, density) -> np.ndarray:
+def bulk_density(model: Model, density: ArrayLike | Trajectory) -> np.ndarray:
     """``rho_bulk = V / (2<k>_V + 1)`` of the occupied volume (docs/physics.md "Compaction").
 
     ``V = sum_k u_k`` and ``<k>_V = sum_k k u_k / V``.  A uniform block of volume fraction u
     filling planes 0..h-1 has ``<k>_V = (h-1)/2``, so the formula returns u exactly: the height
     of the packing is ``2<k> + 1``.  Shape (...); NaN for an empty column.
+
+    Parameters
+    ----------
+    model : Model
+    density : array_like or Trajectory
+        Trailing axes ``(n_species, n_planes)``, or ``(n_planes,)`` for one species (the
+        shape rule of :mod:`kinetic.observables`; any other shape raises ``ValueError``).
+
+    Returns
+    -------
+    ndarray
+        Occupied volume fraction of the packing, shape (...); NaN for an empty column.
     """
     volume = model.volume_fraction(profiles(model, density))
     total = volume.sum(axis=-1)
@@ -151,11 +230,23 @@ def bulk_density(model: Model, density) -> np.ndarray:
         return total / (2.0 * mean_height + 1.0)
 
 
-def segregation_index(model: Model, density) -> np.ndarray:
+def segregation_index(model: Model, density: ArrayLike | Trajectory) -> np.ndarray:
     """``(<k>_big - <k>_small) / (<k>_big + <k>_small + 1)`` of a two-species model, shape (...).
 
     Positive when big grains sit above small ones (the Brazil-nut effect of the paper's
     figure), 0 for a mixed column, bounded by 1 in magnitude.
+
+    Parameters
+    ----------
+    model : Model
+    density : array_like or Trajectory
+        Trailing axes ``(n_species, n_planes)``, or ``(n_planes,)`` for one species (the
+        shape rule of :mod:`kinetic.observables`; any other shape raises ``ValueError``).
+
+    Returns
+    -------
+    ndarray
+        Dimensionless, in [-1, 1], shape (...).
     """
     if model.n_species != 2:
         raise ValueError(

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ...comparison import standard_error_of_moments
 from ...trajectory import Trajectory
 from ..config import TimesTable
 from ..schema import parse
@@ -44,9 +45,7 @@ class Moments:
     @property
     def sem(self) -> np.ndarray:
         """Standard error of the mean (NaN for a single sample)."""
-        if self.n < 2:
-            return np.full(np.shape(self.mean), np.nan)
-        return np.sqrt(self.m2 / (self.n - 1) / self.n)
+        return standard_error_of_moments(self.n, self.m2)
 
 
 def replica_observables(model, replicas: np.ndarray) -> dict[str, np.ndarray]:
