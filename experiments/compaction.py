@@ -44,6 +44,7 @@ from kinetic import (
     lowest_planes_density,
     solve_master,
     standard_error,
+    z_score,
 )
 from kinetic.fits import fit_compaction_laws
 from kinetic.workflow.config import (
@@ -201,7 +202,8 @@ def run(ctx: RunContext) -> None:
             record = ctx.info["tasks"][task]
             reach.append(_reach_row(name, solver, record, float(obs_times[-1]), capacity,
                                     settings_for["replicas"]))  # fmt: skip
-    data = pd.concat(frames, ignore_index=True)
+    replicas = {solver: settings["replicas"] for solver, settings in runs.items()}
+    data = _with_z(pd.concat(frames, ignore_index=True), capacity, replicas)
     ctx.write_csv("observables.csv", data)
     ctx.write_csv("tracers.csv", pd.concat(tracers, ignore_index=True))
     ctx.write_csv("kmc_reach.csv", pd.DataFrame(reach))
@@ -216,6 +218,24 @@ def _kmc_frame(protocol: str, solver: str, model, kmc, lowest: int) -> pd.DataFr
         frame[key] = value.mean(axis=0)
         frame[f"{key}_sem"] = standard_error(value)
     return frame
+
+
+def _with_z(data: pd.DataFrame, capacity: int, replicas: dict[str, int]) -> pd.DataFrame:
+    """``<name>_z`` of every KMC row: (KMC mean - ODE) / sem at the same protocol and time
+    (:func:`kinetic.z_score`, whose sem = 0 case - no replica has moved yet - uses the
+    resolution of one grain in the run's replicas, 1 / (L R)); NaN on the ODE's rows."""
+    ode = data[data["solver"] == "ode"].set_index(["protocol", "time"])
+    kmc = (data["solver"] != "ode").to_numpy()
+    at = pd.MultiIndex.from_frame(data.loc[kmc, ["protocol", "time"]])
+    resolution = 1.0 / (capacity * data.loc[kmc, "solver"].map(replicas).to_numpy())
+    out = data.copy()
+    for key in [c[: -len("_sem")] for c in data.columns if c.endswith("_sem")]:
+        z = np.full(len(out), np.nan)
+        mean, sem = out.loc[kmc, key].to_numpy(), out.loc[kmc, f"{key}_sem"].to_numpy()
+        reference = ode[key].reindex(at).to_numpy()
+        z[kmc] = z_score(mean, reference, sem, resolution=resolution)
+        out[f"{key}_z"] = z
+    return out
 
 
 def _tracer_frame(solver: str, kmc) -> pd.DataFrame:

@@ -45,6 +45,7 @@ from kinetic import (
     solve_master,
     standard_error,
     stationary_profile,
+    z_score,
 )
 from kinetic.workflow.config import (
     Algorithm,
@@ -138,12 +139,14 @@ def run(ctx: RunContext) -> None:
 
     index_ode = segregation_index(model, ode.density)
     n_rep = kmc_index.shape[0]
+    kmc_mean, kmc_sem = kmc_index.mean(axis=0), standard_error(kmc_index)
+    # the ODE is observed at every KMC time: the discrepancy in standard errors
+    kmc_z = z_score(kmc_mean, index_ode[np.searchsorted(times, kmc_times)], kmc_sem)
     time_frame = pd.concat([
         pd.DataFrame({"source": "ode", "time": times, "segregation_index": index_ode,
-                      "sem": np.nan}),
-        pd.DataFrame({"source": "kmc", "time": kmc_times,
-                      "segregation_index": kmc_index.mean(axis=0),
-                      "sem": standard_error(kmc_index)}),
+                      "sem": np.nan, "z": np.nan}),
+        pd.DataFrame({"source": "kmc", "time": kmc_times, "segregation_index": kmc_mean,
+                      "sem": kmc_sem, "z": kmc_z}),
     ], ignore_index=True)  # fmt: skip
     ctx.write_csv("segregation_time.csv", time_frame)
 
@@ -163,7 +166,8 @@ def run(ctx: RunContext) -> None:
         "ode_final_time": float(times[-1]),
         "ode_max_abs_deviation": float(np.max(np.abs(ode.final - stationary))),
         "kmc_final_index": float(kmc_index[:, -1].mean()),
-        "kmc_final_index_sem": float(standard_error(kmc_index[:, -1])),
+        "kmc_final_index_sem": float(kmc_sem[-1]),
+        "kmc_final_index_z": float(kmc_z[-1]),
         "kmc_final_time": float(kmc_times[-1]),
         "kmc_capacity": kmc_cfg.capacity,
         "kmc_replicas": n_rep,

@@ -267,6 +267,14 @@ def test_compaction_smoke_end_to_end(smoke_run):
     kmc = data[(data.protocol == "fixed_x") & (data.solver == "kmc_accelerated")]
     assert kmc.time.max() == ode.time.max() and kmc.bulk_density_sem.notna().all()
     assert kmc.bulk_density_sem.iloc[-1] > 0  # replicas differ once grains have moved
+    # <name>_z: the KMC's discrepancy from the ODE at the same protocol and time
+    assert data.loc[data.solver == "ode", "bulk_density_z"].isna().all()
+    reference = ode.set_index("time").bulk_density.loc[kmc.time].to_numpy()
+    moved = (kmc.bulk_density_sem > 0).to_numpy()
+    gap = kmc.bulk_density.to_numpy()[moved] - reference[moved]
+    expected = gap / kmc.bulk_density_sem.to_numpy()[moved]
+    np.testing.assert_allclose(kmc.bulk_density_z[moved], expected, rtol=1e-12)
+    assert {f"{name}_z" for name in ("bottom_density", "energy", "free_energy")} <= set(data)
     tracers = pd.read_csv(tmp_path / "tracers.csv")
     assert set(tracers.solver) == {"ode", "kmc", "kmc_accelerated"}
     late = tracers[(tracers.solver == "kmc_accelerated")].iloc[-1]

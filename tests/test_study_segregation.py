@@ -105,3 +105,19 @@ def test_gravity_grid_has_both_signs(outdir):
     assert np.all(np.diff(table.to_numpy(), axis=1) > 0)
     assert np.all(np.diff(table.to_numpy(), axis=0) < 0)
     assert (grid["top_volume"] < 1e-3).all()  # the lid is irrelevant
+
+
+def test_kmc_z_is_the_discrepancy_from_the_ode_in_standard_errors(outdir, summary):
+    """segregation_time.csv's z (KMC rows) is (KMC - ODE at that time) / sem, and the
+    summary's kmc_final_index_z is its last value; the smoke KMC is consistent with the ODE
+    within its O(1/L) bias."""
+    series = pd.read_csv(outdir / "segregation_time.csv")
+    ode = series[series["source"] == "ode"].set_index("time")["segregation_index"]
+    kmc = series[series["source"] == "kmc"].set_index("time")
+    assert series.loc[series["source"] == "ode", "z"].isna().all()
+    expected = (kmc["segregation_index"] - ode.loc[kmc.index]) / kmc["sem"]
+    moved = kmc["sem"] > 0
+    np.testing.assert_allclose(kmc.loc[moved, "z"], expected[moved], rtol=1e-12)
+    assert summary["kmc_final_index_z"] == pytest.approx(kmc["z"].iloc[-1], rel=1e-12)
+    bias = 1.0 / (summary["kmc_capacity"] * kmc["sem"][moved])  # 1/L in standard errors
+    assert np.all(kmc.loc[moved, "z"].abs() <= 4.0 + bias)
