@@ -1,12 +1,15 @@
 """Docs that resolve: no LaTeX label of the paper reaches a user, every citation of the
-package's physics notes names a section that exists, and every study has its docs page."""
+package's physics notes names a section that exists, and every study has its docs page,
+which names every CSV file the study writes and every column of it."""
 
 from __future__ import annotations
 
+import fnmatch
 import re
 import subprocess
 from pathlib import Path
 
+import pandas as pd
 import pytest
 
 from kinetic import experiments
@@ -62,3 +65,38 @@ def test_every_study_has_a_docs_page_naming_its_csv_files(study, smoke_run):
     text = page.read_text()
     for csv in sorted(p.relative_to(smoke_run(study)) for p in smoke_run(study).glob("*.csv")):
         assert str(csv) in text, f"{page.name} does not describe {csv}"
+
+
+def _documented_names(text: str) -> set[str]:
+    """Names a docs page gives in backticks or in the first cell of a table row, split at
+    commas (``mean, sem, std``)."""
+    chunks = re.findall(r"`([^`]+)`", text) + re.findall(r"^\| *([^|]+?) *\|", text, re.M)
+    return {name.strip() for chunk in chunks for name in chunk.split(",")}
+
+
+def _is_documented(column: str, names: set[str], text: str) -> bool:
+    if column in names:
+        return True
+    for name in names:
+        if "*" in name and fnmatch.fnmatchcase(column, name):  # `*_corrected`, `bond_scaling_*`
+            return True
+        suffix = name.removeprefix("<name>")  # `<name>_sem`, or "their `_sem`"
+        if suffix.startswith("_") and column.endswith(suffix) and column[: -len(suffix)] in names:
+            return True
+    return "." in column and "swept keys" in text  # a sweep's grid keys, e.g. model.x
+
+
+@pytest.mark.parametrize("study", experiments.STUDIES)
+def test_every_csv_column_is_described_on_the_study_page(study, smoke_run):
+    """Every column of every CSV a study writes (outside ``parts/``, the resumable tasks'
+    own files) is named on its docs page, where its meaning and unit are given."""
+    text = (REPO / "docs" / "studies" / f"{study}.md").read_text()
+    names = _documented_names(text)
+    missing = []
+    for csv in sorted(smoke_run(study).rglob("*.csv")):
+        relative = csv.relative_to(smoke_run(study))
+        if relative.parts[0] == "parts":
+            continue
+        columns = pd.read_csv(csv, nrows=0).columns
+        missing += [f"{relative}: {c}" for c in columns if not _is_documented(c, names, text)]
+    assert not missing, "\n".join(missing)
