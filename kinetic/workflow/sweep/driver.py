@@ -58,7 +58,10 @@ def run_sweep(
         "computed": {},
     }  # fmt: skip
     ctx.info["sweep"] = record
-    # points finished by an earlier (resumed) run
+    # Points finished by an earlier (resumed) run.  A point is a resumable task, but not one
+    # RunContext.task can run: its blocks finish on the executor's workers, in any order, and
+    # the point completes in on_result when its last block arrives; so the driver marks it
+    # with ctx.done / ctx.finish itself (the same records RunContext.task keeps).
     pending: dict[str, SweepTask] = {}
     waiting: dict[str, dict[int, BlockResult]] = {}
     by_slug = {}
