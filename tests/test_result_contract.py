@@ -158,7 +158,7 @@ def test_sigint_without_checkpoint_reaches_the_callers_handler(monkeypatch):
         raise _Sentinel
 
     previous = signal.signal(signal.SIGINT, handler)
-    threads_before = threading.active_count()
+    before = set(threading.enumerate())
     try:
         sender = sigint_main_thread_when(started)
         with pytest.raises(_Sentinel):
@@ -167,7 +167,12 @@ def test_sigint_without_checkpoint_reaches_the_callers_handler(monkeypatch):
         sender.join(10)
         assert sender.sent_at is not None, "the replicas never started"
         assert signal.getsignal(signal.SIGINT) is handler
-        assert threading.active_count() <= threads_before  # the replicas' threads stopped
+        # the replicas stop at their next pause (a signal landing inside the pool's
+        # Thread.start can leave a worker unjoined for that long, so wait for it)
+        pool = [t for t in set(threading.enumerate()) - before if t.name.startswith("ThreadPool")]
+        for thread in pool:
+            thread.join(10)
+        assert not [thread for thread in pool if thread.is_alive()], pool
     finally:
         signal.signal(signal.SIGINT, previous)
 
