@@ -15,6 +15,7 @@ from numpy.typing import ArrayLike
 
 from .model import Model
 from .observables import profiles as _density
+from .observables import with_density_parameters
 from .trajectory import Trajectory
 
 __all__ = ["entropy_slope", "free_energy", "free_energy_rate"]
@@ -26,15 +27,11 @@ def _gamma(model: Model) -> np.ndarray:
     return model.gamma
 
 
+@with_density_parameters
 def free_energy(model: Model, density: ArrayLike | Trajectory) -> np.ndarray:
     """F of paper Eqs. (3), (10): dimensionless, per site of a plane.
 
-    Parameters
-    ----------
-    model : Model
-    density : array_like or Trajectory
-        Trailing axes ``(n_species, n_planes)``, or ``(n_planes,)`` for one species (the
-        shape rule of :mod:`kinetic.observables`; any other shape raises ``ValueError``).
+    {parameters}
 
     Returns
     -------
@@ -50,15 +47,11 @@ def free_energy(model: Model, density: ArrayLike | Trajectory) -> np.ndarray:
     return out[()] if np.ndim(out) == 0 else out
 
 
+@with_density_parameters
 def free_energy_rate(model: Model, density: ArrayLike | Trajectory) -> np.ndarray:
     """The exact dF/dt = -sum (A - B) log(A/B) <= 0 along the master equation.
 
-    Parameters
-    ----------
-    model : Model
-    density : array_like or Trajectory
-        Trailing axes ``(n_species, n_planes)``, or ``(n_planes,)`` for one species (the
-        shape rule of :mod:`kinetic.observables`; any other shape raises ``ValueError``).
+    {parameters}
 
     Returns
     -------
@@ -83,18 +76,14 @@ def free_energy_rate(model: Model, density: ArrayLike | Trajectory) -> np.ndarra
     return out[()] if np.ndim(out) == 0 else out
 
 
+@with_density_parameters
 def entropy_slope(model: Model, density: ArrayLike | Trajectory) -> np.ndarray:
     """dS/dE of paper Eq. (14) for every bond and species: ``S'_i(k+1) - S'_i(k)``.
 
     Returns shape (..., n_species, n_planes - 1); equals ``log(1/x_i)`` at stationarity
     (paper Eq. (15)).  Bonds touching an empty plane give +inf.
 
-    Parameters
-    ----------
-    model : Model
-    density : array_like or Trajectory
-        Trailing axes ``(n_species, n_planes)``, or ``(n_planes,)`` for one species (the
-        shape rule of :mod:`kinetic.observables`; any other shape raises ``ValueError``).
+    {parameters}
 
     Returns
     -------

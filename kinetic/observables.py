@@ -41,6 +41,22 @@ __all__ = [
 _FREE_PARAMETERS = ("x", "x_big")
 
 
+_DENSITY_PARAMETERS = """Parameters
+    ----------
+    model : Model
+    density : array_like or Trajectory
+        Trailing axes ``(n_species, n_planes)``, or ``(n_planes,)`` for one species (the
+        shape rule of :mod:`kinetic.observables`; any other shape raises ``ValueError``)."""
+
+
+def with_density_parameters(func):
+    """Write the Parameters section every ``f(model, density)`` shares into ``func``'s
+    docstring, at its ``{parameters}`` line."""
+    if func.__doc__:  # None under python -OO
+        func.__doc__ = func.__doc__.replace("{parameters}", _DENSITY_PARAMETERS)
+    return func
+
+
 def profiles(model: Model, density: object) -> np.ndarray:
     """``density`` as a float array of trailing shape ``(n_species, n_planes)``.
 
@@ -105,15 +121,11 @@ def check_trajectory(model: Model, traj: Trajectory) -> None:
             )
 
 
+@with_density_parameters
 def mass(model: Model, density: ArrayLike | Trajectory) -> np.ndarray:
     """``M_i = sum_k rho^i_k`` per species (planes' worth of grains), shape (..., n_species).
 
-    Parameters
-    ----------
-    model : Model
-    density : array_like or Trajectory
-        Trailing axes ``(n_species, n_planes)``, or ``(n_planes,)`` for one species (the
-        shape rule of :mod:`kinetic.observables`; any other shape raises ``ValueError``).
+    {parameters}
 
     Returns
     -------
@@ -123,15 +135,11 @@ def mass(model: Model, density: ArrayLike | Trajectory) -> np.ndarray:
     return profiles(model, density).sum(axis=-1)
 
 
+@with_density_parameters
 def bottom_density(model: Model, density: ArrayLike | Trajectory) -> np.ndarray:
     """Occupied volume fraction of plane 0, ``u_0``, shape (...).
 
-    Parameters
-    ----------
-    model : Model
-    density : array_like or Trajectory
-        Trailing axes ``(n_species, n_planes)``, or ``(n_planes,)`` for one species (the
-        shape rule of :mod:`kinetic.observables`; any other shape raises ``ValueError``).
+    {parameters}
 
     Returns
     -------
@@ -141,15 +149,11 @@ def bottom_density(model: Model, density: ArrayLike | Trajectory) -> np.ndarray:
     return model.volume_fraction(profiles(model, density))[..., 0]
 
 
+@with_density_parameters
 def lowest_planes_density(model: Model, density: ArrayLike | Trajectory, n: int = 10) -> np.ndarray:
     """Mean occupied volume fraction of the lowest ``n`` planes (1 <= n <= n_planes).
 
-    Parameters
-    ----------
-    model : Model
-    density : array_like or Trajectory
-        Trailing axes ``(n_species, n_planes)``, or ``(n_planes,)`` for one species (the
-        shape rule of :mod:`kinetic.observables`; any other shape raises ``ValueError``).
+    {parameters}
     n : int
         Number of planes, 1 <= n <= n_planes.
 
@@ -163,15 +167,11 @@ def lowest_planes_density(model: Model, density: ArrayLike | Trajectory, n: int 
     return model.volume_fraction(profiles(model, density))[..., :n].mean(axis=-1)
 
 
+@with_density_parameters
 def energy(model: Model, density: ArrayLike | Trajectory) -> np.ndarray:
     """``E = sum_i sum_k k rho^i_k`` (grains, not volume; docs/physics.md), shape (...).
 
-    Parameters
-    ----------
-    model : Model
-    density : array_like or Trajectory
-        Trailing axes ``(n_species, n_planes)``, or ``(n_planes,)`` for one species (the
-        shape rule of :mod:`kinetic.observables`; any other shape raises ``ValueError``).
+    {parameters}
 
     Returns
     -------
@@ -182,17 +182,13 @@ def energy(model: Model, density: ArrayLike | Trajectory) -> np.ndarray:
     return (rho @ np.arange(model.n_planes)).sum(axis=-1)
 
 
+@with_density_parameters
 def centre_of_mass(model: Model, density: ArrayLike | Trajectory) -> np.ndarray:
     """``<k>_i = sum_k k rho^i_k / M_i`` per species (a plane index), shape (..., n_species).
 
     NaN for a species with no grains.
 
-    Parameters
-    ----------
-    model : Model
-    density : array_like or Trajectory
-        Trailing axes ``(n_species, n_planes)``, or ``(n_planes,)`` for one species (the
-        shape rule of :mod:`kinetic.observables`; any other shape raises ``ValueError``).
+    {parameters}
 
     Returns
     -------
@@ -204,6 +200,7 @@ def centre_of_mass(model: Model, density: ArrayLike | Trajectory) -> np.ndarray:
         return (rho @ np.arange(model.n_planes)) / rho.sum(axis=-1)
 
 
+@with_density_parameters
 def bulk_density(model: Model, density: ArrayLike | Trajectory) -> np.ndarray:
     """``rho_bulk = V / (2<k>_V + 1)`` of the occupied volume (docs/physics.md "Compaction").
 
@@ -211,12 +208,7 @@ def bulk_density(model: Model, density: ArrayLike | Trajectory) -> np.ndarray:
     filling planes 0..h-1 has ``<k>_V = (h-1)/2``, so the formula returns u exactly: the height
     of the packing is ``2<k> + 1``.  Shape (...); NaN for an empty column.
 
-    Parameters
-    ----------
-    model : Model
-    density : array_like or Trajectory
-        Trailing axes ``(n_species, n_planes)``, or ``(n_planes,)`` for one species (the
-        shape rule of :mod:`kinetic.observables`; any other shape raises ``ValueError``).
+    {parameters}
 
     Returns
     -------
@@ -230,18 +222,14 @@ def bulk_density(model: Model, density: ArrayLike | Trajectory) -> np.ndarray:
         return total / (2.0 * mean_height + 1.0)
 
 
+@with_density_parameters
 def segregation_index(model: Model, density: ArrayLike | Trajectory) -> np.ndarray:
     """``(<k>_big - <k>_small) / (<k>_big + <k>_small + 1)`` of a two-species model, shape (...).
 
     Positive when big grains sit above small ones (the Brazil-nut effect of the paper's
     figure), 0 for a mixed column, bounded by 1 in magnitude.
 
-    Parameters
-    ----------
-    model : Model
-    density : array_like or Trajectory
-        Trailing axes ``(n_species, n_planes)``, or ``(n_planes,)`` for one species (the
-        shape rule of :mod:`kinetic.observables`; any other shape raises ``ValueError``).
+    {parameters}
 
     Returns
     -------

@@ -253,3 +253,15 @@ def test_status_and_success():
     traj = Trajectory(np.array([1.0]), np.zeros((1, 1, 2)), ("grain",), status="failed: x")
     assert not traj.success
     assert kinetic.Trajectory(np.array([1.0]), np.zeros((1, 1, 2)), ("grain",)).success
+
+
+@pytest.mark.parametrize(
+    "function",
+    [getattr(kinetic.observables, name) for name in kinetic.observables.__all__]
+    + [getattr(kinetic.lyapunov, name) for name in kinetic.lyapunov.__all__],
+    ids=lambda f: f.__name__,
+)
+def test_every_observable_documents_its_model_and_density(function):
+    doc = function.__doc__
+    assert "{parameters}" not in doc
+    assert "    model : Model\n    density : array_like or Trajectory\n" in doc
