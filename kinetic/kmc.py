@@ -495,6 +495,12 @@ class _Replica:
         self.clock = None if plan is None else ScalingClock(plan, n_planes)
         self.bond_factors = None if plan is None else np.ones((n_obs, n_planes - 1))
 
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        if self.algorithm == "composition" and not isinstance(self.work, _composition.Workspace):
+            # a checkpoint written before the work arrays were a Workspace holds a plain tuple
+            self.work = _composition.Workspace(*self.work)
+
     @property
     def done(self) -> bool:
         return self.chunk >= len(self.chunks)
@@ -542,11 +548,9 @@ class _Replica:
                 self.members, scaling,
             )  # fmt: skip
         elif self.algorithm == "composition":
-            # a checkpoint written before the work arrays were a Workspace holds a plain tuple
-            work = _composition.Workspace(*self.work)
             self.t, moved, tripped = _composition.advance_composition(
                 state, rates, self.t, t_stop, BLOCK_EVENTS, self.rng, self.track, self.members,
-                scaling, work,
+                scaling, self.work,
             )  # fmt: skip
         else:
             self.t, moved, tried = _kernel.advance_rejection(

@@ -427,7 +427,8 @@ def test_a_replica_pickled_with_plain_tuple_work_arrays_resumes_bit_for_bit():
     calls = iter(range(10**6))
     paused.advance(pause=lambda: next(calls) == 2)  # stop before the third kernel call
     assert 0 < paused.chunk < len(paused.chunks)
+    paused.work = tuple(paused.work)  # the pre-Workspace layout, as an old checkpoint has it
     old = pickle.loads(pickle.dumps(paused))
-    old.work = tuple(old.work)  # the pre-Workspace layout
+    assert isinstance(old.work, cr.Workspace)
     old.advance()
     assert np.array_equal(old.out, whole.out) and old.events == whole.events
