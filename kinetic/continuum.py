@@ -229,15 +229,8 @@ def solve_continuum(
     if method not in _METHODS:
         raise ValueError(f"method must be one of {_METHODS}, got {method!r}")
     scheme = _ContinuumScheme(model, beta, height, n_cells)
-    if eps is not None and not callable(initial) and n_cells != model.n_planes:
-        shape = np.shape(initial)
-        if shape in ((model.n_planes,), (1, model.n_planes)):
-            raise ValueError(
-                f"initial has one value per plane (shape {shape}) but the PDE has n_cells = "
-                f"{n_cells} cells; pass n_cells={model.n_planes} to start from the planes' "
-                "densities (one cell per plane), or give initial as a function of X"
-            )
-    u0 = _initial_state(initial, scheme.centres, scheme.h)
+    planes = None if eps is None else model.n_planes  # with eps, cells may be planes
+    u0 = _initial_state(initial, scheme.centres, scheme.h, planes)
     tau_scale = 1.0 if eps is None else 0.5 * eps**2
     time_name = "tau" if eps is None else "t"
     taus = tau_scale * obs
@@ -636,7 +629,9 @@ def _check_model(model: object) -> None:
         )
 
 
-def _initial_state(initial: object, centres: np.ndarray, h: float) -> np.ndarray:
+def _initial_state(
+    initial: object, centres: np.ndarray, h: float, planes: int | None = None
+) -> np.ndarray:
     n = centres.size
     if callable(initial):
         points = centres[:, None] + 0.5 * h * _GAUSS_NODES[None, :]
@@ -654,9 +649,15 @@ def _initial_state(initial: object, centres: np.ndarray, h: float) -> np.ndarray
         if u0.ndim == 2 and u0.shape[0] == 1:
             u0 = u0[0]
         if u0.shape != (n,):
+            hint = ""
+            if planes is not None and u0.shape == (planes,):  # the discrete model's densities
+                hint = (
+                    f"; to start from one density per plane pass n_cells={planes} (one cell "
+                    "per plane), or give initial as a function of X"
+                )
             raise ValueError(
                 f"initial must have shape (n_cells,) or (1, n_cells) with n_cells = {n}, "
-                f"got {np.shape(initial)}"
+                f"got {np.shape(initial)}{hint}"
             )
         if not np.all(np.isfinite(u0)):
             raise ValueError("initial must be finite (no NaN or inf)")
