@@ -4,9 +4,17 @@ import signal
 import matplotlib
 import numpy as np
 import pytest
+from hypothesis import settings
 
 matplotlib.use("Agg")
 os.environ.setdefault("MPLBACKEND", "Agg")
+
+# Property tests draw the same examples on every run (a seed fixed by each test's name), like
+# every other statistical test here: a random draw that makes an integration grind must not
+# turn one CI run in many red, or make its duration a lottery.  The per-test @settings leave
+# this field alone, so they inherit it.
+settings.register_profile("kinetic", derandomize=True)
+settings.load_profile("kinetic")
 
 # A job started in the background by a non-interactive shell (as a CI runner may do) inherits
 # SIGINT *ignored*; Python then installs no KeyboardInterrupt handler, and neither do the
