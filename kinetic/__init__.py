@@ -19,6 +19,7 @@ from .continuum import (
     continuum_stationary,
     solve_continuum,
 )
+from .fits import ei_law, fit_compaction_laws, inverse_ei, knight_law, kww_law, loglog_slope
 from .functions import FrustratedMobility, Identity, UserFunction
 from .kmc import FractionalGrainsWarning, counts_from_density, simulate_kmc
 from .lyapunov import entropy_slope, free_energy, free_energy_rate
@@ -68,12 +69,18 @@ __all__ = [
     "continuum_on_planes",
     "continuum_stationary",
     "counts_from_density",
+    "ei_law",
     "energy",
     "entropy_slope",
+    "fit_compaction_laws",
     "free_energy",
     "free_energy_rate",
+    "inverse_ei",
+    "knight_law",
+    "kww_law",
     "linear_noise",
     "linear_noise_stationary",
+    "loglog_slope",
     "lowest_planes_density",
     "mass",
     "segregation_index",

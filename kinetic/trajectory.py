@@ -105,6 +105,29 @@ class Trajectory:
                 f"{np.shape(self.density)}"
             )
 
+    def __repr__(self) -> str:
+        """A few lines a person reads: solver, model, shapes, status and time range (the
+        arrays themselves are in the attributes)."""
+        model = self.metadata.get("model") if isinstance(self.metadata, Mapping) else None
+        if isinstance(model, Mapping):
+            shown = ("n_planes", "x", "x_big", "alpha", "d0")
+            params = ", ".join(f"{k}={model[k]}" for k in shown if model.get(k) is not None)
+            model_text = f"{model.get('kind', 'model')}({params})"
+        else:
+            model_text = "unknown"
+        times = np.asarray(self.times, dtype=float)
+        span = f"t = {times[0]:.3g} .. {times[-1]:.3g}" if times.size else "no times"
+        shapes = [f"density {tuple(np.shape(self.density))}"]
+        if self.replicas is not None:
+            shapes.append(f"replicas {tuple(np.shape(self.replicas))}")
+        lines = [
+            f"Trajectory(solver={self.metadata.get('solver', 'unknown')!r}, model={model_text},",
+            f"  species={self.species!r}, {', '.join(shapes)},",
+            f"  {times.size} times, {span}, observed {self.observed}/{times.size},",
+            f"  status={self.status!r} (code {self.status_code}))",
+        ]
+        return "\n".join(lines)
+
     @property
     def success(self) -> bool:
         """True when the run reached every requested time (``status_code == 0``)."""

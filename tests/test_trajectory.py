@@ -142,3 +142,31 @@ def test_a_model_that_does_not_match_the_trajectory_is_refused():
     other = traj.observables(model.with_x(0.25))
     assert other["free_energy"].iloc[0] != traj.observables()["free_energy"].iloc[0]
     assert other["bulk_density"].iloc[0] == traj.observables()["bulk_density"].iloc[0]
+
+
+def test_repr_is_short_and_says_what_the_result_is():
+    """print(traj) gives solver, model, shapes, status and time range, not the arrays."""
+    import kinetic
+
+    model = kinetic.Model.monodisperse(12, 0.3)
+    rho = np.zeros(12)
+    rho[:6] = 0.5
+    run = kinetic.simulate_kmc(model, rho, np.logspace(0, 3, 40), capacity=50, replicas=3, seed=2)
+    text = repr(run)
+    assert len(text) < 400 and text.count("\n") <= 4
+    expected = ["'kmc'", "monodisperse(n_planes=12, x=0.3", "density (40, 1, 12)"]
+    expected += ["replicas (3, 40, 1, 12)", "t = 1 .. 1e+03", "observed 40/40", "'success'"]
+    for part in expected:
+        assert part in text, part
+    stopped = Trajectory(np.array([1.0, 2.0]), np.full((2, 1, 3), np.nan), ("grain",),
+                         status="budget ran out", status_code=Trajectory.STATUS_BUDGET)  # fmt: skip
+    assert "observed 0/2" in repr(stopped) and "(code 1)" in repr(stopped)
+
+
+def test_the_compaction_fits_are_exported_at_the_top_level():
+    import kinetic
+    from kinetic import fits
+
+    for name in fits.__all__:
+        assert getattr(kinetic, name) is getattr(fits, name)
+        assert name in kinetic.__all__
