@@ -158,6 +158,8 @@ def run(ctx: RunContext) -> None:
     times = cfg.protocol.dwell * np.arange(protocol.n_segments + 1, dtype=float)
     cycles = cfg.protocol.cycles or 1
     labels = branch_labels(levels.size, cycles)
+    ctx.plan(f"kmc_batch{b}" for b in range(kmc_cfg.batches))
+    ctx.begin()
 
     ode = solve_master(model, rho0, times, protocol=protocol, rtol=1e-9, atol=1e-13)
     if not ode.success:

@@ -163,8 +163,14 @@ def run(ctx: RunContext) -> None:
             "acceleration": fast.build(),
         },
     }  # fmt: skip
+    protocols = _protocols(cfg, model, times)
+    ctx.plan(
+        f"{solver}_{name}" for name in protocols for solver in runs
+        if solver != "kmc_accelerated" or name == "fixed_x"
+    )  # fmt: skip
+    ctx.begin()
     frames, tracers, reach = [], [], []
-    for name, (proto_model, protocol, obs_times) in _protocols(cfg, model, times).items():
+    for name, (proto_model, protocol, obs_times) in protocols.items():
         ode = solve_master(proto_model, rho0, obs_times, protocol=protocol)
         values = observables(proto_model, ode.density, lowest)
         frame = pd.DataFrame({"protocol": name, "solver": "ode", "time": obs_times, **values})

@@ -165,6 +165,7 @@ def run(ctx: RunContext) -> None:
         return cfg.model.build(n_planes=round(height / eps), x=discrete_x(eps, beta))
 
     finest = s["eps"][-1]
+    ctx.begin()
     pde = solve_continuum(
         discrete_model(finest), u0, 2.0 * taus / finest**2, eps=finest, n_cells=s["cells"],
         rtol=1e-12, atol=1e-14,

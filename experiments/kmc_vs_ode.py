@@ -97,11 +97,19 @@ def run(ctx: RunContext) -> None:
     rho0 = cfg.initial.build(model)
     times = cfg.times.build()
     capacities, replicas, algorithm = cfg.kmc.capacities, cfg.kmc.replicas, cfg.kmc.algorithm
+    # the KMC starts from whole grains; its references start from exactly that state (built
+    # for every capacity before computing: a capacity too small is refused as bad input)
+    start = {capacity: counts_from_density(model, rho0, capacity) for capacity in capacities}
+    tasks = [f"kmc_L{capacity}" for capacity in capacities]
+    if cfg.fluctuations is not None and model.n_species == 1:
+        for capacity in cfg.fluctuations.capacities:
+            counts_from_density(model, rho0, capacity)
+            tasks.append(f"fluctuations_L{capacity}")
+    ctx.plan(tasks)
 
     parts = []
     for capacity in capacities:
-        # the KMC starts from whole grains; its references start from exactly that state
-        counts = counts_from_density(model, rho0, capacity)
+        counts = start[capacity]
         task, part = f"kmc_L{capacity}", f"parts/profiles_L{capacity}.csv"
 
         def ensemble(task=task, part=part, capacity=capacity, counts=counts):

@@ -128,6 +128,10 @@ def run(ctx: RunContext) -> None:
     masses = tuple(float(m) for m in rho0.sum(axis=-1))
     times = cfg.times.build()
     tolerances = {"rtol": cfg.ode.rtol, "atol": cfg.ode.atol}
+    for capacity in cfg.kmc.capacities:  # a capacity too small is bad input: refused here
+        counts_from_density(model, rho0, capacity)
+    ctx.plan(f"kmc_L{capacity}" for capacity in cfg.kmc.capacities)
+    ctx.begin()
 
     ode = solve_master(model, rho0, times, **tolerances)
     f_ode = free_energy(model, ode.density)

@@ -120,6 +120,9 @@ def run(ctx: RunContext) -> None:
     kmc_cfg = cfg.kmc
     kmc_times = kmc_cfg.times.build()
     times = np.union1d(times, kmc_times)  # the ODE is observed at the KMC times too
+    batches = [f"kmc_batch{b}" for b in range(kmc_cfg.batches)]
+    ctx.plan(batches + [f"grid_{i}" for i in range(len(cfg.gravity_grid.x_small))])
+    ctx.begin()
 
     stationary = stationary_profile(model, (float(masses[0]), float(masses[1])))
     ode = solve_master(

@@ -204,6 +204,7 @@ def run(ctx: RunContext) -> None:
     mass = settings["mass"]
     profile_x = set(settings["profile_x"])
     profiles, ratios, summary = [], [], []
+    ctx.begin()
     for x in settings["all_x"]:
         model = cfg.model.build(x=x)
         rho = stationary_profile(model, mass)[0]

@@ -68,6 +68,7 @@ def point_reducer(ctx: RunContext, sweep: Sweep):
 def run(ctx: RunContext) -> None:
     sweep = Sweep(ctx.settings)
     keys = list(sweep.grid)
+    ctx.plan(f"point:{p.slug}" for p in sweep.points)
     with executor_for(ctx.scheduler, ctx.workers) as executor:
         run_sweep(ctx, sweep, point_reducer(ctx, sweep), executor)
 

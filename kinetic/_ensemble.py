@@ -63,6 +63,7 @@ def run_ensemble(
     fingerprint: str = "",
     n_chunks: int = 1,
     cancel: threading.Event | None = None,
+    label: str | None = None,
 ) -> EnsembleOutcome:
     """Run replicas ``make(r)`` (objects with ``advance(pause, on_chunk)``, ``done``,
     ``result()`` and ``chunk``) to completion, or until ``max_wall_time`` seconds in all: the
@@ -77,6 +78,10 @@ def run_ensemble(
     their next pause point before it propagates).  Setting
     ``cancel`` (from any thread) stops the replicas at their next pause point and raises
     :class:`Cancelled`, also after the save.
+
+    ``progress`` reports through :class:`kinetic._progress.Reporter` (a bar in a terminal,
+    timestamped status lines in a log), labelled ``label`` (default: the task named by
+    :func:`kinetic._progress.task_label`, else "kmc").
     """
     finished: dict[int, object] = {}
     partial: dict[int, object] = {}
@@ -114,10 +119,16 @@ def run_ensemble(
 
     bar = None
     if progress:
-        from tqdm.auto import tqdm
+        from ._progress import Reporter, current_label
 
         done_chunks = n_chunks * len(finished) + sum(p.chunk for p in partial.values())
-        bar = tqdm(total=replicas * n_chunks, initial=done_chunks, desc="kmc", unit="chunk")
+        bar = Reporter(
+            label or current_label() or "kmc", replicas * n_chunks, initial=done_chunks,
+            replicas=replicas, done_replicas=len(finished),
+        )  # fmt: skip
+        for replica in partial.values():
+            bar.watch(replica)
+        make = bar.watching(make)
 
     def on_chunk() -> None:
         if bar is not None:
@@ -176,7 +187,7 @@ def run_ensemble(
     finally:
         _restore_handlers(previous)
         if bar is not None:
-            bar.close()
+            bar.close(f"stopped ({state['reason'] or 'interrupted'})" if stop.is_set() else "done")
     spent = spent_before + time.perf_counter() - start
     return EnsembleOutcome(finished, partial, replicas, state["reason"], spent)
 

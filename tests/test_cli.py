@@ -320,3 +320,141 @@ def test_the_package_never_imports_pyplot():
     )
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == "False"
+
+
+# A run long enough (a few seconds) that a SIGINT sent once its first kernel call has started
+# lands while it computes.
+INTERRUPTIBLE = (
+    'study = "kmc_vs_ode"\nseed = 3\n[model]\nn_planes = 24\nx = 0.5\n'
+    "[initial]\ndensity = 0.5\nfill = 0.5\n[times]\nvalues = [1.0, 30.0, 300.0]\n"
+    "[kmc]\ncapacities = [2000, 50]\nreplicas = 2\n"
+)
+
+
+def _interrupted_run(tmp_path, monkeypatch, capsys):
+    """An in-process run of INTERRUPTIBLE stopped by SIGINT in its first task; (config, out,
+    its command-line options)."""
+    from helpers import kernel_started, sigint_main_thread_when
+
+    config = tmp_path / "run.toml"
+    config.write_text(INTERRUPTIBLE)
+    out = tmp_path / "out"
+    quick = ["-o", str(out), "--no-progress", "--no-plot", "--workers", "2"]
+    sender = sigint_main_thread_when(kernel_started(monkeypatch))
+    assert main(["run", str(config), *quick]) == 130
+    assert sender.sent_at is not None
+    monkeypatch.undo()
+    capsys.readouterr()
+    return config, out, quick
+
+
+def test_a_plain_rerun_refuses_an_interrupted_run_and_resume_finishes_it_once(
+    tmp_path, monkeypatch, capsys
+):
+    config, out, quick = _interrupted_run(tmp_path, monkeypatch, capsys)
+    meta = json.loads((out / "meta.json").read_text())
+    assert [s["outcome"] for s in meta["sessions"]] == ["interrupted"]
+    before = _snapshot(out)
+    assert main(["run", str(config), *quick]) == 2  # plain rerun: refused, files untouched
+    assert meta["planned"] == ["kmc_L2000", "kmc_L50"]
+    line = _one_error_line(capsys)
+    assert "0 of 2 tasks done, interrupted in task kmc_L2000" in line, line
+    assert "--resume" in line and "--overwrite" in line
+    assert _snapshot(out) == before
+    assert main(["run", str(config), *quick, "--resume"]) == 0
+    meta = json.loads((out / "meta.json").read_text())
+    assert [s["outcome"] for s in meta["sessions"]] == ["interrupted", "complete"]
+    # --resume, or a plain rerun, of the finished run: nothing to do, said in one line
+    finished = _snapshot(out)
+    for extra in (["--resume"], []):
+        capsys.readouterr()
+        assert main(["run", str(config), *quick, *extra]) == 0
+        said = capsys.readouterr().out.strip().splitlines()
+        assert len(said) == 1 and "already holds this finished" in said[0], said
+        assert "nothing to do" in said[0] and "2 of 2 tasks done" in said[0]
+        assert _snapshot(out) == finished  # no session added, nothing recomputed
+    # --overwrite starts afresh: one session, the same numbers as an uninterrupted run
+    assert main(["run", str(config), *quick, "--overwrite"]) == 0
+    meta = json.loads((out / "meta.json").read_text())
+    assert [s["outcome"] for s in meta["sessions"]] == ["complete"]
+    assert (out / "profiles.csv").read_bytes() == finished["profiles.csv"][0]
+
+
+def test_status_says_where_a_run_stands(tmp_path, monkeypatch, capsys):
+    config, out, quick = _interrupted_run(tmp_path, monkeypatch, capsys)
+    fingerprint = json.loads((out / "meta.json").read_text())["fingerprint"]
+    assert main(["status", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert f"'kmc_vs_ode' run, seed 3, config fingerprint {fingerprint[:16]}" in text
+    assert "state: interrupted in task kmc_L2000" in text
+    assert "tasks: 0 of 2 tasks done" in text and "to do: kmc_L2000, kmc_L50" in text
+    assert "checkpoint: kmc_L2000" in text and "--resume" in text
+    assert main(["run", str(config), *quick, "--resume"]) == 0
+    capsys.readouterr()
+    assert main(["status", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "state: finished" in text and "tasks: 2 of 2 tasks done: kmc_L2000, kmc_L50" in text
+    assert "sessions: 2 (interrupted, complete)" in text and "--resume" not in text
+    (tmp_path / "empty").mkdir()
+    assert main(["status", str(tmp_path / "empty")]) == 2
+    assert "holds no kinetic run" in _one_error_line(capsys)
+
+
+def test_a_fault_inside_the_computation_keeps_its_traceback_and_what_was_computed(
+    tmp_path, tiny, monkeypatch, capsys
+):
+    """A bug (here a ValueError) raised while computing the second task is no bad input: its
+    traceback shows, the first task's part stays and meta.json records the failure."""
+    from kinetic import kmc as kmc_module
+
+    real = kmc_module.simulate_kmc
+
+    def faulty(model, initial, times, **kwargs):
+        if kwargs["capacity"] == 20:
+            raise ValueError("a bug deep inside")
+        return real(model, initial, times, **kwargs)
+
+    monkeypatch.setattr(kmc_module, "simulate_kmc", faulty)
+    out = tmp_path / "run"
+    assert main(["run", str(tiny[0]), "-o", str(out), "--no-progress", "--no-plot"]) == 1
+    err = capsys.readouterr().err
+    assert "Traceback" in err and "ValueError: a bug deep inside" in err
+    assert err.strip().splitlines()[-1].startswith("kinetic: the run failed in task kmc_L20")
+    assert (out / "parts" / "profiles_L10.csv").is_file()
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["complete"] is False and meta["outcome"] == "failed"
+    error = {"type": "ValueError", "message": "a bug deep inside", "task": "kmc_L20"}
+    assert meta["error"] == error and meta["sessions"][-1]["error"] == error
+    assert list(meta["tasks"]) == ["kmc_L10"]
+
+
+def test_bad_input_found_while_computing_is_one_line(tmp_path, tiny, monkeypatch, capsys):
+    from kinetic import kmc as kmc_module
+    from kinetic.workflow.runs import StudyInputError
+
+    def refuse(model, initial, times, **kwargs):
+        raise StudyInputError("the cluster went away")
+
+    monkeypatch.setattr(kmc_module, "simulate_kmc", refuse)
+    out = tmp_path / "run"
+    assert main(["run", str(tiny[0]), "-o", str(out), "--no-progress", "--no-plot"]) == 2
+    assert "the cluster went away" in _one_error_line(capsys)
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["error"]["type"] == "StudyInputError" and meta["error"]["task"] == "kmc_L10"
+
+
+def test_progress_reaches_a_log_labelled_with_each_task(tmp_path, tiny, capsys):
+    """stderr is no terminal here: a timestamped line per task start and end, labelled."""
+    out = tmp_path / "run"
+    args = ["run", str(tiny[0]), "-o", str(out), "--no-plot", "--progress-interval", "0.01"]
+    assert main(args) == 0
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert all(line[:4].isdigit() and "Z kinetic: kmc_vs_ode: " in line for line in lines)
+    text = "\n".join(lines)
+    for task in ("kmc_L10", "kmc_L20"):
+        assert f"kmc_vs_ode: {task}: started" in text
+        assert f"kmc_vs_ode: {task}: 4 replicas, 0 of 8 chunks done at the start" in text
+        assert f"kmc_vs_ode: {task}: done after" in text and "events/s" in text
+        assert f"kmc_vs_ode: {task}: finished in" in text
+    assert main([*args[:-2], "--no-progress", "--overwrite"]) == 0
+    assert capsys.readouterr().err == ""

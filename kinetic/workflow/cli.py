@@ -1,13 +1,17 @@
 """The ``kinetic`` command line: run built-in studies or TOML configs, list them, plot results.
 
-    kinetic run STUDY_OR_CONFIG [-o OUTDIR] [--smoke] [--resume] [--workers N] [--seed S]
-                [--scheduler ADDRESS] [--check] [--overwrite]
+    kinetic run STUDY_OR_CONFIG [-o OUTDIR] [--smoke] [--resume | --overwrite] [--workers N]
+                [--seed S] [--scheduler ADDRESS] [--check] [--progress-interval SECONDS]
+    kinetic status OUTDIR
     kinetic list
     kinetic show STUDY
     kinetic plot OUTDIR
 
-Errors print one line naming the problem and exit with status 2; an interrupted run (Ctrl-C,
-SIGTERM) saves its checkpoints, says how to resume and exits with status 130.
+Bad input (command line, config, paths, a :class:`kinetic.workflow.runs.StudyInputError`)
+prints one line naming the problem and exits with status 2.  A fault inside a study's
+computation shows its traceback, keeps what was computed, is recorded in ``meta.json`` and
+exits with status 1.  An interrupted run (Ctrl-C, SIGTERM) saves its checkpoints, says how to
+resume and exits with status 130.
 """
 
 from __future__ import annotations
@@ -15,10 +19,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import platform
 import shutil
 import signal
 import sys
 import time
+import traceback
 from pathlib import Path
 
 __all__ = ["main"]
@@ -85,13 +91,23 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--resume",
         action="store_true",
-        help="continue an interrupted run in OUTDIR, skipping finished tasks",
+        help="continue the interrupted run of the same config in OUTDIR, skipping finished "
+        "tasks (a finished run: nothing to do)",
     )
     run.add_argument(
         "--progress",
         action=argparse.BooleanOptionalAction,
-        default=None,
-        help="progress bars (default: on when stderr is a terminal)",
+        default=True,
+        help="report progress on stderr: bars labelled with the task in a terminal, otherwise "
+        "(a log) timestamped lines: each task's start and end and a status line every "
+        "--progress-interval seconds (default: on)",
+    )
+    run.add_argument(
+        "--progress-interval",
+        type=_positive_seconds,
+        default=60.0,
+        metavar="SECONDS",
+        help="seconds between status lines in a log (default 60)",
     )
     run.add_argument(
         "--workers",
@@ -122,7 +138,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--overwrite",
         action="store_true",
-        help="replace the results of another run in OUTDIR (they are removed first)",
+        help="discard the run in OUTDIR (another run, or an unfinished or finished run of this "
+        "config) and start afresh; its files are removed once the new run's computation starts",
     )
     run.add_argument("--no-plot", action="store_true", help="skip drawing the figures")
     run.add_argument(
@@ -145,6 +162,14 @@ def _parser() -> argparse.ArgumentParser:
     )
     show.add_argument("study", metavar="STUDY", help="a built-in study name (see 'kinetic list')")
 
+    status = sub.add_parser(
+        "status",
+        help="where a run stands, from its files (finished or not, any shell or machine)",
+        description="Print a run's study, config fingerprint, sessions, tasks done and whether "
+        "it finished, failed, was interrupted or is running, from the files in OUTDIR.",
+    )
+    status.add_argument("outdir", type=Path, metavar="OUTDIR")
+
     plot = sub.add_parser(
         "plot",
         help="draw the figures of a finished run",
@@ -157,8 +182,6 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``kinetic`` console script; returns the exit status."""
     args = _parser().parse_args(argv)
-    from kinetic.workflow.sweep import SweepError
-
     try:
         if args.command == "list":
             return _list()
@@ -166,11 +189,13 @@ def main(argv: list[str] | None = None) -> int:
             return _plot(args.outdir)
         if args.command == "show":
             return _show(args.study)
+        if args.command == "status":
+            return _status(args.outdir)
         return _run(args)
     except KeyboardInterrupt as exc:
         print(f"kinetic: {exc or 'interrupted'}; rerun with --resume to continue", file=sys.stderr)
         return 130
-    except (ValueError, OSError, KeyError, SweepError) as exc:
+    except _user_errors() as exc:
         message = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         print(f"kinetic: error: {message}", file=sys.stderr)
         return 2
@@ -268,31 +293,27 @@ def _run(args) -> int:
         raise ValueError(f"--scheduler sends a sweep's tasks to a cluster; '{name}' is no sweep")
     outdir = args.outdir or Path("out") / name
     seed = args.seed if args.seed is not None else settings.seed
-    progress = sys.stderr.isatty() if args.progress is None else args.progress
     if args.resume and args.overwrite:
         raise ValueError("--resume continues the run in OUTDIR, --overwrite replaces it: not both")
-    created = _prepare_outdir(outdir, name, run_fingerprint(name, config, seed), args)
+    try:
+        folder = _prepare_outdir(outdir, name, run_fingerprint(name, config, seed), args)
+    except _NothingToDo as done:
+        print(f"kinetic: {done}")
+        return 0
     ctx = RunContext(
-        name, config, outdir, seed=seed, smoke=args.smoke, resume=args.resume,
-        progress=progress, workers=args.workers, scheduler=args.scheduler,
-        checkpoint_interval=args.checkpoint_interval,
+        name, config, outdir, seed=seed, smoke=args.smoke, resume=folder.resume,
+        progress=args.progress, workers=args.workers, scheduler=args.scheduler,
+        checkpoint_interval=args.checkpoint_interval, progress_interval=args.progress_interval,
     )  # fmt: skip
+    ctx.on_begin(folder.discard_old)
+    ctx.on_begin(lambda: ctx.write_meta(complete=False, outcome="running"))
+    ctx.on_begin(lambda: ctx._say(f"started in {outdir} (seed {seed})"))
     previous = signal.signal(signal.SIGTERM, _terminate)
     start = time.perf_counter()
     try:
         module.run(ctx)
-    except (ValueError, KeyError) as exc:
-        if created and not ctx.info["tasks"] and not any(ctx.checkpoint_dir.glob("*.pkl")):
-            shutil.rmtree(outdir, ignore_errors=True)  # invalid input: leave nothing behind
-        else:
-            ctx.write_meta(complete=False, outcome="failed", error=str(exc))
-        raise
-    except KeyboardInterrupt:
-        ctx.write_meta(complete=False, outcome="interrupted")
-        raise
     except BaseException as exc:
-        ctx.write_meta(complete=False, outcome="failed", error=str(exc) or type(exc).__name__)
-        raise
+        return _stopped(ctx, folder, exc)
     finally:
         signal.signal(signal.SIGTERM, previous)
     ctx.write_meta(complete=True)
@@ -303,41 +324,119 @@ def _run(args) -> int:
     return 0
 
 
-def _prepare_outdir(outdir: Path, study: str, fingerprint: str, args) -> bool:
-    """Refuse to mix runs in one folder; returns True when the folder is new.
+def _user_errors() -> tuple[type[BaseException], ...]:
+    """Exceptions that are bad input (one line, status 2) before the computation starts."""
+    from kinetic.workflow.sweep import SweepError
 
-    A folder holding another run (another study, config or seed) is refused unless
-    ``--overwrite`` (its contents are then moved aside and deleted before the run starts, so
-    a crash leaves the old run or the new one, never a mix); the same run may be continued
-    with ``--resume`` or run again.  A non-empty folder that holds no run is never touched.
+    return ValueError, KeyError, OSError, SweepError
+
+
+def _stopped(ctx, folder: _Folder, exc: BaseException) -> int:
+    """What a run that raised ``exc`` leaves behind and says; re-raises bad input and
+    interruptions (``main`` reports them), returns 1 for a fault of the computation."""
+    from kinetic.workflow.runs import StudyInputError
+    from kinetic.workflow.sweep import SweepError
+
+    if not ctx.computing:  # setup: nothing computed, the folder as it was
+        folder.restore()
+        if isinstance(exc, KeyboardInterrupt | _user_errors()):
+            raise exc
+    task = ctx.stopped_in
+    if isinstance(exc, KeyboardInterrupt):
+        if ctx.computing:
+            ctx.write_meta(complete=False, outcome="interrupted", interrupted_in=task)
+        raise exc
+    error = {"type": type(exc).__name__, "message": str(exc), "task": task}
+    if ctx.computing:
+        ctx.write_meta(complete=False, outcome="failed", error=error)
+    if isinstance(exc, StudyInputError | SweepError):
+        raise exc
+    traceback.print_exception(exc)
+    where = f" in task {task}" if task else ""
+    kept = f"; what it computed is kept in {ctx.outdir}, the failure recorded in meta.json"
+    kept = kept if ctx.computing else ""
+    print(f"kinetic: the run failed{where}: {type(exc).__name__}{kept}", file=sys.stderr)
+    return 1
+
+
+class _NothingToDo(Exception):
+    """OUTDIR already holds the finished run asked for (the message says so)."""
+
+
+class _Folder:
+    """The output folder's state before a run: whether the run is new there, resumed, or
+    replaces one (moved aside until the computation starts, then deleted)."""
+
+    def __init__(self, outdir: Path, *, created: bool, resume: bool, trash: Path | None = None):
+        self.outdir, self.created, self.resume, self.trash = outdir, created, resume, trash
+
+    def discard_old(self) -> None:
+        """The computation starts: the replaced run goes for good."""
+        if self.trash is not None:
+            shutil.rmtree(self.trash, ignore_errors=True)
+            self.trash = None
+
+    def restore(self) -> None:
+        """The run stopped before computing: leave the folder as it was found."""
+        if self.trash is not None:
+            shutil.rmtree(self.outdir, ignore_errors=True)
+            os.replace(self.trash, self.outdir)
+            self.trash = None
+        elif self.created:
+            shutil.rmtree(self.outdir, ignore_errors=True)
+
+
+def _prepare_outdir(outdir: Path, study: str, fingerprint: str, args) -> _Folder:
+    """Refuse to mix runs in one folder, or to redo or drop a run without being asked.
+
+    A new or empty folder takes the run.  A folder holding another run (another study, config
+    or seed), or an unfinished run of this config without ``--resume``, is refused unless
+    ``--overwrite`` (the old contents are then moved aside, and deleted when the new run's
+    computation starts: a run that stops before computing puts them back).  A finished run of
+    this config is not redone (:class:`_NothingToDo`, with or without ``--resume``) unless
+    ``--overwrite``.  A non-empty folder that holds no run is never touched.
     """
     if not outdir.exists():
-        return True
+        return _Folder(outdir, created=True, resume=False)
     if not outdir.is_dir():
         raise ValueError(f"-o {outdir}: exists and is not a directory")
     if not any(outdir.iterdir()):
-        return False
+        return _Folder(outdir, created=False, resume=False)
     meta, progress = outdir / "meta.json", outdir / "progress.json"
     if not (meta.is_file() or progress.is_file()):
         raise ValueError(
             f"-o {outdir}: the folder is not empty and holds no kinetic run; choose another"
         )
     there = _describe_run(meta, progress)
-    if there["fingerprint"] == fingerprint or args.resume:
-        return False  # the same run again, or --resume (which checks the run itself)
-    if not args.overwrite:
+    running = _running_elsewhere(there["info"])
+    if running:
+        raise ValueError(f"-o {outdir}: {running}; wait for it, or stop it first")
+    if args.overwrite:
+        trash = outdir.with_name(f".{outdir.name}.replaced-{os.getpid()}")
+        os.replace(outdir, trash)
+        outdir.mkdir()
+        return _Folder(outdir, created=False, resume=False, trash=trash)
+    if there["fingerprint"] != fingerprint:
+        again = "--resume continues only the same run: " if args.resume else ""
         raise ValueError(
-            f"-o {outdir} holds {there['what']}; choose another folder, or pass --overwrite "
-            "to replace it"
+            f"-o {outdir} holds {there['what']}; {again}choose another folder, or pass "
+            "--overwrite to replace it"
         )
-    trash = outdir.with_name(f".{outdir.name}.replaced-{os.getpid()}")
-    os.replace(outdir, trash)
-    shutil.rmtree(trash, ignore_errors=True)
-    return True
+    if there["info"].get("complete"):
+        raise _NothingToDo(
+            f"{outdir} already holds this finished '{study}' run ({_how_far(outdir)}); "
+            "nothing to do (--overwrite runs it again)"
+        )
+    if not args.resume:
+        raise ValueError(
+            f"-o {outdir} holds an unfinished run of this config ({_how_far(outdir)}); "
+            "continue it with --resume, or start afresh with --overwrite"
+        )
+    return _Folder(outdir, created=False, resume=True)
 
 
 def _describe_run(meta: Path, progress: Path) -> dict:
-    """The fingerprint of the run in a folder and a few words on what it is."""
+    """The fingerprint of the run in a folder, its meta.json and a few words on what it is."""
     from kinetic.workflow.runs import run_fingerprint
 
     info: dict = {}
@@ -358,7 +457,128 @@ def _describe_run(meta: Path, progress: Path) -> dict:
     state = "a finished" if info.get("complete") else "an unfinished"
     smoke = " smoke" if info.get("smoke") else ""
     seed = f", seed {info['seed']}" if "seed" in info else ""
-    return {"fingerprint": fingerprint, "what": f"{state}{smoke} '{study}' run{seed}"}
+    return {
+        "fingerprint": fingerprint, "info": info,
+        "what": f"{state}{smoke} '{study}' run{seed}",
+    }  # fmt: skip
+
+
+def _read_json(path: Path) -> dict:
+    try:
+        return json.loads(path.read_text()) if path.is_file() else {}
+    except (OSError, ValueError):
+        return {}
+
+
+def _running_elsewhere(info: dict) -> str | None:
+    """Why the folder is busy, when meta.json's last session is still running in a live
+    process of this machine (other than this one); else None."""
+    sessions = info.get("sessions") or []
+    last = sessions[-1] if sessions else {}
+    if last.get("outcome") != "running" or last.get("host") != platform.node():
+        return None
+    pid = last.get("pid")
+    if not isinstance(pid, int) or pid == os.getpid() or not _alive(pid):
+        return None
+    return f"a kinetic process (pid {pid}) is running this run now, since {last.get('started')}"
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _session_state(info: dict) -> str:
+    """How the last session of a run ended, in words."""
+    sessions = info.get("sessions") or []
+    if info.get("complete"):
+        last = sessions[-1] if sessions else {}
+        return f"finished {last.get('ended', '')}".strip()
+    if not sessions:
+        return "unfinished"
+    last = sessions[-1]
+    outcome, ended = last.get("outcome"), last.get("ended") or last.get("started")
+    if outcome == "running":
+        if last.get("host") == platform.node() and _alive_pid(last.get("pid")):
+            return f"running now (pid {last.get('pid')}, started {last.get('started')})"
+        where = f" on {last.get('host')}" if last.get("host") != platform.node() else ""
+        return (
+            f"running{where} (pid {last.get('pid')}) or stopped without a word (killed?), "
+            f"last written {ended}"
+        )
+    if outcome == "failed":
+        error = last.get("error") or info.get("error") or {}
+        task = f" in task {error['task']}" if error.get("task") else ""
+        return f"failed{task} at {ended}: {error.get('type')}: {error.get('message')}"
+    task = last.get("interrupted_in") or info.get("interrupted_in")
+    return f"interrupted{f' in task {task}' if task else ''} at {ended}"
+
+
+def _alive_pid(pid) -> bool:
+    return isinstance(pid, int) and (pid == os.getpid() or _alive(pid))
+
+
+def _how_far(outdir: Path) -> str:
+    """How far the run in ``outdir`` got ("2 of 5 tasks done, interrupted in task kmc_L400
+    at <time>"), from its files."""
+    info = _read_json(outdir / "meta.json")
+    saved = _read_json(outdir / "progress.json")
+    done = saved.get("tasks") or info.get("tasks") or {}
+    planned = saved.get("planned") or info.get("planned")
+    return f"{_count_done(done, planned)}, {_session_state(info)}"
+
+
+def _count_done(done, planned) -> str:
+    if planned:
+        return f"{len(done)} of {len(planned)} tasks done"
+    return f"{len(done)} task{'' if len(done) == 1 else 's'} done"
+
+
+def _status(outdir: Path) -> int:
+    """Print where the run in ``outdir`` stands, from its files alone."""
+    meta, progress = outdir / "meta.json", outdir / "progress.json"
+    if not (meta.is_file() or progress.is_file()):
+        raise ValueError(f"{outdir} holds no kinetic run (no meta.json or progress.json)")
+    info, saved = _read_json(meta), _read_json(progress)
+    fingerprint = info.get("fingerprint") or saved.get("fingerprint") or "unknown"
+    smoke = " (smoke size)" if info.get("smoke") else ""
+    seed = f", seed {info['seed']}" if "seed" in info else ""
+    print(
+        f"{outdir}: '{info.get('study', 'unknown')}' run{smoke}{seed}, "
+        f"config fingerprint {fingerprint[:16]}"
+    )
+    print(f"state: {_session_state(info)}")
+    done = saved.get("tasks") or info.get("tasks") or {}
+    planned = saved.get("planned") or info.get("planned") or []
+    names = ", ".join(list(done)[:8]) + (", ..." if len(done) > 8 else "")
+    print(f"tasks: {_count_done(done, planned)}{': ' + names if names else ''}")
+    pending = [t for t in planned if t not in done]
+    if pending:
+        shown = ", ".join(pending[:8]) + (", ..." if len(pending) > 8 else "")
+        print(f"to do: {shown}")
+    now = time.time()
+    for checkpoint in sorted((outdir / "checkpoints").glob("*.pkl")):
+        age = _progress_duration(now - checkpoint.stat().st_mtime)
+        print(f"checkpoint: {checkpoint.stem} (saved {age} ago)")
+    sessions = info.get("sessions") or []
+    if sessions:
+        outcomes = ", ".join(str(x.get("outcome")) for x in sessions)
+        wall = sum(float(x.get("wall_time", 0.0)) for x in sessions)
+        print(f"sessions: {len(sessions)} ({outcomes}), {_progress_duration(wall)} of wall time")
+    if not info.get("complete"):
+        print(f"continue with: kinetic run <its config> -o {outdir} --resume")
+    return 0
+
+
+def _progress_duration(seconds: float) -> str:
+    from kinetic._progress import duration
+
+    return duration(seconds)
 
 
 def _terminate(signum, frame):

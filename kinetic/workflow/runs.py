@@ -5,12 +5,19 @@ killed run never leaves a truncated CSV.  A study is a sequence of named *tasks*
 task's outputs are recorded in ``progress.json`` and a rerun with ``resume=True`` skips it.
 Long KMC tasks checkpoint their replicas through :func:`kinetic.simulate_kmc`'s
 ``checkpoint`` argument (path from :meth:`RunContext.checkpoint_path`).
+
+A run has two phases.  *Setup* reads the config and builds the inputs (models, initial
+states, times); a ``ValueError`` there is bad input.  The *computation* starts with the first
+task (or :meth:`RunContext.begin`); from then on only :class:`StudyInputError` is bad input,
+anything else is a fault of the computation, recorded in ``meta.json`` with its task.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
+import os
 import platform
 import subprocess
 import time
@@ -20,10 +27,26 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .. import __version__
+from .. import __version__, _progress
 from .._atomic import atomic_write_bytes, atomic_write_text
 
-__all__ = ["RunContext", "atomic_write_bytes", "atomic_write_text", "kmc_record", "run_fingerprint"]
+__all__ = [
+    "RunContext",
+    "StudyInputError",
+    "atomic_write_bytes",
+    "atomic_write_text",
+    "kmc_record",
+    "run_fingerprint",
+]
+
+
+class StudyInputError(ValueError):
+    """Bad input found while a study computes (a config value only the computation can judge,
+    an unreachable cluster): the ``kinetic`` command reports it in one line, exit status 2.
+
+    Any other exception raised during the computation is a fault: the command shows its
+    traceback, keeps what was computed and records the failure in ``meta.json``.
+    """
 
 
 def jsonable(value):
@@ -140,6 +163,19 @@ class RunContext:
         executor_for`; None: ``$KINETIC_SCHEDULER`` or local threads).
     checkpoint_interval : float
         Seconds of wall clock between KMC checkpoints.
+    progress_interval : float
+        Seconds between progress status lines when standard error is no terminal.
+
+    Attributes
+    ----------
+    computing : bool
+        True once the computation has started (:meth:`begin`).
+    current_task : str or None
+        The task being computed (None between tasks).
+    stopped_in : str or None
+        The task an exception (a fault, an interrupt) left, for the failure record.
+    planned : list of str
+        Every task of the run, when the study has declared them (:meth:`plan`).
     """
 
     def __init__(
@@ -155,6 +191,7 @@ class RunContext:
         workers: int | None = None,
         scheduler: str | None = None,
         checkpoint_interval: float = 300.0,
+        progress_interval: float = _progress.DEFAULT_INTERVAL,
     ):
         self.study = study
         self.config = dict(config)
@@ -165,6 +202,12 @@ class RunContext:
         self.workers = workers
         self.scheduler = scheduler
         self.checkpoint_interval = float(checkpoint_interval)
+        self.progress_interval = float(progress_interval)
+        self.computing = False
+        self.current_task: str | None = None
+        self.stopped_in: str | None = None
+        self.planned: list[str] = []
+        self._on_begin: list[Callable[[], None]] = []
         self._start = time.perf_counter()
         self._progress_file = self.outdir / "progress.json"
         self._fingerprint = run_fingerprint(study, self.config, self.seed)
@@ -218,16 +261,22 @@ class RunContext:
         words = tuple(int.from_bytes(digest[i : i + 4], "little") for i in range(0, 16, 4))
         return np.random.SeedSequence(self.seed, spawn_key=words)
 
+    def plan(self, tasks) -> None:
+        """Declare every task the run will compute (``kinetic status`` shows how many are
+        left); call it during setup."""
+        self.planned = [str(task) for task in tasks]
+
     def done(self, task: str) -> bool:
         """True when ``task`` completed in an earlier run that is being resumed."""
         return task in self._done
 
     def finish(self, task: str, **record) -> None:
         """Mark ``task`` complete (atomically), with what it wants in the metadata."""
+        self.begin()
         record = jsonable(record)
         self._done[task] = record
         self.info["tasks"][task] = record
-        state = {"fingerprint": self._fingerprint, "tasks": self._done}
+        state = {"fingerprint": self._fingerprint, "tasks": self._done, "planned": self.planned}
         atomic_write_text(self._progress_file, json.dumps(state, indent=1))
         checkpoint = self.checkpoint_path(task)
         checkpoint.unlink(missing_ok=True)
@@ -243,12 +292,53 @@ class RunContext:
         a resumed run skips ``compute``.  Either way the frames come back as read from the
         files, so a fresh and a resumed run go on from the same numbers.
         """
-        if not self.done(name):
-            frames, record = compute()
-            for file, frame in frames.items():
-                self.write_csv(file, frame)
-            self.finish(name, **record, files=list(frames))
+        self.begin()
+        if self.done(name):
+            self._say(f"{name}: done in an earlier session, read back")
+        else:
+            self._say(f"{name}: started")
+            start = time.perf_counter()
+            with self._in_task(name):
+                frames, record = compute()
+                for file, frame in frames.items():
+                    self.write_csv(file, frame)
+                self.finish(name, **record, files=list(frames))
+            self._say(f"{name}: finished in {_progress.duration(time.perf_counter() - start)}")
         return {file: self.read_csv(file) for file in self._done[name]["files"]}
+
+    # -------------------------------------------------------------- phases
+    def begin(self) -> None:
+        """Start the computation (called by the first task; a study whose computation does
+        not start with a task calls it once its inputs are checked).  Runs the callbacks of
+        :meth:`on_begin` once."""
+        if self.computing:
+            return
+        self.computing = True
+        for callback in self._on_begin:
+            callback()
+
+    def on_begin(self, callback: Callable[[], None]) -> None:
+        """Call ``callback()`` when the computation starts."""
+        self._on_begin.append(callback)
+
+    @contextlib.contextmanager
+    def _in_task(self, name: str):
+        """``name`` is the current task: in failure records and progress labels."""
+        outer = self.current_task
+        self.current_task = name
+        try:
+            with _progress.task_label(f"{self.study}: {name}"):
+                with _progress.reporting(self.progress_interval):
+                    yield
+        except BaseException:
+            self.stopped_in = self.stopped_in or name
+            raise
+        finally:
+            self.current_task = outer
+
+    def _say(self, message: str) -> None:
+        if self.progress:
+            _progress.log(f"{self.study}: {message}")
 
     @property
     def checkpoint_dir(self) -> Path:
@@ -263,16 +353,19 @@ class RunContext:
         to :meth:`checkpoint_path`, with the run's workers and progress setting."""
         from ..kmc import simulate_kmc
 
+        self.begin()
         kwargs.setdefault("seed", self.seed_for(task))
-        return simulate_kmc(
-            model, initial, times, workers=self.workers, progress=self.progress,
-            checkpoint=self.checkpoint_path(task),
-            checkpoint_interval=self.checkpoint_interval, **kwargs,
-        )  # fmt: skip
+        with self._in_task(task):
+            return simulate_kmc(
+                model, initial, times, workers=self.workers, progress=self.progress,
+                checkpoint=self.checkpoint_path(task),
+                checkpoint_interval=self.checkpoint_interval, **kwargs,
+            )  # fmt: skip
 
     # -------------------------------------------------------------- outputs
     def write_csv(self, name: str, frame: pd.DataFrame) -> Path:
         """Write ``frame`` to ``outdir/name`` atomically."""
+        self.begin()
         return atomic_write_text(self.outdir / name, frame.to_csv(index=False))
 
     def read_csv(self, name: str) -> pd.DataFrame:
@@ -280,12 +373,20 @@ class RunContext:
 
     def write_meta(self, **extra) -> Path:
         """Write ``meta.json``: config, seed, versions, machine, command line, git commit, the
-        sessions of the run (each start, wall time and outcome: complete, interrupted or
-        failed; a resumed run lists every earlier session), the cumulative wall time and the
-        task records."""
+        sessions of the run (each start, wall time, host, process id and outcome: running,
+        complete, interrupted or failed, a failure with its ``error``; a resumed run lists
+        every earlier session), the cumulative wall time and the task records.  ``extra``
+        adds keys: ``complete`` (bool), ``outcome`` and ``error`` (a failure: ``type``,
+        ``message`` and the ``task`` it happened in)."""
         wall = time.perf_counter() - self._start
         outcome = "complete" if extra.get("complete") else extra.get("outcome", "interrupted")
-        session = {"started": self._started, "wall_time": wall, "outcome": outcome}
+        session = {
+            "started": self._started, "wall_time": wall, "outcome": outcome,
+            "host": platform.node(), "pid": os.getpid(),
+            "ended": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        }  # fmt: skip
+        if extra.get("error") is not None:
+            session["error"] = extra["error"]
         sessions = [*self._sessions, session]
         meta = {
             "study": self.study,
@@ -301,6 +402,7 @@ class RunContext:
             "wall_time": sum(float(x.get("wall_time", 0.0)) for x in sessions),
             "resumed": len(sessions) > 1,
             "sessions": sessions,
+            "planned": self.planned,
             **environment(),
             **self.info,
             **extra,
