@@ -125,6 +125,7 @@ def run_ensemble(
         bar = Reporter(
             label or current_label() or "kmc", replicas * n_chunks, initial=done_chunks,
             replicas=replicas, done_replicas=len(finished),
+            budget=None if max_wall_time is None else max_wall_time - spent_before,
         )  # fmt: skip
         for replica in partial.values():
             bar.watch(replica)

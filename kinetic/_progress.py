@@ -129,6 +129,11 @@ class Reporter:
         started, except ``done_replicas``.
     done_replicas : int
         Replicas finished before this session (they count as at the final time).
+    budget : float, optional
+        Wall seconds this session may still run (a ``max_wall_time``): the estimate of what
+        is left is at most what is left of it, and says so.
+    clock : callable
+        Wall-clock seconds (``time.perf_counter``; a test passes its own).
     """
 
     def __init__(
@@ -142,6 +147,8 @@ class Reporter:
         stream=None,
         replicas: int = 0,
         done_replicas: int = 0,
+        budget: float | None = None,
+        clock=time.perf_counter,
     ):
         self.label, self.total, self.unit = label, int(total), unit
         self.done = int(initial)
@@ -150,7 +157,9 @@ class Reporter:
         self._replicas: list = []
         self._n_replicas, self._done_replicas = int(replicas), int(done_replicas)
         self._lock = threading.Lock()
-        self._start = time.perf_counter()
+        self._clock = clock
+        self._start = clock()
+        self._budget = budget
         self._last = (self._start, 0.0, 0)  # wall, chain-time work, events at the last line
         self._events_before = 0  # events of watched replicas before this session
         self._rate, self._eta = math.nan, math.nan
@@ -204,7 +213,7 @@ class Reporter:
         if self._bar is not None:
             self._bar.close()
             return
-        wall = time.perf_counter() - self._start
+        wall = self._clock() - self._start
         events = self._measure()[2] - self._events_before
         rate = f", {events / wall:.3g} events/s" if events and wall > 0 else ""
         log(
@@ -230,7 +239,7 @@ class Reporter:
 
     def status(self) -> str:
         """The status line: steps, chain time reached, events/s, estimate of what is left."""
-        now = time.perf_counter()
+        now = self._clock()
         times, work, events, horizon = self._measure()
         wall0, work0, events0 = self._last
         parts = [f"{self.done} of {self.total} {self.unit}s"]
@@ -252,7 +261,14 @@ class Reporter:
         elif self.done > 0:
             elapsed = now - self._start
             eta = elapsed * (self.total - self.done) / self.done
-        parts.append(f"about {duration(eta)} left" if math.isfinite(eta) else "time left unknown")
+        budget = math.inf if self._budget is None else self._budget - (now - self._start)
+        if budget < eta or (budget < math.inf and not math.isfinite(eta)):
+            pace = f"; the end at this pace in {duration(eta)}" if math.isfinite(eta) else ""
+            parts.append(f"about {duration(max(budget, 0.0))} left (the wall budget{pace})")
+        elif math.isfinite(eta):
+            parts.append(f"about {duration(eta)} left")
+        else:
+            parts.append("time left unknown")
         return ", ".join(parts)
 
     def _tick(self, period: float) -> None:
