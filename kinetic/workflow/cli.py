@@ -75,7 +75,10 @@ def _parser() -> argparse.ArgumentParser:
     run = sub.add_parser(
         "run",
         help="run a built-in study or a TOML config",
-        description="Run a study; writes CSV files, meta.json and figures.",
+        description="Run a study; writes CSV files, meta.json and figures. OUTDIR holding an "
+        "unfinished run of the same config: refused without --resume (continue it) or "
+        "--overwrite (start afresh). A finished run of the same config is not redone (a line "
+        "says so; --overwrite runs it again). Another run in OUTDIR: refused unless --overwrite.",
     )
     run.add_argument(
         "study",
@@ -419,8 +422,8 @@ def _prepare_outdir(outdir: Path, study: str, fingerprint: str, args) -> _Folder
     if there["fingerprint"] != fingerprint:
         again = "--resume continues only the same run: " if args.resume else ""
         raise ValueError(
-            f"-o {outdir} holds {there['what']}; {again}choose another folder, or pass "
-            "--overwrite to replace it"
+            f"-o {outdir} holds {there['what']}, a different run (study, config or seed); "
+            f"{again}choose another folder, or pass --overwrite to replace it"
         )
     if there["info"].get("complete"):
         raise _NothingToDo(
@@ -571,8 +574,20 @@ def _status(outdir: Path) -> int:
         wall = sum(float(x.get("wall_time", 0.0)) for x in sessions)
         print(f"sessions: {len(sessions)} ({outcomes}), {_progress_duration(wall)} of wall time")
     if not info.get("complete"):
-        print(f"continue with: kinetic run <its config> -o {outdir} --resume")
+        print(f"continue with: {_resume_command(info, outdir)}")
     return 0
+
+
+def _resume_command(info: dict, outdir: Path) -> str:
+    """The command that continues the run: its own command line with --resume, when
+    meta.json recorded a ``kinetic run``."""
+    import shlex
+
+    command = [str(word) for word in info.get("command") or []]
+    if len(command) < 3 or command[1] != "run":
+        return f"kinetic run <its config> -o {outdir} --resume"
+    words = ["kinetic", *(w for w in command[1:] if w not in ("--overwrite", "--resume"))]
+    return shlex.join([*words, "--resume"])
 
 
 def _progress_duration(seconds: float) -> str:

@@ -101,9 +101,10 @@ def run_sweep(
 
     bar = None
     if ctx.progress and pending:
-        from tqdm.auto import tqdm
+        from ..._progress import Reporter
 
-        bar = tqdm(total=len(pending), desc=f"sweep ({executor.kind})", unit="task")
+        label = f"{ctx.study}: sweep tasks ({executor.kind})"
+        bar = Reporter(label, len(pending), unit="task", interval=ctx.progress_interval)
 
     def on_result(result: BlockResult) -> None:
         if bar is not None:
