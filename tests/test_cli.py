@@ -426,6 +426,20 @@ def test_a_fault_inside_the_computation_keeps_its_traceback_and_what_was_compute
     error = {"type": "ValueError", "message": "a bug deep inside", "task": "kmc_L20"}
     assert meta["error"] == error and meta["sessions"][-1]["error"] == error
     assert list(meta["tasks"]) == ["kmc_L10"]
+    assert main(["status", str(out)]) == 0
+    said = "failed in task kmc_L20 at "
+    text = capsys.readouterr().out
+    assert said in text and "ValueError: a bug deep inside" in text
+    part = _snapshot(out)["parts/profiles_L10.csv"]
+    assert main(["run", str(tiny[0]), "-o", str(out), "--no-progress", "--no-plot"]) == 2
+    assert said in _one_error_line(capsys)
+    monkeypatch.undo()  # the bug fixed: --resume computes what is missing, keeps the rest
+    assert (
+        main(["run", str(tiny[0]), "-o", str(out), "--no-progress", "--no-plot", "--resume"]) == 0
+    )
+    assert _snapshot(out)["parts/profiles_L10.csv"] == part
+    outcomes = [s["outcome"] for s in json.loads((out / "meta.json").read_text())["sessions"]]
+    assert outcomes == ["failed", "complete"]
 
 
 def test_bad_input_found_while_computing_is_one_line(tmp_path, tiny, monkeypatch, capsys):

@@ -81,13 +81,18 @@ def test_a_resumed_replica_is_measured_from_where_it_was():
     resumed = reporter.watch(_Replica(t=4.0, events=500))
     clock.now, resumed.t, resumed.events = 10.0, 6.0, 700
     assert reporter.status() == "t = 6 of 10, 0 of 2 chunks, 20 events/s, about 20 s left"
+    reporter.close()
 
 
-def test_status_lines_come_at_the_interval_and_bars_carry_the_label():
+def test_status_lines_come_at_the_interval_and_bars_carry_the_label(monkeypatch):
     import io
     import time
 
+    import tqdm
+
     from kinetic._progress import Reporter
+
+    monkeypatch.setattr(tqdm.tqdm, "monitor_interval", 0)  # no monitor thread left behind
 
     log = io.StringIO()
     reporter = Reporter("study: task", 3, replicas=1, interval=0.05, stream=log)
@@ -150,3 +155,4 @@ def test_the_time_left_under_a_wall_budget_is_what_is_left_of_it():
         "t = 1 of 1e+06, 0 of 2 chunks, 5 events/s, about 20 s left (the wall budget; the end "
         "at this pace in 115.7 d)"
     )
+    reporter.close()

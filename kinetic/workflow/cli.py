@@ -517,7 +517,8 @@ def _session_state(info: dict) -> str:
     if outcome == "failed":
         error = last.get("error") or info.get("error") or {}
         task = f" in task {error['task']}" if error.get("task") else ""
-        return f"failed{task} at {ended}: {error.get('type')}: {error.get('message')}"
+        message = (str(error.get("message") or "").strip().splitlines() or [""])[0][:200]
+        return f"failed{task} at {ended}: {error.get('type')}: {message}"
     task = last.get("interrupted_in") or info.get("interrupted_in")
     return f"interrupted{f' in task {task}' if task else ''} at {ended}"
 
