@@ -472,3 +472,48 @@ def test_progress_reaches_a_log_labelled_with_each_task(tmp_path, tiny, capsys):
         assert f"kmc_vs_ode: {task}: finished in" in text
     assert main([*args[:-2], "--no-progress", "--overwrite"]) == 0
     assert capsys.readouterr().err == ""
+
+
+def test_overwrite_puts_the_old_run_back_when_the_new_one_stops_before_computing(
+    tmp_path, tiny, monkeypatch, capsys
+):
+    from kinetic.experiments import stationary
+
+    config, other = (str(p) for p in tiny)
+    out = tmp_path / "run"
+    quick = ["-o", str(out), "--no-progress", "--no-plot"]
+    assert main(["run", config, *quick]) == 0
+    before = _snapshot(out)
+
+    def refused_in_setup(ctx):
+        raise ValueError("mass = 4 does not fit in 20 planes")
+
+    monkeypatch.setattr(stationary, "run", refused_in_setup)
+    capsys.readouterr()
+    assert main(["run", other, *quick, "--overwrite"]) == 2
+    assert "does not fit" in _one_error_line(capsys)
+    assert _snapshot(out) == before  # the old run is back, byte for byte
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["configs", "run"]  # no leftovers
+
+
+def test_a_run_another_process_holds_is_refused_and_a_killed_one_is_named(tmp_path, tiny, capsys):
+    import os
+    import platform
+
+    config = str(tiny[0])
+    out = tmp_path / "run"
+    quick = ["-o", str(out), "--no-progress", "--no-plot"]
+    assert main(["run", config, *quick]) == 0
+    meta = json.loads((out / "meta.json").read_text())
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True)  # fmt: skip
+    for pid, expected in ((os.getppid(), "is running this run now"),
+                          (int(dead.stdout), "stopped without a word (killed?)")):  # fmt: skip
+        running = {"outcome": "running", "host": platform.node(), "pid": pid, "started": "then"}
+        (out / "meta.json").write_text(
+            json.dumps({**meta, "complete": False, "sessions": [running]})
+        )
+        capsys.readouterr()
+        for extra in ([], ["--resume"]) if pid == os.getppid() else ([],):
+            assert main(["run", config, *quick, *extra]) == 2
+            assert expected in _one_error_line(capsys)

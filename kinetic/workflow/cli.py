@@ -342,7 +342,7 @@ def _stopped(ctx, folder: _Folder, exc: BaseException) -> int:
 
     if not ctx.computing:  # setup: nothing computed, the folder as it was
         folder.restore()
-        if isinstance(exc, KeyboardInterrupt | _user_errors()):
+        if isinstance(exc, (KeyboardInterrupt, *_user_errors())):
             raise exc
     task = ctx.stopped_in
     if isinstance(exc, KeyboardInterrupt):
