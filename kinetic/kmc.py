@@ -142,7 +142,9 @@ def simulate_kmc(
         square displacement in planes) and ``mean_height``, ensemble means and ``*_sem``.
         Always available with ``algorithm="rejection"``, which moves individual grains.
     progress : bool
-        Show a progress bar over replicas.
+        Report progress on standard error: a bar in a terminal, otherwise timestamped lines
+        (start, a status line every 60 s: chain time reached, events/s, time left; end),
+        labelled with the study's task when run by ``kinetic run``.
     protocol : Protocol, optional
         Piecewise-constant x(t); switches are exact (the waiting time is truncated and
         redrawn).
