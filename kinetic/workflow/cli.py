@@ -310,7 +310,7 @@ def _run(args) -> int:
     )  # fmt: skip
     ctx.on_begin(folder.discard_old)
     ctx.on_begin(lambda: ctx.write_meta(complete=False, outcome="running"))
-    ctx.on_begin(lambda: ctx._say(f"started in {outdir} (seed {seed})"))
+    ctx.on_begin(lambda: ctx.say(f"started in {outdir} (seed {seed})"))
     previous = signal.signal(signal.SIGTERM, _terminate)
     start = time.perf_counter()
     try:

@@ -294,16 +294,16 @@ class RunContext:
         """
         self.begin()
         if self.done(name):
-            self._say(f"{name}: done in an earlier session, read back")
+            self.say(f"{name}: done in an earlier session, read back")
         else:
-            self._say(f"{name}: started")
+            self.say(f"{name}: started")
             start = time.perf_counter()
             with self._in_task(name):
                 frames, record = compute()
                 for file, frame in frames.items():
                     self.write_csv(file, frame)
                 self.finish(name, **record, files=list(frames))
-            self._say(f"{name}: finished in {_progress.duration(time.perf_counter() - start)}")
+            self.say(f"{name}: finished in {_progress.duration(time.perf_counter() - start)}")
         return {file: self.read_csv(file) for file in self._done[name]["files"]}
 
     # -------------------------------------------------------------- phases
@@ -336,7 +336,8 @@ class RunContext:
         finally:
             self.current_task = outer
 
-    def _say(self, message: str) -> None:
+    def say(self, message: str) -> None:
+        """With progress on: a timestamped line ``<study>: <message>`` on standard error."""
         if self.progress:
             _progress.log(f"{self.study}: {message}")
 
