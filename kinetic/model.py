@@ -233,7 +233,12 @@ class Model:
         for value in xs:
             _validate.real("x", float(value), low=0.0, high=1.0)
         species = tuple(replace(s, x=float(v)) for s, v in zip(self.species, xs, strict=True))
-        return replace(self, species=species)
+        parameters = dict(self.parameters)  # the constructors' record of x, kept in step
+        if "x" in parameters:
+            parameters["x"] = float(xs[0])
+        if "x_big" in parameters and self.n_species == 2:
+            parameters["x_big"] = float(xs[1])
+        return replace(self, species=species, parameters=MappingProxyType(parameters))
 
     def describe(self) -> dict:
         """Model parameters for run metadata (JSON-serialisable)."""

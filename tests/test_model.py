@@ -482,3 +482,16 @@ def test_general_model_uses_exact_logs_when_given():
     np.testing.assert_allclose(exact.species[0].mobility.log(u), np.log1p(-u), rtol=1e-15)
     plain = Model.general(3, 0.5, f, g)
     assert plain.species[0].activity.log(u)[0] == -np.inf
+
+
+def test_with_x_keeps_the_described_parameters_in_step():
+    """``with_x`` used to keep the constructors' parameters, so ``describe()`` reported the
+    old ``x_big`` of a bidisperse model (and the metadata of every run of it)."""
+    model = Model.bidisperse(10, 0.3, 2.0, x_big=0.1).with_x([0.5, 0.2])
+    described = model.describe()
+    assert described["x"] == [0.5, 0.2]
+    assert described["x_big"] == 0.2
+    assert model.parameters["x"] == 0.5
+    assert Model.monodisperse(10, 0.3).with_x(0.7).parameters["x"] == 0.7
+    general = Model.general(10, 0.3, lambda r: r, lambda r: 1 - r).with_x(0.6)
+    assert general.parameters["x"] == 0.6
