@@ -17,6 +17,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from ._atomic import atomic_write_bytes
+from ._identity import changes
 
 __all__ = ["Cancelled", "EnsembleOutcome", "Interrupted", "run_ensemble"]
 
@@ -83,10 +84,11 @@ def run_ensemble(
     spent_before = 0.0
     if checkpoint is not None and Path(checkpoint).is_file():
         saved = pickle.loads(Path(checkpoint).read_bytes())
-        if saved.get("fingerprint") != fingerprint:
+        changed = changes(saved.get("fingerprint"), fingerprint)
+        if changed:
             raise ValueError(
-                f"checkpoint {checkpoint} belongs to a different run (model, seed or settings "
-                "changed); delete it or run without resume"
+                f"checkpoint {checkpoint} is not from this run: {'; '.join(changed)}; "
+                "delete it, or pass the same model, seed and settings"
             )
         finished, partial = saved["finished"], saved["partial"]
         spent_before = float(saved.get("spent", 0.0))

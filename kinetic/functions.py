@@ -21,6 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._identity import content_digest
+
 __all__ = ["FrustratedMobility", "Function", "Identity", "UserFunction"]
 
 _FD_STEP = np.finfo(float).eps ** (1.0 / 3.0)  # relative step of a centred difference
@@ -138,6 +140,10 @@ class UserFunction(Function):
     at small x -- ``fn`` is evaluated again in extended precision (``np.longdouble``, range
     ~1e-4951 on x86-64), so the logarithm keeps its value where float64 would underflow to 0.
     A function that cannot take longdouble arrays keeps the float64 value there.
+
+    :meth:`identity` identifies the function by its content -- code, constants, defaults and
+    the values it captured (closure and globals), not its name -- for checkpoints and run
+    fingerprints (two lambdas are both called ``"<lambda>"``).
     """
 
     fn: Callable[[np.ndarray], np.ndarray]
@@ -187,9 +193,34 @@ class UserFunction(Function):
         hi, lo = u + h, u - h
         return (self(hi) - self(lo)) / (hi - lo)
 
-    def describe(self) -> dict:
+    def identity(self) -> dict[str, str | None]:
+        """Content digests (SHA-256, hex) of ``fn``, ``derivative_fn`` and ``log_fn`` (None
+        where not given): equal digests mean the same code run on the same captured values.
+
+        Raises
+        ------
+        ValueError
+            If a value a function captured can be hashed neither by value nor by pickling
+            (e.g. a lock or an open file); the message names it.
+        """
+        parts = {"fn": self.fn, "derivative_fn": self.derivative_fn, "log_fn": self.log_fn}
         return {
-            "kind": "user",
-            "name": self.name,
-            "fn": getattr(self.fn, "__name__", repr(self.fn)),
+            key: None if value is None else content_digest(value, f"{self.name} ({key})")
+            for key, value in parts.items()
         }
+
+    def describe(self) -> dict:
+        """Name, the callable's name and the content digest of ``fn`` (None when it cannot
+        be identified, see :meth:`identity`)."""
+        try:
+            digest = content_digest(self.fn, self.name)
+        except ValueError:
+            digest = None
+        return {"kind": "user", "name": self.name, "fn": _callable_name(self.fn), "digest": digest}
+
+
+def _callable_name(fn: Callable) -> str:
+    """``fn.__name__``, or its type's name for a callable object (never a repr holding an
+    address, which would differ from run to run)."""
+    name = getattr(fn, "__name__", None)
+    return name if isinstance(name, str) else type(fn).__qualname__

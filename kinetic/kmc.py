@@ -30,11 +30,13 @@ import numpy as np
 
 from . import _validate
 from ._ensemble import run_ensemble
+from ._identity import content_digest
+from ._kernels import _cache as _kernel_sources
 from ._kernels import kmc as _kernel
 from ._kernels import kmc_composition as _composition
 from .acceleration import BondScaling, ScalingClock, ScalingPlan, resolve_acceleration
 from .comparison import standard_error
-from .functions import Identity
+from .functions import Identity, UserFunction
 from .model import Model
 from .protocol import Protocol
 from .rates import rate_tables
@@ -147,8 +149,12 @@ def simulate_kmc(
         Piecewise-constant x(t); switches are exact (the waiting time is truncated and
         redrawn).
     checkpoint : path, optional
-        A file holding the ensemble's state: if it exists the run resumes from it (it must
-        come from the same call), and it is rewritten atomically every
+        A file holding the ensemble's state: if it exists the run resumes from it.  It must
+        come from the same call, which is checked by content: the model (every species'
+        size, x, activity and mobility, user functions by the digest of their code and
+        captured values, not their names), the settings, the seed, the ``kinetic`` version
+        and the kernel sources; a ``ValueError`` names what changed.  It is rewritten
+        atomically every
         ``checkpoint_interval`` seconds, when ``max_wall_time`` runs out and on SIGINT or
         SIGTERM (which then raise :class:`kinetic.Interrupted`).  A resumed run gives the
         same numbers, bit for bit, as one never interrupted.  Only a checkpointed run (the
@@ -231,9 +237,12 @@ def simulate_kmc(
     track = bool(track_grains) or algorithm == "rejection"
 
     n_workers = min(replicas, workers or os.cpu_count() or 1)
-    fingerprint = _fingerprint(
-        model, counts0, capacity, replicas, algorithm, track, obs, protocol, root, settings
-    )
+    fingerprint = None
+    if checkpoint is not None:  # what a checkpoint must have been written for
+        fingerprint = _fingerprint(
+            model, counts0, capacity, replicas, algorithm, track, obs, protocol, root, settings,
+            tables,
+        )  # fmt: skip
     plan = None if settings is None else ScalingPlan(settings, tables, capacity)
 
     def make(r: int) -> _Replica:
@@ -330,16 +339,59 @@ def _unreached_nan(per_replica: np.ndarray, reached: int) -> np.ndarray:
 
 
 def _fingerprint(
-    model, counts0, capacity, replicas, algorithm, track, obs, protocol, root, settings
-):
-    """Digest of everything that determines the random stream of a run."""
-    parts = [
-        repr(model.describe()), counts0.tobytes(), capacity, replicas, algorithm, track,
-        obs.tobytes(), repr(protocol.describe()), repr(root.entropy), repr(root.spawn_key),
-        BLOCK_EVENTS, [s.mobility.describe() for s in model.species],
-        None if settings is None else settings.describe(),
-    ]  # fmt: skip
-    return hashlib.sha256(repr(parts).encode()).hexdigest()
+    model, counts0, capacity, replicas, algorithm, track, obs, protocol, root, settings, tables
+) -> dict:
+    """Everything that determines the random stream of a run, part by part, so that a
+    checkpoint of another run is refused with the parts that changed named.
+
+    The model enters by content: every species' size and x, its activity and mobility (the
+    built-in ones by their parameters, user functions by the digest of their code and
+    captured values, :func:`kinetic._identity.content_digest`; their derivatives and
+    logarithms do not enter the chain) and the rate tables built from them; then the
+    initial counts, the settings, the seed, ``BLOCK_EVENTS``, the package version and the
+    digest of the kernel sources.
+    """
+    from . import __version__
+
+    def digest(*arrays) -> str:
+        hasher = hashlib.sha256()
+        for array in arrays:
+            array = np.ascontiguousarray(array)
+            hasher.update(f"{array.dtype.str}{array.shape}".encode())
+            hasher.update(array.tobytes())
+        return hasher.hexdigest()
+
+    parts = {
+        "kinetic version": __version__,
+        "kernel sources": _kernel_sources.SOURCE_DIGEST,
+        "model kind": model.kind,
+        "n_planes": model.n_planes,
+        "species": list(model.species_names),
+    }
+    for sp in model.species:
+        of = "" if model.n_species == 1 else f" of species {sp.name!r}"
+        parts[f"size{of}"] = float(sp.size)
+        parts[f"x{of}"] = float(sp.x)
+        for role, letter, fun in (("activity", "f", sp.activity), ("mobility", "g", sp.mobility)):
+            name = f"{role} {letter}{of}"
+            if isinstance(fun, UserFunction):
+                parts[name] = content_digest(fun.fn, f"checkpoint: {name}")
+            else:
+                parts[name] = repr(fun.describe())
+    parts.update({
+        "rate tables": digest(tables.act, tables.mob, tables.sizes),
+        "initial counts": digest(counts0),
+        "capacity": capacity,
+        "replicas": replicas,
+        "algorithm": algorithm,
+        "track_grains": track,
+        "times": digest(obs),
+        "protocol": repr(protocol.describe()),
+        "seed": repr((root.entropy, root.spawn_key)),
+        "BLOCK_EVENTS": BLOCK_EVENTS,
+        "acceleration": None if settings is None else repr(settings.describe()),
+    })  # fmt: skip
+    return parts
 
 
 def _partial_result(replica, n_obs: int, n_planes: int, n_species: int) -> _ReplicaResult:

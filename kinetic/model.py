@@ -200,8 +200,8 @@ class Model:
         params = {
             "n_planes": n_planes,
             "x": x,
-            "f": getattr(f, "__name__", repr(f)),
-            "g": getattr(g, "__name__", repr(g)),
+            "f": f_fun.describe()["fn"],
+            "g": g_fun.describe()["fn"],
         }
         return cls(n_planes, (grain,), "general", MappingProxyType(params))
 
@@ -241,13 +241,29 @@ class Model:
         return replace(self, species=species, parameters=MappingProxyType(parameters))
 
     def describe(self) -> dict:
-        """Model parameters for run metadata (JSON-serialisable)."""
-        return {
+        """Model parameters for run metadata (JSON-serialisable).
+
+        User functions (:class:`~kinetic.UserFunction`) are also described by their content:
+        ``f_digest`` and ``g_digest`` (one species; a list over species otherwise, None for
+        built-in functions) are SHA-256 digests of each function's code and captured values
+        (:meth:`kinetic.UserFunction.identity`; None for one that cannot be identified), so
+        two lambdas are told apart.
+        """
+        out = {
             "kind": self.kind,
             **dict(self.parameters),
             "x": [float(s.x) for s in self.species] if self.n_species > 1 else self.species[0].x,
             "species": list(self.species_names),
         }
+        for role, attribute in (("f", "activity"), ("g", "mobility")):
+            functions = [getattr(s, attribute) for s in self.species]
+            if any(isinstance(fun, UserFunction) for fun in functions):
+                digests = [
+                    fun.describe()["digest"] if isinstance(fun, UserFunction) else None
+                    for fun in functions
+                ]
+                out[f"{role}_digest"] = digests[0] if self.n_species == 1 else digests
+        return out
 
     # ---------------------------------------------------------------- state handling
     def as_density(self, density: object, name: str = "initial") -> np.ndarray:

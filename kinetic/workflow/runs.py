@@ -22,6 +22,8 @@ import pandas as pd
 
 from .. import __version__
 from .._atomic import atomic_write_bytes, atomic_write_text
+from .._identity import changes
+from .._kernels import SOURCE_DIGEST
 
 __all__ = ["RunContext", "atomic_write_bytes", "atomic_write_text", "kmc_record", "run_fingerprint"]
 
@@ -113,10 +115,24 @@ def kmc_record(run) -> dict:
     return record
 
 
-def run_fingerprint(study: str, config: Mapping, seed: int) -> str:
-    """What makes two runs the same run: the study, its whole config and the seed."""
-    text = json.dumps(jsonable([study, dict(config), int(seed)]), sort_keys=True)
-    return hashlib.sha256(text.encode()).hexdigest()
+def run_fingerprint(study: str, config: Mapping, seed: int) -> dict:
+    """What makes two runs the same run, part by part (JSON types, so that a fingerprint read
+    back from ``progress.json`` or ``meta.json`` compares equal): the study, every value of
+    its config (one part per key, ``"config model.x"``), the seed, the package version and
+    the digest of the kernel sources.  :func:`kinetic._identity.changes` names the parts two
+    fingerprints differ in."""
+    parts = {"study": study, "seed": int(seed)}
+
+    def flatten(table: Mapping, prefix: str) -> None:
+        for key, value in table.items():
+            if isinstance(value, Mapping):
+                flatten(value, f"{prefix}{key}.")
+            else:
+                parts[f"config {prefix}{key}"] = value
+
+    flatten(dict(config), "")
+    parts.update({"kinetic version": __version__, "kernel sources": SOURCE_DIGEST})
+    return jsonable(parts)
 
 
 class RunContext:
@@ -172,9 +188,10 @@ class RunContext:
         self._settings = None
         if resume and self._progress_file.is_file():
             saved = json.loads(self._progress_file.read_text())
-            if saved.get("fingerprint") != self._fingerprint:
+            changed = changes(saved.get("fingerprint"), self._fingerprint)
+            if changed:
                 raise ValueError(
-                    f"{self.outdir} holds a different run (study, config or seed changed): "
+                    f"{self.outdir} holds a different run ({'; '.join(changed)}): "
                     "run without --resume or choose another output directory"
                 )
             self._done = saved["tasks"]
