@@ -11,6 +11,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numba
 import pytest
 
 import kinetic
@@ -38,6 +39,7 @@ def _dispatchers():
                 yield value
 
 
+@pytest.mark.skipif(numba.config.DISABLE_JIT, reason="no compiled kernels without the JIT")
 def test_every_kernel_cache_is_stamped_with_all_kernel_sources():
     """The hook is live on this Numba: a Numba release that drops the locator list would make
     the caches stale-prone again, and this test says so."""
@@ -72,42 +74,55 @@ def _copy_package(root: Path, *, hook: bool) -> Path:
     return root / "kinetic" / "_kernels" / "kmc.py"
 
 
-def _probe(root: Path, cache: Path) -> dict:
+def _start(root: Path, cache: Path) -> subprocess.Popen:
     env = {k: v for k, v in os.environ.items() if not k.startswith(("NUMBA_", "PYTHON"))}
     env.update(PYTHONPATH=str(root), NUMBA_CACHE_DIR=str(cache))
-    out = subprocess.run(
-        [sys.executable, str(PROBE)], cwd=root, env=env, capture_output=True, text=True,
-        timeout=900, check=False,
+    return subprocess.Popen(
+        [sys.executable, str(PROBE)], cwd=root, env=env, stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
-    assert out.returncode == 0, out.stderr
-    result = json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _result(proc: subprocess.Popen, root: Path, cache: Path) -> dict:
+    stdout, stderr = proc.communicate(timeout=900)
+    assert proc.returncode == 0, stderr
+    result = json.loads(stdout.strip().splitlines()[-1])
     assert result["package"].startswith(str(root)), result  # the copy, not the checkout
     assert result["cache"].startswith(str(cache)), result
     return result
 
 
-@pytest.mark.slow  # five cold or partly cold compilations of the KMC kernels: minutes
+def _probe(root: Path, cache: Path) -> dict:
+    return _result(_start(root, cache), root, cache)
+
+
+@pytest.mark.slow  # six cold or partly cold compilations of the KMC kernels: minutes
 def test_an_edit_of_a_shared_helper_reaches_both_algorithms(tmp_path):
     """Two copies of the package, with the hook and without it (the control), each run once,
-    then their kmc.py helper ``_plane_rate`` is changed and each runs again on its warm cache;
-    a third copy of the edited sources compiled from an empty cache says what the edit gives.
+    then their kmc.py helper ``_plane_rate`` is changed and each runs again on its warm cache
+    (the hooked copy first in two processes at once, then once more from what they wrote);
+    the edited hooked copy compiled into an empty cache says what the edit gives.
     With the hook both algorithms give what the fresh compilation gives; without it the
     composition kernel still runs the old helper (its file did not change) -- the fault this
     guards against, shown on the same machine so the test can see it."""
     runs = {}
     for label, hook in (("hooked", True), ("control", False)):
-        root = tmp_path / label
+        root, cache = tmp_path / label, tmp_path / f"cache-{label}"
         kmc_file = _copy_package(root, hook=hook)
-        before = _probe(root, tmp_path / f"cache-{label}")
+        before = _probe(root, cache)
         kmc_file.write_text(kmc_file.read_text() + EDIT)
-        after = _probe(root, tmp_path / f"cache-{label}")
-        runs[label] = before, after
+        if hook:  # two processes at once on the stale cache (pytest-xdist workers)
+            pair = [_start(root, cache), _start(root, cache)]
+            runs["pair"] = [_result(proc, root, cache) for proc in pair]
+        runs[label] = before, _probe(root, cache)  # hooked: loads what the pair wrote
     fresh = _probe(tmp_path / "hooked", tmp_path / "cache-fresh")
 
     before, after = runs["hooked"]
     for algorithm in ("tree", "composition"):
         assert fresh[algorithm] != before[algorithm], algorithm  # the edit changes the chain
         assert after[algorithm] == fresh[algorithm], algorithm  # and the warm cache sees it
+        for result in runs["pair"]:
+            assert result[algorithm] == fresh[algorithm], algorithm
 
     before, after = runs["control"]
     assert before["tree"] == runs["hooked"][0]["tree"]
