@@ -87,7 +87,7 @@ def run_ensemble(
         changed = changes(saved.get("fingerprint"), fingerprint)
         if changed:
             raise ValueError(
-                f"checkpoint {checkpoint} is not from this run: {'; '.join(changed)}; "
+                f"checkpoint {checkpoint} belongs to a different run: {'; '.join(changed)}; "
                 "delete it, or pass the same model, seed and settings"
             )
         finished, partial = saved["finished"], saved["partial"]

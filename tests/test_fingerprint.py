@@ -195,7 +195,7 @@ def test_a_checkpoint_refuses_a_mobility_of_the_same_name_with_other_code(tmp_pa
     """The reported fault: g2 = lambda r: (1 - r) ** 3 resumed a checkpoint of
     g1 = lambda r: (1 - r) ** 2, mixing two models in one ensemble."""
     path, options = _checkpoint(tmp_path, Model.general(20, 0.5, f, g_one))
-    with pytest.raises(ValueError, match=r"is not from this run: mobility g changed \(code"):
+    with pytest.raises(ValueError, match=r"belongs to a different run: mobility g changed \(code"):
         _resume(Model.general(20, 0.5, f, g_two), path, options)
     # the same code in another object resumes
     resumed = _resume(Model.general(20, 0.5, f, g_one_again), path, options)
