@@ -8,12 +8,12 @@ so a mismatch names what changed (:func:`changes`).
 User functions are identified by their content, never by their name (every lambda is called
 ``"<lambda>"``): :func:`content_digest` hashes a function's bytecode, constants, the names it
 uses, its defaults, the values its closure captured and the values of the globals its code
-reads, recursively through nested code, closures and the functions it calls.  Numbers, strings,
-arrays and containers of them are hashed by value; modules, and functions and classes of
-installed libraries (the standard library, site-packages), by their qualified name;
-instances of user classes by their class (its methods' code) and their attributes, library
-objects by their pickle.  What can be none of these is refused with a ``ValueError`` naming
-the part.  Not covered: state a function reaches other than through its
+reads, recursively through nested code, closures and the functions it calls.  Numbers,
+strings, arrays and containers of them are hashed by value; modules, and the functions and
+classes of installed libraries (the standard library, site-packages) and of kinetic, by their
+qualified name; instances of user classes by their class (its methods' code) and their
+attributes, library objects by their pickle.  What can be none of these is refused with a
+``ValueError`` naming the part.  Not covered: state a function reaches other than through its
 closure, defaults and globals (e.g. a file it reads).
 """
 
@@ -46,10 +46,13 @@ def content_digest(obj: object, what: str = "function") -> str:
 
 
 def _library(module_name: str | None) -> bool:
-    """True for a module of the standard library or of an installed package."""
+    """True for a module of the standard library, of an installed package or of kinetic
+    itself (whose version and kernel digest are parts of every fingerprint)."""
     if not module_name:
         return False
     if module_name in sys.builtin_module_names or module_name == "builtins":
+        return True
+    if module_name == "kinetic" or module_name.startswith("kinetic."):
         return True
     module = sys.modules.get(module_name)
     file = getattr(module, "__file__", None)
