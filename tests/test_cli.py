@@ -1,5 +1,6 @@
 """The command line: listing, running, plotting, and one-line errors without tracebacks."""
 
+import hashlib
 import json
 import subprocess
 import sys
@@ -385,7 +386,9 @@ def test_status_says_where_a_run_stands(tmp_path, monkeypatch, capsys):
     fingerprint = json.loads((out / "meta.json").read_text())["fingerprint"]
     assert main(["status", str(out)]) == 0
     text = capsys.readouterr().out
-    assert f"'kmc_vs_ode' run, seed 3, config fingerprint {fingerprint[:16]}" in text
+    # the fingerprint is a dict of parts; status names it by 16 hex digits of its JSON
+    digest = hashlib.sha256(json.dumps(fingerprint, sort_keys=True).encode()).hexdigest()[:16]
+    assert f"'kmc_vs_ode' run, seed 3, config fingerprint {digest}" in text
     assert "state: interrupted in task kmc_L2000" in text
     assert "tasks: 0 of 2 tasks done" in text and "to do: kmc_L2000, kmc_L50" in text
     assert "checkpoint: kmc_L2000" in text and "--resume" in text

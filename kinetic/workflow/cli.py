@@ -17,6 +17,7 @@ resume and exits with status 130.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import platform
@@ -543,18 +544,28 @@ def _count_done(done, planned) -> str:
     return f"{len(done)} task{'' if len(done) == 1 else 's'} done"
 
 
+def _short_digest(fingerprint) -> str:
+    """16 hex digits naming a run's fingerprint (a dict of parts, or an old run's string)."""
+    if not fingerprint:
+        return "unknown"
+    if isinstance(fingerprint, str):
+        return fingerprint[:16]
+    text = json.dumps(fingerprint, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
 def _status(outdir: Path) -> int:
     """Print where the run in ``outdir`` stands, from its files alone."""
     meta, progress = outdir / "meta.json", outdir / "progress.json"
     if not (meta.is_file() or progress.is_file()):
         raise ValueError(f"{outdir} holds no kinetic run (no meta.json or progress.json)")
     info, saved = _read_json(meta), _read_json(progress)
-    fingerprint = info.get("fingerprint") or saved.get("fingerprint") or "unknown"
+    fingerprint = _short_digest(info.get("fingerprint") or saved.get("fingerprint"))
     smoke = " (smoke size)" if info.get("smoke") else ""
     seed = f", seed {info['seed']}" if "seed" in info else ""
     print(
         f"{outdir}: '{info.get('study', 'unknown')}' run{smoke}{seed}, "
-        f"config fingerprint {fingerprint[:16]}"
+        f"config fingerprint {fingerprint}"
     )
     print(f"state: {_session_state(info)}")
     done = saved.get("tasks") or info.get("tasks") or {}
