@@ -4,16 +4,25 @@ Replicas only pause *between* kernel calls, and the kernels return at points fix
 chain alone (observation times, protocol switches, every ``BLOCK_EVENTS`` events), so a run
 that is paused, pickled and resumed draws exactly the same random numbers as one that never
 stopped: resumed results are identical bit for bit.
+
+The replicas advance together, one chunk (the span up to the next observation time or
+protocol switch) at a time: a pool of ``workers`` threads always takes the replica that is
+furthest behind (fewest chunks done, then lowest index) next.  A run stopped part-way (a
+budget, a signal, ``cancel``) thus has every replica within a chunk or so of the others, and
+the observations they all reached form a common prefix however many replicas share how few
+workers.  Which thread runs which chunk never changes a replica's random stream (each
+replica owns its generator), so the numbers are the same for any ``workers``.
 """
 
 from __future__ import annotations
 
+import contextlib
+import heapq
 import pickle
 import signal
 import threading
 import time
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from ._atomic import atomic_write_bytes
@@ -22,29 +31,52 @@ __all__ = ["Cancelled", "EnsembleOutcome", "Interrupted", "run_ensemble"]
 
 
 class Interrupted(KeyboardInterrupt):
-    """SIGINT or SIGTERM stopped an ensemble; ``checkpoint`` says where its state was saved."""
+    """SIGINT or SIGTERM stopped an ensemble; ``checkpoint`` says where its state was saved.
+
+    ``result`` is what the run had computed (set by :func:`kinetic.simulate_kmc`: a
+    :class:`kinetic.Trajectory` with every replica up to the last observation time they all
+    reached, NaN after it, ``status_code`` ``Trajectory.STATUS_CANCELLED``); None if the
+    caller did not build one.
+    """
 
     def __init__(self, signum: int, checkpoint: Path | None):
         self.signum = signum
         self.checkpoint = checkpoint
+        self.result = None
+        self.outcome: EnsembleOutcome | None = None
         where = f"; state saved to {checkpoint}" if checkpoint else ""
         super().__init__(f"interrupted by {signal.Signals(signum).name}{where}")
 
 
 class Cancelled(RuntimeError):
     """The ``cancel`` event of an ensemble was set from another thread; the run was abandoned
-    (after saving its checkpoint, if it has one)."""
+    (after saving its checkpoint, if it has one).
+
+    ``result`` is what the run had computed, as for :class:`Interrupted`.
+    """
+
+    def __init__(self, message: str = "the ensemble was cancelled"):
+        super().__init__(message)
+        self.result = None
+        self.outcome: EnsembleOutcome | None = None
 
 
 class EnsembleOutcome:
     """Per-replica results (finished) and states (paused or not started = None)."""
 
     def __init__(
-        self, finished: dict, partial: dict, replicas: int, reason: str | None, spent: float
+        self,
+        finished: dict,
+        partial: dict,
+        replicas: int,
+        reason: str | None,
+        spent: float,
+        events_before: int = 0,
     ):
         self.finished, self.partial = finished, partial
         self.replicas, self.reason = replicas, reason
         self.spent = spent  # wall seconds over every session of the run, this one included
+        self.events_before = events_before  # events done by earlier sessions (a checkpoint)
 
     @property
     def complete(self) -> bool:
@@ -64,10 +96,14 @@ def run_ensemble(
     n_chunks: int = 1,
     cancel: threading.Event | None = None,
 ) -> EnsembleOutcome:
-    """Run replicas ``make(r)`` (objects with ``advance(pause, on_chunk)``, ``done``,
-    ``result()`` and ``chunk``) to completion, or until ``max_wall_time`` seconds in all: the
-    wall time spent before an interruption is stored in the checkpoint and counts against the
-    budget of the resumed run.
+    """Run replicas ``make(r)`` (objects with ``advance(pause, on_chunk, until)``, ``done``,
+    ``result()``, ``chunk`` and ``events``) to completion, or until ``max_wall_time`` seconds
+    in all: the wall time spent before an interruption is stored in the checkpoint and counts
+    against the budget of the resumed run.
+
+    ``workers`` threads advance the replicas one chunk at a time, always the one with the
+    fewest chunks done first (see the module's docstring), so however the run stops every
+    replica has got about as far as the others.
 
     With ``checkpoint``: state is loaded from it if it exists (refusing a file from a
     different run), saved atomically every ``checkpoint_interval`` seconds and when SIGINT or
@@ -76,7 +112,10 @@ def run_ensemble(
     handler is installed: SIGINT raises ``KeyboardInterrupt`` as usual (the replicas stop at
     their next pause point before it propagates).  Setting
     ``cancel`` (from any thread) stops the replicas at their next pause point and raises
-    :class:`Cancelled`, also after the save.
+    :class:`Cancelled`, also after the save.  Either exception carries the
+    :class:`EnsembleOutcome` reached in ``outcome``.  Until every worker thread has started,
+    SIGINT and SIGTERM are held back (blocked, then delivered), so an interrupt never lands
+    inside ``Thread.start``; the workers keep them blocked, so they reach the main thread.
     """
     finished: dict[int, object] = {}
     partial: dict[int, object] = {}
@@ -90,6 +129,8 @@ def run_ensemble(
             )
         finished, partial = saved["finished"], saved["partial"]
         spent_before = float(saved.get("spent", 0.0))
+    events_before = sum(int(getattr(x, "events", 0)) for x in (*finished.values(),
+                                                                 *partial.values()))  # fmt: skip
 
     stop = threading.Event()
     state = {"reason": None, "signum": None}
@@ -123,14 +164,34 @@ def run_ensemble(
         if bar is not None:
             bar.update()
 
-    def work(r: int):
-        if stop.is_set():
-            return r, "idle", None
-        replica = partial.pop(r, None) or make(r)
-        replica.advance(pause, on_chunk)
-        if replica.done:
-            return r, "done", replica.result()
-        return r, "paused", replica
+    lock = threading.Lock()
+    waiting: list[tuple[int, int]] = []  # (chunks done, replica) of replicas between chunks
+    errors: list[BaseException] = []
+
+    def work() -> None:
+        """One worker thread: advance the replica furthest behind by one chunk, put it back,
+        take the one furthest behind then (often the same one), until done or stopped."""
+        try:
+            with lock:
+                item = heapq.heappop(waiting) if waiting and not stop.is_set() else None
+            while item is not None:
+                r = item[1]
+                replica = partial.get(r)
+                if replica is None:
+                    replica = partial[r] = make(r)
+                paused = replica.advance(pause, on_chunk, replica.chunk + 1)
+                with lock:
+                    if replica.done:
+                        finished[r] = replica.result()
+                        del partial[r]
+                        item = heapq.heappop(waiting) if waiting else None
+                    else:
+                        item = heapq.heappushpop(waiting, (replica.chunk, r))
+                    if paused or stop.is_set():
+                        item = None  # the replicas stay in ``partial`` for the checkpoint
+        except BaseException as exc:  # re-raised in the calling thread
+            errors.append(exc)
+            stop.set()
 
     def save() -> None:
         if checkpoint is not None:
@@ -148,37 +209,94 @@ def run_ensemble(
         while True:
             pending = [r for r in range(replicas) if r not in finished]
             if pending:
-                with ThreadPoolExecutor(max_workers=max(1, min(workers, len(pending)))) as pool:
-                    try:
-                        for r, kind, out in pool.map(work, pending):
-                            if kind == "done":
-                                finished[r] = out
-                            elif kind == "paused":
-                                partial[r] = out
-                    except BaseException:  # KeyboardInterrupt: let the workers pause, then go
-                        stop.set()
-                        raise
-            if not stop.is_set():
-                break
-            save()
-            if state["reason"] == "interval":
+                waiting[:] = [(partial[r].chunk if r in partial else 0, r) for r in pending]
+                heapq.heapify(waiting)
+                _run_threads(work, min(workers, len(pending)), stop)
+                if errors:
+                    raise errors[0]
+            stopped_early = stop.is_set()
+            if stopped_early:
+                save()
+            # a worker's pause() may overwrite the reason a signal set: ``signum`` decides
+            if stopped_early and state["reason"] == "interval" and state["signum"] is None:
                 stop.clear()
                 deadline["save"] = time.perf_counter() + checkpoint_interval
                 continue
-            if state["reason"] == "signal":
-                raise Interrupted(state["signum"], checkpoint)
-            if state["reason"] == "cancel":
-                raise Cancelled("the ensemble was cancelled")
             break
-        if state["reason"] == "signal":  # arrived as the last replica finished: honour it
-            save()
-            raise Interrupted(state["signum"], checkpoint)
+        stopped: Interrupted | Cancelled | None = None
+        if state["signum"] is not None:
+            state["reason"] = "signal"
+            if not stopped_early:  # it arrived as the last replica finished: honour it
+                save()
+            stopped = Interrupted(state["signum"], checkpoint)
+        elif state["reason"] == "cancel":
+            stopped = Cancelled("the ensemble was cancelled")
+        spent = spent_before + time.perf_counter() - start
+        outcome = EnsembleOutcome(
+            finished, partial, replicas, state["reason"], spent, events_before
+        )
+        if stopped is not None:
+            stopped.outcome = outcome
+            raise stopped
     finally:
         _restore_handlers(previous)
         if bar is not None:
             bar.close()
-    spent = spent_before + time.perf_counter() - start
-    return EnsembleOutcome(finished, partial, replicas, state["reason"], spent)
+    return outcome
+
+
+def _run_threads(target: Callable[[], None], n: int, stop: threading.Event) -> None:
+    """Run ``target`` on ``n`` threads and wait for them all.  An exception in the calling
+    thread while waiting (KeyboardInterrupt from the process's SIGINT handler) sets ``stop``,
+    waits for the threads to reach their next pause, and propagates."""
+    threads = [
+        threading.Thread(target=target, name=f"kinetic-replicas-{i}", daemon=True)
+        for i in range(max(1, n))
+    ]
+    try:
+        with _signals_held():  # a pending SIGINT is delivered when this block ends
+            for thread in threads:
+                thread.start()
+        for thread in threads:
+            thread.join()
+    except BaseException:
+        stop.set()
+        for thread in threads:
+            _join_started(thread)
+        raise
+
+
+_HELD = (signal.SIGINT, signal.SIGTERM)
+
+
+@contextlib.contextmanager
+def _signals_held():
+    """Block SIGINT and SIGTERM in this thread for the block, then restore the mask: threads
+    started inside inherit the blocked mask (so the signals always reach the main thread,
+    whose waits they interrupt), and a signal sent meanwhile waits until the threads are all
+    started (its Python handler runs as the mask is restored).  A no-op where the platform
+    has no ``pthread_sigmask``."""
+    if not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, _HELD)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
+def _join_started(thread: threading.Thread) -> None:
+    """Join ``thread``; one whose ``start()`` was cut short by an exception (only where
+    signals cannot be held back) is joined once it has started, or skipped if it never will."""
+    while True:
+        try:
+            thread.join()
+            return
+        except RuntimeError:  # "cannot join thread before it is started"
+            if thread not in threading.enumerate():
+                return
+            time.sleep(0.001)
 
 
 def _install_handlers(stop: threading.Event, state: dict):

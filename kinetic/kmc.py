@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import signal
 import threading
 import time as _time
 import warnings
@@ -29,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from . import _validate
-from ._ensemble import run_ensemble
+from ._ensemble import Cancelled, EnsembleOutcome, Interrupted, run_ensemble
 from ._kernels import kmc as _kernel
 from ._kernels import kmc_composition as _composition
 from .acceleration import BondScaling, ScalingClock, ScalingPlan, resolve_acceleration
@@ -121,7 +122,9 @@ def simulate_kmc(
         ``metadata["seed_entropy"]``).
     workers : int or None
         Threads running replicas concurrently (the kernels release the GIL); default: all
-        cores.
+        cores.  The replicas advance together, one chunk (the stretch up to the next
+        observation time or protocol switch) at a time, the one furthest behind first, so a
+        run stopped early has every replica about as far as the others whatever ``workers``.
     algorithm : {"tree", "composition", "rejection"}
         ``"tree"``: rejection-free direct method with a sum tree (the default; O(log K) per
         event, the fastest up to K ~ 100 planes).
@@ -150,23 +153,29 @@ def simulate_kmc(
         A file holding the ensemble's state: if it exists the run resumes from it (it must
         come from the same call), and it is rewritten atomically every
         ``checkpoint_interval`` seconds, when ``max_wall_time`` runs out and on SIGINT or
-        SIGTERM (which then raise :class:`kinetic.Interrupted`).  A resumed run gives the
+        SIGTERM (which then raise :class:`kinetic.Interrupted`, its ``result`` holding what
+        was computed, as for ``cancel``).  A resumed run gives the
         same numbers, bit for bit, as one never interrupted.  Only a checkpointed run (the
         ``kinetic`` CLI always asks for one) installs SIGINT/SIGTERM handlers, for the
         duration of the call; without ``checkpoint`` the process's handlers are untouched and
-        Ctrl-C raises ``KeyboardInterrupt`` as usual.
+        Ctrl-C raises ``KeyboardInterrupt`` as usual (no result attached; the replicas stop
+        at their next pause point before it propagates).
     checkpoint_interval : float
         Seconds of wall clock between checkpoints.
     max_wall_time : float, optional
         Wall-clock budget in seconds: the run stops and returns the observations every
-        replica has reached (``status`` says how far; with more replicas than workers the
-        replicas not yet started limit that, so use ``replicas <= workers`` for budgets).
+        replica has reached (``status`` says how far).  As the replicas advance together
+        that is about as far as the budget allows with any ``workers``: with more replicas
+        than workers each replica gets its share of the time, chunk by chunk.
         With ``checkpoint`` the budget is for the whole run: the time spent before an
         interruption is stored in the checkpoint and counts when the run resumes.
     cancel : threading.Event, optional
         Set it from another thread to abandon the run: the replicas stop at their next pause
         point (at most ``BLOCK_EVENTS`` events later), the checkpoint (if any) is saved and
-        :class:`kinetic.Cancelled` is raised.
+        :class:`kinetic.Cancelled` is raised.  Its ``result`` attribute is the Trajectory of
+        what was computed: the rows every replica reached, NaN after them, as under a
+        budget, with ``status_code`` ``Trajectory.STATUS_CANCELLED`` (``STATUS_SUCCESS`` if
+        every time had been reached).
     acceleration : None, "bond-scaling" or BondScaling
         None (the default): the exact chain.  ``"bond-scaling"`` (default settings) or a
         :class:`kinetic.BondScaling`: hops across quasi-equilibrated fast bonds are slowed
@@ -182,9 +191,11 @@ def simulate_kmc(
     Trajectory
         ``density`` the ensemble mean, ``sem`` its standard error (NaN for one replica),
         ``replicas`` per-replica densities (counts / capacity), ``stats`` with ``events``
-        (executed), ``attempts`` (rejection), ``wall_time`` (this call),
-        ``wall_time_total`` (every session of a checkpointed run) and
-        ``events_per_second``.  With
+        (executed, over every session of a checkpointed run), ``attempts`` (rejection),
+        ``session_events`` (executed in this call), ``wall_time`` (this call),
+        ``wall_time_total`` (every session of a checkpointed run),
+        ``events_per_second`` (this call's: ``session_events / wall_time``) and
+        ``replicas_observed`` (how many leading times each replica reached).  With
         acceleration ``stats`` also holds, per observation time, ``bond_factors`` (median
         over replicas of each bond's factor, shape (n_times, n_planes - 1)),
         ``scaling_min`` (smallest factor of any replica), ``scaling_median`` (median over
@@ -194,7 +205,11 @@ def simulate_kmc(
         every requested time keeps its row: the times not reached by every replica hold NaN
         (in ``density``, ``sem``, ``replicas``, ``tracers`` and the per-time ``stats``),
         ``observed`` counts the rows reached and ``status_code`` is
-        ``Trajectory.STATUS_BUDGET``.
+        ``Trajectory.STATUS_BUDGET``.  A replica that got further than the others holds NaN
+        there too (a common prefix of rows); ``stats["replicas_observed"]`` says how far
+        each got.  The same Trajectory, with ``STATUS_CANCELLED``, is the ``result`` of the
+        :class:`kinetic.Cancelled` or :class:`kinetic.Interrupted` a stop on request raises.
+        All replicas are in memory at once (and in the checkpoint) while they run.
     """
     if not isinstance(model, Model):
         raise ValueError("model must be a kinetic.Model")
@@ -241,59 +256,6 @@ def simulate_kmc(
             counts0, tables, capacity, chunks, obs.size, children[r], algorithm, track, plan
         )
 
-    start = _time.perf_counter()
-    outcome = run_ensemble(
-        make, replicas, n_workers, progress=progress,
-        checkpoint=None if checkpoint is None else Path(checkpoint),
-        checkpoint_interval=checkpoint_interval, max_wall_time=max_wall_time,
-        fingerprint=fingerprint, n_chunks=len(chunks), cancel=cancel,
-    )  # fmt: skip
-    wall = _time.perf_counter() - start
-    results = [
-        outcome.finished[r]
-        if r in outcome.finished
-        else _partial_result(outcome.partial.get(r), obs.size, model.n_planes, model.n_species)
-        for r in range(replicas)
-    ]
-    reached = min(res.observed for res in results)
-    status, code = "success", Trajectory.STATUS_SUCCESS
-    if reached < obs.size:
-        t_reached = float(obs[reached - 1]) if reached else 0.0
-        status = (
-            f"budget: stopped after {outcome.spent:.3g} s of wall time, observed up to "
-            f"t = {t_reached:g}"
-        )
-        code = Trajectory.STATUS_BUDGET
-
-    # one row per requested time; rows not reached by every replica are NaN
-    density = _unreached_nan(
-        np.stack([res.counts for res in results]).astype(float) / capacity, reached
-    )
-    density = np.moveaxis(density, -1, -2)  # (R, T, K, S) -> (R, T, S, K)
-    mean = density.mean(axis=0)
-    sem = standard_error(density)
-    events = int(sum(res.events for res in results))
-    attempts = int(sum(res.attempts for res in results))
-    tracers = None
-    if track:
-        msd = _unreached_nan(np.stack([res.msd for res in results]), reached)
-        height = _unreached_nan(np.stack([res.height for res in results]), reached)
-        tracers = {
-            "msd": msd.mean(axis=0),
-            "msd_sem": standard_error(msd),
-            "mean_height": height.mean(axis=0),
-            "mean_height_sem": standard_error(height),
-        }
-    stats = {
-        "events": events,
-        "attempts": attempts,
-        "wall_time": wall,
-        "wall_time_total": outcome.spent,
-        "events_per_second": events / wall if wall > 0 else float("nan"),
-        "workers": n_workers,
-    }
-    if settings is not None:
-        stats.update(_scaling_stats(results, reached, obs.size, model.n_planes))
     metadata = {
         "solver": "kmc",
         "model": model.describe(),
@@ -308,6 +270,96 @@ def simulate_kmc(
         "initial_counts": counts0.tolist(),
         "acceleration": None if settings is None else settings.describe(),
     }
+
+    def trajectory(outcome, stopped=None) -> Trajectory:
+        return _ensemble_trajectory(
+            outcome, _time.perf_counter() - start, stopped, model=model, obs=obs,
+            capacity=capacity, track=track, scaled=settings is not None, workers=n_workers,
+            metadata=metadata,
+        )  # fmt: skip
+
+    start = _time.perf_counter()
+    try:
+        outcome = run_ensemble(
+            make, replicas, n_workers, progress=progress,
+            checkpoint=None if checkpoint is None else Path(checkpoint),
+            checkpoint_interval=checkpoint_interval, max_wall_time=max_wall_time,
+            fingerprint=fingerprint, n_chunks=len(chunks), cancel=cancel,
+        )  # fmt: skip
+    except (Interrupted, Cancelled) as stopped:
+        if stopped.outcome is not None:  # what was computed travels with the exception
+            stopped.result = trajectory(stopped.outcome, stopped)
+        raise
+    return trajectory(outcome)
+
+
+def _ensemble_trajectory(
+    outcome: EnsembleOutcome,
+    wall: float,
+    stopped: BaseException | None,
+    *,
+    model: Model,
+    obs: np.ndarray,
+    capacity: int,
+    track: bool,
+    scaled: bool,
+    workers: int,
+    metadata: dict,
+) -> Trajectory:
+    """The Trajectory of an ensemble run, finished or stopped (budget, signal, cancel): the
+    rows every replica reached, NaN after them, and a status saying why it stopped."""
+    replicas = outcome.replicas
+    results = [
+        outcome.finished[r]
+        if r in outcome.finished
+        else _partial_result(outcome.partial.get(r), obs.size, model.n_planes, model.n_species)
+        for r in range(replicas)
+    ]
+    reached = min(res.observed for res in results)
+    status, code = "success", Trajectory.STATUS_SUCCESS
+    if reached < obs.size:
+        t_reached = float(obs[reached - 1]) if reached else 0.0
+        if isinstance(stopped, Interrupted):
+            why = f"interrupted by {signal.Signals(stopped.signum).name}"
+            code = Trajectory.STATUS_CANCELLED
+        elif isinstance(stopped, Cancelled):
+            why, code = "cancelled", Trajectory.STATUS_CANCELLED
+        else:
+            why, code = "budget: stopped", Trajectory.STATUS_BUDGET
+        status = f"{why} after {outcome.spent:.3g} s of wall time, observed up to t = {t_reached:g}"
+
+    # one row per requested time; rows not reached by every replica are NaN
+    density = _unreached_nan(
+        np.stack([res.counts for res in results]).astype(float) / capacity, reached
+    )
+    density = np.moveaxis(density, -1, -2)  # (R, T, K, S) -> (R, T, S, K)
+    mean = density.mean(axis=0)
+    sem = standard_error(density)
+    events = int(sum(res.events for res in results))
+    attempts = int(sum(res.attempts for res in results))
+    session_events = events - outcome.events_before
+    tracers = None
+    if track:
+        msd = _unreached_nan(np.stack([res.msd for res in results]), reached)
+        height = _unreached_nan(np.stack([res.height for res in results]), reached)
+        tracers = {
+            "msd": msd.mean(axis=0),
+            "msd_sem": standard_error(msd),
+            "mean_height": height.mean(axis=0),
+            "mean_height_sem": standard_error(height),
+        }
+    stats = {
+        "events": events,
+        "attempts": attempts,
+        "session_events": session_events,
+        "wall_time": wall,
+        "wall_time_total": outcome.spent,
+        "events_per_second": session_events / wall if wall > 0 else float("nan"),
+        "workers": workers,
+        "replicas_observed": [int(res.observed) for res in results],
+    }
+    if scaled:
+        stats.update(_scaling_stats(results, reached, obs.size, model.n_planes))
     return Trajectory(
         obs,
         mean,
@@ -505,17 +557,19 @@ class _Replica:
     def done(self) -> bool:
         return self.chunk >= len(self.chunks)
 
-    def advance(self, pause=None, on_chunk=None) -> None:
-        """Run chunk by chunk to the end, or until ``pause()`` returns True between calls."""
+    def advance(self, pause=None, on_chunk=None, until: int | None = None) -> bool:
+        """Run chunk by chunk to the end (or to the start of chunk ``until``); stop early if
+        ``pause()`` returns True between kernel calls, and then return True."""
         tables, chunks, clock = self.tables, self.chunks, self.clock
-        while self.chunk < len(chunks):
+        last = len(chunks) if until is None else min(until, len(chunks))
+        while self.chunk < last:
             t_stop, p_up, p_down, index, segment, t_start = chunks[self.chunk]
             if clock is not None and segment != clock.segment:
                 clock.start_segment(segment, t_start, p_up, p_down)
             rates = _kernel.Rates(tables.act, tables.mob, tables.sizes, p_up, p_down)
             while self.t < t_stop:
                 if pause is not None and pause():
-                    return
+                    return True
                 if clock is None:
                     self._kernel(rates, t_stop)
                 else:
@@ -525,6 +579,7 @@ class _Replica:
             self.chunk += 1
             if on_chunk is not None:
                 on_chunk()
+        return False
 
     def _scaled_kernel(self, rates, t_stop) -> None:
         """One kernel call under bond scaling: up to the end of the stage at most; then the

@@ -73,15 +73,19 @@ def test_budget_stopped_kmc_keeps_every_time_with_nan_rows():
     assert record["time_reached"] == 0.0 and record["final_scaling_min"] == 1.0
 
 
-def test_budget_before_any_replica_starts_gives_all_nan_rows():
-    """One worker, three replicas: the budget stops the first one before it reaches t > 0 and
-    the others never start, so no time is reached by every replica."""
+def test_budget_spent_at_once_still_gives_every_replica_its_first_rows():
+    """One worker, three replicas, a budget spent before the first kernel call: the replicas
+    advance together chunk by chunk, so all three reach t = 0 (observed without a kernel
+    call) before the budget stops the first at t = 1; t = 1 is NaN for every replica."""
     model = Model.monodisperse(6, 0.3)
-    run = simulate_kmc(model, np.array([20, 10, 5, 0, 0, 0]), [0.0, 1.0], capacity=20,
+    counts = np.array([20, 10, 5, 0, 0, 0])
+    run = simulate_kmc(model, counts, [0.0, 1.0], capacity=20,
                        replicas=3, seed=2, workers=1, max_wall_time=1e-12)  # fmt: skip
-    assert run.status_code == Trajectory.STATUS_BUDGET and run.observed == 0
+    assert run.status_code == Trajectory.STATUS_BUDGET and run.observed == 1
     assert run.times.size == 2 and run.replicas.shape == (3, 2, 1, 6)
-    assert np.isnan(run.density).all() and np.isnan(run.sem).all()
+    np.testing.assert_array_equal(run.replicas[:, 0, 0], np.tile(counts / 20, (3, 1)))
+    assert np.isnan(run.density[1]).all() and np.isnan(run.replicas[:, 1]).all()
+    assert run.stats["replicas_observed"] == [1, 1, 1]
     assert kmc_record(run)["time_reached"] == 0.0
 
 
@@ -158,21 +162,54 @@ def test_sigint_without_checkpoint_reaches_the_callers_handler(monkeypatch):
         raise _Sentinel
 
     previous = signal.signal(signal.SIGINT, handler)
-    before = set(threading.enumerate())
     try:
         sender = sigint_main_thread_when(started)
         with pytest.raises(_Sentinel):
             simulate_kmc(Model.monodisperse(8, 0.5), np.full(8, 0.4), [1e9], capacity=500,
                          replicas=2, workers=2, seed=1)  # fmt: skip
-        sender.join(10)
         assert sender.sent_at is not None, "the replicas never started"
         assert signal.getsignal(signal.SIGINT) is handler
-        # the replicas stop at their next pause (a signal landing inside the pool's
-        # Thread.start can leave a worker unjoined for that long, so wait for it)
-        pool = [t for t in set(threading.enumerate()) - before if t.name.startswith("ThreadPool")]
-        for thread in pool:
-            thread.join(10)
-        assert not [thread for thread in pool if thread.is_alive()], pool
+        # the exception leaves the call only once the replicas' threads have stopped (at
+        # their next pause): none is left running, without waiting for it here
+        assert started.threads and threading.main_thread() not in started.threads
+        assert not [thread for thread in started.threads if thread.is_alive()]
+        sender.join(10)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def test_sigint_while_the_workers_start_waits_for_them_and_stops_them(monkeypatch):
+    """A SIGINT sent while the worker threads are being started (here: as soon as the first
+    has started, before the second) is held back until every worker has started, then
+    reaches the caller's handler; no worker is left running or unjoined when it propagates
+    (the cause of the flaky "cannot join thread before it is started": an interrupt inside
+    ``Thread.start`` left a worker half-started that nobody joined)."""
+    monkeypatch.setattr(kmc_module, "BLOCK_EVENTS", 20_000)
+    calls: list[float] = []
+
+    def handler(signum, frame):
+        calls.append(signum)
+        raise _Sentinel
+
+    real_start = threading.Thread.start
+    workers: list[threading.Thread] = []
+
+    def start(self):
+        real_start(self)
+        if self.name.startswith("kinetic-replicas"):
+            workers.append(self)
+            if len(workers) == 1:
+                signal.pthread_kill(threading.main_thread().ident, signal.SIGINT)
+
+    monkeypatch.setattr(threading.Thread, "start", start)
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        with pytest.raises(_Sentinel):
+            simulate_kmc(Model.monodisperse(8, 0.5), np.full(8, 0.4), [1e9], capacity=500,
+                         replicas=2, workers=2, seed=1)  # fmt: skip
+        assert calls == [signal.SIGINT]
+        assert len(workers) == 2, "the signal cut the workers' start-up short"
+        assert not [thread for thread in workers if thread.is_alive()], workers
     finally:
         signal.signal(signal.SIGINT, previous)
 
