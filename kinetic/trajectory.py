@@ -30,7 +30,9 @@ class Trajectory:
       ``observed`` counts the rows reached, ``status`` says why it stopped and
       ``status_code`` is one of the ``STATUS_*`` codes;
     - a run that is cancelled or interrupted (``cancel``, SIGINT, SIGTERM) raises
-      (:class:`kinetic.Cancelled`, :class:`kinetic.Interrupted`) instead of returning.
+      (:class:`kinetic.Cancelled`, :class:`kinetic.Interrupted`) instead of returning; the
+      exception's ``result`` is the Trajectory of what was computed (rows as above,
+      ``status_code`` :attr:`STATUS_CANCELLED`).
 
     Attributes
     ----------
@@ -61,15 +63,16 @@ class Trajectory:
         :attr:`STATUS_SUCCESS` (0) with ``status == "success"`` (the default for that
         status; another status defaults to :attr:`STATUS_FAILED`); otherwise
         :attr:`STATUS_BUDGET` (1, a wall-clock budget ran out), :attr:`STATUS_CANCELLED`
-        (2, reserved for a stop on request that returns a result) or :attr:`STATUS_FAILED`
-        (3, the integrator failed).
+        (2, stopped on request: the ``result`` of a :class:`kinetic.Cancelled` or
+        :class:`kinetic.Interrupted`) or :attr:`STATUS_FAILED` (3, the integrator failed).
     """
 
     #: the run reached every requested time
     STATUS_SUCCESS = 0
     #: a wall-clock budget ran out (``simulate_kmc(max_wall_time=...)``)
     STATUS_BUDGET = 1
-    #: stopped on request; the solvers raise instead, so no solver returns this code today
+    #: stopped on request (``cancel``, SIGINT, SIGTERM): the solvers raise, and this is the
+    #: code of the result the exception carries (``exc.result``)
     STATUS_CANCELLED = 2
     #: the integrator failed (step size underflow, a non-finite right-hand side, ...)
     STATUS_FAILED = 3
