@@ -103,7 +103,11 @@ def run_ensemble(
 
     ``workers`` threads advance the replicas one chunk at a time, always the one with the
     fewest chunks done first (see the module's docstring), so however the run stops every
-    replica has got about as far as the others.
+    replica has got about as far as the others.  :class:`Interrupted` and :class:`Cancelled`
+    carry the :class:`EnsembleOutcome` reached in ``outcome``.  Until every worker thread has
+    started, SIGINT and SIGTERM are held back (blocked, then delivered), so an interrupt never
+    lands inside ``Thread.start``; the workers keep them blocked, so they reach the main
+    thread.
 
     With ``checkpoint``: state is loaded from it if it exists (refusing a file from a
     different run), saved atomically every ``checkpoint_interval`` seconds and when SIGINT or
@@ -112,10 +116,7 @@ def run_ensemble(
     handler is installed: SIGINT raises ``KeyboardInterrupt`` as usual (the replicas stop at
     their next pause point before it propagates).  Setting
     ``cancel`` (from any thread) stops the replicas at their next pause point and raises
-    :class:`Cancelled`, also after the save.  Either exception carries the
-    :class:`EnsembleOutcome` reached in ``outcome``.  Until every worker thread has started,
-    SIGINT and SIGTERM are held back (blocked, then delivered), so an interrupt never lands
-    inside ``Thread.start``; the workers keep them blocked, so they reach the main thread.
+    :class:`Cancelled`, also after the save.
     """
     finished: dict[int, object] = {}
     partial: dict[int, object] = {}
@@ -231,18 +232,18 @@ def run_ensemble(
             stopped = Interrupted(state["signum"], checkpoint)
         elif state["reason"] == "cancel":
             stopped = Cancelled("the ensemble was cancelled")
-        spent = spent_before + time.perf_counter() - start
-        outcome = EnsembleOutcome(
-            finished, partial, replicas, state["reason"], spent, events_before
-        )
         if stopped is not None:
-            stopped.outcome = outcome
+            spent = spent_before + time.perf_counter() - start
+            stopped.outcome = EnsembleOutcome(
+                finished, partial, replicas, state["reason"], spent, events_before
+            )
             raise stopped
     finally:
         _restore_handlers(previous)
         if bar is not None:
             bar.close()
-    return outcome
+    spent = spent_before + time.perf_counter() - start
+    return EnsembleOutcome(finished, partial, replicas, state["reason"], spent, events_before)
 
 
 def _run_threads(target: Callable[[], None], n: int, stop: threading.Event) -> None:

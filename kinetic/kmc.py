@@ -29,8 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import _validate
-from ._ensemble import Cancelled, EnsembleOutcome, Interrupted, run_ensemble
+from . import _ensemble, _validate
+from ._ensemble import run_ensemble
 from ._kernels import kmc as _kernel
 from ._kernels import kmc_composition as _composition
 from .acceleration import BondScaling, ScalingClock, ScalingPlan, resolve_acceleration
@@ -286,7 +286,7 @@ def simulate_kmc(
             checkpoint_interval=checkpoint_interval, max_wall_time=max_wall_time,
             fingerprint=fingerprint, n_chunks=len(chunks), cancel=cancel,
         )  # fmt: skip
-    except (Interrupted, Cancelled) as stopped:
+    except (_ensemble.Interrupted, _ensemble.Cancelled) as stopped:
         if stopped.outcome is not None:  # what was computed travels with the exception
             stopped.result = trajectory(stopped.outcome, stopped)
         raise
@@ -294,7 +294,7 @@ def simulate_kmc(
 
 
 def _ensemble_trajectory(
-    outcome: EnsembleOutcome,
+    outcome: _ensemble.EnsembleOutcome,
     wall: float,
     stopped: BaseException | None,
     *,
@@ -319,10 +319,10 @@ def _ensemble_trajectory(
     status, code = "success", Trajectory.STATUS_SUCCESS
     if reached < obs.size:
         t_reached = float(obs[reached - 1]) if reached else 0.0
-        if isinstance(stopped, Interrupted):
+        if isinstance(stopped, _ensemble.Interrupted):
             why = f"interrupted by {signal.Signals(stopped.signum).name}"
             code = Trajectory.STATUS_CANCELLED
-        elif isinstance(stopped, Cancelled):
+        elif isinstance(stopped, _ensemble.Cancelled):
             why, code = "cancelled", Trajectory.STATUS_CANCELLED
         else:
             why, code = "budget: stopped", Trajectory.STATUS_BUDGET
