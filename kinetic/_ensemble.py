@@ -181,6 +181,8 @@ def run_ensemble(
                 if replica is None:
                     replica = partial[r] = make(r)
                 paused = replica.advance(pause, on_chunk, replica.chunk + 1)
+                while not (waiting or paused or replica.done):  # none waits: no need to swap
+                    paused = replica.advance(pause, on_chunk, replica.chunk + 1)
                 with lock:
                     if replica.done:
                         finished[r] = replica.result()
