@@ -4,7 +4,8 @@ gets.
 The replicas advance together, one chunk (up to the next observation time) at a time, the one
 furthest behind first.  This measures what that costs and gains:
 
-- ``long chunks``: K = 100, L = 1000, one observation time, 6 replicas on 2 workers;
+- ``long chunks``: K = 100, L = 1000, ~1e6 events per replica in 10 chunks, 6 replicas on 2
+  workers;
 - ``short chunks``: K = 10, L = 20 observed at 20000 times (a few events per kernel call, the
   worst case for per-chunk scheduling), 2 replicas and 6 replicas on 2 workers, and 6 on 1;
 - ``budget``: the issue-20 case, K = 40, x = 0.3, L = 1000, times 1 ... 1e8, 6 replicas on 2
@@ -31,11 +32,15 @@ def _median_rate(runs) -> float:
 
 
 def long_chunks(repeats: int) -> float:
+    """~1e6 events per replica in 10 chunks."""
     model = kinetic.Model.monodisperse(100, 0.5, alpha=1.0)
     rho = np.zeros(100)
     rho[:60] = 0.3
+    pilot = kinetic.simulate_kmc(model, rho, [1e-3], capacity=1000, seed=0)
+    t_end = 1e6 / (max(pilot.stats["events"], 1) / 1e-3)
+    times = np.linspace(t_end / 10, t_end, 10)
     runs = [
-        kinetic.simulate_kmc(model, rho, [0.15], capacity=1000, replicas=6, workers=2, seed=r)
+        kinetic.simulate_kmc(model, rho, times, capacity=1000, replicas=6, workers=2, seed=r)
         for r in range(repeats)
     ]
     return _median_rate(runs)

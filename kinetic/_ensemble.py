@@ -6,10 +6,11 @@ that is paused, pickled and resumed draws exactly the same random numbers as one
 stopped: resumed results are identical bit for bit.
 
 The replicas advance together, one chunk (the span up to the next observation time or
-protocol switch) at a time: a pool of ``workers`` threads always takes the replica that is
-furthest behind (fewest chunks done, then lowest index) next.  A run stopped part-way (a
-budget, a signal, ``cancel``) thus has every replica within a chunk or so of the others, and
-the observations they all reached form a common prefix however many replicas share how few
+protocol switch) at a time: each of ``workers`` threads takes, among the replicas waiting for
+a thread, the one furthest behind (fewest chunks done, then lowest index).  A replica gets
+ahead of another only while that one is being advanced by another thread, so no replica
+waits while one further on runs, and a run stopped part-way (a budget, a signal, ``cancel``)
+has every replica up to a common observation time however many replicas share how few
 workers.  Which thread runs which chunk never changes a replica's random stream (each
 replica owns its generator), so the numbers are the same for any ``workers``.
 """
@@ -130,8 +131,8 @@ def run_ensemble(
             )
         finished, partial = saved["finished"], saved["partial"]
         spent_before = float(saved.get("spent", 0.0))
-    events_before = sum(int(getattr(x, "events", 0)) for x in (*finished.values(),
-                                                                 *partial.values()))  # fmt: skip
+    restored = [*finished.values(), *partial.values()]
+    events_before = sum(int(getattr(x, "events", 0)) for x in restored)
 
     stop = threading.Event()
     state = {"reason": None, "signum": None}
