@@ -252,22 +252,43 @@ def run_ensemble(
 def _run_threads(target: Callable[[], None], n: int, stop: threading.Event) -> None:
     """Run ``target`` on ``n`` threads and wait for them all.  An exception in the calling
     thread while waiting (KeyboardInterrupt from the process's SIGINT handler) sets ``stop``,
-    waits for the threads to reach their next pause, and propagates."""
+    waits for the threads to reach their next pause, and propagates.
+
+    The waiting is on an event each thread sets as it ends, not in ``Thread.join``: an
+    exception raised inside ``join`` (Python 3.11) marks a thread that still runs as stopped,
+    so a later ``join`` or ``is_alive`` would not wait for it.  Once a thread's event is set
+    ``join`` only waits for it to return."""
+    exited = [threading.Event() for _ in range(max(1, n))]
+
+    def run(flag: threading.Event) -> None:
+        try:
+            target()
+        finally:
+            flag.set()
+
     threads = [
-        threading.Thread(target=target, name=f"kinetic-replicas-{i}", daemon=True)
-        for i in range(max(1, n))
+        threading.Thread(target=run, args=(flag,), name=f"kinetic-replicas-{i}", daemon=True)
+        for i, flag in enumerate(exited)
     ]
+    started: list[threading.Thread] = []
     try:
         with _signals_held():  # a pending SIGINT is delivered when this block ends
             for thread in threads:
                 thread.start()
-        for thread in threads:
-            thread.join()
+                started.append(thread)
+        for flag in exited:
+            flag.wait()
     except BaseException:
         stop.set()
-        for thread in threads:
-            _join_started(thread)
+        for thread, flag in zip(threads, exited, strict=True):
+            if thread in started:
+                flag.wait()
+            else:  # its start() was cut short (only where signals cannot be held back)
+                _join_started(thread)
         raise
+    finally:
+        for thread in started:
+            thread.join()
 
 
 _HELD = (signal.SIGINT, signal.SIGTERM)

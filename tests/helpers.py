@@ -52,19 +52,28 @@ def interrupt_after_first_point(proc, outdir, timeout: float = 120.0) -> str:
 def kernel_started(monkeypatch):
     """An event set when a KMC replica first enters a kernel call (``_Replica._kernel``, in
     any thread): the progress marker after which an interrupt finds the replicas running.
-    Its ``threads`` attribute collects the threads that made kernel calls."""
+    Its ``threads`` attribute collects the threads that made kernel calls, ``active`` counts
+    the calls in progress."""
     import threading
 
     from kinetic import kmc as kmc_module
 
     started = threading.Event()
     started.threads = set()
+    started.active = 0
+    lock = threading.Lock()
     real = kmc_module._Replica._kernel
 
     def marked(self, *args, **kwargs):
-        started.threads.add(threading.current_thread())
+        with lock:
+            started.threads.add(threading.current_thread())
+            started.active += 1
         started.set()
-        return real(self, *args, **kwargs)
+        try:
+            return real(self, *args, **kwargs)
+        finally:
+            with lock:
+                started.active -= 1
 
     monkeypatch.setattr(kmc_module._Replica, "_kernel", marked)
     return started

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import signal
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -170,7 +171,9 @@ def test_sigint_without_checkpoint_reaches_the_callers_handler(monkeypatch):
         assert sender.sent_at is not None, "the replicas never started"
         assert signal.getsignal(signal.SIGINT) is handler
         # the exception leaves the call only once the replicas' threads have stopped (at
-        # their next pause): none is left running, without waiting for it here
+        # their next pause): no kernel call in progress, no thread left running, without
+        # waiting for it here
+        assert started.active == 0
         assert started.threads and threading.main_thread() not in started.threads
         assert not [thread for thread in started.threads if thread.is_alive()]
         sender.join(10)
@@ -210,6 +213,38 @@ def test_sigint_while_the_workers_start_waits_for_them_and_stops_them(monkeypatc
         assert calls == [signal.SIGINT]
         assert len(workers) == 2, "the signal cut the workers' start-up short"
         assert not [thread for thread in workers if thread.is_alive()], workers
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def test_an_interrupt_while_the_caller_waits_propagates_after_the_threads_end():
+    """The pool's waiting survives an exception raised in it: the interrupt propagates only
+    once every worker has ended (here 0.2 s after ``stop``, its way to the next pause).
+    Waiting in ``Thread.join`` would not do: an exception raised inside it marks the running
+    thread as stopped (Python 3.11), and the interrupt would leave it running."""
+    from kinetic._ensemble import _run_threads
+
+    stop = threading.Event()
+    ended: list[bool] = []
+
+    def target():
+        stop.wait(30)
+        time.sleep(0.2)
+        ended.append(True)
+
+    def handler(signum, frame):
+        raise _Sentinel
+
+    def send():
+        time.sleep(0.3)  # the caller is waiting by then
+        signal.pthread_kill(threading.main_thread().ident, signal.SIGINT)
+
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        threading.Thread(target=send, daemon=True).start()
+        with pytest.raises(_Sentinel):
+            _run_threads(target, 1, stop)
+        assert stop.is_set() and ended == [True]
     finally:
         signal.signal(signal.SIGINT, previous)
 
