@@ -25,6 +25,87 @@ __all__ = ["FrustratedMobility", "Function", "Identity", "UserFunction"]
 
 _FD_STEP = np.finfo(float).eps ** (1.0 / 3.0)  # relative step of a centred difference
 
+#: steps of the ladder, powers of 2 (exact offsets): 1/16, 1/64, ... down to 2^-60
+_LADDER = 2.0 ** -np.arange(4, 61, 2)
+#: below ``floor`` the ladder goes this many binary orders further (a function whose scale
+#: is the distance d from an end is resolved by steps down to d / 4096)
+_DEPTH = 2.0**-12
+_OFFSETS_CENTRED = np.array([-2.0, -1.0, 0.0, 1.0, 2.0])
+_OFFSETS_ONE_SIDED = np.array([0.0, 1.0, 2.0, 3.0, 4.0])
+#: five-point weights: error O(h^4), except O(h^3) for the one-sided second derivative
+_WEIGHTS = {
+    (1, "centred"): np.array([1.0, -8.0, 0.0, 8.0, -1.0]) / 12.0,
+    (2, "centred"): np.array([-1.0, 16.0, -30.0, 16.0, -1.0]) / 12.0,
+    (1, "one-sided"): np.array([-25.0, 48.0, -36.0, 16.0, -3.0]) / 12.0,
+    (2, "one-sided"): np.array([35.0, -104.0, 114.0, -56.0, 11.0]) / 12.0,
+}
+
+
+def _differentiate(fn, u, order: int, floor: float) -> np.ndarray:
+    """The ``order``-th derivative (1 or 2) of ``fn`` at ``u``, by a ladder of differences.
+
+    ``fn`` is a vectorised function of [0, 1]; ``u`` is clipped to [0, 1] and moved at least
+    ``floor`` away from the ends (a derivative that is infinite at an end -- ``sqrt(u)`` at
+    0 -- is then the finite one at distance ``floor``; for a smooth ``fn`` the shift changes
+    the result by ``floor |fn''|``).  On every step ``h = 2^-4, 2^-6, ...`` of the ladder a
+    five-point stencil is taken whose nodes all lie in [0, 1]: centred where ``2 h`` fits
+    on both sides, else one-sided into the interior, so no node is ever clipped and the
+    steps, powers of 2, are exact.  The ladder runs down to ``max(distance, floor) / 4096``
+    (a function whose scale is the distance to an end, ``u**a``, ``(1 - u)**a``, is
+    resolved there).  The result is the finer estimate of the pair of consecutive steps
+    whose disagreement plus round-off bounds, relative to ``max(|estimate|, M)``, is
+    smallest (the step where truncation and round-off balance, found per point; relative,
+    because where ``fn`` is steep at an end the estimates grow as the step shrinks until it
+    resolves the distance to the end).  The round-off bound of a stencil is
+    ``eps sum|w| M / h^order`` with ``M`` the largest ``|fn|`` on the ladder's nodes so far,
+    which reach 1/4 away from ``u``: a formula can lose digits to cancellation
+    (``u**3 - 2*u**2 + u`` near 1), so its round-off is that of its terms, not its value.
+    """
+    u = np.clip(np.asarray(u, dtype=float), 0.0, 1.0)
+    best = np.full(u.size, np.nan)
+    index = np.flatnonzero(np.isfinite(u.ravel()))  # the points still on the ladder
+    at = u.ravel()[index]
+    if 0.0 < floor < 0.5:
+        at = np.clip(at, floor, 1.0 - floor)
+    distance = np.minimum(at, 1.0 - at)
+    inward = np.where(at <= 0.5, 1.0, -1.0)  # a one-sided stencil points into [0, 1]
+    lowest = np.maximum(distance, floor) * _DEPTH
+    previous = np.full(at.shape, np.nan)
+    previous_rounding = np.full(at.shape, np.inf)
+    best_error = np.full(at.shape, np.inf)
+    magnitude = np.zeros(at.shape)  # largest |fn| met so far, from 1/4 of u on
+    centred_w, one_sided_w = _WEIGHTS[order, "centred"], _WEIGHTS[order, "one-sided"]
+    centred_sum, one_sided_sum = np.abs(centred_w).sum(), np.abs(one_sided_w).sum()
+    eps = np.finfo(float).eps
+    for h in _LADDER:
+        if index.size == 0:
+            break
+        centred = 2.0 * h <= distance
+        offsets = np.where(centred[:, None], _OFFSETS_CENTRED, inward[:, None] * _OFFSETS_ONE_SIDED)
+        nodes = np.clip(at[:, None] + offsets * h, 0.0, 1.0)  # (a no-op but for round-off)
+        values = np.asarray(fn(nodes.ravel()), dtype=float).reshape(nodes.shape)
+        sign = np.where(centred, 1.0, inward) if order == 1 else 1.0  # (side h)^order
+        estimate = np.where(centred, values @ centred_w, values @ one_sided_w) * sign / h**order
+        np.maximum(magnitude, np.abs(values).max(axis=1), out=magnitude)
+        rounding = eps * np.where(centred, centred_sum, one_sided_sum) * magnitude / h**order
+        error = np.abs(estimate - previous) + rounding + previous_rounding
+        error /= np.maximum(np.abs(estimate), magnitude)  # relative (to M where it is ~0)
+        better = error < best_error
+        best[index[better]] = estimate[better]
+        best_error = np.where(better, error, best_error)
+        previous, previous_rounding = estimate, rounding
+        # done: at the ladder's foot, or past the distance to the end with the error grown
+        # 1000-fold over the best (round-off has taken over; it only grows from here)
+        keep = (h * 4.0 >= lowest) & ~((h * 16.0 <= distance) & (error > 1e3 * best_error))
+        if not np.all(keep):
+            index, at, distance, inward, lowest = (
+                a[keep] for a in (index, at, distance, inward, lowest)
+            )
+            previous, previous_rounding, best_error, magnitude = (
+                a[keep] for a in (previous, previous_rounding, best_error, magnitude)
+            )
+    return best.reshape(u.shape)
+
 
 class Function:
     """Abstract vectorised function of a density in [0, 1]."""
@@ -33,6 +114,10 @@ class Function:
         raise NotImplementedError
 
     def derivative(self, u: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def second_derivative(self, u: np.ndarray) -> np.ndarray:
+        """``self''(u)`` (the 1/L correction of :func:`kinetic.linear_noise` needs it)."""
         raise NotImplementedError
 
     def log(self, u: np.ndarray) -> np.ndarray:
@@ -73,6 +158,9 @@ class Identity(Function):
 
     def derivative(self, u):
         return np.ones_like(np.asarray(u, dtype=float))
+
+    def second_derivative(self, u):
+        return np.zeros_like(np.asarray(u, dtype=float))
 
     def log(self, u):
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -120,6 +208,16 @@ class FrustratedMobility(Function):
             out = self(u) * slope
         return np.where(hole > 0.0, out, 0.0)
 
+    def second_derivative(self, u):
+        """``g (s^2 + s')`` with ``s = (log g)' = -power/(1-u) - alpha/(1-u)^2``; 0 at u = 1."""
+        hole = 1.0 - np.clip(np.asarray(u, dtype=float), 0.0, 1.0)
+        safe = np.where(hole > 0.0, hole, 1.0)
+        slope = -self.power / safe - self.alpha / safe**2
+        curvature = -self.power / safe**2 - 2.0 * self.alpha / safe**3
+        with np.errstate(under="ignore", invalid="ignore", over="ignore"):
+            out = self(u) * (slope * slope + curvature)
+        return np.where(hole > 0.0, out, 0.0)
+
     def describe(self) -> dict:
         return {"kind": "frustrated", "d0": self.d0, "alpha": self.alpha, "power": self.power}
 
@@ -128,9 +226,10 @@ class FrustratedMobility(Function):
 class UserFunction(Function):
     """A user-supplied vectorised function, with an optional exact derivative and logarithm.
 
-    Without ``derivative_fn`` the derivative is a centred finite difference whose step is
-    relative to the distance from the nearer end of [0, 1] (see :meth:`derivative`); supply the
-    exact derivative for the best Jacobian.
+    Without ``derivative_fn`` the first and second derivatives are differences that stay inside
+    [0, 1] -- one-sided at the ends, the step chosen point by point, down to the distance from
+    the nearer end (see :meth:`derivative`): about 12 and 9 digits for a smooth ``fn``, the ends
+    included.  Supply the exact derivative for the best Jacobian and 1/L correction.
 
     ``log`` (used by the entropy, the Lyapunov functional and the stationary profiles) is
     ``log_fn`` when given.  Otherwise it is ``np.log(fn(u))``, and where ``fn(u)`` is below
@@ -168,24 +267,31 @@ class UserFunction(Function):
         return np.asarray(self.fn(u), dtype=float) * np.ones_like(u)
 
     def derivative(self, u, *, floor: float = 1e-12):
-        """``fn'(u)``: ``derivative_fn`` if given, else a centred difference.
+        """``fn'(u)``: ``derivative_fn`` if given, else differences of ``fn`` inside [0, 1].
 
-        The step is ``eps^(1/3) * max(min(|u|, |1 - u|), floor)``, at least 16 ulps of ``u``:
-        relative to the distance from the nearer end of [0, 1], taken at the unclipped ``u``
-        (a state that strayed below 0 gets the slope of the clipped function it sees there).
-        A fixed step is wrong by orders of magnitude where ``fn`` is steep near an end: for
-        ``fn = u**a``, a < 1, a step 1e-7 gives ``(u + 1e-7)**(a - 1)`` on a plane holding
-        ``u << 1e-7``, and the stiff solvers' Newton iterations then diverge.  ``floor``: the
-        smallest distance resolved (the master-equation solver passes its ``atol``).
+        ``u`` is clipped to [0, 1] (a state that strayed outside gets the one-sided slope at
+        the end it left).  Without ``derivative_fn`` the slope is the best of a ladder of
+        five-point differences with exact power-of-2 steps (``_differentiate``): centred
+        where the stencil fits in [0, 1], one-sided into the interior at the ends (no node is
+        clipped), the step chosen per point where truncation and round-off balance, down to
+        ``max(distance from the nearer end, floor) / 4096`` -- so a function whose scale is
+        that distance (``u**a``, ``(1 - u)**a``) is resolved, and a smooth one keeps about
+        12 digits everywhere, the ends included.  ``floor``: the smallest distance from an
+        end resolved; closer points get the slope at distance ``floor`` (an ``fn'`` infinite
+        at the end is then finite; the master-equation solver passes its ``atol``).
         """
         if self.derivative_fn is not None:
             u = np.clip(np.asarray(u, dtype=float), 0.0, 1.0)
             return np.asarray(self.derivative_fn(u), dtype=float) * np.ones_like(u)
-        u = np.asarray(u, dtype=float)
-        h = _FD_STEP * np.maximum(np.minimum(np.abs(u), np.abs(1.0 - u)), floor)
-        h = np.maximum(h, 16.0 * np.finfo(float).eps * np.abs(u))  # a few ulps of u, near 1
-        hi, lo = u + h, u - h
-        return (self(hi) - self(lo)) / (hi - lo)
+        return _differentiate(self, u, 1, floor)
+
+    def second_derivative(self, u, *, floor: float = 1e-12):
+        """``fn''(u)``: the ladder of :meth:`derivative` applied to ``derivative_fn`` if
+        given, else its second-derivative stencils applied to ``fn`` (about 9 digits for a
+        smooth ``fn``, 12 from an exact ``derivative_fn``)."""
+        if self.derivative_fn is not None:
+            return _differentiate(self.derivative, u, 1, floor)
+        return _differentiate(self, u, 2, floor)
 
     def describe(self) -> dict:
         return {

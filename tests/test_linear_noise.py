@@ -243,3 +243,27 @@ def test_stationary_bad_input():
         linear_noise_stationary(Model.monodisperse(5, 0.5, 1.0), 2.0, capacity=-1)
     with pytest.raises(ValueError, match="model must be"):
         linear_noise(None, [0.1], [1.0], capacity=3)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="system_size._derivatives differences a user function itself with a step 1e-10 "
+    "at the ends; it must call Function.second_derivative (lna's rewrite of system_size.py)",
+)
+def test_general_model_without_derivatives_matches_the_identical_monodisperse_model():
+    """Paper Eq. (16) with the monodisperse f and g written out by hand, no derivatives given:
+    the same 1/L correction and covariance as the closed-form model to 1e-7 (measured 1.3e-9
+    with Function.second_derivative, the same as with exact df, dg: the mean-field solve's
+    rtol is the limit; 2.9e-4 with the old in-place difference), on a column with full planes."""
+    alpha = 1.0
+    mono = Model.monodisperse(10, 0.5, alpha)
+    general = Model.general(
+        10, 0.5, lambda r: r, lambda r: (1 - r) * np.exp(-alpha / np.maximum(1 - r, 1e-300))
+    )
+    rho = np.r_[np.full(4, 1.0), np.full(3, 0.5), np.zeros(3)]
+    expected = linear_noise(mono, rho, [1.0, 10.0, 100.0], capacity=20)
+    got = linear_noise(general, rho, [1.0, 10.0, 100.0], capacity=20)
+    scale = np.abs(expected.correction).max()
+    np.testing.assert_allclose(got.correction, expected.correction, rtol=0, atol=1e-7 * scale)
+    cov_scale = np.abs(expected.covariance).max()
+    np.testing.assert_allclose(got.covariance, expected.covariance, rtol=0, atol=1e-7 * cov_scale)

@@ -649,3 +649,23 @@ def test_auto_follows_the_documented_rule(model, expected):
     rho0[:, :10] = 0.2
     traj = solve_master(model, rho0, [1e-3])
     assert traj.stats["method"] == traj.metadata["method"] == expected
+
+
+def test_jacobian_of_a_general_model_matches_the_identical_monodisperse_one_at_full_planes():
+    """Paper Eq. (16) with f = rho and the monodisperse g written out by hand, without
+    derivatives: its finite-difference Jacobian equals the closed-form one to 1e-12 of its
+    scale on a column with full (rho = 1), half-full and empty planes (the old centred
+    difference, clipped at rho = 1, was off by 0.2 there)."""
+    alpha = 1.0
+    mono = Model.monodisperse(10, 0.5, alpha)
+    general = Model.general(
+        10, 0.5, lambda r: r, lambda r: (1 - r) * np.exp(-alpha / np.maximum(1 - r, 1e-300))
+    )
+    rho = np.r_[np.full(4, 1.0), np.full(3, 0.5), 1e-9, 0.0, 0.0]
+    expected = kinetic.master._MasterSystem(mono, mono.x)
+    system = kinetic.master._MasterSystem(general, general.x)
+    y = expected.pack(mono.as_density(rho))
+    reference = expected.jacobian(0.0, y).toarray()
+    np.testing.assert_allclose(
+        system.jacobian(0.0, y).toarray(), reference, rtol=0, atol=1e-12 * np.abs(reference).max()
+    )

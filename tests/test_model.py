@@ -482,3 +482,56 @@ def test_general_model_uses_exact_logs_when_given():
     np.testing.assert_allclose(exact.species[0].mobility.log(u), np.log1p(-u), rtol=1e-15)
     plain = Model.general(3, 0.5, f, g)
     assert plain.species[0].activity.log(u)[0] == -np.inf
+
+
+# ------------------------------------------------------------- derivatives of user functions
+_ENDS = np.array([0.0, 1e-9, 0.5, 1.0 - 1e-9, 1.0])
+_POLYNOMIALS = {  # f, f', f'' written out by hand; degrees 1 to 4
+    "1 - u": (lambda u: 1 - u, lambda u: -1 + 0 * u, lambda u: 0 * u),
+    "(1 - u)^2": (lambda u: (1 - u) ** 2, lambda u: -2 * (1 - u), lambda u: 2 + 0 * u),
+    "u(1 - u)^2": (
+        lambda u: u**3 - 2 * u**2 + u,
+        lambda u: (3 * u - 1) * (u - 1),
+        lambda u: 6 * u - 4,
+    ),
+    "1 + u^2/3": (lambda u: 1 + u**2 / 3, lambda u: 2 * u / 3, lambda u: 2 / 3 + 0 * u),
+    "u^4 - u": (lambda u: u**4 - u, lambda u: 4 * u**3 - 1, lambda u: 12 * u**2),
+}
+
+
+def test_user_function_derivative_of_the_issue_is_exact_at_the_ends():
+    """The issue's numbers: the old step underflowed at 0 (slope 0) and the clipped centred
+    difference at 1 still divided by 2h (slope -1/2); (1 - u)^2 had f''(0) = -1.6e10."""
+    from kinetic.functions import UserFunction
+
+    slope = UserFunction(lambda u: 1 - u).derivative([0, 1e-9, 0.5, 1])
+    np.testing.assert_allclose(slope, [-1.0, -1.0, -1.0, -1.0], rtol=1e-12)
+    curvature = UserFunction(lambda u: (1 - u) ** 2).second_derivative(_ENDS)
+    np.testing.assert_allclose(curvature, 2.0, rtol=1e-9)
+
+
+@pytest.mark.parametrize("name", list(_POLYNOMIALS))
+def test_user_function_derivatives_of_polynomials_near_and_at_the_ends(name):
+    """First and second derivatives to 1e-8 of the function's scale at 0, 1e-9, 1/2, 1 - 1e-9
+    and 1, from the function alone and (second) from its exact derivative."""
+    from kinetic.functions import UserFunction
+
+    f, df, ddf = _POLYNOMIALS[name]
+    plain, exact = UserFunction(f), UserFunction(f, derivative_fn=df)
+    np.testing.assert_allclose(plain.derivative(_ENDS), df(_ENDS), rtol=0, atol=1e-8)
+    np.testing.assert_allclose(plain.second_derivative(_ENDS), ddf(_ENDS), rtol=0, atol=1e-8)
+    np.testing.assert_allclose(exact.second_derivative(_ENDS), ddf(_ENDS), rtol=0, atol=1e-10)
+
+
+def test_second_derivatives_of_the_built_in_functions():
+    """Identity'' = 0; the frustrated mobility's closed form against differences of its own
+    closed-form first derivative (the ladder of kinetic.functions), 1e-9 of its scale."""
+    from kinetic.functions import FrustratedMobility, Identity, UserFunction
+
+    np.testing.assert_array_equal(Identity().second_derivative(_ENDS), 0.0)
+    u = np.r_[0.0, 1e-9, np.linspace(0.01, 0.99, 50), 1 - 1e-6, 1.0]
+    for mobility in (FrustratedMobility(1.0, 1.0, 1.0), FrustratedMobility(2.0, 0.5, 3.0)):
+        differenced = UserFunction(mobility, derivative_fn=mobility.derivative)
+        expected = differenced.second_derivative(u)
+        scale = np.max(np.abs(expected))
+        np.testing.assert_allclose(mobility.second_derivative(u), expected, atol=1e-9 * scale)
