@@ -179,10 +179,12 @@ def memory_axes(ax, branches: pd.DataFrame, samples: pd.DataFrame | None = None,
             ])  # fmt: skip
             sem = standard_error(diff, axis=1)
             mean = diff.mean(axis=1)
+            replicas = diff.shape[1]
         else:
             mean = group["bulk_density"].to_numpy() - ref["bulk_density"].to_numpy()
             sem = np.hypot(group["sem"].to_numpy(), ref["sem"].to_numpy())
-        z = z_score(mean, 0.0, sem)
+            replicas = None  # (each branch's sem has its own ensemble)
+        z = z_score(mean, 0.0, sem, replicas=replicas)
         ax.plot(x, z, ls=style["ls"], marker=">" if direction == "up" else "<", ms=5,
                 color=style["color"], lw=min(style["lw"], 2.0), label=style["label"])  # fmt: skip
     ax.set_xlabel(GRAVITY)

@@ -77,12 +77,10 @@ def z_grid_axes(ax, summary: pd.DataFrame, observable: str = "bulk_density"):
     title = f"(a) z-score of the final {name}, (KMC - master eq.) / sem"
     if len(keys) >= 2:
         first, second = keys[0], keys[1]
-        table = data.groupby([second, first])["z"].agg(
-            lambda z: z.abs().max() * np.sign(z.iloc[z.abs().argmax()])
-        )
+        table = data.groupby([second, first])["z"].agg(_signed_largest)
         table = table.unstack(first)  # fmt: skip
         values = table.to_numpy(float)
-        bound = max(3.0, float(np.nanmax(np.abs(values))))
+        bound = max(3.0, float(np.nanmax(np.abs(values), initial=0.0)))
         mesh = ax.imshow(values, origin="lower", cmap="RdBu_r", aspect="auto",
                          norm=TwoSlopeNorm(0.0, -bound, bound))  # fmt: skip
         for (j, i), z in np.ndenumerate(values):
@@ -108,13 +106,19 @@ def z_grid_axes(ax, summary: pd.DataFrame, observable: str = "bulk_density"):
     return ax
 
 
+def _signed_largest(z: pd.Series) -> float:
+    """The z of largest magnitude, with its sign; NaN if every z is (too few replicas)."""
+    z = z.dropna()
+    return float(z.iloc[z.abs().argmax()]) if len(z) else np.nan
+
+
 def plane_z_axes(ax, outdir: Path, keys: list[str]):
     """The z-scores of every plane (sem > 0) and time at each point (points/<slug>.csv)."""
     points = pd.read_csv(outdir / "points.csv")
     labels = []
     for i, row in points.iterrows():
         frame = pd.read_csv(outdir / "points" / f"{row['slug']}.csv")
-        z = frame.loc[frame["sem"] > 0, "z"].to_numpy(float)
+        z = frame.loc[(frame["sem"] > 0) & frame["z"].notna(), "z"].to_numpy(float)
         spread = np.linspace(-0.3, 0.3, z.size) if z.size > 1 else np.zeros(z.size)
         ax.plot(i + spread, z, "o", ms=2.5, mfc="none", color="#0072B2", alpha=0.7)
         rms = float(np.sqrt(np.mean(z**2))) if z.size else np.nan

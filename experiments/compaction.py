@@ -223,17 +223,19 @@ def _kmc_frame(protocol: str, solver: str, model, kmc, lowest: int) -> pd.DataFr
 def _with_z(data: pd.DataFrame, capacity: int, replicas: dict[str, int]) -> pd.DataFrame:
     """``<name>_z`` of every KMC row: (KMC mean - ODE) / sem at the same protocol and time
     (:func:`kinetic.z_score`, whose sem = 0 case - no replica has moved yet - uses the
-    resolution of one grain in the run's replicas, 1 / (L R)); NaN on the ODE's rows."""
+    resolution of one grain in the run's replicas, 1 / (L R)); NaN on the ODE's rows and from
+    fewer than ``kinetic.comparison.MIN_REPLICAS_FOR_Z`` replicas (the exact chain's 2)."""
     ode = data[data["solver"] == "ode"].set_index(["protocol", "time"])
     kmc = (data["solver"] != "ode").to_numpy()
     at = pd.MultiIndex.from_frame(data.loc[kmc, ["protocol", "time"]])
-    resolution = 1.0 / (capacity * data.loc[kmc, "solver"].map(replicas).to_numpy())
+    counts = data.loc[kmc, "solver"].map(replicas).to_numpy()
+    resolution = 1.0 / (capacity * counts)
     out = data.copy()
     for key in [c[: -len("_sem")] for c in data.columns if c.endswith("_sem")]:
         z = np.full(len(out), np.nan)
         mean, sem = out.loc[kmc, key].to_numpy(), out.loc[kmc, f"{key}_sem"].to_numpy()
         reference = ode[key].reindex(at).to_numpy()
-        z[kmc] = z_score(mean, reference, sem, resolution=resolution)
+        z[kmc] = z_score(mean, reference, sem, resolution=resolution, replicas=counts)
         out[f"{key}_z"] = z
     return out
 

@@ -128,14 +128,17 @@ def run(ctx: RunContext) -> None:
         parts.append(frame)
     profiles = pd.concat(parts, ignore_index=True)
     profiles["corrected"] = profiles["mean_field"] + profiles["correction"]
-    # z defined on every plane (also where every replica agrees: kinetic.z_score)
+    # z defined on every plane (also where every replica agrees: kinetic.z_score), NaN from
+    # fewer than kinetic.comparison.MIN_REPLICAS_FOR_Z replicas
     resolution = 1.0 / (profiles["capacity"] * replicas)
     mean, sem = profiles["mean"], profiles["sem"]
-    profiles["z"] = z_score(mean, profiles["ode"], sem, resolution=resolution)
-    profiles["z_corrected"] = z_score(mean, profiles["corrected"], sem, resolution=resolution)
+    profiles["z"] = z_score(mean, profiles["ode"], sem, resolution=resolution, replicas=replicas)
+    profiles["z_corrected"] = z_score(
+        mean, profiles["corrected"], sem, resolution=resolution, replicas=replicas
+    )
     # standard error of a Gaussian sample's standard deviation, sigma / sqrt(2 (R - 1))
     std_se = profiles["theory_std"] / np.sqrt(2.0 * (replicas - 1))
-    z_std = z_score(profiles["std"], profiles["theory_std"], std_se)
+    z_std = z_score(profiles["std"], profiles["theory_std"], std_se, replicas=replicas)
     root = np.sqrt(profiles["capacity"])
     profiles["scaled_std"] = root * profiles["std"]
     profiles["theory_scaled_std"] = root * profiles["theory_std"]

@@ -141,7 +141,7 @@ def run(ctx: RunContext) -> None:
     n_rep = kmc_index.shape[0]
     kmc_mean, kmc_sem = kmc_index.mean(axis=0), standard_error(kmc_index)
     # the ODE is observed at every KMC time: the discrepancy in standard errors
-    kmc_z = z_score(kmc_mean, index_ode[np.searchsorted(times, kmc_times)], kmc_sem)
+    kmc_z = z_score(kmc_mean, index_ode[np.searchsorted(times, kmc_times)], kmc_sem, replicas=n_rep)
     time_frame = pd.concat([
         pd.DataFrame({"source": "ode", "time": times, "segregation_index": index_ode,
                       "sem": np.nan, "z": np.nan}),

@@ -102,7 +102,10 @@ def _profiles(kmc: Trajectory, ode: np.ndarray) -> pd.DataFrame:
     frame["sem"] = sem.ravel()
     frame["ode"] = ode.ravel()
     resolution = 1.0 / (kmc.metadata["capacity"] * kmc.metadata["replicas"])  # one grain
-    frame["z"] = z_score(frame["mean"], frame["ode"], frame["sem"], resolution=resolution)
+    frame["z"] = z_score(
+        frame["mean"], frame["ode"], frame["sem"], resolution=resolution,
+        replicas=kmc.metadata["replicas"],
+    )  # fmt: skip
     return frame
 
 
@@ -120,5 +123,9 @@ def _observables(kmc: Trajectory, ode: dict, model) -> pd.DataFrame:
                 "kmc": stats.mean[:, j], "kmc_sem": stats.sem[:, j], "ode": exact[:, j],
             }))  # fmt: skip
     frame = pd.concat(parts, ignore_index=True)
-    frame["z"] = z_score(frame["kmc"], frame["ode"], frame["kmc_sem"])
+    # sem = 0 (every replica alike): the resolution of one grain, as for the profiles
+    resolution = 1.0 / (kmc.metadata["capacity"] * stats.n)
+    frame["z"] = z_score(
+        frame["kmc"], frame["ode"], frame["kmc_sem"], resolution=resolution, replicas=stats.n
+    )
     return frame

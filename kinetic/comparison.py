@@ -17,6 +17,36 @@ that density:
 With ``resolution = 0`` (unknown) z is 0 where ``mean == reference`` (to round-off, a relative
 1e-12) and ``+-inf`` where they differ.  A NaN standard error (fewer than two replicas)
 gives NaN.  No warning is raised.
+
+Two rules keep z to what it can mean:
+
+* **A spread below round-off is no spread.**  Replicas that all hold the same value give a
+  computed standard error of a few ulps, not 0 (the mean of n equal floats is rounded, and
+  an observable computed from equal states can differ in its last bit): ~1e-17, and z of
+  1e13.  :func:`standard_error` and :func:`standard_error_of_moments` return exactly 0 where
+  the standard error is at most :data:`ROUND_OFF` ``= 2^-40 ~ 9.1e-13`` times ``|mean|``.
+  That bound is 4096 ulps: above the rounding of a pairwise-summed mean of any number of
+  replicas, and far below the smallest spread grains can make -- one grain in one of R
+  replicas at capacity L moves a density by 1/L and gives a standard error ``1/(L R)``,
+  at least ``2^-40`` of a density <= 1 unless ``L R > 1.1e12``.  The sem = 0 rule then
+  applies.
+* **Too few replicas, no z.**  ``(mean - reference) / sem`` from R replicas follows
+  Student's t with R - 1 degrees of freedom, not a normal law (for normal replicas; grain
+  counts are worse).  Its tails (two-sided, under the null)::
+
+      R            2      3      4      6      8     12     16     24    normal
+      P(|t| > 3)  0.20  0.095  0.058  0.030  0.020  0.012  0.009  0.006  0.0027
+      P(|t| > 4)  0.16  0.057  0.028  0.010  0.0052 0.0021 0.0012 0.0006 6.3e-5
+      P(|t| > 1e3) 6e-4  1e-6   2e-9  2e-14  3e-19  1e-28  1e-37  8e-55    0
+      Var(t)       inf    inf    3.0   1.67   1.40   1.22   1.15   1.10   1
+
+  At R = 2 a |z| of 1000 happens once in 1600 values (the exact chain's 2-replica runs
+  showed 4665), and below R = 4 the variance of z is infinite.  :func:`z_score` given
+  ``replicas`` returns NaN below :data:`MIN_REPLICAS_FOR_Z` ``= 8``: the first R at which
+  the variance of z, ``(R - 1)/(R - 3)``, is at most 1.4 (an rms z at most 1.18), where
+  |z| > 4 comes once in 190 values and a |z| above 1e3 is impossible in practice (3e-19)
+  -- so a large z means a discrepancy.
+  :func:`compare` and every study pass their replica counts.
 """
 
 from __future__ import annotations
@@ -27,7 +57,19 @@ from numpy.typing import ArrayLike
 
 from .trajectory import Trajectory
 
-__all__ = ["compare", "standard_error", "standard_error_of_moments", "z_score"]
+__all__ = [
+    "MIN_REPLICAS_FOR_Z",
+    "ROUND_OFF",
+    "compare",
+    "standard_error",
+    "standard_error_of_moments",
+    "z_score",
+]
+
+#: a standard error at most this fraction of ``|mean|`` is round-off: exactly 0 (2^-40)
+ROUND_OFF = 2.0**-40
+#: fewer replicas than this give z = NaN (Student's t tails; see the module docstring)
+MIN_REPLICAS_FOR_Z = 8
 
 
 def standard_error(samples: ArrayLike, axis: int = 0) -> np.ndarray:
@@ -43,26 +85,34 @@ def standard_error(samples: ArrayLike, axis: int = 0) -> np.ndarray:
     Returns
     -------
     ndarray
-        ``std(ddof=1) / sqrt(n)``, the shape of ``samples`` without ``axis``; NaN if n < 2.
+        ``std(ddof=1) / sqrt(n)``, the shape of ``samples`` without ``axis``; exactly 0 where
+        it is at most :data:`ROUND_OFF` times ``|mean|`` (samples equal to round-off); NaN if
+        n < 2.
     """
     samples = np.asarray(samples, dtype=float)
     n = samples.shape[axis]
     if n < 2:
         return np.full(np.delete(samples.shape, axis), np.nan)
-    return samples.std(axis=axis, ddof=1) / np.sqrt(n)
+    sem = samples.std(axis=axis, ddof=1) / np.sqrt(n)
+    return _round_off_is_zero(sem, samples.mean(axis=axis))
 
 
-def standard_error_of_moments(n: int, m2: ArrayLike) -> np.ndarray:
+def _round_off_is_zero(sem: np.ndarray, mean: np.ndarray) -> np.ndarray:
+    return np.where(sem <= ROUND_OFF * np.abs(mean), 0.0, sem)
+
+
+def standard_error_of_moments(n: int, m2: ArrayLike, mean: ArrayLike) -> np.ndarray:
     """Standard error of the mean of ``n`` samples from their sum of squared deviations.
 
     The same quantity as :func:`standard_error`, from the moments that blocks of replicas
     computed apart and combined exactly (the sweep's ``Moments``): ``sqrt(m2 / (n - 1) / n)``
-    with ``m2 = sum (sample - mean)^2``; NaN where n < 2.
+    with ``m2 = sum (sample - mean)^2``, exactly 0 where it is at most :data:`ROUND_OFF`
+    times ``|mean|`` (``mean``: the samples' mean, broadcastable); NaN where n < 2.
     """
     m2 = np.asarray(m2, dtype=float)
     if n < 2:
         return np.full(np.shape(m2), np.nan)
-    return np.sqrt(m2 / (n - 1) / n)
+    return _round_off_is_zero(np.sqrt(m2 / (n - 1) / n), np.asarray(mean, dtype=float))
 
 
 def z_score(
@@ -71,6 +121,7 @@ def z_score(
     sem: ArrayLike | pd.Series,
     *,
     resolution: ArrayLike = 0.0,
+    replicas: ArrayLike | None = None,
 ) -> np.ndarray | pd.Series:
     """``(mean - reference) / sem``, with ``sem = 0`` defined by the ensemble's resolution.
 
@@ -81,19 +132,27 @@ def z_score(
     resolution : float or array_like
         The smallest change of the mean the ensemble can show, >= 0 (``1 / (L R)`` for the
         mean density of R replicas at capacity L; see the module docstring); broadcastable.
+    replicas : int or array_like, optional
+        The number of replicas behind each ``mean`` (broadcastable): z is NaN where it is
+        below :data:`MIN_REPLICAS_FOR_Z` (see the module docstring).  None: not checked.
 
     Returns
     -------
     ndarray or Series
         z everywhere: finite where ``sem > 0``, or where ``sem = 0`` and ``resolution > 0``;
         0 / ``+-inf`` where ``sem = 0``, ``resolution = 0`` and the values agree / differ;
-        NaN where ``sem`` is NaN.
+        NaN where ``sem`` is NaN or there are fewer than ``MIN_REPLICAS_FOR_Z`` replicas.
     """
     r = np.asarray(resolution, dtype=float)
     if not np.all(np.isfinite(r) & (r >= 0)):
         raise ValueError(f"resolution must be finite numbers >= 0, got {resolution!r}")
+    if replicas is not None:
+        counts = np.asarray(replicas, dtype=float)
+        if not np.all(np.isfinite(counts) & (counts >= 0) & (counts == np.round(counts))):
+            raise ValueError(f"replicas must be whole numbers >= 0, got {replicas!r}")
     index = mean.index if isinstance(mean, pd.Series) else None
     m, ref, s = (np.asarray(a, dtype=float) for a in (mean, reference, sem))
+    s = _round_off_is_zero(s, m)  # whoever computed it
     diff = m - ref
     floor = np.sqrt(r * np.maximum(np.abs(m), np.abs(ref)))
     scale = np.where(s > 0, s, floor)
@@ -102,6 +161,8 @@ def z_score(
     # equal to round-off (the same start computed two ways): no discrepancy at all
     z = np.where(np.abs(diff) <= 1e-12 * np.maximum(np.abs(m), np.abs(ref)), 0.0, z)
     z = np.where(np.isnan(s) | np.isnan(diff), np.nan, z)
+    if replicas is not None:
+        z = np.where(counts < MIN_REPLICAS_FOR_Z, np.nan, z)
     return pd.Series(z, index=index) if index is not None else z
 
 
@@ -121,7 +182,8 @@ def compare(ensemble: Trajectory, reference) -> pd.DataFrame:
     -------
     DataFrame
         ``time, plane, species, mean, sem, reference, z`` (densities in occupied fraction,
-        z in standard errors), the row order of :meth:`Trajectory.to_frame`.
+        z in standard errors; NaN from fewer than :data:`MIN_REPLICAS_FOR_Z` replicas, or
+        an unknown count), the row order of :meth:`Trajectory.to_frame`.
     """
     if ensemble.sem is None:
         raise ValueError("ensemble must be a KMC Trajectory with a standard error (sem)")
@@ -137,5 +199,8 @@ def compare(ensemble: Trajectory, reference) -> pd.DataFrame:
     resolution = 1.0 / (capacity * replicas) if capacity and replicas else 0.0
     frame = ensemble.to_frame().rename(columns={"density": "mean"})
     frame["reference"] = np.transpose(values, (1, 0, 2)).ravel()
-    frame["z"] = z_score(frame["mean"], frame["reference"], frame["sem"], resolution=resolution)
+    frame["z"] = z_score(
+        frame["mean"], frame["reference"], frame["sem"], resolution=resolution,
+        replicas=replicas if replicas else 0,
+    )  # fmt: skip
     return frame

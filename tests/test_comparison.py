@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pandas as pd
 import pytest
 
 import kinetic
-from kinetic import compare, standard_error, z_score
+from kinetic import compare, experiments, standard_error, z_score
 
 
 def test_z_is_the_ratio_where_the_standard_error_is_positive():
@@ -86,3 +88,93 @@ def test_compare_refuses_a_mismatched_reference():
         compare(kmc, ode)
     with pytest.raises(ValueError, match="sem"):
         compare(ode, ode)
+
+
+# ------------------------------------------------------------- round-off and few replicas
+def _replicas_equal_to_round_off(values, replicas=16):
+    """``replicas`` copies of ``values`` (last axis), every third one a last bit higher: what
+    an observable computed from equal states can look like (observed: sem 1.1e-16 at 0.965)."""
+    out = np.tile(np.asarray(values, dtype=float), (replicas, 1))
+    out[::3] = np.nextafter(out[::3], np.inf)
+    return out
+
+
+def test_replicas_equal_to_round_off_have_a_standard_error_of_exactly_zero():
+    samples = _replicas_equal_to_round_off([0.965, 0.37, 101.5475, 1.0, 0.0])
+    naive = samples.std(axis=0, ddof=1) / 4.0
+    assert np.all(naive[:4] > 0) and np.all(naive[:4] < 1e-13)  # the case: ~1e-17, not 0
+    np.testing.assert_array_equal(standard_error(samples), 0.0)
+
+    from kinetic.comparison import ROUND_OFF, standard_error_of_moments
+    from kinetic.workflow.sweep.results import Moments
+
+    # the sweep's moments, combined block by block, give 0 too
+    blocks = [Moments.of(samples[i : i + 4]) for i in range(0, 16, 4)]
+    total = blocks[0]
+    for block in blocks[1:]:
+        total = total.combine(block)
+    np.testing.assert_array_equal(total.sem, 0.0)
+    np.testing.assert_array_equal(standard_error_of_moments(16, total.m2, total.mean), 0.0)
+    # the bound sits far below one grain: a spread of one grain in one replica is kept,
+    # even at L R = 1e11 (one grain of capacity 1e6 in one of 1e5 replicas)
+    L, R = 10**6, 10**5
+    one_grain = np.full(R, 0.5)
+    one_grain[0] += 1.0 / L
+    sem = standard_error(one_grain)
+    assert sem == pytest.approx(1.0 / (L * R), rel=1e-3) and sem > ROUND_OFF * 0.5
+
+
+def test_z_of_replicas_equal_to_round_off_uses_the_resolution_not_the_round_off():
+    """The issue: kinetic.compare on a 16-replica run gave z = 1.2e12 where every replica held
+    the same value.  Now sem = 0 and the one-grain resolution 1/(L R) applies."""
+    L, R = 100, 16
+    values = np.array([0.37, 1.0, 0.0])
+    samples = _replicas_equal_to_round_off(values, R)[:, None, None, :]  # (R, T, S, K)
+    kmc = kinetic.Trajectory(
+        times=np.array([1.0]), density=samples.mean(axis=0), species=("grain",),
+        metadata={"capacity": L, "replicas": R}, sem=standard_error(samples), replicas=samples,
+    )  # fmt: skip
+    reference = values + np.array([0.5, 0.0, 0.0]) / L  # half a grain more in plane 0
+    frame = compare(kmc, reference[None, None, :])
+    expected = -0.5 / L / np.sqrt(reference[0] / (L * R))  # the Poisson error of 1/(L R)
+    np.testing.assert_allclose(frame["z"], [expected, 0.0, 0.0], atol=1e-12)
+
+
+def test_z_is_nan_from_fewer_than_the_minimum_number_of_replicas():
+    from kinetic.comparison import MIN_REPLICAS_FOR_Z
+
+    assert MIN_REPLICAS_FOR_Z == 8
+    z = z_score([1.0, 1.0, 1.0], [0.0, 0.0, 0.0], [0.5, 0.5, 0.5], replicas=[2, 7, 8])
+    assert np.isnan(z[0]) and np.isnan(z[1]) and z[2] == pytest.approx(2.0)
+    assert z_score(1.0, 0.0, 0.5) == pytest.approx(2.0)  # replicas not given: not checked
+    # compare reads the count from the run's metadata
+    model = kinetic.Model.monodisperse(6, 0.5)
+    rho0 = np.array([0.5, 0.5, 0.5, 0.0, 0.0, 0.0])
+    few = kinetic.simulate_kmc(model, rho0, [1.0], capacity=10, replicas=4, seed=1)
+    ode = kinetic.solve_master(model, rho0, [1.0], top_tolerance=1.0)
+    frame = compare(few, ode)
+    assert frame["z"].isna().all() and (frame["sem"] > 0).any()
+    for bad in (-1, 2.5, np.nan):
+        with pytest.raises(ValueError, match="replicas must be"):
+            z_score(1.0, 0.0, 0.5, replicas=bad)
+
+
+def _z_columns(frame: pd.DataFrame) -> list[str]:
+    """``z``, ``<name>_z``, ``z_<name>`` and ``<a>_z_<b>`` (max_abs_z_std, rms_z, ...)."""
+    return [c for c in frame.columns if re.search(r"(^|_)z($|_)", c)]
+
+
+@pytest.mark.parametrize("study", experiments.STUDIES)
+def test_no_round_off_z_in_any_csv_of_a_smoke_run(smoke_run, study):
+    """The issue: the compaction smoke run's lowest_planes_density_z reached 1.8e13, a sem of
+    1e-16 where every replica held the same value.  No z column of any CSV a study writes
+    (parts included) may exceed 1e3: with >= 8 replicas chance does not reach it (3e-19)."""
+    worst = {}
+    for path in sorted(smoke_run(study).rglob("*.csv")):
+        frame = pd.read_csv(path)
+        for column in _z_columns(frame):
+            values = pd.to_numeric(frame[column], errors="coerce").abs()
+            worst[f"{path.name}:{column}"] = values.max()
+            assert not (values > 1e3).any(), (path, column, frame.loc[values > 1e3])
+    if study in {"kmc_vs_ode", "compaction", "segregation", "sweep"}:  # they write z columns
+        assert worst and any(np.isfinite(list(worst.values()))), worst

@@ -44,8 +44,8 @@ class Moments:
 
     @property
     def sem(self) -> np.ndarray:
-        """Standard error of the mean (NaN for a single sample)."""
-        return standard_error_of_moments(self.n, self.m2)
+        """Standard error of the mean (NaN for a single sample; 0 below round-off)."""
+        return standard_error_of_moments(self.n, self.m2, self.mean)
 
 
 def replica_observables(model, replicas: np.ndarray) -> dict[str, np.ndarray]:
