@@ -27,9 +27,10 @@ _FD_STEP = np.finfo(float).eps ** (1.0 / 3.0)  # relative step of a centred diff
 
 #: steps of the ladder, powers of 2 (exact offsets): 1/16, 1/64, ... down to 2^-60
 _LADDER = 2.0 ** -np.arange(4, 61, 2)
-#: below ``floor`` the ladder goes this many binary orders further (a function whose scale
-#: is the distance d from an end is resolved by steps down to d / 4096)
-_DEPTH = 2.0**-12
+#: the ladder's foot: ``max(d / 2^12, floor / 2^18)`` at a distance d from the nearer end; a
+#: function whose scale is d is resolved by steps of ``d / 2^12`` (the five-point stencils'
+#: truncation, ``(h / d)^3`` to ``(h / d)^4``, is then below 1e-10), down to d = floor / 64
+_DEPTH, _FLOOR_DEPTH = 2.0**-12, 2.0**-18
 _OFFSETS_CENTRED = np.array([-2.0, -1.0, 0.0, 1.0, 2.0])
 _OFFSETS_ONE_SIDED = np.array([0.0, 1.0, 2.0, 3.0, 4.0])
 #: five-point weights: error O(h^4), except O(h^3) for the one-sided second derivative
@@ -44,32 +45,33 @@ _WEIGHTS = {
 def _differentiate(fn, u, order: int, floor: float) -> np.ndarray:
     """The ``order``-th derivative (1 or 2) of ``fn`` at ``u``, by a ladder of differences.
 
-    ``fn`` is a vectorised function of [0, 1]; ``u`` is clipped to [0, 1] and moved at least
-    ``floor`` away from the ends (a derivative that is infinite at an end -- ``sqrt(u)`` at
-    0 -- is then the finite one at distance ``floor``; for a smooth ``fn`` the shift changes
-    the result by ``floor |fn''|``).  On every step ``h = 2^-4, 2^-6, ...`` of the ladder a
-    five-point stencil is taken whose nodes all lie in [0, 1]: centred where ``2 h`` fits
-    on both sides, else one-sided into the interior, so no node is ever clipped and the
-    steps, powers of 2, are exact.  The ladder runs down to ``max(distance, floor) / 4096``
-    (a function whose scale is the distance to an end, ``u**a``, ``(1 - u)**a``, is
-    resolved there).  The result is the finer estimate of the pair of consecutive steps
-    whose disagreement plus round-off bounds, relative to ``max(|estimate|, M)``, is
-    smallest (the step where truncation and round-off balance, found per point; relative,
-    because where ``fn`` is steep at an end the estimates grow as the step shrinks until it
-    resolves the distance to the end).  The round-off bound of a stencil is
+    ``fn`` is a vectorised function of [0, 1], clipped to it (a ``u`` outside gets 0, the
+    slope of the clipped function it sees there).  On every step ``h = 2^-4, 2^-6, ...`` of
+    the ladder a five-point stencil is taken whose nodes all lie in [0, 1]: centred where
+    ``2 h`` fits on both sides, else one-sided into the interior, so no node is ever clipped
+    and the steps, powers of 2, are exact.  The ladder runs down to ``max(distance / 2^12,
+    floor / 2^18)`` (a function whose scale is the distance to an end, ``u**a``,
+    ``(1 - u)**a``, is resolved there, down to a distance ``floor / 64``).  The result is
+    the finer estimate of the pair of consecutive steps whose disagreement plus round-off
+    bounds, relative to ``max(|estimate|, M)``, is smallest (the step where truncation and
+    round-off balance, found per point; relative, because where ``fn`` is steep at an end
+    the estimates grow as the step shrinks until it resolves the distance to the end).  A
+    point leaves the ladder once its step is below 1/16 of its distance to the end and its
+    error has grown 64-fold over its best (round-off has taken over).  The round-off bound
+    of a stencil is
     ``eps sum|w| M / h^order`` with ``M`` the largest ``|fn|`` on the ladder's nodes so far,
     which reach 1/4 away from ``u``: a formula can lose digits to cancellation
     (``u**3 - 2*u**2 + u`` near 1), so its round-off is that of its terms, not its value.
     """
-    u = np.clip(np.asarray(u, dtype=float), 0.0, 1.0)
-    best = np.full(u.size, np.nan)
-    index = np.flatnonzero(np.isfinite(u.ravel()))  # the points still on the ladder
+    raw = np.asarray(u, dtype=float)
+    u = np.clip(raw, 0.0, 1.0)
+    # outside [0, 1] fn (clipped) is constant: its slope there is 0, what a Newton step sees
+    best = np.where((raw < 0.0) | (raw > 1.0), 0.0, np.nan).ravel()
+    index = np.flatnonzero(np.isfinite(u.ravel()) & np.isnan(best))  # points on the ladder
     at = u.ravel()[index]
-    if 0.0 < floor < 0.5:
-        at = np.clip(at, floor, 1.0 - floor)
     distance = np.minimum(at, 1.0 - at)
     inward = np.where(at <= 0.5, 1.0, -1.0)  # a one-sided stencil points into [0, 1]
-    lowest = np.maximum(distance, floor) * _DEPTH
+    lowest = np.maximum(distance * _DEPTH, floor * _FLOOR_DEPTH)
     previous = np.full(at.shape, np.nan)
     previous_rounding = np.full(at.shape, np.inf)
     best_error = np.full(at.shape, np.inf)
@@ -85,18 +87,21 @@ def _differentiate(fn, u, order: int, floor: float) -> np.ndarray:
         nodes = np.clip(at[:, None] + offsets * h, 0.0, 1.0)  # (a no-op but for round-off)
         values = np.asarray(fn(nodes.ravel()), dtype=float).reshape(nodes.shape)
         sign = np.where(centred, 1.0, inward) if order == 1 else 1.0  # (side h)^order
-        estimate = np.where(centred, values @ centred_w, values @ one_sided_w) * sign / h**order
-        np.maximum(magnitude, np.abs(values).max(axis=1), out=magnitude)
-        rounding = eps * np.where(centred, centred_sum, one_sided_sum) * magnitude / h**order
-        error = np.abs(estimate - previous) + rounding + previous_rounding
-        error /= np.maximum(np.abs(estimate), magnitude)  # relative (to M where it is ~0)
+        with np.errstate(invalid="ignore", over="ignore"):  # an infinite fn: never chosen
+            estimate = np.where(centred, values @ centred_w, values @ one_sided_w)
+            estimate = estimate * sign / h**order
+            np.maximum(magnitude, np.abs(values).max(axis=1), out=magnitude)
+            rounding = eps * np.where(centred, centred_sum, one_sided_sum) * magnitude / h**order
+            error = np.abs(estimate - previous) + rounding + previous_rounding
+            # relative (to M where the estimate is ~0; fn = 0 all around: error 0, slope 0)
+            error /= np.maximum(np.maximum(np.abs(estimate), magnitude), np.finfo(float).tiny)
         better = error < best_error
         best[index[better]] = estimate[better]
         best_error = np.where(better, error, best_error)
         previous, previous_rounding = estimate, rounding
         # done: at the ladder's foot, or past the distance to the end with the error grown
-        # 1000-fold over the best (round-off has taken over; it only grows from here)
-        keep = (h * 4.0 >= lowest) & ~((h * 16.0 <= distance) & (error > 1e3 * best_error))
+        # 64-fold over the best (round-off has taken over; it only grows from here)
+        keep = (h * 4.0 >= lowest) & ~((h * 16.0 <= distance) & (error > 64.0 * best_error))
         if not np.all(keep):
             index, at, distance, inward, lowest = (
                 a[keep] for a in (index, at, distance, inward, lowest)
@@ -206,17 +211,29 @@ class FrustratedMobility(Function):
         slope = -self.power / safe - self.alpha / safe**2
         with np.errstate(under="ignore", invalid="ignore"):
             out = self(u) * slope
-        return np.where(hole > 0.0, out, 0.0)
+        return np.where(hole > 0.0, out, self._at_full(1))
 
     def second_derivative(self, u):
-        """``g (s^2 + s')`` with ``s = (log g)' = -power/(1-u) - alpha/(1-u)^2``; 0 at u = 1."""
+        """``g (s^2 + s')`` with ``s = (log g)' = -power/(1-u) - alpha/(1-u)^2``."""
         hole = 1.0 - np.clip(np.asarray(u, dtype=float), 0.0, 1.0)
         safe = np.where(hole > 0.0, hole, 1.0)
         slope = -self.power / safe - self.alpha / safe**2
         curvature = -self.power / safe**2 - 2.0 * self.alpha / safe**3
         with np.errstate(under="ignore", invalid="ignore", over="ignore"):
             out = self(u) * (slope * slope + curvature)
-        return np.where(hole > 0.0, out, 0.0)
+        return np.where(hole > 0.0, out, self._at_full(2))
+
+    def _at_full(self, order: int) -> float:
+        """The ``order``-th derivative at u = 1: 0 where ``alpha > 0`` (every derivative of
+        ``exp(-alpha/(1-u))`` vanishes there); for ``alpha = 0``, of ``d0 (1-u)^power``:
+        ``-d0`` (power 1) and ``2 d0`` (power 2) at the order that leaves ``(1-u)^0``, 0 for a
+        higher power (or power 1 at order 2), infinite for a lower one."""
+        p = self.power
+        if self.alpha > 0.0 or p == 0.0 or p > order or (order == 2 and p == 1.0):
+            return 0.0
+        if p == order:
+            return self.d0 * (-1.0 if order == 1 else 2.0)
+        return -np.inf if order == 1 else float(np.sign(p - 1.0)) * np.inf
 
     def describe(self) -> dict:
         return {"kind": "frustrated", "d0": self.d0, "alpha": self.alpha, "power": self.power}
@@ -269,16 +286,18 @@ class UserFunction(Function):
     def derivative(self, u, *, floor: float = 1e-12):
         """``fn'(u)``: ``derivative_fn`` if given, else differences of ``fn`` inside [0, 1].
 
-        ``u`` is clipped to [0, 1] (a state that strayed outside gets the one-sided slope at
-        the end it left).  Without ``derivative_fn`` the slope is the best of a ladder of
-        five-point differences with exact power-of-2 steps (``_differentiate``): centred
-        where the stencil fits in [0, 1], one-sided into the interior at the ends (no node is
-        clipped), the step chosen per point where truncation and round-off balance, down to
-        ``max(distance from the nearer end, floor) / 4096`` -- so a function whose scale is
-        that distance (``u**a``, ``(1 - u)**a``) is resolved, and a smooth one keeps about
-        12 digits everywhere, the ends included.  ``floor``: the smallest distance from an
-        end resolved; closer points get the slope at distance ``floor`` (an ``fn'`` infinite
-        at the end is then finite; the master-equation solver passes its ``atol``).
+        With ``derivative_fn``, ``u`` is clipped to [0, 1].  Without it the slope is the best
+        of a ladder of five-point differences with exact power-of-2 steps
+        (``_differentiate``): centred where the stencil fits in [0, 1], one-sided into the
+        interior at the ends (no node is clipped), the step chosen per point where truncation
+        and round-off balance, down to ``max(d / 2^12, floor / 2^18)`` at a distance d from
+        the nearer end -- so a function whose scale is that distance (``u**a``,
+        ``(1 - u)**a``) is resolved, and a smooth one keeps about 12 digits everywhere, the
+        ends included.  ``floor``: distances below ``floor / 64`` are not resolved (an ``fn'``
+        infinite at the end is finite there, of the order of its value at ``floor / 2^18``;
+        the master-equation solver passes its ``atol``).  A state that strayed outside
+        [0, 1] gets 0, the slope of the clipped function it sees there (the Jacobian of the
+        right-hand side computed).
         """
         if self.derivative_fn is not None:
             u = np.clip(np.asarray(u, dtype=float), 0.0, 1.0)

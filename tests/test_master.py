@@ -651,12 +651,13 @@ def test_auto_follows_the_documented_rule(model, expected):
     assert traj.stats["method"] == traj.metadata["method"] == expected
 
 
-def test_jacobian_of_a_general_model_matches_the_identical_monodisperse_one_at_full_planes():
+@pytest.mark.parametrize("alpha", [1.0, 0.0])
+def test_jacobian_of_a_general_model_matches_the_identical_monodisperse_one_at_full_planes(alpha):
     """Paper Eq. (16) with f = rho and the monodisperse g written out by hand, without
     derivatives: its finite-difference Jacobian equals the closed-form one to 1e-12 of its
     scale on a column with full (rho = 1), half-full and empty planes (the old centred
-    difference, clipped at rho = 1, was off by 0.2 there)."""
-    alpha = 1.0
+    difference, clipped at rho = 1, was off by 0.18 there; and at alpha = 0 the closed form
+    itself had g'(1) = 0 instead of -1)."""
     mono = Model.monodisperse(10, 0.5, alpha)
     general = Model.general(
         10, 0.5, lambda r: r, lambda r: (1 - r) * np.exp(-alpha / np.maximum(1 - r, 1e-300))

@@ -506,6 +506,8 @@ def test_user_function_derivative_of_the_issue_is_exact_at_the_ends():
 
     slope = UserFunction(lambda u: 1 - u).derivative([0, 1e-9, 0.5, 1])
     np.testing.assert_allclose(slope, [-1.0, -1.0, -1.0, -1.0], rtol=1e-12)
+    # a state that strayed outside [0, 1] sees the clipped function: flat
+    np.testing.assert_array_equal(UserFunction(lambda u: 1 - u).derivative([-1e-9, 1.01]), 0.0)
     curvature = UserFunction(lambda u: (1 - u) ** 2).second_derivative(_ENDS)
     np.testing.assert_allclose(curvature, 2.0, rtol=1e-9)
 
@@ -529,6 +531,11 @@ def test_second_derivatives_of_the_built_in_functions():
     from kinetic.functions import FrustratedMobility, Identity, UserFunction
 
     np.testing.assert_array_equal(Identity().second_derivative(_ENDS), 0.0)
+    # at u = 1: every derivative of exp(-alpha/(1-u)) vanishes; without it, d0 (1-u)^p's
+    simple = [FrustratedMobility(2.0, 0.0, p) for p in (1.0, 2.0, 3.0)]
+    assert [g.derivative(1.0) for g in simple] == [-2.0, 0.0, 0.0]
+    assert [g.second_derivative(1.0) for g in simple] == [0.0, 4.0, 0.0]
+    assert FrustratedMobility(2.0, 1.0, 1.0).derivative(1.0) == 0.0
     u = np.r_[0.0, 1e-9, np.linspace(0.01, 0.99, 50), 1 - 1e-6, 1.0]
     for mobility in (FrustratedMobility(1.0, 1.0, 1.0), FrustratedMobility(2.0, 0.5, 3.0)):
         differenced = UserFunction(mobility, derivative_fn=mobility.derivative)
