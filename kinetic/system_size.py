@@ -20,14 +20,15 @@ rejects a big grain's move that would overfill its target, where ``D^b`` is alre
 has ``Sigma(0) = 0`` and ``eps(0) = 0``.
 
 Integrator.  The mean field comes from :func:`kinetic.solve_master`, on a grid of steps
-(geometric in time, refined where the mean field moves fast).  Each step ``[t0, t1]`` is taken
-by the first of three methods that applies (except that above 320 variables the RK4 substeps
-come first whenever at most 8 of them cover the step: they are then the cheapest):
+(geometric in time, refined where the mean field moves fast: one solve of the whole
+trajectory, then per round of refinement one solve across the halved steps only).  Each step
+``[t0, t1]`` is exact for the Jacobian frozen at the midpoint ``J(phi((t0 + t1)/2))`` and for
+``Bn`` and the second-order source linear in time (an exponential integrator, second order in
+the step, stiff-proof: the quasi-stationary fast modes are exact at any step), taken by the
+first of three methods that applies (except that above 320 variables the RK4 substeps come
+first whenever at most 8 of them cover the step: they are then the cheapest):
 
-* exact for the Jacobian frozen at the midpoint ``J(phi((t0 + t1)/2))`` and for ``Bn`` and the
-  second-order source linear in time (an exponential integrator, second order in the step,
-  stiff-proof: the quasi-stationary fast modes are exact at any step).  In the eigenbasis
-  ``J = V diag(lambda) V^-1``
+* (off by default, see ``_PRECISION``) in the eigenbasis ``J = V diag(lambda) V^-1``
 
       Sigma~_ab(t1) = e^{mu h} Sigma~_ab(t0) + h (phi1 - phi2)(mu h) Bn~_ab(t0)
                       + h phi2(mu h) Bn~_ab(t1),   mu = lambda_a + lambda_b,
@@ -35,23 +36,32 @@ come first whenever at most 8 of them cover the step: they are then the cheapest
   ``phi1(z) = (e^z - 1)/z``, ``phi2(z) = (e^z - 1 - z)/z^2``.  For one species J is
   tridiagonal with positive off-diagonal entries, hence similar by a diagonal scaling D to a
   symmetric tridiagonal matrix, whose eigenbasis costs one ``O(K^2)`` tridiagonal solve; the
-  step is then a handful of ``K x K`` products.  Used when the round trip through that basis
-  keeps the variances' precision (it does near equilibrium; it does not when a long uniform
-  block drifts, where D spans many orders of magnitude and the variances do not);
-* the same exact step by scaling and squaring of Taylor series (robust for any J, no
-  eigenvectors, ``O(n^3 log(h |J|))``), for up to ``_DENSE_LIMIT`` = 320 variables;
+  step is then a handful of ``K x K`` products.  But in a compacting column D spans e^20 to
+  e^37 (a drifting loose block; jammed planes under a dilute top): J is far from normal and
+  the round trip through its eigenbasis loses every digit, and the estimate of that loss
+  (``_precise``) is not a bound, so this step is used only when ``_PRECISION`` is raised;
+* the same exact step by scaling and squaring (robust for any J, no eigenvectors): a Taylor
+  series on ``h / 2^m`` with ``||h J|| / 2^m <= 2``, its terms products with the banded J
+  (``O(n^2)`` each), then ``m ~ log2(h |J|)`` doublings of five dense ``n x n`` products each
+  (the exponential, the noise integral and its first moment in time); used up to
+  ``_DENSE_LIMIT`` = 320 variables, and above that where it costs less than the RK4 substeps;
 * classical fourth-order Runge-Kutta substeps with ``h |J| <= 0.7`` (``|J|`` the largest column
-  sum), each ``O(n^2)`` with the banded J (large far-from-equilibrium columns; the rates of the
-  chain are at most 1, so ``|J|`` stays of order 1 and the substeps are not tiny).
+  sum), each ``O(n^2)`` with the banded J (large columns at short steps).
+
+All three give the same answers to round-off (tests/test_linear_noise.py checks them against
+the scheme done by matrix exponentials of the vectorised system, to 1e-8).  The answers
+themselves are fixed only to the accuracy of the mean field: near jammed planes the mobility
+``exp(-alpha / (1 - u))`` amplifies its relative error, so that at x = 0.1 the covariance at
+t = 1e12 moves by ~1e-6 of its size when the master equation's ``rtol`` goes from 1e-10 to
+1e-11 (``benchmarks/bench_linear_noise.py --conditioning``).
 
 Planes whose volume fraction stays below 1e-12 throughout (the scale of the mean-field
 solve's absolute tolerance) are left out: their densities, variances and corrections are
-below that.  Costs (K = 1000, one core, single-threaded BLAS): a loose start (600 planes at
-0.5) to t = 100 takes 6 s, all 1000 planes at 0.6 10 s, the relaxation of a stationary column
-after a jump x = 0.5 -> 0.55 to t = 1e4 4 s (eigenbasis steps at long times).  Long runs of
-large columns with planes jammed near rho = 1 under a dilute top (where the eigenbasis loses
-precision) fall back to the RK4 substeps, whose cost grows linearly with time (~1 min to
-t = 1e4).
+below that.  Costs: the doublings dominate long runs, ``~5 m n^3`` per step with ~24 steps per
+decade, so a run to t = 1e12 costs ``O(n^3)`` per step times ``log(t)``;
+``benchmarks/bench_linear_noise.py`` measures the compaction study's start (x = 0.1, 0.5 on
+60 % of the planes, to t = 1e12) at several column heights against the code before this
+scheme.
 
 The stationary covariance has a closed form (:func:`linear_noise_stationary`): where every bond
 is balanced species by species, ``J = -(Bn/2) H`` with ``H`` the Hessian of the Lyapunov
@@ -72,6 +82,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg
 
 from . import _validate
+from ._kernels import linear_noise as _taylor
 from .functions import FrustratedMobility, Function, Identity, UserFunction
 from .kmc import _initial_counts
 from .master import _MasterSystem, solve_master
@@ -217,15 +228,9 @@ def linear_noise(
     rho0 = counts / float(capacity)
     system = _Expansion(model)
 
-    grid = _time_grid(obs, steps_per_decade)
-    for _ in range(8):
-        mids = 0.5 * (grid[1:] + grid[:-1])
-        phi, phi_mid = _mean_field(model, rho0, grid, mids, rtol, atol)
-        change = np.max(np.abs(np.diff(phi, axis=0)), axis=(1, 2))
-        split = change > max_change
-        if not np.any(split):
-            break
-        grid = np.union1d(grid, mids[split])
+    grid, phi, phi_mid = _refined_mean_field(
+        model, rho0, _time_grid(obs, steps_per_decade), max_change, rtol, atol
+    )
     active = _active_planes(model, phi)
     system.restrict(active)
 
@@ -316,7 +321,11 @@ def linear_noise_stationary(model: Model, mass, *, capacity: int) -> LinearNoise
 
 # ---------------------------------------------------------------------------- stepping
 _DENSE_LIMIT = 320  # up to this many variables a non-symmetrisable step uses the propagator
-_PRECISION = 1e-4  # largest (worst-case) relative error accepted from the eigenbasis round trip
+# Largest (estimated worst-case) relative error accepted from the eigenbasis round trip.  Off
+# (0): the estimate is not a bound - at 1e-4 it accepted late steps of the compaction study's
+# start (K = 80, x = 0.1, t > 1e10) whose corrections came out wrong by several times their
+# size (benchmarks/bench_linear_noise.py against the propagator of the same revision).
+_PRECISION = 0.0
 _CHEAP_SUBSTEPS = 8  # above _DENSE_LIMIT, this many RK4 substeps cost less than an eigenbasis
 
 
@@ -346,8 +355,9 @@ def _advance(system, state, rho0, rho_mid, rho1, h, rtol, atol) -> str:
     ym = system.pack(rho_mid)
     b_next = system.noise(y1)
     jac = system.jacobian(ym)
-    substeps = _rk4_count(system, jac, rho0, h)
-    cheap = system.size > _DENSE_LIMIT and substeps <= _CHEAP_SUBSTEPS
+    large = system.size > _DENSE_LIMIT
+    substeps = _rk4_count(system, jac, rho0, h) if large else 0
+    cheap = large and substeps <= _CHEAP_SUBSTEPS
     sym = None if cheap or system.n_species != 1 else _symmetriser(jac)
     if sym is not None and _precise(sym[2], state.sigma, state.noise, b_next, h):
         lam, vec, inv = _eigen(*sym)
@@ -357,11 +367,12 @@ def _advance(system, state, rho0, rho_mid, rho1, h, rtol, atol) -> str:
         c_next = system.source(y1, sigma)
         eps = _linear_step(state.eps, state.source, c_next, lam, vec, inv, h)
         kind = "eigen"
-    elif system.size <= _DENSE_LIMIT and not cheap:
-        decay, noise, phi0, phi1 = _propagators(jac.toarray(), h, state.noise, b_next)
+    elif not cheap and (not large or _propagator_cheaper(system.size, jac, h, substeps)):
+        decay, noise, phi_times = _propagators(jac, h, state.noise, b_next)
         sigma = system.project_matrix(decay @ state.sigma @ decay.T + noise)
         c_next = system.source(y1, sigma)
-        eps = decay @ state.eps + phi0 @ c_next - phi1 @ (c_next - state.source) / h
+        p0, p1 = phi_times(np.column_stack([c_next, (c_next - state.source) / h]))
+        eps = decay @ state.eps + p0[:, 0] - p1[:, 1]
         kind = "propagator"
     else:
         sigma, eps, c_next, m = _rk4_substeps(system, state, rho0, h, substeps, rtol, atol)
@@ -371,6 +382,14 @@ def _advance(system, state, rho0, rho_mid, rho1, h, rtol, atol) -> str:
     state.noise = b_next
     state.source = c_next
     return kind
+
+
+def _propagator_cheaper(n: int, jac: sp.spmatrix, h: float, substeps: int) -> bool:
+    """Above ``_DENSE_LIMIT`` variables: do the doublings of :func:`_propagators` (five
+    ``2 n^3`` products each) cost less than ``substeps`` RK4 substeps (about ``40 n^2`` each)?"""
+    norm = _gershgorin(jac) * h
+    doublings = int(np.ceil(np.log2(norm / _TAYLOR_NORM))) if norm > _TAYLOR_NORM else 0
+    return 10.0 * max(doublings, 1) * n**3 < 40.0 * substeps * n**2
 
 
 def _precise(log_d, sigma, b0, b1, h) -> bool:
@@ -594,57 +613,95 @@ def _eigen(diag, off, log_d):
     return lam, q / d[:, None], q.T * d[None, :]
 
 
-def _propagators(jac: np.ndarray, h: float, b0: np.ndarray, b1: np.ndarray):
+_TAYLOR_ORDER = 24  # terms of the base series, on ||s J||_1 <= _TAYLOR_NORM (error < 2e-17)
+_TAYLOR_NORM = 2.0
+
+
+def _propagators(jac: sp.spmatrix, h: float, b0: np.ndarray, b1: np.ndarray):
     """Frozen-J propagators over a step h, by scaling and squaring (no eigenvectors needed).
 
     Returns ``E = e^{hJ}``, the noise integral ``int_0^h e^{Jt} B(h - t) e^{J^T t} dt`` for B
-    linear from ``b0`` to ``b1``, and ``Phi0 = int_0^h e^{Jt} dt``, ``Phi1 = int_0^h t e^{Jt}
-    dt`` (for the correction: ``e(h) = E e0 + Phi0 c1 - Phi1 (c1 - c0) / h``).  A Taylor series
-    of order 14 on ``h / 2^m`` with ``|h J| / 2^m <= 1/4``, then m doublings
-    ``I0(2s) = I0(s) + E I0(s) E^T``, ``I1(2s) = I1(s) + E (I1(s) + s I0(s)) E^T``: every term
-    decays, so long stiff steps are as stable as the exponential itself.
+    linear from ``b0`` to ``b1``, and a function ``v -> (Phi0 v, Phi1 v)`` with ``Phi0 =
+    int_0^h e^{Jt} dt``, ``Phi1 = int_0^h t e^{Jt} dt`` (for the correction: ``e(h) = E e0 +
+    Phi0 c1 - Phi1 (c1 - c0) / h``).  A Taylor series of order ``_TAYLOR_ORDER`` on
+    ``s = h / 2^m`` with ``||s J||_1 <= _TAYLOR_NORM``, its terms built by products with the
+    banded J (``O(n^2)`` each), then m doublings ``E(2s) = E(s)^2``, ``I0(2s) = I0(s) + E I0(s)
+    E^T`` for ``I0 = int_0^s e^{Jt} dB e^{J^T t} dt`` (``dB = b1 - b0``) and ``Q(2s) = Q(s) +
+    E (Q(s) - (s/h) I0(s)) E^T`` for the noise integral Q itself (``int_0^s e^{Jt} (b1 - (t/h)
+    dB) e^{J^T t} dt``): five dense products per doubling.  ``Phi0 v`` and ``Phi1 v`` double
+    by matrix-vector products through the stored ``E(s)``.  Every term decays, so long stiff
+    steps are as stable as the exponential itself.
     """
-    n = jac.shape[0]
-    norm = float(np.max(np.sum(np.abs(jac), axis=0))) * h
-    m = max(0, int(np.ceil(np.log2(max(norm, 1e-300) / 0.25)))) if norm > 0.25 else 0
+    band = _Banded(jac)
+    n = band.n
+    norm = _gershgorin(jac) * h
+    m = int(np.ceil(np.log2(norm / _TAYLOR_NORM))) if norm > _TAYLOR_NORM else 0
     s = h / 2.0**m
     delta = b1 - b0
-    eye = np.eye(n)
-    e = eye.copy()
-    phi0 = s * eye
-    phi1 = 0.5 * s * s * eye
-    i0_b1 = s * b1
-    i0_d = s * delta
-    i1_d = 0.5 * s * s * delta
-    power = eye
-    y_b1, y_d = b1, delta
-    factorial = 1.0
-    for p in range(1, 15):
-        factorial *= p
-        power = power @ jac
-        y_b1 = jac @ y_b1 + y_b1 @ jac.T
-        y_d = jac @ y_d + y_d @ jac.T
-        power = _flush(power)
-        y_b1, y_d = _flush(y_b1), _flush(y_d)
-        e = e + s**p / factorial * power
-        phi0 = phi0 + s ** (p + 1) / (factorial * (p + 1)) * power
-        phi1 = phi1 + s ** (p + 2) / (factorial * (p + 2)) * power
-        i0_b1 = i0_b1 + s ** (p + 1) / (factorial * (p + 1)) * y_b1
-        i0_d = i0_d + s ** (p + 1) / (factorial * (p + 1)) * y_d
-        i1_d = i1_d + s ** (p + 2) / (factorial * (p + 2)) * y_d
+    e, q, i0 = np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
+    _taylor.taylor_base(
+        band.band, band.width, s, 1.0 / h, np.ascontiguousarray(b1), delta, _TAYLOR_ORDER,
+        e, q, i0,
+    )  # fmt: skip
+    base_s = s
+    stored = []
     for _ in range(m):
-        et = e.T
-        i1_d = i1_d + e @ (i1_d + s * i0_d) @ et
-        i0_b1 = i0_b1 + e @ i0_b1 @ et
-        i0_d = i0_d + e @ i0_d @ et
-        phi1 = phi1 + e @ (phi1 + s * phi0)
-        phi0 = phi0 + e @ phi0
-        e = _flush(e @ e)
-        i1_d, i0_b1, i0_d = _flush(i1_d), _flush(i0_b1), _flush(i0_d)
-        phi1, phi0 = _flush(phi1), _flush(phi0)
+        stored.append((e, s))
+        # one product E [E, Q - (s/h) I0, I0], one [E (Q - (s/h) I0); E I0] E^T
+        left = e @ np.hstack([e, q - (s / h) * i0, i0])
+        both = np.vstack([left[:, n : 2 * n], left[:, 2 * n :]]) @ e.T
+        q = _flush(q + both[:n])
+        i0 = _flush(i0 + both[n:])
+        e = _flush(np.ascontiguousarray(left[:, :n]))
         s *= 2.0
-    noise = i0_b1 - i1_d / h
-    return e, 0.5 * (noise + noise.T), phi0, phi1
+
+    def phi_times(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        term = np.asarray(v, dtype=float)
+        p0 = base_s * term
+        p1 = 0.5 * base_s * base_s * term
+        fact = 1.0
+        for p in range(1, _TAYLOR_ORDER + 1):
+            fact *= p
+            term = _flush(band @ term)
+            p0 = p0 + base_s ** (p + 1) / (fact * (p + 1)) * term
+            p1 = p1 + base_s ** (p + 2) / (fact * (p + 2)) * term
+        for e_j, s_j in stored:
+            p1 = p1 + e_j @ (p1 + s_j * p0)
+            p0 = p0 + e_j @ p0
+        return p0, p1
+
+    return e, 0.5 * (q + q.T), phi_times
+
+
+class _Banded:
+    """A banded matrix as its diagonals, for ``O(bandwidth n^2)`` products with dense ones;
+    ``band[width + o, i] = A[i, i + o]`` (0 outside the matrix)."""
+
+    def __init__(self, mat: sp.spmatrix):
+        mat = sp.dia_matrix(mat)
+        self.n = mat.shape[0]
+        self.diagonals = []  # (offset, values): (A X)[i] += values[i] X[i + offset]
+        offsets = [int(o) for o in mat.offsets]
+        self.width = max([abs(o) for o in offsets], default=0)
+        self.band = np.zeros((2 * self.width + 1, self.n))
+        for offset, row in zip(offsets, mat.data, strict=True):
+            lo, hi = max(0, -offset), min(self.n, self.n - offset)
+            values = row[lo + offset : hi + offset]  # dia stores A[i, i+o] at data[o, i + o]
+            if np.any(values != 0.0):
+                self.diagonals.append((offset, lo, hi, values))
+                self.band[self.width + offset, lo:hi] += values
+
+    def __matmul__(self, x: np.ndarray) -> np.ndarray:
+        out = np.zeros_like(x, dtype=float)
+        shape = (-1,) + (1,) * (x.ndim - 1)
+        for offset, lo, hi, values in self.diagonals:
+            out[lo:hi] += values.reshape(shape) * x[lo + offset : hi + offset]
+        return out
+
+    def lyapunov(self, y: np.ndarray) -> np.ndarray:
+        """``A Y + Y A^T`` for a symmetric Y."""
+        product = self @ y
+        return product + product.T
 
 
 def _flush(a: np.ndarray) -> np.ndarray:
@@ -700,6 +757,71 @@ def _time_grid(obs: np.ndarray, steps_per_decade: int) -> np.ndarray:
         n = max(2, int(np.ceil(steps_per_decade * np.log10(t_end / first))) + 1)
         grid += np.geomspace(first, t_end, n).tolist()
     return np.unique(np.asarray(grid))
+
+
+_REFINEMENTS = 8  # rounds of halving the steps over which the mean field moves too much
+
+
+def _refined_mean_field(model, rho0, grid, max_change, rtol, atol):
+    """The step grid, the mean field on it and at the steps' midpoints.
+
+    Steps over which some density changes by more than ``max_change`` are halved, up to
+    ``_REFINEMENTS`` rounds.  The master equation is solved once over the whole grid (landing
+    on every grid point and midpoint), then once more from the first step to be halved, landing
+    on every point the rounds of halving will ask for if each such step's change is spread
+    evenly over it (``ceil(log2(change / max_change))`` halvings, plus one); a round that still
+    asks for a point not yet solved solves again from its first such step.  A refined point is
+    thus never solved twice, and the values agree with a re-solve of the whole trajectory to
+    the solve's tolerance.
+    """
+    mids = 0.5 * (grid[1:] + grid[:-1])
+    phi, phi_mid = _mean_field(model, rho0, grid, mids, rtol, atol)
+    known: dict[float, np.ndarray] = {}
+
+    def solve_from(i: int, wanted: list[float]) -> None:
+        local = np.unique(np.asarray(wanted)) - grid[i]
+        traj = solve_master(model, phi[i], local, rtol=rtol, atol=atol, top_tolerance=1.0)
+        if not traj.success:
+            raise RuntimeError(f"the master equation failed: {traj.status}")
+        known.update(zip((local + grid[i]).tolist(), traj.density, strict=True))
+
+    change = np.max(np.abs(np.diff(phi, axis=0)), axis=(1, 2))
+    split = np.flatnonzero(change > max_change)
+    if split.size:
+        wanted = []
+        for i in split:
+            depth = int(np.ceil(np.log2(change[i] / max_change))) + 1
+            wanted += _dyadic(grid[i], mids[i], depth) + _dyadic(mids[i], grid[i + 1], depth)
+        solve_from(int(split[0]), wanted)
+    for round_ in range(_REFINEMENTS - 1):
+        if round_:
+            change = np.max(np.abs(np.diff(phi, axis=0)), axis=(1, 2))
+            split = np.flatnonzero(change > max_change)
+        if split.size == 0:
+            break
+        left = 0.5 * (grid[split] + mids[split])  # the halves' midpoints
+        right = 0.5 * (mids[split] + grid[split + 1])
+        missing = [j for j in range(split.size) if left[j] not in known or right[j] not in known]
+        if missing:
+            first = int(split[missing[0]])
+            solve_from(first, [t for j in missing for t in (left[j], right[j])])
+        # step i becomes [grid[i], mids[i]] and [mids[i], grid[i + 1]]
+        grid = np.insert(grid, split + 1, mids[split])
+        phi = np.insert(phi, split + 1, phi_mid[split], axis=0)
+        mids = np.insert(mids, split + 1, right)
+        mids[split + np.arange(split.size)] = left
+        phi_mid = np.insert(phi_mid, split + 1, [known[t] for t in right], axis=0)
+        phi_mid[split + np.arange(split.size)] = [known[t] for t in left]
+    return grid, phi, phi_mid
+
+
+def _dyadic(a: float, b: float, depth: int) -> list[float]:
+    """The midpoints of [a, b] halved recursively ``depth`` times, each computed as the
+    refinement computes it (``0.5 * (left + right)``), so the values match bit for bit."""
+    if depth <= 0:
+        return []
+    m = 0.5 * (a + b)
+    return [m, *_dyadic(a, m, depth - 1), *_dyadic(m, b, depth - 1)]
 
 
 def _mean_field(model, rho0, grid, mids, rtol, atol):

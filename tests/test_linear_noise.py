@@ -8,6 +8,7 @@ ensembles, compared with tolerances from the replicas' own standard errors.
 
 import numpy as np
 import pytest
+import scipy.linalg
 from helpers import general_model
 from reference_chain import exact_transient
 
@@ -18,6 +19,7 @@ from kinetic import (
     linear_noise,
     linear_noise_stationary,
     simulate_kmc,
+    solve_master,
 )
 from kinetic.fits import loglog_slope
 
@@ -153,6 +155,123 @@ def test_the_three_steppers_agree_and_converge_at_second_order(monkeypatch):
         assert np.max(np.abs(out.covariance - reference.covariance)) < 2e-3 * scale
         scale = np.max(np.abs(reference.correction))
         assert np.max(np.abs(out.correction - reference.correction)) < 5e-3 * scale
+
+
+# ---------------------------------------------------------------------------- the stepping
+def _old_refinement_loop(model, rho0, grid, max_change=0.01, rtol=1e-10, atol=1e-14):
+    """The grid refinement as first written: every round re-solves the whole trajectory."""
+    for _ in range(8):
+        mids = 0.5 * (grid[1:] + grid[:-1])
+        every = np.union1d(grid, mids)
+        traj = solve_master(model, rho0, every, rtol=rtol, atol=atol, top_tolerance=1.0)
+        phi = traj.density[np.searchsorted(every, grid)]
+        phi_mid = traj.density[np.searchsorted(every, mids)]
+        split = np.max(np.abs(np.diff(phi, axis=0)), axis=(1, 2)) > max_change
+        if not np.any(split):
+            return grid, phi, phi_mid
+        grid = np.union1d(grid, mids[split])
+    raise AssertionError("not refined in 8 rounds")
+
+
+def _augmented_step(generator, x0, f0, f1, h):
+    """``x(h)`` of ``x' = G x + f0 + (t/h)(f1 - f0)`` by one matrix exponential of the
+    system augmented with ``(1, t)`` (scipy.linalg.expm)."""
+    n = x0.size
+    big = np.zeros((n + 2, n + 2))
+    big[:n, :n] = generator
+    big[:n, n] = f0
+    big[:n, n + 1] = (f1 - f0) / h
+    big[n + 1, n] = 1.0
+    return (scipy.linalg.expm(h * big) @ np.r_[x0, 1.0, 0.0])[:n]
+
+
+def _frozen_midpoint_reference(model, counts, times, capacity):
+    """The expansion's scheme done independently: the grid of the original refinement loop,
+    then every step exact for J frozen at the midpoint and Bn, the source linear in time, by
+    the matrix exponential of the vectorised (Kronecker) Lyapunov system (n^2 unknowns)."""
+    rho0 = counts / capacity
+    obs = np.asarray(times, dtype=float)
+    grid, phi, phi_mid = _old_refinement_loop(model, rho0, ln_module._time_grid(obs, 24))
+    system = ln_module._Expansion(model)  # drift, noise and source: the equations themselves
+    n = system.size
+    eye = np.eye(n)
+    sigma, eps = np.zeros((n, n)), np.zeros(n)
+    source = system.source(system.pack(phi[0]), sigma)
+    out_sigma, out_eps = {}, {}
+    for step in range(grid.size - 1):
+        h = grid[step + 1] - grid[step]
+        jac = system.jacobian(system.pack(phi_mid[step])).toarray()
+        y0, y1 = system.pack(phi[step]), system.pack(phi[step + 1])
+        kron = np.kron(eye, jac) + np.kron(jac, eye)  # vec(J S + S J^T), column-major vec
+        b0, b1 = system.noise(y0).ravel(order="F"), system.noise(y1).ravel(order="F")
+        sigma = _augmented_step(kron, sigma.ravel(order="F"), b0, b1, h).reshape(n, n, order="F")
+        sigma = 0.5 * (sigma + sigma.T)
+        c1 = system.source(y1, sigma)
+        eps = _augmented_step(jac, eps, source, c1, h)
+        source = c1
+        out_sigma[grid[step + 1]], out_eps[grid[step + 1]] = sigma, eps
+    correction, covariance = system.expand(
+        np.array([out_eps.get(t, np.zeros(n)) for t in obs]),
+        np.array([out_sigma.get(t, np.zeros((n, n))) for t in obs]),
+        capacity,
+    )
+    return correction, covariance
+
+
+@pytest.mark.parametrize(
+    ("model", "initial"),
+    [
+        (Model.monodisperse(6, 0.3, 1.0), np.r_[np.full(4, 0.5), np.zeros(2)]),
+        # slow compaction: long steps (many doublings) while the noise still changes
+        (Model.monodisperse(5, 0.1, 2.0), np.r_[np.full(3, 0.75), np.zeros(2)]),
+        (
+            Model.bidisperse(4, 0.5, 2.0),
+            np.array([[0.3, 0.3, 0.0, 0.0], [0.15, 0.15, 0.0, 0.0]]),
+        ),
+        (general_model(5, 0.5), np.r_[np.full(3, 0.5), np.zeros(2)]),
+    ],
+    ids=["mono", "mono-small-x", "bidisperse", "general"],
+)
+@pytest.mark.parametrize("stepper", ["default", "eigen"])
+def test_steps_match_an_independent_kronecker_solution_of_the_same_scheme(
+    model, initial, stepper, monkeypatch
+):
+    """linear_noise against the same discretisation done by brute force (the original
+    refinement loop, scipy.linalg.expm of the vectorised system): the same answers to 1e-8
+    of each quantity's largest entry, at every observation time from 1e-2 to 1e8; by default
+    (the scaling-and-squaring propagator on every step) and with the eigenbasis steps allowed
+    where their estimated round-off is below 1e-9 (these small columns are nearly normal)."""
+    if stepper == "eigen":
+        monkeypatch.setattr(ln_module, "_PRECISION", 1e-9)
+    capacity = 40
+    counts = counts_from_density(model, initial, capacity)
+    times = [1e-2, 0.3, 2.0, 30.0, 1e3, 1e5, 1e8]
+    expansion = linear_noise(model, counts, times, capacity=capacity)
+    if stepper == "default":
+        assert expansion.stats["propagator_steps"] == expansion.stats["steps"]
+    elif model.n_species == 1:
+        assert expansion.stats["eigen_steps"] > 0
+    correction, covariance = _frozen_midpoint_reference(model, counts, times, capacity)
+    for got, want in ((expansion.covariance, covariance), (expansion.correction, correction)):
+        for t in range(len(times)):
+            scale = np.max(np.abs(want[t]))
+            assert scale > 0
+            np.testing.assert_allclose(got[t], want[t], rtol=0, atol=1e-8 * scale)
+
+
+def test_refined_grid_and_mean_field_match_the_full_re_solves():
+    """The refinement with short solves across the halved steps gives the grid of the loop
+    that re-solved everything each round, and the same mean field there to the solve's
+    tolerance (rtol = 1e-10)."""
+    model = Model.monodisperse(12, 0.2, 1.0)
+    rho0 = counts_from_density(model, np.r_[np.full(8, 0.5), np.zeros(4)], 100) / 100
+    grid0 = ln_module._time_grid(np.array([0.5, 10.0, 1e4]), 24)
+    grid, phi, phi_mid = ln_module._refined_mean_field(model, rho0, grid0, 0.01, 1e-10, 1e-14)
+    want_grid, want_phi, want_mid = _old_refinement_loop(model, rho0, grid0)
+    assert grid.size > grid0.size + 10  # some steps were halved
+    np.testing.assert_array_equal(grid, want_grid)
+    np.testing.assert_allclose(phi, want_phi, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(phi_mid, want_mid, rtol=0, atol=1e-9)
 
 
 # ---------------------------------------------------------------------------- against the KMC

@@ -1,0 +1,88 @@
+"""Taylor series of the frozen-Jacobian propagators of the linear-noise expansion.
+
+For a banded J (``band[width + o, i] = J[i, i + o]``) and a step s with ``||s J||`` of order 1,
+the sums
+
+    E  = sum_p (s J)^p / p!
+    I0 = sum_p s^{p+1} / (p+1)! L^p(dB)
+    Q  = sum_p [s^{p+1} / (p+1)! L^p(B1) - s^{p+2} / (p! (p+2) h) L^p(dB)]
+
+with ``L(Y) = J Y + Y J^T``, each term a product with the band (``O(width n^2)``).  Entries
+below 1e-250 in magnitude are set to 0 as they are made: subnormal numbers make every later
+product orders of magnitude slower, and entries that small carry nothing here.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+TINY = 1e-250
+
+
+@njit(cache=True)
+def _band_product(band, width, x, out):
+    """out = J x for the banded J and a dense square x (tiny entries flushed)."""
+    n = x.shape[0]
+    for i in range(n):
+        for c in range(n):
+            out[i, c] = 0.0
+        for o in range(-width, width + 1):
+            j = i + o
+            if j < 0 or j >= n:
+                continue
+            a = band[width + o, i]
+            if a == 0.0:
+                continue
+            for c in range(n):
+                out[i, c] += a * x[j, c]
+        for c in range(n):
+            if abs(out[i, c]) < TINY:
+                out[i, c] = 0.0
+
+
+@njit(cache=True)
+def taylor_base(band, width, s, inv_h, b1, delta, order, e, q, i0):
+    """Fill e, q, i0 (n x n) with the sums above, up to the term ``p = order``."""
+    n = b1.shape[0]
+    power = np.zeros((n, n))
+    y_b1 = b1.copy()
+    y_d = delta.copy()
+    work = np.empty((n, n))
+    for i in range(n):
+        power[i, i] = 1.0
+        for c in range(n):
+            e[i, c] = power[i, c]
+            q[i, c] = s * b1[i, c] - 0.5 * s * s * inv_h * delta[i, c]
+            i0[i, c] = s * delta[i, c]
+    factorial = 1.0
+    for p in range(1, order + 1):
+        factorial *= p
+        _band_product(band, width, power, work)
+        power[:, :] = work
+        _band_product(band, width, y_b1, work)
+        for i in range(n):
+            for c in range(n):
+                v = work[i, c] + work[c, i]
+                y_b1[i, c] = v if abs(v) >= TINY else 0.0
+        _band_product(band, width, y_d, work)
+        for i in range(n):
+            for c in range(n):
+                v = work[i, c] + work[c, i]
+                y_d[i, c] = v if abs(v) >= TINY else 0.0
+        e_coef = s**p / factorial
+        i0_coef = s ** (p + 1) / (factorial * (p + 1))
+        d_coef = s ** (p + 2) / (factorial * (p + 2)) * inv_h
+        for i in range(n):
+            for c in range(n):
+                e[i, c] += e_coef * power[i, c]
+                q[i, c] += i0_coef * y_b1[i, c] - d_coef * y_d[i, c]
+                i0[i, c] += i0_coef * y_d[i, c]
+    for i in range(n):
+        for c in range(n):
+            if abs(e[i, c]) < TINY:
+                e[i, c] = 0.0
+            if abs(q[i, c]) < TINY:
+                q[i, c] = 0.0
+            if abs(i0[i, c]) < TINY:
+                i0[i, c] = 0.0
