@@ -358,7 +358,8 @@ def _advance(system, state, rho0, rho_mid, rho1, h, rtol, atol) -> str:
     large = system.size > _DENSE_LIMIT
     substeps = _rk4_count(system, jac, rho0, h) if large else 0
     cheap = large and substeps <= _CHEAP_SUBSTEPS
-    sym = None if cheap or system.n_species != 1 else _symmetriser(jac)
+    eigen_off = cheap or system.n_species != 1 or _PRECISION <= 0.0
+    sym = None if eigen_off else _symmetriser(jac)
     if sym is not None and _precise(sym[2], state.sigma, state.noise, b_next, h):
         lam, vec, inv = _eigen(*sym)
         sigma = system.project_matrix(
@@ -656,15 +657,9 @@ def _propagators(jac: sp.spmatrix, h: float, b0: np.ndarray, b1: np.ndarray):
         s *= 2.0
 
     def phi_times(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        term = np.asarray(v, dtype=float)
-        p0 = base_s * term
-        p1 = 0.5 * base_s * base_s * term
-        fact = 1.0
-        for p in range(1, _TAYLOR_ORDER + 1):
-            fact *= p
-            term = _flush(band @ term)
-            p0 = p0 + base_s ** (p + 1) / (fact * (p + 1)) * term
-            p1 = p1 + base_s ** (p + 2) / (fact * (p + 2)) * term
+        v = np.ascontiguousarray(v, dtype=float)
+        p0, p1 = np.empty_like(v), np.empty_like(v)
+        _taylor.phi_base(band.band, band.width, base_s, v, _TAYLOR_ORDER, p0, p1)
         for e_j, s_j in stored:
             p1 = p1 + e_j @ (p1 + s_j * p0)
             p0 = p0 + e_j @ p0
@@ -674,34 +669,17 @@ def _propagators(jac: sp.spmatrix, h: float, b0: np.ndarray, b1: np.ndarray):
 
 
 class _Banded:
-    """A banded matrix as its diagonals, for ``O(bandwidth n^2)`` products with dense ones;
-    ``band[width + o, i] = A[i, i + o]`` (0 outside the matrix)."""
+    """A banded matrix as its diagonals: ``band[width + o, i] = A[i, i + o]`` (0 outside the
+    matrix), for the ``O(width n^2)`` products of :mod:`kinetic._kernels.linear_noise`."""
 
     def __init__(self, mat: sp.spmatrix):
-        mat = sp.dia_matrix(mat)
         self.n = mat.shape[0]
-        self.diagonals = []  # (offset, values): (A X)[i] += values[i] X[i + offset]
-        offsets = [int(o) for o in mat.offsets]
-        self.width = max([abs(o) for o in offsets], default=0)
+        rows, cols = mat.nonzero()
+        self.width = int(np.max(np.abs(cols - rows))) if rows.size else 0
         self.band = np.zeros((2 * self.width + 1, self.n))
-        for offset, row in zip(offsets, mat.data, strict=True):
+        for offset in range(-self.width, self.width + 1):
             lo, hi = max(0, -offset), min(self.n, self.n - offset)
-            values = row[lo + offset : hi + offset]  # dia stores A[i, i+o] at data[o, i + o]
-            if np.any(values != 0.0):
-                self.diagonals.append((offset, lo, hi, values))
-                self.band[self.width + offset, lo:hi] += values
-
-    def __matmul__(self, x: np.ndarray) -> np.ndarray:
-        out = np.zeros_like(x, dtype=float)
-        shape = (-1,) + (1,) * (x.ndim - 1)
-        for offset, lo, hi, values in self.diagonals:
-            out[lo:hi] += values.reshape(shape) * x[lo + offset : hi + offset]
-        return out
-
-    def lyapunov(self, y: np.ndarray) -> np.ndarray:
-        """``A Y + Y A^T`` for a symmetric Y."""
-        product = self @ y
-        return product + product.T
+            self.band[self.width + offset, lo:hi] = mat.diagonal(offset)
 
 
 def _flush(a: np.ndarray) -> np.ndarray:

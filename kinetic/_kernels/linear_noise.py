@@ -22,10 +22,10 @@ TINY = 1e-250
 
 @njit(cache=True)
 def _band_product(band, width, x, out):
-    """out = J x for the banded J and a dense square x (tiny entries flushed)."""
-    n = x.shape[0]
+    """out = J x for the banded J and a dense x with n rows (tiny entries flushed)."""
+    n, cols = x.shape
     for i in range(n):
-        for c in range(n):
+        for c in range(cols):
             out[i, c] = 0.0
         for o in range(-width, width + 1):
             j = i + o
@@ -34,9 +34,9 @@ def _band_product(band, width, x, out):
             a = band[width + o, i]
             if a == 0.0:
                 continue
-            for c in range(n):
+            for c in range(cols):
                 out[i, c] += a * x[j, c]
-        for c in range(n):
+        for c in range(cols):
             if abs(out[i, c]) < TINY:
                 out[i, c] = 0.0
 
@@ -86,3 +86,27 @@ def taylor_base(band, width, s, inv_h, b1, delta, order, e, q, i0):
                 q[i, c] = 0.0
             if abs(i0[i, c]) < TINY:
                 i0[i, c] = 0.0
+
+
+@njit(cache=True)
+def phi_base(band, width, s, v, order, p0, p1):
+    """``p0 = sum_p s^{p+1} / (p+1)! J^p v`` and ``p1 = sum_p s^{p+2} / (p! (p+2)) J^p v`` for
+    the columns of v (n x m), up to the term ``p = order``."""
+    n, cols = v.shape
+    term = v.copy()
+    work = np.empty((n, cols))
+    for i in range(n):
+        for c in range(cols):
+            p0[i, c] = s * v[i, c]
+            p1[i, c] = 0.5 * s * s * v[i, c]
+    factorial = 1.0
+    for p in range(1, order + 1):
+        factorial *= p
+        _band_product(band, width, term, work)
+        term[:, :] = work
+        c0 = s ** (p + 1) / (factorial * (p + 1))
+        c1 = s ** (p + 2) / (factorial * (p + 2))
+        for i in range(n):
+            for c in range(cols):
+                p0[i, c] += c0 * term[i, c]
+                p1[i, c] += c1 * term[i, c]
