@@ -1,11 +1,12 @@
 """Figure of the compaction study: the KMC on the ODE's curve over fifteen decades at small x.
 
 Panels: (a) 1 - mean density of the lowest planes against time (fixed x and x = 0; ODE lines,
-exact KMC as far as its budget reached, accelerated KMC to the end, error bars one sem; this
-panel's legend serves (b) and (c) too), (b) bulk density with Knight et al.'s fit, (c) energy
-and the Lyapunov functional F, (d) the KMC's relative deviation from the ODE in (a), (e) tracer
-mean-square displacement and mean height of the grains, (f) bulk density against the number
-of taps.
+exact KMC as far as its budget reached - a dotted line where it stopped -, accelerated KMC in
+its own colour to the end, error bars one sem; this panel's legend serves (b) and (c) too),
+(b) bulk density with Knight et al.'s fit, (c) energy and the Lyapunov functional F, (d) the
+KMC's relative deviation from the ODE in (a) with the predicted one (linear noise: ODE + its
+1/L correction at the KMC's L) as a line, (e) tracer mean-square displacement and mean height
+of the grains, (f) bulk density against the number of taps.
 """
 
 from __future__ import annotations
@@ -21,8 +22,35 @@ from kinetic.fits import knight_law
 from ._common import TIME, legend, save
 
 COLOURS = {"fixed_x": "C0", "x_zero": "C3", "taps": "C2"}
+ACCELERATED = "C1"  # the accelerated KMC (fixed x only), apart from the exact chain's colour
 LABELS = {"fixed_x": "fixed x", "x_zero": "x = 0", "taps": "taps"}
 MARKERS = {"kmc": ("o", "exact KMC"), "kmc_accelerated": ("s", "accelerated KMC")}
+
+
+def _colour(protocol: str, solver: str) -> str:
+    return ACCELERATED if solver == "kmc_accelerated" else COLOURS[protocol]
+
+
+def exact_stops(outdir: Path) -> dict[str, float]:
+    """Protocol -> time the exact KMC reached, for the runs that stopped before the end."""
+    reach = pd.read_csv(outdir / "kmc_reach.csv")
+    rows = reach[(reach.solver == "kmc") & (reach.time_reached < reach.time_requested)]
+    return dict(zip(rows.protocol, rows.time_reached.astype(float), strict=True))
+
+
+def mark_stops(ax, data, stops: dict[str, float], protocols, clock="time"):
+    """A dotted vertical line where each exact run stopped (its budget spent)."""
+    for protocol in protocols:
+        if protocol not in stops:
+            continue
+        at = stops[protocol]
+        if clock == "tap":  # the last tap the run reached
+            kmc = _select(data, protocol, "kmc")
+            if kmc.empty:
+                continue
+            at = float(kmc.tap.max())
+        label = f"exact KMC stopped (budget), {LABELS[protocol]}"
+        ax.axvline(at, color=COLOURS[protocol], ls=":", lw=1.2, label=label)
 
 
 def _select(data: pd.DataFrame, protocol: str, solver: str) -> pd.DataFrame:
@@ -44,9 +72,10 @@ def curve_axes(ax, data, observable, protocols, clock="time", transform=None, sh
             kmc = _select(data, protocol, solver)
             if kmc.empty:
                 continue
+            shade = _colour(protocol, solver)
             ax.errorbar(
                 kmc[clock], transform(kmc[observable]), yerr=kmc.get(f"{observable}_sem"),
-                fmt=marker, ms=3.5, color=colour, mfc="none" if solver == "kmc" else colour,
+                fmt=marker, ms=3.5, color=shade, mfc="none" if solver == "kmc" else shade,
                 alpha=0.8, capsize=2, elinewidth=0.8, label=f"{name}, {LABELS[protocol]}",
             )  # fmt: skip
     if clock == "time":
@@ -66,9 +95,17 @@ def _legend_of(ax, *words, **kwargs):
         legend(ax, [h for h, _ in keep], [lab for _, lab in keep], **kwargs)
 
 
-def deviation_axes(ax, data, observable):
-    """(KMC - ODE) / ODE of ``1 - observable`` in percent at fixed x, one sem error bars."""
+def deviation_axes(ax, data, observable, stops=None, capacity="L"):
+    """(KMC - ODE) / ODE of ``1 - observable`` in percent at fixed x, one sem error bars, and
+    the same for the chain's predicted mean at capacity L (``<observable>_linear_noise``: ODE +
+    its 1/L correction), the line the KMC should sit on."""
     ode = _select(data, "fixed_x", "ode").set_index("time")
+    theory = f"{observable}_linear_noise"
+    if theory in ode and ode[theory].notna().any():
+        reference = 1.0 - ode[observable].to_numpy()
+        predicted = 1.0 - ode[theory].to_numpy()
+        ax.plot(ode.index, 100 * (predicted - reference) / reference, color="k", lw=1.3,
+                label=f"ODE + correction/L (linear noise, L = {capacity})")  # fmt: skip
     for solver, (marker, name) in MARKERS.items():
         kmc = _select(data, "fixed_x", solver)
         if kmc.empty:
@@ -76,16 +113,17 @@ def deviation_axes(ax, data, observable):
         reference = 1.0 - ode.loc[kmc.time, observable].to_numpy()
         value = 1.0 - kmc[observable].to_numpy()
         sem = kmc[f"{observable}_sem"].to_numpy()
+        shade = _colour("fixed_x", solver)
         ax.errorbar(
             kmc.time, 100 * (value - reference) / reference, yerr=100 * sem / reference,
-            fmt=marker, ms=3.5, color=COLOURS["fixed_x"], mfc="none" if solver == "kmc" else None,
+            fmt=marker, ms=3.5, color=shade, mfc="none" if solver == "kmc" else shade,
             capsize=2, elinewidth=0.8, label=name,
         )  # fmt: skip
-    ax.axhline(0.0, color="k", lw=0.8)
-    ax.axhspan(-0.5, 0.5, color="0.85", zorder=0, label="within 0.5 %")
+    mark_stops(ax, data, stops or {}, ("fixed_x",))
+    ax.axhline(0.0, color="0.5", lw=0.8, label="ODE (L = infinity)")
     ax.set_xscale("log")
     ax.set_xlabel(TIME)
-    ax.set_ylabel("KMC vs ODE: relative deviation of\n1 - mean density, lowest planes (%)")
+    ax.set_ylabel("relative deviation from the ODE of\n1 - mean density, lowest planes (%)")
     legend(ax)
     return ax
 
@@ -153,8 +191,11 @@ def plot(outdir: Path) -> list[Path]:
     fig, axes = plt.subplots(2, 3, figsize=(16, 9))
     t = np.sort(_select(data, "fixed_x", "ode").time.unique())
 
+    stops = exact_stops(outdir)
     ax = curve_axes(axes[0, 0], data, "lowest_planes_density", ("fixed_x", "x_zero"),
-                    transform=lambda v: 1.0 - v)  # fmt: skip
+                    transform=lambda v: 1.0 - v, show_legend=False)  # fmt: skip
+    mark_stops(ax, data, stops, ("fixed_x", "x_zero"))
+    legend(ax)
     ax.set_yscale("log")
     ax.set_xlabel(TIME)
     ax.set_ylabel("1 - mean density of the 10 lowest planes\n(empty fraction, log axis)")
@@ -177,15 +218,17 @@ def plot(outdir: Path) -> list[Path]:
     legend(twin, loc="upper right")
     ax.set_title("(c) energy (markers and coloured lines) and F (dotted)", fontsize=9)
 
-    ax = deviation_axes(axes[1, 0], data, "lowest_planes_density")
     capacity = _capacity(outdir)
-    ax.set_title(f"(d) KMC (L = {capacity}) against the ODE in (a); the exact chain's own"
-                 " finite-L bias is O(1/L)", fontsize=9)  # fmt: skip
+    ax = deviation_axes(axes[1, 0], data, "lowest_planes_density", stops, capacity)
+    ax.set_title(f"(d) fixed x: KMC (L = {capacity}) and its predicted finite-L mean,"
+                 " against the ODE in (a)", fontsize=9)  # fmt: skip
 
     ax = tracer_axes(axes[1, 1], tracers)
     ax.set_title("(e) tracers at fixed x", fontsize=9)
 
-    ax = curve_axes(axes[1, 2], data, "bulk_density", ("taps",), clock="tap")
+    ax = curve_axes(axes[1, 2], data, "bulk_density", ("taps",), clock="tap", show_legend=False)
+    mark_stops(ax, data, stops, ("taps",), clock="tap")
+    legend(ax)
     ax.set_xscale("log")
     ax.set_xlabel("number of taps")
     ax.set_ylabel("bulk density at the end of each rest\n(occupied fraction of a plane)")

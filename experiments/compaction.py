@@ -20,10 +20,15 @@ law, a KWW stretched exponential and the exact single-plane Ei law (1 - rho ~ al
 ln ln t)) to rho_0(t) and to the bulk density, over t >= ``[fits] t_min``.  These laws fit the
 model only approximately; compare their residuals.
 
+The ODE is the L -> infinity mean field; at fixed x the ODE rows also carry the chain's mean
+at the KMC's capacity L to O(1/L^2), the linear observables of :func:`kinetic.linear_noise`
+(ODE + its 1/L correction, ``<name>_linear_noise``).
+
 Outputs: ``observables.csv`` (protocol, solver = ode | kmc | kmc_accelerated, time, tap,
-observable means and sems), ``tracers.csv`` (fixed x: solver, time, msd, mean_height and their
-sems, in planes), ``kmc_reach.csv`` (per KMC run: plane capacity, replicas, time requested and
-reached, status, events, wall time in s, and the acceleration settings), ``fits.csv``.
+observable means and sems, the linear-noise prediction), ``tracers.csv`` (fixed x: solver,
+time, msd, mean_height and their sems, in planes), ``kmc_reach.csv`` (per KMC run: plane
+capacity, replicas, time requested and reached, status, events, wall time in s, and the
+acceleration settings), ``fits.csv``.
 """
 
 from __future__ import annotations
@@ -41,6 +46,7 @@ from kinetic import (
     counts_from_density,
     energy,
     free_energy,
+    linear_noise,
     lowest_planes_density,
     solve_master,
     standard_error,
@@ -168,6 +174,12 @@ def run(ctx: RunContext) -> None:
         ode = solve_master(proto_model, rho0, obs_times, protocol=protocol)
         values = observables(proto_model, ode.density, lowest)
         frame = pd.DataFrame({"protocol": name, "solver": "ode", "time": obs_times, **values})
+        if name == "fixed_x":  # the finite-L prediction the KMC should sit on
+            theory = ctx.task("linear_noise_fixed_x", lambda m=proto_model, t=obs_times: (
+                _linear_noise_part(m, counts, t, capacity, lowest)))  # fmt: skip
+            part = theory["parts/linear_noise_fixed_x.csv"]
+            for column in part.columns.drop("time"):
+                frame[column] = part[column].to_numpy()
         frames.append(_with_taps(frame, protocol))
         if name == "fixed_x":
             tracers.append(pd.DataFrame({
@@ -208,6 +220,22 @@ def run(ctx: RunContext) -> None:
     ctx.write_csv("tracers.csv", pd.concat(tracers, ignore_index=True))
     ctx.write_csv("kmc_reach.csv", pd.DataFrame(reach))
     ctx.write_csv("fits.csv", _fits(data, model, cfg.fits.t_min))
+
+
+def _linear_noise_part(model, counts, times, capacity: int, lowest: int):
+    """``<name>_linear_noise``: the observables linear in the densities (so their means are
+    those of the mean) of :func:`kinetic.linear_noise`'s mean (ODE + its 1/L correction, the
+    chain's mean to O(1/L^2)) at the KMC's capacity, from the KMC's start."""
+    theory = linear_noise(model, counts, times, capacity=capacity)
+    mean = theory.mean
+    frame = pd.DataFrame({
+        "time": times,
+        "bottom_density_linear_noise": bottom_density(model, mean),
+        "lowest_planes_density_linear_noise": lowest_planes_density(model, mean, lowest),
+        "energy_linear_noise": energy(model, mean),
+    })  # fmt: skip
+    record = {"wall_time": theory.stats["wall_time"], "steps": theory.stats["steps"]}
+    return {"parts/linear_noise_fixed_x.csv": frame}, record
 
 
 def _kmc_frame(protocol: str, solver: str, model, kmc, lowest: int) -> pd.DataFrame:

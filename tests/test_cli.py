@@ -275,6 +275,14 @@ def test_compaction_smoke_end_to_end(smoke_run):
     expected = gap / kmc.bulk_density_sem.to_numpy()[moved]
     np.testing.assert_allclose(kmc.bulk_density_z[moved], expected, rtol=1e-12)
     assert {f"{name}_z" for name in ("bottom_density", "energy", "free_energy")} <= set(data)
+    # the chain's predicted mean at the KMC's L, on the fixed-x ODE rows only: from the KMC's
+    # own start, then denser than the ODE by O(1/L) (the KMC's bias: 0.3/L to 0.4/L in bulk)
+    theory = "lowest_planes_density_linear_noise"
+    assert data.loc[data.solver != "ode", theory].isna().all()
+    assert data.loc[(data.solver == "ode") & (data.protocol != "fixed_x"), theory].isna().all()
+    capacity = int(reach.capacity.iloc[0])
+    bias = capacity * (ode[theory] - ode.lowest_planes_density).to_numpy()
+    assert abs(bias[0]) < 1e-3 and 0.1 < bias[-1] < 1.0
     tracers = pd.read_csv(tmp_path / "tracers.csv")
     assert set(tracers.solver) == {"ode", "kmc", "kmc_accelerated"}
     late = tracers[(tracers.solver == "kmc_accelerated")].iloc[-1]
