@@ -83,7 +83,7 @@ import scipy.sparse.linalg
 
 from . import _validate
 from ._kernels import linear_noise as _taylor
-from .functions import FrustratedMobility, Function, Identity, UserFunction
+from .functions import Function
 from .kmc import _initial_counts
 from .master import _MasterSystem, solve_master
 from .model import Model
@@ -822,28 +822,8 @@ def _active_planes(model: Model, phi: np.ndarray) -> int:
 
 
 def _derivatives(fun: Function, u: np.ndarray):
-    """``(fun, fun', fun'')`` at u: analytic for the built-in functions, differences of the
-    user's derivative (or of the function) otherwise."""
+    """``(fun, fun', fun'')`` at u: closed forms for the built-in functions, the user's
+    derivative or accurate differences inside [0, 1] otherwise
+    (:meth:`kinetic.functions.Function.derivative`, ``second_derivative``)."""
     u = np.asarray(u, dtype=float)
-    if isinstance(fun, Identity):
-        return u.copy(), np.ones_like(u), np.zeros_like(u)
-    if isinstance(fun, FrustratedMobility):
-        value = fun(u)
-        hole = 1.0 - np.clip(u, 0.0, 1.0)
-        safe = np.where(hole > 0.0, hole, 1.0)
-        s = -(fun.power / safe + fun.alpha / safe**2)
-        ds = -(fun.power / safe**2 + 2.0 * fun.alpha / safe**3)
-        with np.errstate(under="ignore", invalid="ignore", over="ignore"):
-            first = np.where(hole > 0.0, value * s, 0.0)
-            second = np.where(hole > 0.0, value * (s * s + ds), 0.0)
-        return value, first, second
-    if isinstance(fun, UserFunction):
-        value = fun(u)
-        first = fun.derivative(u)
-        step = np.finfo(float).eps ** 0.25 * np.maximum(np.minimum(np.abs(u), np.abs(1 - u)), 1e-6)
-        if fun.derivative_fn is not None:  # (the function clips its argument to [0, 1])
-            second = (fun.derivative(u + step) - fun.derivative(u - step)) / (2.0 * step)
-        else:
-            second = (fun(u + step) - 2.0 * fun(u) + fun(u - step)) / step**2
-        return value, first, second
-    raise ValueError(f"no derivatives for {type(fun).__name__}")
+    return fun(u), fun.derivative(u), fun.second_derivative(u)

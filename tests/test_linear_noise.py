@@ -364,11 +364,6 @@ def test_stationary_bad_input():
         linear_noise(None, [0.1], [1.0], capacity=3)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="system_size._derivatives differences a user function itself with a step 1e-10 "
-    "at the ends; it must call Function.second_derivative (lna's rewrite of system_size.py)",
-)
 def test_general_model_without_derivatives_matches_the_identical_monodisperse_model():
     """Paper Eq. (16) with the monodisperse f and g written out by hand, no derivatives given:
     the same 1/L correction and covariance as the closed-form model to 1e-7 (measured 1.3e-9
