@@ -79,6 +79,7 @@ that order; measure the error with the margin.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -120,6 +121,11 @@ class BondScaling:
         the clock.  1 disables the guard.
     guard_firings : int
         Hops across a bond, >= 1, before its balance is judged.
+    collective : bool
+        True (the default): runs of scaled bonds in series are slowed only as far as their
+        collective relaxation (an RC-ladder bound on the mean-field column) stays ``margin``
+        times faster than the age; False: the per-bond rule alone, which lets a long run
+        of scaled bonds lag behind the exact chain (kept for comparison only).
     """
 
     margin: float = 100.0
@@ -127,6 +133,7 @@ class BondScaling:
     stage_ratio: float = 1.25
     guard_imbalance: float = 0.5
     guard_firings: int = 200
+    collective: bool = True
 
     def __post_init__(self):
         checks = {
@@ -139,6 +146,7 @@ class BondScaling:
                 "BondScaling.guard_imbalance", v, low=0.0, high=1.0, low_open=True
             ),
             "guard_firings": lambda v: _validate.integer("BondScaling.guard_firings", v, minimum=1),
+            "collective": _collective_flag,
         }
         for name, check in checks.items():
             object.__setattr__(self, name, check(getattr(self, name)))
@@ -160,32 +168,95 @@ def resolve_acceleration(acceleration) -> BondScaling | None:
     )
 
 
+def _collective_flag(value):
+    if not isinstance(value, bool | np.bool_):
+        raise ValueError(f"BondScaling.collective must be True or False, got {value!r}")
+    return bool(value)
+
+
+#: reference-column samples per decade of time (the mean-field profile is interpolated
+#: linearly in time between them)
+REFERENCE_PER_DECADE = 10
+
+
+def reference_column(model, density0, protocol, t_end: float):
+    """The mean-field column the collective criterion is evaluated on: ``(times, u)`` with
+    ``u`` (T, K) the master equation's occupied volume fractions from ``density0`` under
+    ``protocol`` (a deterministic function of time), or None if the integration failed."""
+    from .master import solve_master  # deferred: master imports the whole solver stack
+
+    t_end = max(float(t_end), 1e-3)
+    decades = max(1, int(math.ceil(math.log10(t_end / 1e-3))))
+    grid = np.geomspace(1e-3, t_end, decades * REFERENCE_PER_DECADE + 1)
+    switches = np.asarray(protocol.switch_times, dtype=float)
+    grid = np.unique(np.concatenate([[0.0], grid, switches[switches < t_end]]))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # a too-short column or a clipped density: still a guide
+        run = solve_master(model, density0, grid, protocol=protocol)
+    if not run.success or not np.all(np.isfinite(run.density)):
+        return None
+    return grid, model.volume_fraction(run.density)
+
+
 class ScalingPlan:
-    """What every replica of one run shares: the bonds' relaxation rates per gravity ratio.
+    """What every replica of one run shares: the bonds' relaxation rates per gravity ratio,
+    and the reference column of the collective criterion.
 
     ``rates(x)`` is ``lambda_i(U)``, shape (n_species, 2L+1), for the protocol segment with
-    gravity ratios ``x`` (computed once per distinct x and kept).
+    gravity ratios ``x`` (computed once per distinct x and kept); ``allowances`` the
+    stage's allowance of every bond (:func:`kinetic._kernels.bond_scaling.stretch_allowances`
+    on the reference column).  ``reference`` is ``(times, u)`` from :func:`reference_column`,
+    or None: then nothing is scaled when ``settings.collective`` (the exact chain).
     """
 
-    def __init__(self, settings: BondScaling, tables: RateTables, capacity: int):
+    def __init__(self, settings: BondScaling, tables: RateTables, capacity: int, reference=None):
         self.settings = settings
         self.tables = tables
         self.capacity = capacity
-        self._rates: dict[tuple, np.ndarray] = {}
+        self.reference = reference
+        self._rates: dict[tuple, tuple] = {}
 
-    def rates(self, p_up: np.ndarray, p_down: np.ndarray) -> np.ndarray:
+    def _tables(self, p_up: np.ndarray, p_down: np.ndarray) -> tuple:
         key = (tuple(np.asarray(p_up).tolist()), tuple(np.asarray(p_down).tolist()))
         if key not in self._rates:
             n_species = self.tables.act.shape[0]
-            out = np.zeros((n_species, 2 * self.capacity + 1))
+            out = np.zeros((3, n_species, 2 * self.capacity + 1))
             for i in range(n_species):
-                _kernel.bond_relaxation_rates(
+                _kernel.bond_tables(
                     self.tables.act[i], self.tables.mob[i], int(self.tables.sizes[i]),
-                    float(p_up[i]), float(p_down[i]), self.settings.reservoir, out[i],
+                    float(p_up[i]), float(p_down[i]), self.settings.reservoir, out[0, i],
+                    out[1, i], out[2, i],
                 )  # fmt: skip
             self._rates[key] = out
         return self._rates[key]
 
+    def rates(self, p_up: np.ndarray, p_down: np.ndarray) -> np.ndarray:
+        return self._tables(p_up, p_down)[0]
+
+    def allowances(self, p_up, p_down, t: float, age: float, n_planes: int) -> np.ndarray:
+        """Every bond's allowance (>= 1, inf: not scaled) for a stage starting at time ``t``
+        at age ``age``: the largest over species of
+        :func:`~kinetic._kernels.bond_scaling.stretch_allowances` on the reference column
+        at time t.  All ones without the collective criterion."""
+        if not self.settings.collective:
+            return np.ones(n_planes - 1)
+        out = np.full(n_planes - 1, np.inf)
+        if self.reference is None:
+            return out
+        times, u = self.reference
+        column = np.array([np.interp(t, times, u[:, k]) for k in range(n_planes)])
+        bonds = np.clip(
+            np.rint(self.capacity * (column[:-1] + column[1:])), 0, 2 * self.capacity
+        ).astype(np.int64)
+        rate, fire, cap = self._tables(p_up, p_down)
+        out[:] = 0.0
+        tmp = np.empty(n_planes - 1)
+        for i in range(rate.shape[0]):
+            _kernel.stretch_allowances(
+                rate[i, bonds], fire[i, bonds], cap[i, bonds], age, self.settings.margin, tmp
+            )
+            np.maximum(out, tmp, out=out)
+        return out
 
 class ScalingClock:
     """One replica's bond-scaling state: the factors, the stage, the guard's counters.
@@ -202,6 +273,8 @@ class ScalingClock:
         self.bond = np.ones(n_planes - 1)
         self.sigma = np.ones((n_species, 2 * plan.capacity + 1))
         self.fires = np.zeros((2, n_planes - 1), dtype=np.int64)
+        self.allow = np.full(n_planes - 1, np.inf)
+        self.p_up = self.p_down = None
         self.guard = np.array([settings.guard_imbalance, float(settings.guard_firings), 0.0])
         self.rates = np.zeros_like(self.sigma)
         self.first_age = math.inf
@@ -213,12 +286,18 @@ class ScalingClock:
         self.trips = 0
 
     @property
+    def idle(self) -> bool:
+        """True when the stage scales no bond in any state (every factor is exactly 1)."""
+        return self.stage < 0 or bool(np.all(np.isinf(self.allow))) or self.sigma.min() >= 1.0
+
+    @property
     def kernel_state(self) -> _kmc_kernel.Scaling:
-        return _kmc_kernel.Scaling(self.bond, self.sigma, self.fires, self.guard)
+        return _kmc_kernel.Scaling(self.bond, self.sigma, self.fires, self.guard, self.allow)
 
     def start_segment(self, segment: int, t_start: float, p_up, p_down) -> None:
         """A new protocol segment (or the start of the run): new rates, the clock restarts."""
         self.segment = segment
+        self.p_up, self.p_down = p_up, p_down
         self.rates = self.plan.rates(p_up, p_down)
         fastest = float(self.rates.max())
         self.first_age = self.plan.settings.margin / fastest if fastest > 0 else math.inf
@@ -231,6 +310,7 @@ class ScalingClock:
         self.stage_end = t + self.first_age
         self.sigma[:] = 1.0
         self.bond[:] = 1.0
+        self.allow[:] = np.inf
         self.fires[:] = 0
 
     def next_stage(self, counts, occ) -> None:
@@ -244,5 +324,8 @@ class ScalingClock:
         with np.errstate(divide="ignore", over="ignore"):
             self.sigma[:] = np.minimum(1.0, settings.margin / (age * self.rates))
         self.sigma[self.rates <= 0.0] = 1.0
-        _kmc_kernel.set_bond_factors(self.bond, counts, occ, self.sigma)
+        self.allow[:] = self.plan.allowances(
+            self.p_up, self.p_down, self.origin + age, age, self.bond.size + 1
+        )
+        _kmc_kernel.set_bond_factors(self.bond, counts, occ, self.sigma, self.allow)
         self.fires[:] = 0

@@ -32,7 +32,13 @@ from . import _validate
 from ._ensemble import run_ensemble
 from ._kernels import kmc as _kernel
 from ._kernels import kmc_composition as _composition
-from .acceleration import BondScaling, ScalingClock, ScalingPlan, resolve_acceleration
+from .acceleration import (
+    BondScaling,
+    ScalingClock,
+    ScalingPlan,
+    reference_column,
+    resolve_acceleration,
+)
 from .comparison import standard_error
 from .functions import Identity
 from .model import Model
@@ -234,7 +240,14 @@ def simulate_kmc(
     fingerprint = _fingerprint(
         model, counts0, capacity, replicas, algorithm, track, obs, protocol, root, settings
     )
-    plan = None if settings is None else ScalingPlan(settings, tables, capacity)
+    plan = None
+    if settings is not None:
+        reference = None
+        if settings.collective:
+            reference = reference_column(
+                model, counts0 / capacity, protocol, float(obs[-1])
+            )  # fmt: skip
+        plan = ScalingPlan(settings, tables, capacity, reference)
 
     def make(r: int) -> _Replica:
         return _Replica(
@@ -531,7 +544,8 @@ class _Replica:
         next stage, or a restart of the clock if the guard tripped."""
         clock = self.clock
         t_call = min(t_stop, clock.stage_end)
-        tripped = self._kernel(rates, t_call, clock.kernel_state)
+        # a stage that scales nothing runs the exact chain's own kernel: no factor, no guard
+        tripped = self._kernel(rates, t_call, None if clock.idle else clock.kernel_state)
         if tripped >= 0:
             clock.trips += 1
             clock.restart(self.t)

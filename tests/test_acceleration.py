@@ -85,7 +85,7 @@ def lowest_planes(replicas: np.ndarray, n: int = 10) -> np.ndarray:
         ("margin", 0.0), ("margin", -1.0), ("margin", float("inf")), ("margin", "100"),
         ("reservoir", -0.1), ("stage_ratio", 1.0), ("stage_ratio", 0.5),
         ("guard_imbalance", 0.0), ("guard_imbalance", 1.5), ("guard_firings", 0),
-        ("guard_firings", 2.5),
+        ("guard_firings", 2.5), ("collective", 1), ("collective", "yes"),
     ],
 )  # fmt: skip
 def test_bad_settings_name_the_field(field, value):
@@ -131,6 +131,7 @@ def test_a_hop_across_a_bond_leaves_its_factor_unchanged(kind, rng):
         if np.any(sizes @ n > capacity):
             continue
         sigma = rng.uniform(1e-6, 1.0, size=(model.n_species, 2 * capacity + 1))
+        allow = rng.choice([1.0, 3.0, 1e4, np.inf], size=model.n_planes - 1)
         counts = np.ascontiguousarray(n.T)
         occ = counts @ sizes
         for _, i, source, target in rc.transitions(model, n, capacity):
@@ -138,7 +139,8 @@ def test_a_hop_across_a_bond_leaves_its_factor_unchanged(kind, rng):
             moved[source, i] -= 1
             moved[target, i] += 1
             k = min(source, target)
-            assert bond_factor(k, moved, moved @ sizes, sigma) == bond_factor(k, counts, occ, sigma)
+            after = bond_factor(k, moved, moved @ sizes, sigma, allow)
+            assert after == bond_factor(k, counts, occ, sigma, allow)
 
 
 @pytest.mark.parametrize("algorithm", ["tree", "composition"])
@@ -160,11 +162,12 @@ def test_kernels_keep_every_factor_and_plane_rate_current(algorithm, kind, rng):
     occ = counts @ tables.sizes
     p_up, p_down = model.x / (1 + model.x), 1 / (1 + model.x)
     sigma = rng.uniform(0.05, 1.0, size=(model.n_species, 2 * capacity + 1))
+    allow = rng.choice([1.0, 2.0, np.inf], size=n_planes - 1)
     bond = np.ones(n_planes - 1)
-    kmc_kernels.set_bond_factors(bond, counts, occ, sigma)
+    kmc_kernels.set_bond_factors(bond, counts, occ, sigma, allow)
     fires = np.zeros((2, n_planes - 1), dtype=np.int64)
     guard = np.array([1.0, 1e18, 0.0])  # a guard that never trips
-    scaling = kmc_kernels.Scaling(bond, sigma, fires, guard)
+    scaling = kmc_kernels.Scaling(bond, sigma, fires, guard, allow)
     state = kmc_kernels.State(counts, occ)
     rates = kmc_kernels.Rates(tables.act, tables.mob, tables.sizes, p_up, p_down)
     generator = np.random.default_rng(5)
@@ -184,7 +187,7 @@ def test_kernels_keep_every_factor_and_plane_rate_current(algorithm, kind, rng):
             )
             stored = work.rate
         moved_total += moved
-        expected = [bond_factor(k, counts, occ, sigma) for k in range(n_planes - 1)]
+        expected = [bond_factor(k, counts, occ, sigma, allow) for k in range(n_planes - 1)]
         assert np.array_equal(bond, expected), "a factor is stale"
         exact = [plane_rate(j, state, rates, bond) for j in range(n_planes)]
         np.testing.assert_allclose(stored, exact, rtol=1e-12, err_msg="a plane rate is stale")
@@ -216,10 +219,11 @@ def test_scaled_generator_keeps_the_product_measure_exactly(which, rng):
     states, pi = rc.exact_stationary_distribution(model, n_grains, capacity)
     states = states[:, None, :]  # (n_states, S = 1, K)
     sigma = rng.uniform(1e-3, 1.0, size=(1, 2 * capacity + 1))
+    allow = rng.uniform(1.0, 3.0, size=model.n_planes - 1)
 
     def invariant(k, state):
         counts, occ = _kernel_counts(state)
-        return bond_factor(k, counts, occ, sigma)
+        return bond_factor(k, counts, occ, sigma, allow)
 
     def broken(k, state):
         return sigma[0, state[0, k]]
@@ -422,7 +426,7 @@ def test_guard_bookkeeping():
     bond = np.array([0.5, 1.0, 0.5])
     fires = np.zeros((2, n_planes - 1), dtype=np.int64)
     state = kmc_kernels.State(counts, occ)
-    scaling = kmc_kernels.Scaling(bond, sigma, fires, guard)
+    scaling = kmc_kernels.Scaling(bond, sigma, fires, guard, np.ones(n_planes - 1))
     # three down hops across bond 0 (plane 1 -> 0): counted, below the firing threshold
     for _ in range(3):
         assert after_move(1, 0, state, scaling) == -1
@@ -447,9 +451,11 @@ def test_the_guard_restarts_the_clock_of_a_collapsing_column():
     rho = loose(30, 25, 0.6)
     kwargs = dict(capacity=100, replicas=16)
     exact = simulate_kmc(model, rho, [1e4], seed=2, **kwargs)
-    tight = BondScaling(margin=10.0, guard_imbalance=0.05, guard_firings=50)
+    # the per-bond rule alone (collective=False): the collective criterion would not scale
+    # this collapsing column at all
+    tight = BondScaling(margin=10.0, guard_imbalance=0.05, guard_firings=50, collective=False)
     guarded = simulate_kmc(model, rho, [1e4], seed=1, acceleration=tight, **kwargs)
-    off = BondScaling(margin=10.0, guard_imbalance=1.0)
+    off = BondScaling(margin=10.0, guard_imbalance=1.0, collective=False)
     unguarded = simulate_kmc(model, rho, [1e4], seed=1, acceleration=off, **kwargs)
     assert guarded.stats["guard_trips"] > 0
     assert unguarded.stats["guard_trips"] == 0
@@ -506,7 +512,8 @@ def test_the_exact_finite_L_stationary_law_is_kept(which):
 
 @pytest.mark.slow  # long: runs in CI with -m slow
 def test_error_falls_as_the_margin_grows():
-    """A collapsing column (x = 0.5) against the exact chain: the largest relative error of
+    """A collapsing column (x = 0.5) against the exact chain, per-bond rule alone
+    (``collective=False``, which scales this column): the largest relative error of
     1 - <rho_0..9> over t <= 1e4 falls steeply with the margin (fitted log-log slope), and at
     the largest margin it is within the standard errors."""
     model = Model.monodisperse(30, 0.5)
@@ -517,8 +524,8 @@ def test_error_falls_as_the_margin_grows():
     margins = np.array([10.0, 20.0, 40.0, 80.0])
     errors, worst_z = [], []
     for margin in margins:
-        run = simulate_kmc(model, rho, times, seed=72, acceleration=BondScaling(margin=margin),
-                           **kwargs)  # fmt: skip
+        settings = BondScaling(margin=margin, collective=False)
+        run = simulate_kmc(model, rho, times, seed=72, acceleration=settings, **kwargs)
         fast = lowest_planes(run.replicas)
         errors.append(np.abs(fast.mean(axis=0) / exact.mean(axis=0) - 1.0).max())
         worst_z.append(np.abs(two_sample_z(fast, exact)).max())

@@ -34,6 +34,15 @@ from numba import njit
 
 @njit(cache=True, nogil=True)
 def bond_relaxation_rates(act, mob, size, p_up, p_down, reservoir, out):
+    """``out[U] = c / max(V, reservoir * min(m, n_max))``: :func:`bond_tables` without the
+    conductance and capacitance tables."""
+    fire = np.zeros(out.size)
+    cap = np.zeros(out.size)
+    bond_tables(act, mob, size, p_up, p_down, reservoir, out, fire, cap)
+
+
+@njit(cache=True, nogil=True)
+def bond_tables(act, mob, size, p_up, p_down, reservoir, out, fire_out, cap_out):
     """``out[U] = c / max(V, reservoir * min(m, n_max))`` of a one-species bond holding
     ``m = U // size`` grains, U = 0..2L (``n_max = L // size`` grains fill a plane).
 
@@ -43,11 +52,15 @@ def bond_relaxation_rates(act, mob, size, p_up, p_down, reservoir, out):
     ``reservoir = 0`` the entry is the relaxation rate c/V of the bond alone; with
     ``reservoir > 0`` it is at most the rate at which the bond's hops charge a reservoir
     holding that fraction of the bond's grains (at most of a plane's capacity) per unit of
-    chemical potential (see :mod:`kinetic.acceleration`).
+    chemical potential (see :mod:`kinetic.acceleration`).  ``fire_out[U]`` is the bond's
+    equilibrium hop rate ``c`` (its conductance) and ``cap_out[U]`` the variance ``V`` of its
+    split (its capacitance), both 0 where ``out`` is 0.
     """
     capacity = act.size - 1
     n_max = capacity // size  # grains one plane can hold
     out[:] = 0.0
+    fire_out[:] = 0.0
+    cap_out[:] = 0.0
     if p_up <= 0.0 or p_down <= 0.0:
         return
     for n in range(1, n_max + 1):
@@ -94,3 +107,126 @@ def bond_relaxation_rates(act, mob, size, p_up, p_down, reservoir, out):
             fire += w * act[n] * p_up * mob[size * (m - n)]
         if var > 0.0 and fire > 0.0:
             out[u] = fire / max(var, reservoir * min(m, n_max))
+            fire_out[u] = fire
+            cap_out[u] = var
+
+
+@njit(cache=True, nogil=True)
+def _elmore_delay(rate, fire, cap, lo, hi, outer, scale):
+    """The Elmore delay of bonds lo..hi as an RC ladder driven from one end, the larger of the
+    two ends: ``sum_k R_k D_k`` with ``R_k = 1/(s_k c_k) = max(1, scale Lambda_k) / c_k``
+    (``s_k = min(1, 1/(scale Lambda_k))``, ``scale = age/(G margin)``) and ``D_k`` the
+    capacitance beyond bond k, ``2 sum V`` of the bonds from k to the far end plus ``outer``."""
+    up = 0.0
+    beyond = outer
+    for b in range(hi, lo - 1, -1):  # driven from below: the capacitance above bond b
+        beyond += 2.0 * cap[b]
+        up += max(1.0, scale * rate[b]) / fire[b] * beyond
+    down = 0.0
+    beyond = outer
+    for b in range(lo, hi + 1):  # driven from above
+        beyond += 2.0 * cap[b]
+        down += max(1.0, scale * rate[b]) / fire[b] * beyond
+    return up, down
+
+
+@njit(cache=True, nogil=True)
+def _run_delay(rate, fire, cap, lo, hi, outer, scale, mode):
+    """The delay that counts for a run driven from below (mode 1), above (-1) or either (0)."""
+    up, down = _elmore_delay(rate, fire, cap, lo, hi, outer, scale)
+    if mode == 1:
+        return up
+    if mode == -1:
+        return down
+    return max(up, down)
+
+
+@njit(cache=True, nogil=True)
+def stretch_allowances(rate, fire, cap, age, margin, out):
+    """Collective relaxation of runs of scaled bonds in series (:mod:`kinetic.acceleration`).
+
+    ``rate``, ``fire``, ``cap`` (K-1): every bond's relaxation rate ``Lambda`` (with the
+    reservoir floor), its conductance ``c`` and the variance ``V`` of its split
+    (:func:`bond_tables`), in a reference column; ``age`` and ``margin`` as in the per-bond
+    rule, whose factor is ``s_k = min(1, margin / (age Lambda_k))``.  ``out[k] >= 1`` (inf:
+    not scaled at all) is the allowance of bond k: its factor becomes
+    ``min(1, out[k] margin / (age Lambda_k))``.
+
+    Linearised, a maximal run S of consecutive bonds the per-bond rule would scale
+    (``age Lambda > margin``) is an RC ladder: resistances ``R_k = 1/(s_k c_k)`` between
+    planes of capacitance ``2 V`` (a plane's susceptibility: a bond between two equal
+    planes splits with variance half of it).  Driven from one end by the slow column, its
+    slowest time constant is at most the Elmore delay of its far end,
+    ``T = sum_k R_k D_k`` with ``D_k`` the capacitance beyond resistor k (Elmore 1948;
+    Rubinstein, Penfield & Horowitz 1983: ``T`` is the sum of all the ladder's time
+    constants).  The far end is the column's free end where nothing lies beyond the run (the
+    top or bottom of the column, or only empty bonds); a run with capacitance on both sides
+    relays current between them and also charges the smaller side (the exchange of two
+    capacitors through a resistor relaxes with their series capacitance, below the smaller
+    one), with either end driving (the larger delay counts).
+
+    The run is scaled only if ``T <= age / margin`` holds with a common allowance ``G``
+    (``s_k = min(1, G margin / (age Lambda_k))``); the smallest such G is taken (bisection,
+    to 1e-6 relative).  Where even the unscaled run is slower (it is not quasi-equilibrated
+    itself) its end bond on the driven side (with both or no free ends: the end of smaller
+    ``Lambda``) is left unscaled and the rest tried again, down to nothing.
+    """
+    n = rate.size
+    out[:] = np.inf
+    total = 0.0
+    for k in range(n):
+        total += 2.0 * cap[k]
+    k = 0
+    while k < n:
+        if not (rate[k] > 0.0 and age * rate[k] > margin):
+            k += 1
+            continue
+        first = k
+        while k + 1 < n and rate[k + 1] > 0.0 and age * rate[k + 1] > margin:
+            k += 1
+        last = k
+        k += 1
+        lo, hi = first, last
+        budget = age / margin
+        while lo <= hi:
+            below = 0.0
+            for b in range(lo):
+                below += 2.0 * cap[b]
+            inside = 0.0
+            for b in range(lo, hi + 1):
+                inside += 2.0 * cap[b]
+            above = max(0.0, total - inside - below)
+            free_bottom = below <= 0.0
+            free_top = above <= 0.0
+            outer = min(below, above)
+            # which end drives: 1 from below (free top), -1 from above, 0 either
+            mode = (
+                1 if free_top and not free_bottom else (-1 if free_bottom and not free_top else 0)
+            )
+            if _run_delay(rate, fire, cap, lo, hi, outer, 0.0, mode) <= budget:
+                g_high = 1.0  # enough: from this allowance on nothing is scaled
+                for b in range(lo, hi + 1):
+                    g_high = max(g_high, age * rate[b] / margin)
+                g_low = 1.0
+                if _run_delay(rate, fire, cap, lo, hi, outer, age / margin, mode) <= budget:
+                    g_high = 1.0
+                while g_high > g_low * (1.0 + 1e-6):
+                    g = math.sqrt(g_low * g_high)
+                    if (
+                        _run_delay(rate, fire, cap, lo, hi, outer, age / (g * margin), mode)
+                        <= budget
+                    ):
+                        g_high = g
+                    else:
+                        g_low = g
+                for b in range(lo, hi + 1):
+                    out[b] = g_high
+                break
+            if free_top and not free_bottom:
+                lo += 1
+            elif free_bottom and not free_top:
+                hi -= 1
+            elif rate[lo] <= rate[hi]:
+                lo += 1
+            else:
+                hi -= 1

@@ -62,11 +62,11 @@ Rates.__doc__ = """Everything a hop rate depends on besides the state.
 (:class:`kinetic.rates.RateTables`); ``p_up`` and ``p_down`` (S,) the hop probabilities of the
 current protocol segment."""
 
-Scaling = namedtuple("Scaling", ["bond", "sigma", "fires", "guard"])
+Scaling = namedtuple("Scaling", ["bond", "sigma", "fires", "guard", "allow"])
 Scaling.__doc__ = """The bond-scaling state a kernel call reads and updates (None: exact chain).
 
-``bond`` (K-1): the current factor of every bond; ``sigma`` (S, 2L+1): the stage table of
-:func:`bond_factor`; ``fires`` (2, K-1) int64: up and down hops per bond since the stage
+``bond`` (K-1): the current factor of every bond; ``sigma`` (S, 2L+1) and ``allow`` (K-1):
+the stage tables of :func:`bond_factor`; ``fires`` (2, K-1) int64: up and down hops per bond since the stage
 began; ``guard`` (3,): net-transfer fraction and hop count that trip a scaled bond, and a flag
 (nonzero: factors held fixed).  See :func:`_after_scaled_move`."""
 
@@ -134,27 +134,32 @@ def _pick_channel(j, r, state, rates, bond):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def bond_factor(k, counts, occ, sigma):
-    """Scaling factor of bond (k, k+1) for the stage table ``sigma[i, U]`` (S, 2L+1).
+def bond_factor(k, counts, occ, sigma, allow):
+    """Scaling factor of bond (k, k+1) for the stage tables ``sigma[i, U]`` (S, 2L+1) and
+    ``allow[k]`` (K-1, >= 1; inf: never scaled): ``min(1, allow[k] max_i sigma[i, U])``.
 
     A function of the bond's invariants only - its occupied sites ``U = occ[k] + occ[k+1]``
-    and which species it holds - none of which a hop across the bond changes: the factor
-    multiplies a hop and its reverse alike, so detailed balance, and with it the stationary
-    law of a reversible chain, is exactly kept.  The least scaled species sets it.
+    and which species it holds - and of the stage (``allow`` is fixed for the stage, the same
+    for every state), none of which a hop across the bond changes: the factor multiplies a
+    hop and its reverse alike, so detailed balance, and with it the stationary law of a
+    reversible chain, is exactly kept.  The least scaled species sets it.
     """
     u = occ[k] + occ[k + 1]
     best = 0.0
     for i in range(counts.shape[1]):
         if counts[k, i] + counts[k + 1, i] > 0 and sigma[i, u] > best:
             best = sigma[i, u]
-    return best if best > 0.0 else 1.0
+    if best <= 0.0:
+        return 1.0
+    best *= allow[k]
+    return best if best < 1.0 else 1.0
 
 
 @njit(cache=True, nogil=True)
-def set_bond_factors(bond, counts, occ, sigma):
-    """Every bond's factor from the stage table (at the start of a stage)."""
+def set_bond_factors(bond, counts, occ, sigma, allow):
+    """Every bond's factor from the stage tables (at the start of a stage)."""
     for k in range(bond.size):
-        bond[k] = bond_factor(k, counts, occ, sigma)
+        bond[k] = bond_factor(k, counts, occ, sigma, allow)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -171,12 +176,13 @@ def _after_scaled_move(j, target, state, scaling):
     """
     counts, occ = state.counts, state.occ
     bond, sigma, fires, guard = scaling.bond, scaling.sigma, scaling.fires, scaling.guard
+    allow = scaling.allow
     b = min(j, target)
     if guard[2] == 0.0:
         if b > 0:
-            bond[b - 1] = bond_factor(b - 1, counts, occ, sigma)
+            bond[b - 1] = bond_factor(b - 1, counts, occ, sigma, allow)
         if b + 1 < bond.size:
-            bond[b + 1] = bond_factor(b + 1, counts, occ, sigma)
+            bond[b + 1] = bond_factor(b + 1, counts, occ, sigma, allow)
     fires[0 if target > j else 1, b] += 1
     if bond[b] < 1.0:
         n = fires[0, b] + fires[1, b]
