@@ -48,11 +48,11 @@ def _start(model, kind, capacity, mass=15.0):
         rho = np.full(k, mass / k)
     elif kind == "fill":  # planes filled to 0.6 from the bottom up
         rho = np.zeros(k)
-        n = int(round(mass / 0.6))
+        n = round(mass / 0.6)
         rho[:n] = 0.6
     elif kind == "dense":  # a near-jammed block at the bottom
         rho = np.zeros(k)
-        n = int(round(mass / 0.9))
+        n = round(mass / 0.9)
         rho[:n] = 0.9
     else:
         raise ValueError(kind)

@@ -8,46 +8,60 @@ the surface and stops decades before compaction does.
 What is scaled.  Every hop across bond (k, k+1) - up from plane k and down from plane k+1,
 of every species - is multiplied by one factor ``s_k`` in (0, 1].  The factor depends on the
 state only through what a hop across that bond cannot change: the bond's occupied sites
-``U_k = u_k + u_{k+1}`` and which species it holds.  It therefore multiplies a hop and its
+``U_k = u_k + u_{k+1}`` and which species it holds; otherwise only on time, through tables
+fixed for a stage and the same for every state.  It therefore multiplies a hop and its
 reverse alike, and for a reversible chain (one species: the monodisperse and general
-models) detailed balance - and with it the exact finite-L stationary law, the product
-measure of the particle chain - holds at every instant, whatever the factors and whenever
-they change.  Only the transient is approximated, and :attr:`BondScaling.margin` sets how
-closely.
+models) each stage's generator satisfies detailed balance with the exact finite-L
+stationary law, the product measure of the particle chain.  Only the transient is
+approximated.  The one exception is the guard (below): it restarts the clock from the
+run's own hop counts, so the factors depend on the run's history after a trip; the law is
+exact as long as the guard does not trip (``Trajectory.stats["guard_trips"]``, 0 in every
+case of ``benchmarks/bench_scaling_accuracy.py``).
 
 The rule.  After a quench - the start of the run, or a protocol switch - the column at age
 ``a`` (time since the quench) has relaxed every mode faster than about 1/a and changes on
 the time scale ``a`` itself: compaction is logarithmic in time.  A bond much faster than
-that is slaved to the slow planes; it is slowed until, per e-fold of the age, it still
+that is slaved to the slow planes and may be slowed, in two steps.
 
-* relaxes its own split ``margin`` times, and
-* makes ``margin`` times as many hops as it takes to charge a reservoir holding a fraction
-  :attr:`BondScaling.reservoir` of its grains (at most of a plane's capacity), so that it
-  passes on, close to equilibrium, the current the slow planes draw through it:
+1. Per bond: it must still, per e-fold of the age, relax its own split ``margin`` times and
+   make ``margin`` times as many hops as it takes to charge a reservoir holding a fraction
+   :attr:`BondScaling.reservoir` of its grains (at most of a plane's capacity):
 
-    s_k = min(1, margin / (a_j Lambda(U_k))),
-    Lambda(U) = c(U) / max(V(U), reservoir * min(m, L/size)),    m = U // size
+       sigma_k = min(1, margin / (a_j Lambda(U_k))),
+       Lambda(U) = c(U) / max(V(U), reservoir * min(m, L/size)),    m = U // size
 
-``c`` is the bond's equilibrium hop rate (each way), ``V`` the variance of its split, both
-from the chain's own stationary law restricted to the two planes
-(:mod:`kinetic._kernels.bond_scaling`); ``c/V`` is a tight upper bound of the two-plane
-chain's spectral gap, its relaxation rate.  ``a_j <= a`` is the age at the start of the
-current *stage* (stage ages ``a_j = a_0 r^j``, ``r`` = :attr:`BondScaling.stage_ratio`,
-``a_0 = margin / max Lambda``, before which nothing is scaled).
+   ``c`` is the bond's equilibrium hop rate (each way), ``V`` the variance of its split,
+   both from the chain's own stationary law restricted to the two planes
+   (:mod:`kinetic._kernels.bond_scaling`); ``c/V`` is a tight upper bound of the two-plane
+   chain's spectral gap.  ``a_j <= a`` is the age at the start of the current *stage*
+   (stage ages ``a_j = a_0 r^j``, ``r`` = :attr:`BondScaling.stage_ratio`,
+   ``a_0 = margin / max Lambda``, before which nothing is scaled).
 
-Why the reservoir term: the scaled bonds between the compaction front and the dilute
-surface sit in series, like resistors in front of the capacitance of the surface reservoir
-(its susceptibility, a fraction of L grains per unit of chemical potential).  Slowing them
-to their own relaxation rate alone leaves a delay of that RC ladder far longer than any one
-bond's relaxation: measured on the issue's column (K = 40, x = 0.1 and 0.18), the reservoir
-term cuts the error at equal events by 3-10x.
+2. Collectively (:attr:`BondScaling.collective`, the default): bonds scaled in series relax
+   together like a diffusive stretch, about n^2 times more slowly than one of n bonds, so
+   the per-bond rule alone lets a long run of them lag (5-30 % errors in loose columns at
+   x >= 0.8).  Each bond gets an allowance ``G_k >= 1`` per stage and
+
+       s_k = min(1, G_k(t) max_i sigma_i(U_k))   (max over the species on the bond),
+
+   with ``G_k`` computed from a *reference column*: the mean-field master equation
+   integrated once per run from the same start under the same protocol
+   (:func:`reference_column`), a deterministic function of time.  On it, every maximal run
+   of consecutive bonds that step 1 would scale is an RC ladder (conductances ``s_k c_k``,
+   plane capacitances ``2V``), and it is scaled only as far as its Elmore delay - an upper
+   bound of its slowest time constant - stays :attr:`BondScaling.collective_margin` times
+   below the age, with the conductances that need the fewest hops; a run that is too slow
+   even unscaled is shortened from its driven end until it is not
+   (:func:`kinetic._kernels.bond_scaling.stretch_allowances`).  A bond the reference column
+   leaves empty keeps the per-bond rule (``G = 1``).  Where nothing can be scaled a stage
+   runs the exact chain's own kernel (no factor, no guard).
 
 Consequences.  Bonds that matter for the slow dynamics - ``Lambda ~ 1/a``, the compaction
-front - are never scaled, and a scaled bond stays ``margin`` times faster than them.  As the
-packing compacts ``Lambda(U_k)`` falls and the factor rises back towards 1 by itself.  Per
-e-fold of time every bond makes at most ``margin * max(V, reservoir * m)`` hops each way,
-however stiff the column, so the cost grows like ``margin * log(t)``.  The lag of the
-transient behind the exact chain falls like ``1/margin``.
+front - are never scaled, and a run of scaled bonds stays ``collective_margin`` times faster
+than the age as a whole.  As the packing compacts ``Lambda(U_k)`` falls and the factor rises
+back towards 1 by itself.  A collapsing loose column (large x, early times) is not
+quasi-equilibrated and is not scaled: there the run is the exact chain (same events, measured
+by ``benchmarks/bench_scaling_accuracy.py``).  The cost grows like ``log(t)`` at small x.
 
 Protocol switches reset every factor to 1 and restart the clock (a switch is a new quench).
 A guard watches the assumption: over each stage the hops across every bond are counted up
@@ -64,7 +78,10 @@ Plaisance & Neurock, J. Chem. Theory Comput. 13, 1525 (2017) (the balance test
 the slowest non-equilibrated one); Nunez, Robie & Vlachos, J. Chem. Phys. 147, 164103 (2017)
 (rescaling from per-stage firing frequencies with a time-scale separation); Prats, Li &
 Stamatakis, J. Chem. Theory Comput. 21, 12262 (2025) (channels scaled down and back up
-within a time-scale window).  Those rules estimate time scales from noisy firing counts and
+within a time-scale window).  The collective bound is the Elmore delay of an RC ladder
+(W. C. Elmore, J. Appl. Phys. 19, 55 (1948)), which for RC trees is the sum of all time
+constants and so bounds the slowest (J. Rubinstein, P. Penfield & M. A. Horowitz, IEEE
+Trans. Computer-Aided Design 2, 202 (1983)).  Those rules estimate time scales from noisy firing counts and
 adapt to the run's history, so they keep the stationary law only approximately.  This
 chain's stationary law is known, so here a bond's rates are computed from it, the factor is
 a function of the bond's invariants (the law is kept exactly), and the time-scale window is
@@ -126,6 +143,10 @@ class BondScaling:
         collective relaxation (an RC-ladder bound on the mean-field column) stays ``margin``
         times faster than the age; False: the per-bond rule alone, which lets a long run
         of scaled bonds lag behind the exact chain (kept for comparison only).
+    collective_margin : float
+        > 0: the Elmore delay of a run of scaled bonds (an upper bound of its slowest time
+        constant, which it exceeds by about pi^2/2 for a uniform run) must stay this many
+        times below the age.
     """
 
     margin: float = 100.0
@@ -134,6 +155,7 @@ class BondScaling:
     guard_imbalance: float = 0.5
     guard_firings: int = 200
     collective: bool = True
+    collective_margin: float = 10.0
 
     def __post_init__(self):
         checks = {
@@ -147,6 +169,9 @@ class BondScaling:
             ),
             "guard_firings": lambda v: _validate.integer("BondScaling.guard_firings", v, minimum=1),
             "collective": _collective_flag,
+            "collective_margin": lambda v: _validate.real(
+                "BondScaling.collective_margin", v, low=0.0, low_open=True
+            ),
         }
         for name, check in checks.items():
             object.__setattr__(self, name, check(getattr(self, name)))
@@ -186,7 +211,7 @@ def reference_column(model, density0, protocol, t_end: float):
     from .master import solve_master  # deferred: master imports the whole solver stack
 
     t_end = max(float(t_end), 1e-3)
-    decades = max(1, int(math.ceil(math.log10(t_end / 1e-3))))
+    decades = max(1, math.ceil(math.log10(t_end / 1e-3)))
     grid = np.geomspace(1e-3, t_end, decades * REFERENCE_PER_DECADE + 1)
     switches = np.asarray(protocol.switch_times, dtype=float)
     grid = np.unique(np.concatenate([[0.0], grid, switches[switches < t_end]]))
@@ -253,10 +278,15 @@ class ScalingPlan:
         tmp = np.empty(n_planes - 1)
         for i in range(rate.shape[0]):
             _kernel.stretch_allowances(
-                rate[i, bonds], fire[i, bonds], cap[i, bonds], age, self.settings.margin, tmp
-            )
+                rate[i, bonds], fire[i, bonds], cap[i, bonds], age, self.settings.margin,
+                self.settings.collective_margin, tmp,
+            )  # fmt: skip
             np.maximum(out, tmp, out=out)
+        # a bond the reference column leaves empty (under half a grain) holds a stray grain at
+        # most: nothing in series to charge, the per-bond rule alone
+        out[bonds == 0] = 1.0
         return out
+
 
 class ScalingClock:
     """One replica's bond-scaling state: the factors, the stage, the guard's counters.

@@ -352,11 +352,11 @@ def test_statistics_of_an_accelerated_run():
     assert s["scaling_min"].shape == s["scaling_median"].shape == s["scaled_bonds"].shape == (4,)
     assert np.all((s["bond_factors"] > 0) & (s["bond_factors"] <= 1))
     assert s["scaled_bonds"][0] == 0 and s["scaling_min"][0] == 1.0  # before any stage
-    assert s["scaled_bonds"][-1] > 0 and s["scaling_min"][-1] < 1e-3  # long after
+    assert s["scaled_bonds"][-1] > 0 and s["scaling_min"][-1] < 0.1  # long after
     assert np.all(s["scaling_min"] <= s["scaling_median"])
     assert s["stages"] > 0 and s["events"] > 0 and s["guard_trips"] >= 0
-    exact_events = simulate_kmc(model, loose(20, 10), [1e5], capacity=50, seed=3).stats
-    assert s["events"] / 3 < exact_events["events"] / 3  # to 1e6 in a third of exact to 1e5
+    exact_events = simulate_kmc(model, loose(20, 10), [1e6], capacity=50, seed=3).stats
+    assert s["events"] / 3 < exact_events["events"] / 2  # to 1e6 in half the exact events
 
 
 @pytest.mark.parametrize("algorithm", ["tree", "composition"])
@@ -623,3 +623,87 @@ def test_bidisperse_transient_matches_the_exact_chain():
     ):
         z = two_sample_z(observable(fast.replicas), observable(exact.replicas))
         assert np.abs(z).max() < limit, z
+
+
+# ============================================================================ collective rule
+def _scaled_mean_field_slowest_time(model, rho, factors):
+    """1 / (smallest nonzero relaxation rate) of the mean-field master equation linearised
+    at ``rho`` with every flux across bond k multiplied by ``factors[k]``: the column's own
+    slowest mode under scaling, independent of the RC-ladder bound the rule uses."""
+    species = model.species[0]
+    p_up, p_down = model.x / (1 + model.x), 1 / (1 + model.x)
+
+    def drift(r):
+        f, g = species.activity(r), species.mobility(r)
+        flux = factors * (f[:-1] * p_up * g[1:] - f[1:] * p_down * g[:-1])
+        out = np.zeros_like(r)
+        out[:-1] -= flux
+        out[1:] += flux
+        return out
+
+    n, h = rho.size, 1e-7
+    jac = np.empty((n, n))
+    for j in range(n):
+        step = np.zeros(n)
+        step[j] = h
+        jac[:, j] = (drift(rho + step) - drift(rho - step)) / (2 * h)
+    rates = np.sort(-np.linalg.eigvals(jac).real)
+    return 1.0 / rates[1]  # rates[0] ~ 0: mass conservation
+
+
+@pytest.mark.parametrize("x", [0.8, 0.95])
+def test_a_run_of_scaled_bonds_is_not_slowed_below_its_collective_relaxation(x):
+    """A loose column at its stationary profile, at an age where the per-bond rule scales
+    every bond: with the collective criterion the scaled column's slowest mode (mean field,
+    linearised, computed directly from the master equation's Jacobian) stays ``margin``
+    times faster than the age; the per-bond rule alone slows it far beyond (the issue's
+    failure: bonds in series relax together, ~n^2 times more slowly than one)."""
+    n_planes, capacity, margin = 30, 1000, 100.0
+    model = Model.monodisperse(n_planes, x)
+    rho = kinetic.stationary_profile(model, 12.0).reshape(-1)
+    tables = rate_tables(model, capacity)
+    p_up, p_down = np.array([x / (1 + x)]), np.array([1 / (1 + x)])
+    unscaled = _scaled_mean_field_slowest_time(model, rho, np.ones(n_planes - 1))
+    reference = (np.array([0.0, 1e30]), np.stack([rho, rho]))
+    for collective in (True, False):
+        settings = BondScaling(margin=margin, collective=collective)
+        plan = ScalingPlan(settings, tables, capacity, reference)
+        lam = plan.rates(p_up, p_down)[0]
+        bonds = np.rint(capacity * (rho[:-1] + rho[1:])).astype(int)
+        age = 1e3 * margin / lam[bonds].min()  # every bond a candidate of the per-bond rule
+        assert age > 10 * margin * unscaled  # the unscaled column is long equilibrated
+        sigma = np.minimum(1.0, margin / (age * lam[bonds]))
+        allow = plan.allowances(p_up, p_down, 1.0, age, n_planes)
+        factors = np.minimum(1.0, allow * sigma)
+        slowest = _scaled_mean_field_slowest_time(model, rho, factors)
+        if collective:
+            assert np.count_nonzero(factors < 1.0) > n_planes // 2  # it still scales
+            assert slowest <= age / margin, (slowest, age / margin)
+        else:
+            assert slowest > 10 * age / margin, (slowest, age / margin)
+
+
+def test_collective_allowances_are_a_function_of_time_only():
+    """The allowance of a bond reads the reference column (a deterministic function of time)
+    and the stage, never the replica's state; the factor is then a bond invariant (see the
+    hop tests above), so the stationary law is kept exactly.  Two replicas in different
+    states get the same allowances at the same stage."""
+    model = Model.monodisperse(20, 0.3)
+    capacity = 50
+    counts = kmc_module.counts_from_density(model, loose(20, 10), capacity)
+    from kinetic.acceleration import ScalingClock, reference_column
+
+    reference = reference_column(model, counts / capacity, Protocol.constant(0.3), 1e6)
+    plan = ScalingPlan(BondScaling(), rate_tables(model, capacity), capacity, reference)
+    clocks = [ScalingClock(plan, 20) for _ in range(2)]
+    p_up, p_down = np.array([0.3 / 1.3]), np.array([1 / 1.3])
+    generator = np.random.default_rng(3)
+    for clock in clocks:
+        clock.start_segment(0, 0.0, p_up, p_down)
+    for _ in range(40):
+        for clock in clocks:
+            state = np.ascontiguousarray(counts.T).copy()
+            generator.shuffle(state)  # any state at all
+            clock.next_stage(state, state[:, 0].copy())
+        assert np.array_equal(clocks[0].allow, clocks[1].allow)
+    assert np.isfinite(clocks[0].allow).any()  # something is scaled by then

@@ -112,70 +112,61 @@ def bond_tables(act, mob, size, p_up, p_down, reservoir, out, fire_out, cap_out)
 
 
 @njit(cache=True, nogil=True)
-def _elmore_delay(rate, fire, cap, lo, hi, outer, scale):
-    """The Elmore delay of bonds lo..hi as an RC ladder driven from one end, the larger of the
-    two ends: ``sum_k R_k D_k`` with ``R_k = 1/(s_k c_k) = max(1, scale Lambda_k) / c_k``
-    (``s_k = min(1, 1/(scale Lambda_k))``, ``scale = age/(G margin)``) and ``D_k`` the
-    capacitance beyond bond k, ``2 sum V`` of the bonds from k to the far end plus ``outer``."""
-    up = 0.0
-    beyond = outer
-    for b in range(hi, lo - 1, -1):  # driven from below: the capacitance above bond b
-        beyond += 2.0 * cap[b]
-        up += max(1.0, scale * rate[b]) / fire[b] * beyond
-    down = 0.0
-    beyond = outer
-    for b in range(lo, hi + 1):  # driven from above
-        beyond += 2.0 * cap[b]
-        down += max(1.0, scale * rate[b]) / fire[b] * beyond
-    return up, down
+def _delay(fire, beyond, lo, hi, per_bond, mu):
+    """``sum_k D_k / g_k`` over bonds lo..hi with the conductances ``g_k = min(c_k,
+    max(sqrt(mu D_k), per_bond_k))`` (``D_k = beyond[k]``)."""
+    total = 0.0
+    for b in range(lo, hi + 1):
+        g = min(fire[b], max(math.sqrt(mu * beyond[b]), per_bond[b]))
+        total += beyond[b] / g
+    return total
 
 
 @njit(cache=True, nogil=True)
-def _run_delay(rate, fire, cap, lo, hi, outer, scale, mode):
-    """The delay that counts for a run driven from below (mode 1), above (-1) or either (0)."""
-    up, down = _elmore_delay(rate, fire, cap, lo, hi, outer, scale)
-    if mode == 1:
-        return up
-    if mode == -1:
-        return down
-    return max(up, down)
-
-
-@njit(cache=True, nogil=True)
-def stretch_allowances(rate, fire, cap, age, margin, out):
+def stretch_allowances(rate, fire, cap, age, margin, collective_margin, out):
     """Collective relaxation of runs of scaled bonds in series (:mod:`kinetic.acceleration`).
 
     ``rate``, ``fire``, ``cap`` (K-1): every bond's relaxation rate ``Lambda`` (with the
     reservoir floor), its conductance ``c`` and the variance ``V`` of its split
     (:func:`bond_tables`), in a reference column; ``age`` and ``margin`` as in the per-bond
-    rule, whose factor is ``s_k = min(1, margin / (age Lambda_k))``.  ``out[k] >= 1`` (inf:
-    not scaled at all) is the allowance of bond k: its factor becomes
-    ``min(1, out[k] margin / (age Lambda_k))``.
+    rule, whose factor is ``sigma_k = min(1, margin / (age Lambda_k))``.  ``out[k] >= 1``
+    (inf: not scaled) is the allowance of bond k: its factor becomes
+    ``min(1, out[k] sigma_k)``.
 
     Linearised, a maximal run S of consecutive bonds the per-bond rule would scale
-    (``age Lambda > margin``) is an RC ladder: resistances ``R_k = 1/(s_k c_k)`` between
-    planes of capacitance ``2 V`` (a plane's susceptibility: a bond between two equal
-    planes splits with variance half of it).  Driven from one end by the slow column, its
-    slowest time constant is at most the Elmore delay of its far end,
-    ``T = sum_k R_k D_k`` with ``D_k`` the capacitance beyond resistor k (Elmore 1948;
+    (``age Lambda > margin``) is an RC ladder: resistances ``1/g_k`` (``g_k = s_k c_k``, the
+    scaled conductance) between planes of capacitance ``2 V`` (a plane's susceptibility: a
+    bond between two equal planes splits with variance half of it).  Driven from one end by
+    the slow column, its slowest time constant is at most the Elmore delay of its far end,
+    ``T = sum_k D_k / g_k`` with ``D_k`` the capacitance beyond bond k (Elmore 1948;
     Rubinstein, Penfield & Horowitz 1983: ``T`` is the sum of all the ladder's time
-    constants).  The far end is the column's free end where nothing lies beyond the run (the
-    top or bottom of the column, or only empty bonds); a run with capacitance on both sides
-    relays current between them and also charges the smaller side (the exchange of two
-    capacitors through a resistor relaxes with their series capacitance, below the smaller
-    one), with either end driving (the larger delay counts).
+    constants).  The far end is a free end where nothing lies beyond the run (the top or
+    bottom of the column, or only empty bonds); a run with capacitance on both sides relays
+    current between them and also charges the smaller side (the exchange of two capacitors
+    through a resistor relaxes with their series capacitance, below the smaller one), with
+    either end driving (``D_k`` the larger of the two directions).
 
-    The run is scaled only if ``T <= age / margin`` holds with a common allowance ``G``
-    (``s_k = min(1, G margin / (age Lambda_k))``); the smallest such G is taken (bisection,
-    to 1e-6 relative).  Where even the unscaled run is slower (it is not quasi-equilibrated
-    itself) its end bond on the driven side (with both or no free ends: the end of smaller
-    ``Lambda``) is left unscaled and the rest tried again, down to nothing.
+    The run is scaled only as far as ``T <= age / collective_margin``.  The conductances
+    that meet it with the fewest hops (minimise ``sum g_k`` at fixed ``sum D_k / g_k``:
+    Lagrange) are
+    ``g_k = sqrt(mu D_k)``, bounded below by the per-bond rule's ``sigma_k c_k`` and above by
+    ``c_k`` (unscaled); ``mu`` is found by bisection (to 1e-9 relative) and the allowance is
+    ``g_k / (sigma_k c_k)``.  Where even the unscaled run is slower (it is not
+    quasi-equilibrated itself) its end bond on the driven side (with both or no free ends:
+    the end of smaller ``Lambda``) is left unscaled and the rest tried again, down to
+    nothing.
     """
     n = rate.size
     out[:] = np.inf
+    per_bond = np.zeros(n)
+    for b in range(n):
+        if rate[b] > 0.0:
+            per_bond[b] = min(1.0, margin / (age * rate[b])) * fire[b]
+    beyond = np.zeros(n)
     total = 0.0
-    for k in range(n):
-        total += 2.0 * cap[k]
+    for b in range(n):
+        total += 2.0 * cap[b]
+    budget = age / collective_margin
     k = 0
     while k < n:
         if not (rate[k] > 0.0 and age * rate[k] > margin):
@@ -187,7 +178,6 @@ def stretch_allowances(rate, fire, cap, age, margin, out):
         last = k
         k += 1
         lo, hi = first, last
-        budget = age / margin
         while lo <= hi:
             below = 0.0
             for b in range(lo):
@@ -199,28 +189,37 @@ def stretch_allowances(rate, fire, cap, age, margin, out):
             free_bottom = below <= 0.0
             free_top = above <= 0.0
             outer = min(below, above)
-            # which end drives: 1 from below (free top), -1 from above, 0 either
-            mode = (
-                1 if free_top and not free_bottom else (-1 if free_bottom and not free_top else 0)
-            )
-            if _run_delay(rate, fire, cap, lo, hi, outer, 0.0, mode) <= budget:
-                g_high = 1.0  # enough: from this allowance on nothing is scaled
+            # D_k: driven from below (free top) the capacitance above bond k, from above the
+            # capacitance below it, either way the larger
+            up = outer
+            for b in range(hi, lo - 1, -1):
+                up += 2.0 * cap[b]
+                beyond[b] = up if not (free_bottom and not free_top) else 0.0
+            down = outer
+            for b in range(lo, hi + 1):
+                down += 2.0 * cap[b]
+                if not (free_top and not free_bottom):
+                    beyond[b] = max(beyond[b], down)
+            mu_high = 0.0  # from this mu on nothing is scaled
+            for b in range(lo, hi + 1):
+                mu_high = max(mu_high, fire[b] ** 2 / beyond[b])
+            if _delay(fire, beyond, lo, hi, per_bond, mu_high) <= budget:
+                if _delay(fire, beyond, lo, hi, per_bond, 0.0) <= budget:
+                    mu_high = 0.0
+                else:
+                    mu_low = mu_high * 1e-30
+                    while _delay(fire, beyond, lo, hi, per_bond, mu_low) <= budget:
+                        mu_low *= 1e-10
+                    while mu_high > mu_low * (1.0 + 1e-9):
+                        mu = math.sqrt(mu_low * mu_high)
+                        if _delay(fire, beyond, lo, hi, per_bond, mu) <= budget:
+                            mu_high = mu
+                        else:
+                            mu_low = mu
                 for b in range(lo, hi + 1):
-                    g_high = max(g_high, age * rate[b] / margin)
-                g_low = 1.0
-                if _run_delay(rate, fire, cap, lo, hi, outer, age / margin, mode) <= budget:
-                    g_high = 1.0
-                while g_high > g_low * (1.0 + 1e-6):
-                    g = math.sqrt(g_low * g_high)
-                    if (
-                        _run_delay(rate, fire, cap, lo, hi, outer, age / (g * margin), mode)
-                        <= budget
-                    ):
-                        g_high = g
-                    else:
-                        g_low = g
-                for b in range(lo, hi + 1):
-                    out[b] = g_high
+                    g = max(math.sqrt(mu_high * beyond[b]), per_bond[b])
+                    if g < fire[b]:
+                        out[b] = g / per_bond[b]
                 break
             if free_top and not free_bottom:
                 lo += 1

@@ -66,9 +66,9 @@ Scaling = namedtuple("Scaling", ["bond", "sigma", "fires", "guard", "allow"])
 Scaling.__doc__ = """The bond-scaling state a kernel call reads and updates (None: exact chain).
 
 ``bond`` (K-1): the current factor of every bond; ``sigma`` (S, 2L+1) and ``allow`` (K-1):
-the stage tables of :func:`bond_factor`; ``fires`` (2, K-1) int64: up and down hops per bond since the stage
-began; ``guard`` (3,): net-transfer fraction and hop count that trip a scaled bond, and a flag
-(nonzero: factors held fixed).  See :func:`_after_scaled_move`."""
+the stage tables of :func:`bond_factor`; ``fires`` (2, K-1) int64: up and down hops per bond
+since the stage began; ``guard`` (3,): net-transfer fraction and hop count that trip a scaled
+bond, and a flag (nonzero: factors held fixed).  See :func:`_after_scaled_move`."""
 
 
 @njit(cache=True, nogil=True, inline="always")

@@ -264,6 +264,11 @@ class BondScalingTable:
     guard_firings: int = setting(
         BondScaling.guard_firings, "hops across a bond before its balance is judged", ge=1
     )
+    collective_margin: float = setting(
+        BondScaling.collective_margin,
+        "a run of scaled bonds' Elmore delay stays this many times below the age",
+        gt=0.0,
+    )
 
     def build(self) -> BondScaling:
         """The :class:`kinetic.BondScaling` of these settings (a subclass's extra keys left out)."""
