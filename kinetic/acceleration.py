@@ -81,11 +81,11 @@ Stamatakis, J. Chem. Theory Comput. 21, 12262 (2025) (channels scaled down and b
 within a time-scale window).  The collective bound is the Elmore delay of an RC ladder
 (W. C. Elmore, J. Appl. Phys. 19, 55 (1948)), which for RC trees is the sum of all time
 constants and so bounds the slowest (J. Rubinstein, P. Penfield & M. A. Horowitz, IEEE
-Trans. Computer-Aided Design 2, 202 (1983)).  Those rules estimate time scales from noisy firing counts and
-adapt to the run's history, so they keep the stationary law only approximately.  This
-chain's stationary law is known, so here a bond's rates are computed from it, the factor is
-a function of the bond's invariants (the law is kept exactly), and the time-scale window is
-set by the age of the run.
+Trans. Computer-Aided Design 2, 202 (1983)).  The kinetic Monte Carlo rules above estimate
+time scales from noisy firing counts and adapt to the run's history, so they keep the
+stationary law only approximately.  This chain's stationary law is known, so here a bond's
+rates are computed from it, the factor is a function of the bond's invariants and of time
+(the law is kept exactly), and the time-scale window is set by the age of the run.
 
 Bidisperse columns: one factor per bond, the least scaled species present setting it, each
 species' ``Lambda`` taken from a column of that species alone at the bond's occupied volume.
@@ -252,7 +252,7 @@ class ScalingPlan:
                     float(p_up[i]), float(p_down[i]), self.settings.reservoir, out[0, i],
                     out[1, i], out[2, i],
                 )  # fmt: skip
-            self._rates[key] = out
+            self._rates[key] = (out[0], out[1], out[2])
         return self._rates[key]
 
     def rates(self, p_up: np.ndarray, p_down: np.ndarray) -> np.ndarray:

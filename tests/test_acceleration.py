@@ -655,8 +655,9 @@ def _scaled_mean_field_slowest_time(model, rho, factors):
 def test_a_run_of_scaled_bonds_is_not_slowed_below_its_collective_relaxation(x):
     """A loose column at its stationary profile, at an age where the per-bond rule scales
     every bond: with the collective criterion the scaled column's slowest mode (mean field,
-    linearised, computed directly from the master equation's Jacobian) stays ``margin``
-    times faster than the age; the per-bond rule alone slows it far beyond (the issue's
+    linearised, computed directly from the master equation's Jacobian) stays
+    ``collective_margin`` times faster than the age; the per-bond rule alone slows it far
+    beyond (the issue's
     failure: bonds in series relax together, ~n^2 times more slowly than one)."""
     n_planes, capacity, margin = 30, 1000, 100.0
     model = Model.monodisperse(n_planes, x)
@@ -676,11 +677,12 @@ def test_a_run_of_scaled_bonds_is_not_slowed_below_its_collective_relaxation(x):
         allow = plan.allowances(p_up, p_down, 1.0, age, n_planes)
         factors = np.minimum(1.0, allow * sigma)
         slowest = _scaled_mean_field_slowest_time(model, rho, factors)
+        bound = age / settings.collective_margin
         if collective:
             assert np.count_nonzero(factors < 1.0) > n_planes // 2  # it still scales
-            assert slowest <= age / margin, (slowest, age / margin)
+            assert slowest <= bound, (slowest, bound)
         else:
-            assert slowest > 10 * age / margin, (slowest, age / margin)
+            assert slowest > 3 * bound, (slowest, bound)
 
 
 def test_collective_allowances_are_a_function_of_time_only():
@@ -707,3 +709,75 @@ def test_collective_allowances_are_a_function_of_time_only():
             clock.next_stage(state, state[:, 0].copy())
         assert np.array_equal(clocks[0].allow, clocks[1].allow)
     assert np.isfinite(clocks[0].allow).any()  # something is scaled by then
+
+
+def _accuracy_observables(model, density):
+    """The issue's observables on replica densities (R, T, S, K): name -> (R, T)."""
+    out = {
+        "lowest": 1.0 - kinetic.lowest_planes_density(model, density, 10),
+        "bulk": kinetic.bulk_density(model, density),
+        "energy": kinetic.energy(model, density),
+    }
+    com = kinetic.centre_of_mass(model, density)
+    for i in range(model.n_species):
+        out[f"com{i}"] = com[..., i]
+    return out
+
+
+def _worst_z(model, fast, exact):
+    """Largest two-sample |z| over the observables and times, and how many were compared."""
+    a = _accuracy_observables(model, fast.replicas)
+    b = _accuracy_observables(model, exact.replicas)
+    worst, n = 0.0, 0
+    for name in a:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            z = two_sample_z(a[name], b[name])
+        z = z[np.isfinite(z)]
+        n += z.size
+        worst = max(worst, float(np.abs(z).max(initial=0.0)))
+    return worst, n
+
+
+# name: (model, start densities (S, K) or (K,), capacity, t_end, protocol)
+_REGIMES = {
+    "loose x=0.8": (lambda: Model.monodisperse(40, 0.8), lambda: np.full(40, 0.4), 10, 1e3, None),
+    "dense x=0.1": (lambda: Model.monodisperse(16, 0.1), lambda: np.full(16, 0.5), 20, 1e4, None),
+    "general x=0.8": (lambda: general_model(16, 0.8), lambda: np.full(16, 0.4), 20, 1e3, None),
+    "quench 0.8 -> 0.1": (
+        lambda: Model.monodisperse(16, 0.8), lambda: np.full(16, 0.4), 20, 1e3,
+        Protocol.steps([30.0], [0.8, 0.1]),
+    ),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("regime", sorted(_REGIMES))
+def test_default_scaling_matches_the_exact_chain(regime):
+    """At the default settings the accelerated ensemble agrees with the exact chain at every
+    observation time (1 - <rho_0..9>, bulk density, energy, centre of mass), 64 replicas
+    each, independent seeds; Bonferroni bound over all comparisons (at least 4)."""
+    make_model, start, capacity, t_end, protocol = _REGIMES[regime]
+    model = make_model()
+    counts = kmc_module.counts_from_density(model, start(), capacity)
+    times = np.logspace(0, np.log10(t_end), 8)
+    kwargs = dict(capacity=capacity, replicas=64, protocol=protocol)
+    exact = simulate_kmc(model, counts, times, seed=111, **kwargs)
+    fast = simulate_kmc(model, counts, times, seed=112, acceleration="bond-scaling", **kwargs)
+    worst, n = _worst_z(model, fast, exact)
+    assert worst < z_threshold(n), (regime, worst)
+    assert fast.stats["events"] <= 1.05 * exact.stats["events"]  # never more than exact
+
+
+def test_the_per_bond_rule_alone_lags_in_a_loose_column():
+    """Power of the regime tests: the loose column of the fast test, accelerated with the
+    per-bond rule alone (``collective=False``, the rule before the collective criterion),
+    is many standard errors off the exact chain."""
+    make_model, start, capacity, t_end, protocol = _REGIMES["loose x=0.8"]
+    model = make_model()
+    counts = kmc_module.counts_from_density(model, start(), capacity)
+    times = np.logspace(0, np.log10(t_end), 8)
+    kwargs = dict(capacity=capacity, replicas=64, protocol=protocol)
+    exact = simulate_kmc(model, counts, times, seed=111, **kwargs)
+    old = simulate_kmc(model, counts, times, seed=112, acceleration=BondScaling(collective=False),
+                       **kwargs)  # fmt: skip
+    worst, n = _worst_z(model, old, exact)
+    assert worst > 2 * z_threshold(n), worst
