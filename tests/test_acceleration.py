@@ -743,6 +743,10 @@ _REGIMES = {
     "loose x=0.8": (lambda: Model.monodisperse(40, 0.8), lambda: np.full(40, 0.4), 10, 1e3, None),
     "dense x=0.1": (lambda: Model.monodisperse(16, 0.1), lambda: np.full(16, 0.5), 20, 1e4, None),
     "general x=0.8": (lambda: general_model(16, 0.8), lambda: np.full(16, 0.4), 20, 1e3, None),
+    "bidisperse x=0.5": (
+        lambda: Model.bidisperse(16, 0.5, alpha=2.0), lambda: np.stack([np.full(16, 0.2),
+        np.full(16, 0.1)]), 20, 1e3, None,
+    ),
     "quench 0.8 -> 0.1": (
         lambda: Model.monodisperse(16, 0.8), lambda: np.full(16, 0.4), 20, 1e3,
         Protocol.steps([30.0], [0.8, 0.1]),
