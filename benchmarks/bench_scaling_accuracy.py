@@ -15,6 +15,8 @@ the trajectory).  Each case is cheap (seconds to a minute on one core); run them
     python benchmarks/bench_scaling_accuracy.py --list
     python benchmarks/bench_scaling_accuracy.py --case x0.8 [--replicas 64]
     python benchmarks/bench_scaling_accuracy.py --all   # every case, one after the other
+    python benchmarks/bench_scaling_accuracy.py --case x0.8 --per-bond  # the rule before
+                                                         # the collective criterion
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ import warnings
 import numpy as np
 
 import kinetic
-from kinetic import Model, Protocol, simulate_kmc
+from kinetic import BondScaling, Model, Protocol, simulate_kmc
 from kinetic import observables as obs
 
 
@@ -151,13 +153,17 @@ def main():
     parser.add_argument("--list", action="store_true")
     parser.add_argument("--replicas", type=int, default=64)
     parser.add_argument("--seed", type=int, default=2026)
+    parser.add_argument(
+        "--per-bond", action="store_true", help="BondScaling(collective=False): the old rule"
+    )
     args = parser.parse_args()
     if args.list:
         print("\n".join(CASES))
         return
     names = list(CASES) if args.all else (args.case or ["x0.8"])
+    acceleration = BondScaling(collective=False) if args.per_bond else "bond-scaling"
     for name in names:
-        run_case(name, args.replicas, args.seed)
+        run_case(name, args.replicas, args.seed, acceleration=acceleration)
 
 
 if __name__ == "__main__":
