@@ -88,7 +88,9 @@ rates are computed from it, the factor is a function of the bond's invariants an
 (the law is kept exactly), and the time-scale window is set by the age of the run.
 
 Bidisperse columns: one factor per bond, the least scaled species present setting it, each
-species' ``Lambda`` taken from a column of that species alone at the bond's occupied volume.
+species' ``Lambda`` taken from a column of that species alone at the bond's occupied volume;
+the collective allowance is the largest of the species' (each species' ladder on the
+reference column's occupied volume).
 Their chain is reversible only up to O(1/L), so there the stationary law is kept only to
 that order; measure the error with the margin.
 """
