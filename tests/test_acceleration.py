@@ -785,3 +785,40 @@ def test_the_per_bond_rule_alone_lags_in_a_loose_column():
                        **kwargs)  # fmt: skip
     worst, n = _worst_z(model, old, exact)
     assert worst > 2 * z_threshold(n), worst
+
+
+def _block(n_planes, mass, level):
+    rho = np.zeros(n_planes)
+    rho[: round(mass / level)] = level
+    return rho
+
+
+_GRID = {
+    **{f"x={x}": (x, 1.0, "uniform", None) for x in (0.05, 0.1, 0.3, 0.5, 0.7, 0.9, 0.95)},
+    **{f"alpha={a}": (0.5, a, "uniform", None) for a in (0.5, 2.0, 3.0)},
+    "fill x=0.3": (0.3, 1.0, "fill", None),
+    "dense x=0.5": (0.5, 1.0, "dense", None),
+    "ramp": (0.1, 1.0, "uniform", Protocol.ramp([0.1, 0.5, 0.9], 100.0)),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", sorted(_GRID))
+def test_default_scaling_matches_the_exact_chain_on_the_grid(case):
+    """The part-1 grid at small size (K = 40, L = 10, t = 1 .. 1e3, 64 replicas each): the
+    accelerated ensemble at the defaults against the exact chain, every observable and time
+    (``benchmarks/bench_scaling_accuracy.py --all`` runs the larger version)."""
+    x, alpha, start, protocol = _GRID[case]
+    model = Model.monodisperse(40, x, alpha=alpha)
+    rho = {
+        "uniform": np.full(40, 0.4),
+        "fill": _block(40, 16.0, 0.6),
+        "dense": _block(40, 16.0, 0.9),
+    }[start]
+    counts = kmc_module.counts_from_density(model, rho, 10)
+    times = np.logspace(0, 3, 8)
+    kwargs = dict(capacity=10, replicas=64, protocol=protocol)
+    exact = simulate_kmc(model, counts, times, seed=121, **kwargs)
+    fast = simulate_kmc(model, counts, times, seed=122, acceleration="bond-scaling", **kwargs)
+    worst, n = _worst_z(model, fast, exact)
+    assert worst < z_threshold(n), (case, worst)
