@@ -247,6 +247,13 @@ def simulate_kmc(
             reference = reference_column(
                 model, counts0 / capacity, protocol, float(obs[-1])
             )  # fmt: skip
+            if reference is None:
+                warnings.warn(
+                    "acceleration: the master equation of the reference column failed, so no "
+                    "bond is scaled (the run is the exact chain)",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
         plan = ScalingPlan(settings, tables, capacity, reference)
 
     def make(r: int) -> _Replica:

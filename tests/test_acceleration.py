@@ -822,3 +822,16 @@ def test_default_scaling_matches_the_exact_chain_on_the_grid(case):
     fast = simulate_kmc(model, counts, times, seed=122, acceleration="bond-scaling", **kwargs)
     worst, n = _worst_z(model, fast, exact)
     assert worst < z_threshold(n), (case, worst)
+
+
+def test_without_a_reference_column_nothing_is_scaled_and_it_says_so(monkeypatch):
+    """If the master equation of the reference column fails, the run warns and is the exact
+    chain (every factor 1), never scaled without the collective bound."""
+    monkeypatch.setattr(kmc_module, "reference_column", lambda *args: None)
+    model = Model.monodisperse(20, 0.2)
+    kwargs = dict(capacity=50, replicas=2, seed=3)
+    with pytest.warns(RuntimeWarning, match="no bond is scaled"):
+        run = simulate_kmc(model, loose(20, 10), [1.0, 1e4], acceleration="bond-scaling", **kwargs)
+    assert np.all(run.stats["bond_factors"] == 1.0) and np.all(run.stats["scaled_bonds"] == 0)
+    # the stages still cut the kernel calls (a new waiting time is drawn there, exact by
+    # memorylessness), so the numbers are the exact chain's law, not its bits
