@@ -85,7 +85,7 @@ def lowest_planes(replicas: np.ndarray, n: int = 10) -> np.ndarray:
         ("margin", 0.0), ("margin", -1.0), ("margin", float("inf")), ("margin", "100"),
         ("reservoir", -0.1), ("stage_ratio", 1.0), ("stage_ratio", 0.5),
         ("guard_imbalance", 0.0), ("guard_imbalance", 1.5), ("guard_firings", 0),
-        ("guard_firings", 2.5),
+        ("guard_firings", 2.5), ("collective", 1), ("collective", "yes"),
     ],
 )  # fmt: skip
 def test_bad_settings_name_the_field(field, value):
@@ -131,6 +131,7 @@ def test_a_hop_across_a_bond_leaves_its_factor_unchanged(kind, rng):
         if np.any(sizes @ n > capacity):
             continue
         sigma = rng.uniform(1e-6, 1.0, size=(model.n_species, 2 * capacity + 1))
+        allow = rng.choice([1.0, 3.0, 1e4, np.inf], size=model.n_planes - 1)
         counts = np.ascontiguousarray(n.T)
         occ = counts @ sizes
         for _, i, source, target in rc.transitions(model, n, capacity):
@@ -138,7 +139,8 @@ def test_a_hop_across_a_bond_leaves_its_factor_unchanged(kind, rng):
             moved[source, i] -= 1
             moved[target, i] += 1
             k = min(source, target)
-            assert bond_factor(k, moved, moved @ sizes, sigma) == bond_factor(k, counts, occ, sigma)
+            after = bond_factor(k, moved, moved @ sizes, sigma, allow)
+            assert after == bond_factor(k, counts, occ, sigma, allow)
 
 
 @pytest.mark.parametrize("algorithm", ["tree", "composition"])
@@ -160,11 +162,12 @@ def test_kernels_keep_every_factor_and_plane_rate_current(algorithm, kind, rng):
     occ = counts @ tables.sizes
     p_up, p_down = model.x / (1 + model.x), 1 / (1 + model.x)
     sigma = rng.uniform(0.05, 1.0, size=(model.n_species, 2 * capacity + 1))
+    allow = rng.choice([1.0, 2.0, np.inf], size=n_planes - 1)
     bond = np.ones(n_planes - 1)
-    kmc_kernels.set_bond_factors(bond, counts, occ, sigma)
+    kmc_kernels.set_bond_factors(bond, counts, occ, sigma, allow)
     fires = np.zeros((2, n_planes - 1), dtype=np.int64)
     guard = np.array([1.0, 1e18, 0.0])  # a guard that never trips
-    scaling = kmc_kernels.Scaling(bond, sigma, fires, guard)
+    scaling = kmc_kernels.Scaling(bond, sigma, fires, guard, allow)
     state = kmc_kernels.State(counts, occ)
     rates = kmc_kernels.Rates(tables.act, tables.mob, tables.sizes, p_up, p_down)
     generator = np.random.default_rng(5)
@@ -184,7 +187,7 @@ def test_kernels_keep_every_factor_and_plane_rate_current(algorithm, kind, rng):
             )
             stored = work.rate
         moved_total += moved
-        expected = [bond_factor(k, counts, occ, sigma) for k in range(n_planes - 1)]
+        expected = [bond_factor(k, counts, occ, sigma, allow) for k in range(n_planes - 1)]
         assert np.array_equal(bond, expected), "a factor is stale"
         exact = [plane_rate(j, state, rates, bond) for j in range(n_planes)]
         np.testing.assert_allclose(stored, exact, rtol=1e-12, err_msg="a plane rate is stale")
@@ -216,10 +219,11 @@ def test_scaled_generator_keeps_the_product_measure_exactly(which, rng):
     states, pi = rc.exact_stationary_distribution(model, n_grains, capacity)
     states = states[:, None, :]  # (n_states, S = 1, K)
     sigma = rng.uniform(1e-3, 1.0, size=(1, 2 * capacity + 1))
+    allow = rng.uniform(1.0, 3.0, size=model.n_planes - 1)
 
     def invariant(k, state):
         counts, occ = _kernel_counts(state)
-        return bond_factor(k, counts, occ, sigma)
+        return bond_factor(k, counts, occ, sigma, allow)
 
     def broken(k, state):
         return sigma[0, state[0, k]]
@@ -348,11 +352,11 @@ def test_statistics_of_an_accelerated_run():
     assert s["scaling_min"].shape == s["scaling_median"].shape == s["scaled_bonds"].shape == (4,)
     assert np.all((s["bond_factors"] > 0) & (s["bond_factors"] <= 1))
     assert s["scaled_bonds"][0] == 0 and s["scaling_min"][0] == 1.0  # before any stage
-    assert s["scaled_bonds"][-1] > 0 and s["scaling_min"][-1] < 1e-3  # long after
+    assert s["scaled_bonds"][-1] > 0 and s["scaling_min"][-1] < 0.1  # long after
     assert np.all(s["scaling_min"] <= s["scaling_median"])
     assert s["stages"] > 0 and s["events"] > 0 and s["guard_trips"] >= 0
-    exact_events = simulate_kmc(model, loose(20, 10), [1e5], capacity=50, seed=3).stats
-    assert s["events"] / 3 < exact_events["events"] / 3  # to 1e6 in a third of exact to 1e5
+    exact_events = simulate_kmc(model, loose(20, 10), [1e6], capacity=50, seed=3).stats
+    assert s["events"] / 3 < exact_events["events"] / 2  # to 1e6 in half the exact events
 
 
 @pytest.mark.parametrize("algorithm", ["tree", "composition"])
@@ -422,7 +426,7 @@ def test_guard_bookkeeping():
     bond = np.array([0.5, 1.0, 0.5])
     fires = np.zeros((2, n_planes - 1), dtype=np.int64)
     state = kmc_kernels.State(counts, occ)
-    scaling = kmc_kernels.Scaling(bond, sigma, fires, guard)
+    scaling = kmc_kernels.Scaling(bond, sigma, fires, guard, np.ones(n_planes - 1))
     # three down hops across bond 0 (plane 1 -> 0): counted, below the firing threshold
     for _ in range(3):
         assert after_move(1, 0, state, scaling) == -1
@@ -447,9 +451,11 @@ def test_the_guard_restarts_the_clock_of_a_collapsing_column():
     rho = loose(30, 25, 0.6)
     kwargs = dict(capacity=100, replicas=16)
     exact = simulate_kmc(model, rho, [1e4], seed=2, **kwargs)
-    tight = BondScaling(margin=10.0, guard_imbalance=0.05, guard_firings=50)
+    # the per-bond rule alone (collective=False): the collective criterion would not scale
+    # this collapsing column at all
+    tight = BondScaling(margin=10.0, guard_imbalance=0.05, guard_firings=50, collective=False)
     guarded = simulate_kmc(model, rho, [1e4], seed=1, acceleration=tight, **kwargs)
-    off = BondScaling(margin=10.0, guard_imbalance=1.0)
+    off = BondScaling(margin=10.0, guard_imbalance=1.0, collective=False)
     unguarded = simulate_kmc(model, rho, [1e4], seed=1, acceleration=off, **kwargs)
     assert guarded.stats["guard_trips"] > 0
     assert unguarded.stats["guard_trips"] == 0
@@ -506,7 +512,8 @@ def test_the_exact_finite_L_stationary_law_is_kept(which):
 
 @pytest.mark.slow  # long: runs in CI with -m slow
 def test_error_falls_as_the_margin_grows():
-    """A collapsing column (x = 0.5) against the exact chain: the largest relative error of
+    """A collapsing column (x = 0.5) against the exact chain, per-bond rule alone
+    (``collective=False``, which scales this column): the largest relative error of
     1 - <rho_0..9> over t <= 1e4 falls steeply with the margin (fitted log-log slope), and at
     the largest margin it is within the standard errors."""
     model = Model.monodisperse(30, 0.5)
@@ -517,8 +524,8 @@ def test_error_falls_as_the_margin_grows():
     margins = np.array([10.0, 20.0, 40.0, 80.0])
     errors, worst_z = [], []
     for margin in margins:
-        run = simulate_kmc(model, rho, times, seed=72, acceleration=BondScaling(margin=margin),
-                           **kwargs)  # fmt: skip
+        settings = BondScaling(margin=margin, collective=False)
+        run = simulate_kmc(model, rho, times, seed=72, acceleration=settings, **kwargs)
         fast = lowest_planes(run.replicas)
         errors.append(np.abs(fast.mean(axis=0) / exact.mean(axis=0) - 1.0).max())
         worst_z.append(np.abs(two_sample_z(fast, exact)).max())
@@ -616,3 +623,215 @@ def test_bidisperse_transient_matches_the_exact_chain():
     ):
         z = two_sample_z(observable(fast.replicas), observable(exact.replicas))
         assert np.abs(z).max() < limit, z
+
+
+# ============================================================================ collective rule
+def _scaled_mean_field_slowest_time(model, rho, factors):
+    """1 / (smallest nonzero relaxation rate) of the mean-field master equation linearised
+    at ``rho`` with every flux across bond k multiplied by ``factors[k]``: the column's own
+    slowest mode under scaling, independent of the RC-ladder bound the rule uses."""
+    species = model.species[0]
+    p_up, p_down = model.x / (1 + model.x), 1 / (1 + model.x)
+
+    def drift(r):
+        f, g = species.activity(r), species.mobility(r)
+        flux = factors * (f[:-1] * p_up * g[1:] - f[1:] * p_down * g[:-1])
+        out = np.zeros_like(r)
+        out[:-1] -= flux
+        out[1:] += flux
+        return out
+
+    n, h = rho.size, 1e-7
+    jac = np.empty((n, n))
+    for j in range(n):
+        step = np.zeros(n)
+        step[j] = h
+        jac[:, j] = (drift(rho + step) - drift(rho - step)) / (2 * h)
+    rates = np.sort(-np.linalg.eigvals(jac).real)
+    return 1.0 / rates[1]  # rates[0] ~ 0: mass conservation
+
+
+@pytest.mark.parametrize("x", [0.8, 0.95])
+def test_a_run_of_scaled_bonds_is_not_slowed_below_its_collective_relaxation(x):
+    """A loose column at its stationary profile, at an age where the per-bond rule scales
+    every bond: with the collective criterion the scaled column's slowest mode (mean field,
+    linearised, computed directly from the master equation's Jacobian) stays
+    ``collective_margin`` times faster than the age; the per-bond rule alone slows it far
+    beyond (the issue's
+    failure: bonds in series relax together, ~n^2 times more slowly than one)."""
+    n_planes, capacity, margin = 30, 1000, 100.0
+    model = Model.monodisperse(n_planes, x)
+    rho = kinetic.stationary_profile(model, 12.0).reshape(-1)
+    tables = rate_tables(model, capacity)
+    p_up, p_down = np.array([x / (1 + x)]), np.array([1 / (1 + x)])
+    unscaled = _scaled_mean_field_slowest_time(model, rho, np.ones(n_planes - 1))
+    reference = (np.array([0.0, 1e30]), np.stack([rho, rho]))
+    for collective in (True, False):
+        settings = BondScaling(margin=margin, collective=collective)
+        plan = ScalingPlan(settings, tables, capacity, reference)
+        lam = plan.rates(p_up, p_down)[0]
+        bonds = np.rint(capacity * (rho[:-1] + rho[1:])).astype(int)
+        age = 1e3 * margin / lam[bonds].min()  # every bond a candidate of the per-bond rule
+        assert age > 10 * margin * unscaled  # the unscaled column is long equilibrated
+        sigma = np.minimum(1.0, margin / (age * lam[bonds]))
+        allow = plan.allowances(p_up, p_down, 1.0, age, n_planes)
+        factors = np.minimum(1.0, allow * sigma)
+        slowest = _scaled_mean_field_slowest_time(model, rho, factors)
+        bound = age / settings.collective_margin
+        if collective:
+            assert np.count_nonzero(factors < 1.0) > n_planes // 2  # it still scales
+            assert slowest <= bound, (slowest, bound)
+        else:
+            assert slowest > 3 * bound, (slowest, bound)
+
+
+def test_collective_allowances_are_a_function_of_time_only():
+    """The allowance of a bond reads the reference column (a deterministic function of time)
+    and the stage, never the replica's state; the factor is then a bond invariant (see the
+    hop tests above), so the stationary law is kept exactly.  Two replicas in different
+    states get the same allowances at the same stage."""
+    model = Model.monodisperse(20, 0.3)
+    capacity = 50
+    counts = kmc_module.counts_from_density(model, loose(20, 10), capacity)
+    from kinetic.acceleration import ScalingClock, reference_column
+
+    reference = reference_column(model, counts / capacity, Protocol.constant(0.3), 1e6)
+    plan = ScalingPlan(BondScaling(), rate_tables(model, capacity), capacity, reference)
+    clocks = [ScalingClock(plan, 20) for _ in range(2)]
+    p_up, p_down = np.array([0.3 / 1.3]), np.array([1 / 1.3])
+    generator = np.random.default_rng(3)
+    for clock in clocks:
+        clock.start_segment(0, 0.0, p_up, p_down)
+    for _ in range(40):
+        for clock in clocks:
+            state = np.ascontiguousarray(counts.T).copy()
+            generator.shuffle(state)  # any state at all
+            clock.next_stage(state, state[:, 0].copy())
+        assert np.array_equal(clocks[0].allow, clocks[1].allow)
+    assert np.isfinite(clocks[0].allow).any()  # something is scaled by then
+
+
+def _accuracy_observables(model, density):
+    """The issue's observables on replica densities (R, T, S, K): name -> (R, T)."""
+    out = {
+        "lowest": 1.0 - kinetic.lowest_planes_density(model, density, 10),
+        "bulk": kinetic.bulk_density(model, density),
+        "energy": kinetic.energy(model, density),
+    }
+    com = kinetic.centre_of_mass(model, density)
+    for i in range(model.n_species):
+        out[f"com{i}"] = com[..., i]
+    return out
+
+
+def _worst_z(model, fast, exact):
+    """Largest two-sample |z| over the observables and times, and how many were compared."""
+    a = _accuracy_observables(model, fast.replicas)
+    b = _accuracy_observables(model, exact.replicas)
+    worst, n = 0.0, 0
+    for name in a:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            z = two_sample_z(a[name], b[name])
+        z = z[np.isfinite(z)]
+        n += z.size
+        worst = max(worst, float(np.abs(z).max(initial=0.0)))
+    return worst, n
+
+
+# name: (model, start densities (S, K) or (K,), capacity, t_end, protocol)
+_REGIMES = {
+    "loose x=0.8": (lambda: Model.monodisperse(40, 0.8), lambda: np.full(40, 0.4), 10, 1e3, None),
+    "dense x=0.1": (lambda: Model.monodisperse(16, 0.1), lambda: np.full(16, 0.5), 20, 1e4, None),
+    "general x=0.8": (lambda: general_model(16, 0.8), lambda: np.full(16, 0.4), 20, 1e3, None),
+    "bidisperse x=0.5": (
+        lambda: Model.bidisperse(16, 0.5, alpha=2.0), lambda: np.stack([np.full(16, 0.2),
+        np.full(16, 0.1)]), 20, 1e3, None,
+    ),
+    "quench 0.8 -> 0.1": (
+        lambda: Model.monodisperse(16, 0.8), lambda: np.full(16, 0.4), 20, 1e3,
+        Protocol.steps([30.0], [0.8, 0.1]),
+    ),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("regime", sorted(_REGIMES))
+def test_default_scaling_matches_the_exact_chain(regime):
+    """At the default settings the accelerated ensemble agrees with the exact chain at every
+    observation time (1 - <rho_0..9>, bulk density, energy, centre of mass), 64 replicas
+    each, independent seeds; Bonferroni bound over all comparisons (at least 4)."""
+    make_model, start, capacity, t_end, protocol = _REGIMES[regime]
+    model = make_model()
+    counts = kmc_module.counts_from_density(model, start(), capacity)
+    times = np.logspace(0, np.log10(t_end), 8)
+    kwargs = dict(capacity=capacity, replicas=64, protocol=protocol)
+    exact = simulate_kmc(model, counts, times, seed=111, **kwargs)
+    fast = simulate_kmc(model, counts, times, seed=112, acceleration="bond-scaling", **kwargs)
+    worst, n = _worst_z(model, fast, exact)
+    assert worst < z_threshold(n), (regime, worst)
+    assert fast.stats["events"] <= 1.05 * exact.stats["events"]  # never more than exact
+
+
+def test_the_per_bond_rule_alone_lags_in_a_loose_column():
+    """Power of the regime tests: the loose column of the fast test, accelerated with the
+    per-bond rule alone (``collective=False``, the rule before the collective criterion),
+    is many standard errors off the exact chain."""
+    make_model, start, capacity, t_end, protocol = _REGIMES["loose x=0.8"]
+    model = make_model()
+    counts = kmc_module.counts_from_density(model, start(), capacity)
+    times = np.logspace(0, np.log10(t_end), 8)
+    kwargs = dict(capacity=capacity, replicas=64, protocol=protocol)
+    exact = simulate_kmc(model, counts, times, seed=111, **kwargs)
+    old = simulate_kmc(model, counts, times, seed=112, acceleration=BondScaling(collective=False),
+                       **kwargs)  # fmt: skip
+    worst, n = _worst_z(model, old, exact)
+    assert worst > 2 * z_threshold(n), worst
+
+
+def _block(n_planes, mass, level):
+    rho = np.zeros(n_planes)
+    rho[: round(mass / level)] = level
+    return rho
+
+
+_GRID = {
+    **{f"x={x}": (x, 1.0, "uniform", None) for x in (0.05, 0.1, 0.3, 0.5, 0.7, 0.9, 0.95)},
+    **{f"alpha={a}": (0.5, a, "uniform", None) for a in (0.5, 2.0, 3.0)},
+    "fill x=0.3": (0.3, 1.0, "fill", None),
+    "dense x=0.5": (0.5, 1.0, "dense", None),
+    "ramp": (0.1, 1.0, "uniform", Protocol.ramp([0.1, 0.5, 0.9], 100.0)),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", sorted(_GRID))
+def test_default_scaling_matches_the_exact_chain_on_the_grid(case):
+    """The part-1 grid at small size (K = 40, L = 10, t = 1 .. 1e3, 64 replicas each): the
+    accelerated ensemble at the defaults against the exact chain, every observable and time
+    (``benchmarks/bench_scaling_accuracy.py --all`` runs the larger version)."""
+    x, alpha, start, protocol = _GRID[case]
+    model = Model.monodisperse(40, x, alpha=alpha)
+    rho = {
+        "uniform": np.full(40, 0.4),
+        "fill": _block(40, 16.0, 0.6),
+        "dense": _block(40, 16.0, 0.9),
+    }[start]
+    counts = kmc_module.counts_from_density(model, rho, 10)
+    times = np.logspace(0, 3, 8)
+    kwargs = dict(capacity=10, replicas=64, protocol=protocol)
+    exact = simulate_kmc(model, counts, times, seed=121, **kwargs)
+    fast = simulate_kmc(model, counts, times, seed=122, acceleration="bond-scaling", **kwargs)
+    worst, n = _worst_z(model, fast, exact)
+    assert worst < z_threshold(n), (case, worst)
+
+
+def test_without_a_reference_column_nothing_is_scaled_and_it_says_so(monkeypatch):
+    """If the master equation of the reference column fails, the run warns and is the exact
+    chain (every factor 1), never scaled without the collective bound."""
+    monkeypatch.setattr(kmc_module, "reference_column", lambda *args: None)
+    model = Model.monodisperse(20, 0.2)
+    kwargs = dict(capacity=50, replicas=2, seed=3)
+    with pytest.warns(RuntimeWarning, match="no bond is scaled"):
+        run = simulate_kmc(model, loose(20, 10), [1.0, 1e4], acceleration="bond-scaling", **kwargs)
+    assert np.all(run.stats["bond_factors"] == 1.0) and np.all(run.stats["scaled_bonds"] == 0)
+    # the stages still cut the kernel calls (a new waiting time is drawn there, exact by
+    # memorylessness), so the numbers are the exact chain's law, not its bits

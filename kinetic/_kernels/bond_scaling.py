@@ -34,6 +34,15 @@ from numba import njit
 
 @njit(cache=True, nogil=True)
 def bond_relaxation_rates(act, mob, size, p_up, p_down, reservoir, out):
+    """``out[U] = c / max(V, reservoir * min(m, n_max))``: :func:`bond_tables` without the
+    conductance and capacitance tables."""
+    fire = np.zeros(out.size)
+    cap = np.zeros(out.size)
+    bond_tables(act, mob, size, p_up, p_down, reservoir, out, fire, cap)
+
+
+@njit(cache=True, nogil=True)
+def bond_tables(act, mob, size, p_up, p_down, reservoir, out, fire_out, cap_out):
     """``out[U] = c / max(V, reservoir * min(m, n_max))`` of a one-species bond holding
     ``m = U // size`` grains, U = 0..2L (``n_max = L // size`` grains fill a plane).
 
@@ -43,11 +52,15 @@ def bond_relaxation_rates(act, mob, size, p_up, p_down, reservoir, out):
     ``reservoir = 0`` the entry is the relaxation rate c/V of the bond alone; with
     ``reservoir > 0`` it is at most the rate at which the bond's hops charge a reservoir
     holding that fraction of the bond's grains (at most of a plane's capacity) per unit of
-    chemical potential (see :mod:`kinetic.acceleration`).
+    chemical potential (see :mod:`kinetic.acceleration`).  ``fire_out[U]`` is the bond's
+    equilibrium hop rate ``c`` (its conductance) and ``cap_out[U]`` the variance ``V`` of its
+    split (its capacitance), both 0 where ``out`` is 0.
     """
     capacity = act.size - 1
     n_max = capacity // size  # grains one plane can hold
     out[:] = 0.0
+    fire_out[:] = 0.0
+    cap_out[:] = 0.0
     if p_up <= 0.0 or p_down <= 0.0:
         return
     for n in range(1, n_max + 1):
@@ -94,3 +107,125 @@ def bond_relaxation_rates(act, mob, size, p_up, p_down, reservoir, out):
             fire += w * act[n] * p_up * mob[size * (m - n)]
         if var > 0.0 and fire > 0.0:
             out[u] = fire / max(var, reservoir * min(m, n_max))
+            fire_out[u] = fire
+            cap_out[u] = var
+
+
+@njit(cache=True, nogil=True)
+def _delay(fire, beyond, lo, hi, per_bond, mu):
+    """``sum_k D_k / g_k`` over bonds lo..hi with the conductances ``g_k = min(c_k,
+    max(sqrt(mu D_k), per_bond_k))`` (``D_k = beyond[k]``)."""
+    total = 0.0
+    for b in range(lo, hi + 1):
+        g = min(fire[b], max(math.sqrt(mu * beyond[b]), per_bond[b]))
+        total += beyond[b] / g
+    return total
+
+
+@njit(cache=True, nogil=True)
+def stretch_allowances(rate, fire, cap, age, margin, collective_margin, out):
+    """Collective relaxation of runs of scaled bonds in series (:mod:`kinetic.acceleration`).
+
+    ``rate``, ``fire``, ``cap`` (K-1): every bond's relaxation rate ``Lambda`` (with the
+    reservoir floor), its conductance ``c`` and the variance ``V`` of its split
+    (:func:`bond_tables`), in a reference column; ``age`` and ``margin`` as in the per-bond
+    rule, whose factor is ``sigma_k = min(1, margin / (age Lambda_k))``.  ``out[k] >= 1``
+    (inf: not scaled) is the allowance of bond k: its factor becomes
+    ``min(1, out[k] sigma_k)``.
+
+    Linearised, a maximal run S of consecutive bonds the per-bond rule would scale
+    (``age Lambda > margin``) is an RC ladder: resistances ``1/g_k`` (``g_k = s_k c_k``, the
+    scaled conductance) between planes of capacitance ``2 V`` (a plane's susceptibility: a
+    bond between two equal planes splits with variance half of it).  Driven from one end by
+    the slow column, its slowest time constant is at most the Elmore delay of its far end,
+    ``T = sum_k D_k / g_k`` with ``D_k`` the capacitance beyond bond k (Elmore 1948;
+    Rubinstein, Penfield & Horowitz 1983: ``T`` is the sum of all the ladder's time
+    constants).  The far end is a free end where nothing lies beyond the run (the top or
+    bottom of the column, or only empty bonds); a run with capacitance on both sides relays
+    current between them and also charges the smaller side (the exchange of two capacitors
+    through a resistor relaxes with their series capacitance, below the smaller one), with
+    either end driving (``D_k`` the larger of the two directions).
+
+    The run is scaled only as far as ``T <= age / collective_margin``.  The conductances
+    that meet it with the fewest hops (minimise ``sum g_k`` at fixed ``sum D_k / g_k``:
+    Lagrange) are
+    ``g_k = sqrt(mu D_k)``, bounded below by the per-bond rule's ``sigma_k c_k`` and above by
+    ``c_k`` (unscaled); ``mu`` is found by bisection (to 1e-9 relative) and the allowance is
+    ``g_k / (sigma_k c_k)``.  Where even the unscaled run is slower (it is not
+    quasi-equilibrated itself) its end bond on the driven side (with both or no free ends:
+    the end of smaller ``Lambda``) is left unscaled and the rest tried again, down to
+    nothing.
+    """
+    n = rate.size
+    out[:] = np.inf
+    per_bond = np.zeros(n)
+    for b in range(n):
+        if rate[b] > 0.0:
+            per_bond[b] = min(1.0, margin / (age * rate[b])) * fire[b]
+    beyond = np.zeros(n)
+    total = 0.0
+    for b in range(n):
+        total += 2.0 * cap[b]
+    budget = age / collective_margin
+    k = 0
+    while k < n:
+        if not (rate[k] > 0.0 and age * rate[k] > margin):
+            k += 1
+            continue
+        first = k
+        while k + 1 < n and rate[k + 1] > 0.0 and age * rate[k + 1] > margin:
+            k += 1
+        last = k
+        k += 1
+        lo, hi = first, last
+        while lo <= hi:
+            below = 0.0
+            for b in range(lo):
+                below += 2.0 * cap[b]
+            inside = 0.0
+            for b in range(lo, hi + 1):
+                inside += 2.0 * cap[b]
+            above = max(0.0, total - inside - below)
+            free_bottom = below <= 0.0
+            free_top = above <= 0.0
+            outer = min(below, above)
+            # D_k: driven from below (free top) the capacitance above bond k, from above the
+            # capacitance below it, either way the larger
+            up = outer
+            for b in range(hi, lo - 1, -1):
+                up += 2.0 * cap[b]
+                beyond[b] = up if not (free_bottom and not free_top) else 0.0
+            down = outer
+            for b in range(lo, hi + 1):
+                down += 2.0 * cap[b]
+                if not (free_top and not free_bottom):
+                    beyond[b] = max(beyond[b], down)
+            mu_high = 0.0  # from this mu on nothing is scaled
+            for b in range(lo, hi + 1):
+                mu_high = max(mu_high, fire[b] ** 2 / beyond[b])
+            if _delay(fire, beyond, lo, hi, per_bond, mu_high) <= budget:
+                if _delay(fire, beyond, lo, hi, per_bond, 0.0) <= budget:
+                    mu_high = 0.0
+                else:
+                    mu_low = mu_high * 1e-30
+                    while _delay(fire, beyond, lo, hi, per_bond, mu_low) <= budget:
+                        mu_low *= 1e-10
+                    while mu_high > mu_low * (1.0 + 1e-9):
+                        mu = math.sqrt(mu_low * mu_high)
+                        if _delay(fire, beyond, lo, hi, per_bond, mu) <= budget:
+                            mu_high = mu
+                        else:
+                            mu_low = mu
+                for b in range(lo, hi + 1):
+                    g = max(math.sqrt(mu_high * beyond[b]), per_bond[b])
+                    if g < fire[b]:
+                        out[b] = g / per_bond[b]
+                break
+            if free_top and not free_bottom:
+                lo += 1
+            elif free_bottom and not free_top:
+                hi -= 1
+            elif rate[lo] <= rate[hi]:
+                lo += 1
+            else:
+                hi -= 1
