@@ -66,7 +66,7 @@ def test_kmc_vs_ode_references_start_from_the_kmc_state(tmp_path):
     config.write_text(
         'study = "kmc_vs_ode"\n[model]\nn_planes = 6\nx = 0.5\n'
         "[initial]\ndensity = 0.5\nfill = 0.5\n[times]\nvalues = [0.0, 1.0]\n"
-        "[kmc]\ncapacities = [3, 5]\nreplicas = 2\n"
+        "[kmc]\ncapacities = [3, 5]\nreplicas = 8\n"  # z needs >= 8 replicas
     )
     out = tmp_path / "out"
     assert main(["run", str(config), "-o", str(out), "--no-plot", "--no-progress"]) == 0
