@@ -181,9 +181,9 @@ def run_ensemble(
                 replica = partial.get(r)
                 if replica is None:
                     replica = partial[r] = make(r)
-                paused = replica.advance(pause, on_chunk, replica.chunk + 1)
-                while not (waiting or paused or replica.done):  # none waits: no need to swap
-                    paused = replica.advance(pause, on_chunk, replica.chunk + 1)
+                # once no replica waits for a thread none will (``waiting`` only shrinks):
+                # then this one runs to its end in one call (always so for replicas <= workers)
+                paused = replica.advance(pause, on_chunk, replica.chunk + 1 if waiting else None)
                 with lock:
                     if replica.done:
                         finished[r] = replica.result()
