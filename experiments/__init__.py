@@ -7,6 +7,7 @@ drawn by the twin module of the same name in ``analysis/`` from those CSV files 
 
 from __future__ import annotations
 
+import difflib
 import importlib
 from importlib import resources
 from pathlib import Path
@@ -27,8 +28,15 @@ DEFAULT_STUDY = "kmc_vs_ode"
 def study_module(name: str):
     """The module implementing study ``name``."""
     if name not in STUDIES:
-        raise ValueError(f"unknown study {name!r}; built-in studies: {', '.join(STUDIES)}")
+        raise ValueError(unknown_study(name))
     return importlib.import_module(f"{__name__}.{name}")
+
+
+def unknown_study(name: str) -> str:
+    """The one-line refusal of a study name that is not built in, with the nearest name."""
+    near = difflib.get_close_matches(str(name), list(STUDIES), n=1)
+    hint = f"did you mean {near[0]!r}? " if near else ""
+    return f"unknown study {name!r}; {hint}built-in studies: {', '.join(STUDIES)}"
 
 
 def config_path(name: str) -> Path:

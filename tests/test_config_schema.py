@@ -287,7 +287,7 @@ def test_cli_check_validates_without_running(tmp_path, capsys):
     config["study"] = "compactoin"
     file = write(tmp_path / "study.toml", config)
     assert main(["run", str(file), "--check"]) == 2
-    assert "unknown study 'compactoin'" in capsys.readouterr().err
+    assert "unknown study 'compactoin'; did you mean 'compaction'?" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("name", STUDIES)
@@ -328,4 +328,14 @@ def _table_line(lines: list[str], path: tuple) -> int:
 
 def test_show_unknown_study_is_one_line(capsys):
     assert main(["show", "compactoin"]) == 2
-    assert "unknown study 'compactoin'" in capsys.readouterr().err
+    assert "unknown study 'compactoin'; did you mean 'compaction'?" in capsys.readouterr().err
+
+
+def test_an_unknown_study_name_gets_the_nearest_built_in_one(capsys, tmp_path):
+    assert main(["run", "kmc_vs_od", "-o", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "did you mean 'kmc_vs_ode'?" in err
+    assert not (tmp_path / "out").exists()
+    assert main(["run", "zzzz", "-o", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "did you mean" not in err and "built-in studies: kmc_vs_ode, compaction" in err

@@ -260,9 +260,7 @@ def _resolve(study_or_config: str) -> tuple[str, Path]:
     if not isinstance(name, str) or not name:
         raise ValueError(f'{path}: the config must name its study, e.g. study = "compaction"')
     if name not in experiments.STUDIES:
-        raise ValueError(
-            f"{path}: unknown study {name!r}; built-in studies: {', '.join(experiments.STUDIES)}"
-        )
+        raise ValueError(f"{path}: {experiments.unknown_study(name)}")
     return name, path
 
 
