@@ -94,7 +94,7 @@ def run_ensemble(
     checkpoint: Path | None = None,
     checkpoint_interval: float = 300.0,
     max_wall_time: float | None = None,
-    fingerprint: str = "",
+    fingerprint: dict | None = None,
     n_chunks: int = 1,
     cancel: threading.Event | None = None,
     label: str | None = None,
