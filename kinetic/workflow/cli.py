@@ -530,10 +530,14 @@ def _how_far(outdir: Path) -> str:
     """How far the run in ``outdir`` got ("2 of 5 tasks done, interrupted in task kmc_L400
     at <time>"), from its files."""
     info = _read_json(outdir / "meta.json")
-    saved = _read_json(outdir / "progress.json")
-    done = saved.get("tasks") or info.get("tasks") or {}
-    planned = saved.get("planned") or info.get("planned")
+    done, planned = _tasks(info, _read_json(outdir / "progress.json"))
     return f"{_count_done(done, planned)}, {_session_state(info)}"
+
+
+def _tasks(info: dict, saved: dict) -> tuple[dict, list]:
+    """(tasks done, tasks planned) of a run: progress.json's record, else meta.json's."""
+    done = saved.get("tasks") or info.get("tasks") or {}
+    return done, saved.get("planned") or info.get("planned") or []
 
 
 def _count_done(done, planned) -> str:
@@ -566,8 +570,7 @@ def _status(outdir: Path) -> int:
         f"config fingerprint {fingerprint}"
     )
     print(f"state: {_session_state(info)}")
-    done = saved.get("tasks") or info.get("tasks") or {}
-    planned = saved.get("planned") or info.get("planned") or []
+    done, planned = _tasks(info, saved)
     names = ", ".join(list(done)[:8]) + (", ..." if len(done) > 8 else "")
     print(f"tasks: {_count_done(done, planned)}{': ' + names if names else ''}")
     pending = [t for t in planned if t not in done]
