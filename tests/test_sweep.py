@@ -463,6 +463,8 @@ def test_interrupt_stops_running_tasks_promptly(monkeypatch):
     executor = LocalExecutor(2)
     warm_up_kernels(("tree",))  # a cold Numba cache must not delay the stop
     started = kernel_started(monkeypatch)
+    # threads other tests in this process left running (a Dask cluster's, say) are not ours
+    before = set(threading.enumerate())
     sender = sigint_main_thread_when(started)
     with pytest.raises(KeyboardInterrupt):
         executor.run(tasks, lambda result: None, algorithms=("tree",))
@@ -470,7 +472,8 @@ def test_interrupt_stops_running_tasks_promptly(monkeypatch):
     sender.join(10)
     assert sender.sent_at is not None, "no task started"
     assert stopped - sender.sent_at < 15.0  # within a kernel call (about a second)
-    assert threading.active_count() <= 2  # main thread (+ the finished sender)
+    left = [t.name for t in set(threading.enumerate()) - before if t is not sender]
+    assert not left, f"the run left threads running: {left}"
 
 
 def test_cancel_event_stops_simulate_kmc():

@@ -112,10 +112,13 @@ class LocalExecutor(_Executor):
         warm_up_kernels(tuple(algorithms))
         cancel = threading.Event()
         pool = ThreadPoolExecutor(max_workers=min(self.workers, max(1, len(tasks))))
-        submitted = [pool.submit(run_block, task, cancel) for task in tasks]
-        order = {future: i for i, future in enumerate(submitted)}
-        futures = set(submitted)
-        try:
+        order: dict = {}
+        futures: set = set()
+        try:  # the submissions too: a Ctrl-C while the first tasks already run stops them
+            for i, task in enumerate(tasks):
+                future = pool.submit(run_block, task, cancel)
+                order[future] = i
+                futures.add(future)
             while futures:
                 done, futures = wait(futures, return_when=FIRST_COMPLETED)
                 for future in sorted(done, key=order.__getitem__):  # one worker: task order
