@@ -5,7 +5,8 @@ Problem: ``Model.monodisperse(K, x=0.1, alpha=1)``, density 0.5 on the lowest 60
 planes (``experiments/compaction.toml``), 151 outputs log-spaced from 1e-3 to 1e12, L = 1000.
 
 The earlier code (``--old``, a git revision; default the commit before the speed-up) is
-loaded from ``git show <rev>:kinetic/system_size.py`` as a module of the installed package,
+loaded from ``git show <rev>:kinetic/theory/linear_noise.py`` (``kinetic/system_size.py`` before
+the module moved) as a module of the installed package,
 so both run in the same process on the same machine.  Each K runs old, new, old, new, ...
 (``--repeats`` times each, interleaved, so drifts of a shared machine hit both alike); the
 table shows the median wall seconds, the steps and which stepper took them, and the largest
@@ -45,23 +46,31 @@ from pathlib import Path
 import numpy as np
 
 from kinetic import Model, counts_from_density
-from kinetic import system_size as new_module
+from kinetic.theory import linear_noise as new_module
 
 ROOT = Path(__file__).resolve().parents[1]
 QUANTITIES = ("mean_field", "correction", "covariance")
 
 
 def old_module(rev: str):
-    """``kinetic/system_size.py`` at ``rev``, imported as ``kinetic._system_size_<rev>``."""
-    source = subprocess.run(
-        ["git", "-C", str(ROOT), "show", f"{rev}:kinetic/system_size.py"],
-        check=True,
-        capture_output=True,
-        text=True,
-    ).stdout
-    path = Path(tempfile.mkdtemp()) / "system_size_old.py"
+    """The linear-noise module at ``rev``, imported inside the installed package (where its
+    relative imports resolve): ``kinetic/theory/linear_noise.py``, or ``kinetic/system_size.py``
+    at revisions before the move."""
+    for where, package_name in (
+        ("kinetic/theory/linear_noise.py", "kinetic.theory"),
+        ("kinetic/system_size.py", "kinetic"),
+    ):
+        shown = subprocess.run(
+            ["git", "-C", str(ROOT), "show", f"{rev}:{where}"], capture_output=True, text=True
+        )
+        if shown.returncode == 0:
+            source, package = shown.stdout, package_name
+            break
+    else:
+        raise SystemExit(f"error: no linear-noise module at revision {rev}")
+    path = Path(tempfile.mkdtemp()) / "linear_noise_old.py"
     path.write_text(source)
-    name = f"kinetic._system_size_{rev.replace('-', '_').replace('~', '_')}"
+    name = f"{package}._linear_noise_{rev.replace('-', '_').replace('~', '_')}"
     spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(spec)
     sys.modules[name] = module

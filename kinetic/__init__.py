@@ -10,6 +10,7 @@ should find.
 
 from ._ensemble import Cancelled, Interrupted
 from .acceleration import BondScaling
+from .activity_mobility import FrustratedMobility, Identity, UserFunction
 from .comparison import compare, standard_error, z_score
 from .continuum import (
     cell_centres,
@@ -20,7 +21,6 @@ from .continuum import (
     solve_continuum,
 )
 from .fits import ei_law, fit_compaction_laws, inverse_ei, knight_law, kww_law, loglog_slope
-from .functions import FrustratedMobility, Identity, UserFunction
 from .kmc import FractionalGrainsWarning, counts_from_density, simulate_kmc
 from .lyapunov import entropy_slope, free_energy, free_energy_rate
 from .master import ColumnTooShortWarning, NegativeDensityWarning, solve_master
@@ -34,10 +34,10 @@ from .observables import (
     mass,
     segregation_index,
 )
-from .product_measure import StationaryLaw, stationary_law
 from .protocol import Protocol
-from .stationary import stationary_profile, step_profile
-from .system_size import LinearNoise, linear_noise, linear_noise_stationary
+from .theory.exact_law import StationaryLaw, stationary_law
+from .theory.linear_noise import LinearNoise, linear_noise, linear_noise_stationary
+from .theory.mean_field import stationary_profile, step_profile
 from .trajectory import Trajectory
 
 __version__ = "0.1.0"

@@ -18,7 +18,7 @@ import numpy as np
 
 from .model import Model
 from .protocol import Protocol
-from .stationary import stationary_profile
+from .theory.mean_field import stationary_profile
 
 __all__ = ["ColumnTooShortWarning", "check_column"]
 

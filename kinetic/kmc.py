@@ -42,8 +42,8 @@ from .acceleration import (
     reference_column,
     resolve_acceleration,
 )
+from .activity_mobility import Identity, UserFunction
 from .comparison import standard_error
-from .functions import Identity, UserFunction
 from .model import Model
 from .protocol import Protocol
 from .rates import rate_tables

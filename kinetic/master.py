@@ -18,7 +18,7 @@ from scipy.integrate import BDF, LSODA, Radau
 from . import _validate
 from ._column import ColumnTooShortWarning, check_column
 from ._kernels import master_rodas
-from .functions import FrustratedMobility, Function, Identity, UserFunction
+from .activity_mobility import FrustratedMobility, Function, Identity, UserFunction
 from .model import Model
 from .protocol import Protocol
 from .trajectory import Trajectory

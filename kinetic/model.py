@@ -24,7 +24,7 @@ from scipy.special import xlogy
 
 from . import _validate
 from ._entropy import QuadratureEntropy, frustrated_entropy, frustrated_volume_entropy
-from .functions import FrustratedMobility, Function, Identity, UserFunction
+from .activity_mobility import FrustratedMobility, Function, Identity, UserFunction
 
 __all__ = ["Model", "Species"]
 

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .functions import Identity
+from .activity_mobility import Identity
 from .model import Model
 
 __all__ = ["RateTables", "rate_tables"]

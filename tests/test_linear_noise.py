@@ -12,7 +12,7 @@ import scipy.linalg
 from helpers import general_model
 from reference_chain import exact_transient
 
-import kinetic.system_size as ln_module
+import kinetic.theory.linear_noise as ln_module
 from kinetic import (
     Model,
     counts_from_density,

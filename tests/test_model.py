@@ -414,13 +414,13 @@ def test_model_is_frozen():
     with pytest.raises(AttributeError):
         model.n_planes = 6
     assert isinstance(
-        kinetic.Model.monodisperse(5, 0.5).species[0].mobility, kinetic.functions.Function
+        kinetic.Model.monodisperse(5, 0.5).species[0].mobility, kinetic.activity_mobility.Function
     )
 
 
 # --------------------------------------------------------------------------- user functions
 def test_user_function_log_survives_float64_underflow():
-    from kinetic.functions import UserFunction
+    from kinetic.activity_mobility import UserFunction
 
     square = UserFunction(lambda r: r**2)
     u = np.array([0.0, 1e-200, 1e-170, 1e-150, 0.3])
@@ -435,7 +435,7 @@ def test_user_function_log_survives_float64_underflow():
 def test_user_function_log_fn_is_used_and_float64_only_functions_are_kept():
     import math
 
-    from kinetic.functions import UserFunction
+    from kinetic.activity_mobility import UserFunction
 
     exact = UserFunction(lambda r: np.exp(-1.0 / r), log_fn=lambda r: -1.0 / r)
     np.testing.assert_allclose(exact.log(np.array([1e-3, 0.5])), [-1000.0, -2.0], rtol=1e-15)
@@ -453,7 +453,7 @@ def test_user_function_log_fn_is_used_and_float64_only_functions_are_kept():
 
 def test_user_function_derivative_is_accurate_near_both_ends():
     """The finite-difference step is relative to the distance from the nearer end of [0, 1]."""
-    from kinetic.functions import UserFunction
+    from kinetic.activity_mobility import UserFunction
 
     root = UserFunction(lambda r: np.sqrt(r))
     u = np.array([1e-11, 1e-9, 1e-6, 0.3])
@@ -515,7 +515,7 @@ _POLYNOMIALS = {  # f, f', f'' written out by hand; degrees 1 to 4
 def test_user_function_derivative_of_the_issue_is_exact_at_the_ends():
     """The issue's numbers: the old step underflowed at 0 (slope 0) and the clipped centred
     difference at 1 still divided by 2h (slope -1/2); (1 - u)^2 had f''(0) = -1.6e10."""
-    from kinetic.functions import UserFunction
+    from kinetic.activity_mobility import UserFunction
 
     slope = UserFunction(lambda u: 1 - u).derivative([0, 1e-9, 0.5, 1])
     np.testing.assert_allclose(slope, [-1.0, -1.0, -1.0, -1.0], rtol=1e-12)
@@ -529,7 +529,7 @@ def test_user_function_derivative_of_the_issue_is_exact_at_the_ends():
 def test_user_function_derivatives_of_polynomials_near_and_at_the_ends(name):
     """First and second derivatives to 1e-8 of the function's scale at 0, 1e-9, 1/2, 1 - 1e-9
     and 1, from the function alone and (second) from its exact derivative."""
-    from kinetic.functions import UserFunction
+    from kinetic.activity_mobility import UserFunction
 
     f, df, ddf = _POLYNOMIALS[name]
     plain, exact = UserFunction(f), UserFunction(f, derivative_fn=df)
@@ -540,8 +540,8 @@ def test_user_function_derivatives_of_polynomials_near_and_at_the_ends(name):
 
 def test_second_derivatives_of_the_built_in_functions():
     """Identity'' = 0; the frustrated mobility's closed form against differences of its own
-    closed-form first derivative (the ladder of kinetic.functions), 1e-9 of its scale."""
-    from kinetic.functions import FrustratedMobility, Identity, UserFunction
+    closed-form first derivative (the ladder of kinetic.activity_mobility), 1e-9 of its scale."""
+    from kinetic.activity_mobility import FrustratedMobility, Identity, UserFunction
 
     np.testing.assert_array_equal(Identity().second_derivative(_ENDS), 0.0)
     # at u = 1: every derivative of exp(-alpha/(1-u)) vanishes; without it, d0 (1-u)^p's

@@ -1,0 +1,829 @@
+"""Linear noise and the 1/L correction of the mean: the system-size expansion of the chain.
+
+The particle chain of :func:`kinetic.simulate_kmc` is a density-dependent population process
+(Kurtz 1970; van Kampen, *Stochastic Processes in Physics and Chemistry*, ch. X): across bond
+(k, k+1) species i hops up at rate ``L A^i_k(rho)`` and down at rate ``L B^i_k(rho)``, with
+``A``, ``B`` the currents of the master equation (paper Eqs. (1), (9), (16); see
+:mod:`kinetic.model`) evaluated at ``rho = n / L``.  This holds exactly for the rate-1 clock
+(``act(n) = n = L rho``) and for any tabulated ``L f(n/L)``; the one difference -- the KMC
+rejects a big grain's move that would overfill its target, where ``D^b`` is already below
+``L^-alpha exp(-alpha L)`` -- is exponentially small in L and ignored.  Writing
+``rho^L = phi + xi / sqrt(L) + eps / L + ...`` with ``phi`` the master-equation solution,
+``a(rho)`` its right-hand side and ``J = da/drho``:
+
+    dSigma/dt = J Sigma + Sigma J^T + Bn(phi),  Bn = sum_{i,k} (A^i_k + B^i_k) v v^T,
+    deps/dt   = J eps + (1/2) sum_{m,n} (d^2 a / d rho_m d rho_n) Sigma_mn,
+
+``v = e_{k+1,i} - e_{k,i}``, so that ``Cov(rho^L) = Sigma / L + O(L^-2)`` and
+``E[rho^L] = phi + eps / L + O(L^-2)`` (van Kampen, ch. X.2-X.4; Grima, J. Chem. Phys. 133,
+035101 (2010), the "effective mesoscopic rate equations").  A start from fixed integer counts
+has ``Sigma(0) = 0`` and ``eps(0) = 0``.
+
+Integrator.  The mean field comes from :func:`kinetic.solve_master`, on a grid of steps
+(geometric in time, refined where the mean field moves fast: one solve of the whole
+trajectory, then per round of refinement one solve across the halved steps only).  Each step
+``[t0, t1]`` is exact for the Jacobian frozen at the midpoint ``J(phi((t0 + t1)/2))`` and for
+``Bn`` and the second-order source linear in time (an exponential integrator, second order in
+the step, stiff-proof: the quasi-stationary fast modes are exact at any step), taken by the
+first of three methods that applies (except that above 320 variables the RK4 substeps come
+first whenever at most 8 of them cover the step: they are then the cheapest):
+
+* (off by default, see ``_PRECISION``) in the eigenbasis ``J = V diag(lambda) V^-1``
+
+      Sigma~_ab(t1) = e^{mu h} Sigma~_ab(t0) + h (phi1 - phi2)(mu h) Bn~_ab(t0)
+                      + h phi2(mu h) Bn~_ab(t1),   mu = lambda_a + lambda_b,
+
+  ``phi1(z) = (e^z - 1)/z``, ``phi2(z) = (e^z - 1 - z)/z^2``.  For one species J is
+  tridiagonal with positive off-diagonal entries, hence similar by a diagonal scaling D to a
+  symmetric tridiagonal matrix, whose eigenbasis costs one ``O(K^2)`` tridiagonal solve; the
+  step is then a handful of ``K x K`` products.  But in a compacting column D spans e^20 to
+  e^37 (a drifting loose block; jammed planes under a dilute top): J is far from normal and
+  the round trip through its eigenbasis loses every digit, and the estimate of that loss
+  (``_precise``) is not a bound, so this step is used only when ``_PRECISION`` is raised;
+* the same exact step by scaling and squaring (robust for any J, no eigenvectors): a Taylor
+  series on ``h / 2^m`` with ``||h J|| / 2^m <= 2``, its terms products with the banded J
+  (``O(n^2)`` each), then ``m ~ log2(h |J|)`` doublings of five dense ``n x n`` products each
+  (the exponential, the noise integral and its first moment in time); used up to
+  ``_DENSE_LIMIT`` = 320 variables, and above that where it costs less than the RK4 substeps;
+* classical fourth-order Runge-Kutta substeps with ``h |J| <= 0.7`` (``|J|`` the largest column
+  sum), each ``O(n^2)`` with the banded J (large columns at short steps).
+
+All three give the same answers to round-off (tests/test_linear_noise.py checks them against
+the scheme done by matrix exponentials of the vectorised system, to 1e-8).  The answers
+themselves are fixed only to the accuracy of the mean field: near jammed planes the mobility
+``exp(-alpha / (1 - u))`` amplifies its relative error, so that at x = 0.1 the covariance at
+t = 1e12 moves by ~1e-6 of its size when the master equation's ``rtol`` goes from 1e-10 to
+1e-11 (``benchmarks/bench_linear_noise.py --conditioning``).
+
+Planes whose volume fraction stays below 1e-12 throughout (the scale of the mean-field
+solve's absolute tolerance) are left out: their densities, variances and corrections are
+below that.  Costs: the doublings dominate long runs, ``~5 m n^3`` per step with ~24 steps per
+decade, so a run to t = 1e12 costs ``O(n^3)`` per step times ``log(t)``;
+``benchmarks/bench_linear_noise.py`` measures the compaction study's start (x = 0.1, 0.5 on
+60 % of the planes, to t = 1e12) at several column heights against the code before this
+scheme.
+
+The stationary covariance has a closed form (:func:`linear_noise_stationary`): where every bond
+is balanced species by species, ``J = -(Bn/2) H`` with ``H`` the Hessian of the Lyapunov
+functional (paper Eqs. (3), (17)), and the fixed species masses remove one
+direction each: ``Sigma = H^-1 - H^-1 C (C^T H^-1 C)^-1 C^T H^-1`` (C: one column of ones per
+species).
+"""
+
+from __future__ import annotations
+
+import time as _time
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+import scipy.linalg
+import scipy.sparse as sp
+import scipy.sparse.linalg
+
+from .. import _validate
+from .._kernels import linear_noise as _taylor
+from ..activity_mobility import Function
+from ..kmc import _initial_counts
+from ..master import _MasterSystem, solve_master
+from ..model import Model
+from .mean_field import stationary_profile
+
+__all__ = ["LinearNoise", "linear_noise", "linear_noise_stationary"]
+
+_ACTIVE = 1e-12  # planes below this volume fraction at every step are left out
+
+
+@dataclass(frozen=True, eq=False)
+class LinearNoise:
+    """The system-size expansion of the chain at plane capacity L, along a trajectory.
+
+    Attributes
+    ----------
+    times : ndarray, shape (n_times,)
+    mean_field : ndarray, shape (n_times, n_species, n_planes)
+        The master-equation solution ``phi`` (the L -> infinity mean).
+    correction : ndarray, shape (n_times, n_species, n_planes)
+        ``eps / L``: ``mean_field + correction`` is the chain's mean to O(L^-2).
+    covariance : ndarray, shape (n_times, n_species * n_planes, n_species * n_planes)
+        ``Sigma / L``, the covariance of the densities to O(L^-2); species-major, so
+        ``covariance.reshape(n_times, S, K, S, K)[t, i, k, j, l]`` is
+        ``Cov(rho^i_k, rho^j_l)``.
+    capacity : int
+        The plane capacity L.
+    species : tuple of str
+    stats : mapping
+        Steps, eigendecompositions of each kind, planes kept, wall time.
+    """
+
+    times: np.ndarray
+    mean_field: np.ndarray
+    correction: np.ndarray
+    covariance: np.ndarray
+    capacity: int
+    species: tuple[str, ...]
+    stats: dict = field(default_factory=dict)
+
+    @property
+    def mean(self) -> np.ndarray:
+        """``mean_field + correction``, shape (n_times, n_species, n_planes)."""
+        return self.mean_field + self.correction
+
+    @property
+    def var(self) -> np.ndarray:
+        """Variances of the densities, shape (n_times, n_species, n_planes)."""
+        n_times, s, k = self.mean_field.shape
+        return np.diagonal(self.covariance, axis1=1, axis2=2).reshape(n_times, s, k).copy()
+
+    @property
+    def std(self) -> np.ndarray:
+        """Standard deviations of the densities, shape (n_times, n_species, n_planes)."""
+        return np.sqrt(np.clip(self.var, 0.0, None))
+
+    def to_frame(self) -> pd.DataFrame:
+        """Tidy long frame: ``time, plane, species, mean_field, correction, mean, std``."""
+        n_times, _, k = self.mean_field.shape
+        mean, std = self.mean, self.std
+        blocks = [
+            pd.DataFrame(
+                {
+                    "time": np.repeat(self.times, k),
+                    "plane": np.tile(np.arange(k), n_times),
+                    "species": name,
+                    "mean_field": self.mean_field[:, i].ravel(),
+                    "correction": self.correction[:, i].ravel(),
+                    "mean": mean[:, i].ravel(),
+                    "std": std[:, i].ravel(),
+                }
+            )
+            for i, name in enumerate(self.species)
+        ]
+        return pd.concat(blocks, ignore_index=True)
+
+    @property
+    def neighbour_cov(self) -> np.ndarray:
+        """``Cov(rho^i_k, rho^i_{k+1})``, shape (n_times, n_species, n_planes - 1)."""
+        n_times, s, k = self.mean_field.shape
+        cov = self.covariance.reshape(n_times, s, k, s, k)
+        out = np.empty((n_times, s, k - 1))
+        for i in range(s):
+            out[:, i] = np.diagonal(cov[:, i, :, i, :], offset=1, axis1=1, axis2=2)
+        return out
+
+
+# ---------------------------------------------------------------------------- public API
+def linear_noise(
+    model: Model,
+    initial,
+    times,
+    *,
+    capacity: int,
+    steps_per_decade: int = 24,
+    max_change: float = 0.01,
+    rtol: float = 1e-10,
+    atol: float = 1e-14,
+) -> LinearNoise:
+    """Mean, 1/L correction and covariance of the chain at capacity L along a trajectory.
+
+    Parameters
+    ----------
+    model : Model
+        Any model (monodisperse, general, bidisperse).
+    initial : array_like
+        Densities (turned into counts by :func:`kinetic.counts_from_density`, exactly as
+        :func:`kinetic.simulate_kmc` does) or integer counts, shape (n_species, n_planes) or
+        (n_planes,).  The expansion starts from the counts divided by L (so it predicts the
+        KMC started from the same state): ``Sigma(0) = 0``, ``eps(0) = 0``.
+    times : array_like
+        Strictly increasing observation times >= 0.
+    capacity : int
+        Sites per plane L >= 1 (the results are exact in 1/L to the stated order).
+    steps_per_decade : int
+        Integration steps per decade of time (a geometric grid from t = 1e-3), refined further
+        where the mean field changes by more than ``max_change`` over a step.
+    max_change : float
+        Largest change of any density over one step.  The error of the covariance and the
+        correction is second order in the step, about 1e-3 of their size at the defaults
+        (tests/test_linear_noise.py measures the order).
+    rtol, atol : float
+        Tolerances of the master-equation solve for the mean field.
+
+    Returns
+    -------
+    LinearNoise
+
+    Raises
+    ------
+    ValueError
+        For invalid arguments, or an initial state that does not fit in capacity L.
+    """
+    if not isinstance(model, Model):
+        raise ValueError("model must be a kinetic.Model")
+    capacity = _validate.integer("capacity", capacity, minimum=1)
+    obs = _validate.times("times", times)
+    steps_per_decade = _validate.integer("steps_per_decade", steps_per_decade, minimum=1)
+    max_change = _validate.real("max_change", max_change, low=0.0, low_open=True, high=1.0)
+    start = _time.perf_counter()
+    counts = _initial_counts(model, initial, capacity)
+    rho0 = counts / float(capacity)
+    system = _Expansion(model)
+
+    grid, phi, phi_mid = _refined_mean_field(
+        model, rho0, _time_grid(obs, steps_per_decade), max_change, rtol, atol
+    )
+    active = _active_planes(model, phi)
+    system.restrict(active)
+
+    n = system.size
+    sigma = np.zeros((n, n))
+    eps = np.zeros(n)
+    out_sigma = np.zeros((obs.size, n, n))
+    out_eps = np.zeros((obs.size, n))
+    where = {t: j for j, t in enumerate(obs)}
+    used = {"eigen": 0, "propagator": 0, "rk4": 0, "rk4_substeps": 0}
+    state = _State(sigma, eps, system.noise(system.pack(phi[0])), None)
+    state.source = system.source(system.pack(phi[0]), sigma)
+    if grid[0] in where:
+        out_sigma[where[grid[0]]] = sigma
+        out_eps[where[grid[0]]] = eps
+    for step in range(grid.size - 1):
+        t0, t1 = grid[step], grid[step + 1]
+        kind = _advance(system, state, phi[step], phi_mid[step], phi[step + 1], t1 - t0, rtol, atol)
+        used[kind if kind in used else "rk4"] += 1
+        if kind.startswith("rk4"):
+            used["rk4_substeps"] += int(kind[3:])
+        j = where.get(t1)
+        if j is not None:
+            out_sigma[j] = state.sigma
+            out_eps[j] = state.eps
+    rows = np.searchsorted(grid, obs)
+    mean_field = phi[rows]
+    correction, covariance = system.expand(out_eps, out_sigma, capacity)
+    stats = {
+        "steps": int(grid.size - 1),
+        "eigen_steps": used["eigen"],
+        "propagator_steps": used["propagator"],
+        "rk4_steps": used["rk4"],
+        "rk4_substeps": used["rk4_substeps"],
+        "planes_kept": int(active),
+        "wall_time": _time.perf_counter() - start,
+    }
+    return LinearNoise(
+        obs, mean_field, correction, covariance, capacity, model.species_names, stats
+    )
+
+
+def linear_noise_stationary(model: Model, mass, *, capacity: int) -> LinearNoise:
+    """The stationary state of the expansion in closed form (one time, ``times = [inf]``).
+
+    ``mean_field`` is :func:`kinetic.stationary_profile` at ``mass``; the covariance is
+    ``(H^-1 - H^-1 C (C^T H^-1 C)^-1 C^T H^-1) / L`` with ``H`` the Hessian of the Lyapunov
+    functional, block diagonal (``H_k = d mu_k / d rho_k``, ``mu^i = log f_i - log g_i(u)``),
+    and C the species-mass constraints; the correction solves ``J eps = -(1/2) a'' : Sigma`` at
+    zero added mass.  At fixed grain count ``N = L mass`` the exact law of the one-species chain
+    (:func:`kinetic.stationary_law`) has ``L (mean - mean_field) -> eps`` and
+    ``L^2 Var -> L Sigma``.
+
+    Parameters
+    ----------
+    model : Model
+        Any model with x > 0.
+    mass : float or (float, float)
+        As for :func:`kinetic.stationary_profile` (grains per plane capacity).
+    capacity : int
+        Plane capacity L (only scales the results).
+    """
+    if not isinstance(model, Model):
+        raise ValueError("model must be a kinetic.Model")
+    capacity = _validate.integer("capacity", capacity, minimum=1)
+    phi = stationary_profile(model, mass)
+    system = _Expansion(model)
+    system.restrict(_active_planes(model, phi[None]))
+    y = system.pack(phi)
+    sigma = system.stationary_covariance(y)
+    c = system.source(y, sigma)
+    jac = system.jacobian(y)
+    cons = system.constraints
+    border = sp.bmat([[jac, sp.csc_matrix(cons)], [sp.csc_matrix(cons.T), None]], format="csc")
+    rhs = np.concatenate([-c, np.zeros(cons.shape[1])])
+    eps = scipy.sparse.linalg.spsolve(border, rhs)[: system.size]
+    correction, covariance = system.expand(eps[None], sigma[None], capacity)
+    return LinearNoise(
+        np.array([np.inf]),
+        phi[None],
+        correction,
+        covariance,
+        capacity,
+        model.species_names,
+        {"planes_kept": system.planes},
+    )
+
+
+# ---------------------------------------------------------------------------- stepping
+_DENSE_LIMIT = 320  # up to this many variables a non-symmetrisable step uses the propagator
+# Largest (estimated worst-case) relative error accepted from the eigenbasis round trip.  Off
+# (0): the estimate is not a bound - at 1e-4 it accepted late steps of the compaction study's
+# start (K = 80, x = 0.1, t > 1e10) whose corrections came out wrong by several times their
+# size (benchmarks/bench_linear_noise.py against the propagator of the same revision).
+_PRECISION = 0.0
+_CHEAP_SUBSTEPS = 8  # above _DENSE_LIMIT, this many RK4 substeps cost less than an eigenbasis
+
+
+@dataclass
+class _State:
+    sigma: np.ndarray
+    eps: np.ndarray
+    noise: np.ndarray  # Bn at the current time
+    source: np.ndarray | None  # (1/2) a'' : Sigma at the current time
+
+
+def _advance(system, state, rho0, rho_mid, rho1, h, rtol, atol) -> str:
+    """Advance ``state`` over one step of length h; return the method used.
+
+    ``"eigen"``: the exact frozen-J exponential in the eigenbasis of the symmetrised
+    tridiagonal J (one species), when the round trip through that basis keeps the relative
+    precision ``_PRECISION`` on every variance (it does not when a long uniform block drifts:
+    the symmetrising scaling then spans many orders of magnitude while the variances do not).
+    ``"propagator"``: the same exact step by scaling and squaring, robust, ``O(n^3 log(h |J|))``,
+    for up to ``_DENSE_LIMIT`` variables.  Otherwise ``"rk4<m>"``: m classical Runge-Kutta
+    substeps of the coupled (Sigma, eps) equations with ``h |J| <= 0.7`` (where the
+    quasi-stationary fast modes are reproduced exactly and their transients decay), each
+    ``O(n^2)`` with the banded J; above ``_DENSE_LIMIT`` variables they are also preferred
+    whenever at most ``_CHEAP_SUBSTEPS`` of them do (they then cost less than an eigenbasis).
+    """
+    y1 = system.pack(rho1)
+    ym = system.pack(rho_mid)
+    b_next = system.noise(y1)
+    jac = system.jacobian(ym)
+    large = system.size > _DENSE_LIMIT
+    substeps = _rk4_count(system, jac, rho0, h) if large else 0
+    cheap = large and substeps <= _CHEAP_SUBSTEPS
+    eigen_off = cheap or system.n_species != 1 or _PRECISION <= 0.0
+    sym = None if eigen_off else _symmetriser(jac)
+    if sym is not None and _precise(sym[2], state.sigma, state.noise, b_next, h):
+        lam, vec, inv = _eigen(*sym)
+        sigma = system.project_matrix(
+            _lyapunov_step(state.sigma, state.noise, b_next, lam, vec, inv, h)
+        )
+        c_next = system.source(y1, sigma)
+        eps = _linear_step(state.eps, state.source, c_next, lam, vec, inv, h)
+        kind = "eigen"
+    elif not cheap and (not large or _propagator_cheaper(system.size, jac, h, substeps)):
+        decay, noise, phi_times = _propagators(jac, h, state.noise, b_next)
+        sigma = system.project_matrix(decay @ state.sigma @ decay.T + noise)
+        c_next = system.source(y1, sigma)
+        p0, p1 = phi_times(np.column_stack([c_next, (c_next - state.source) / h]))
+        eps = decay @ state.eps + p0[:, 0] - p1[:, 1]
+        kind = "propagator"
+    else:
+        sigma, eps, c_next, m = _rk4_substeps(system, state, rho0, h, substeps, rtol, atol)
+        kind = f"rk4{m}"
+    state.sigma = sigma
+    state.eps = system.project_vector(eps)
+    state.noise = b_next
+    state.source = c_next
+    return kind
+
+
+def _propagator_cheaper(n: int, jac: sp.spmatrix, h: float, substeps: int) -> bool:
+    """Above ``_DENSE_LIMIT`` variables: do the doublings of :func:`_propagators` (five
+    ``2 n^3`` products each) cost less than ``substeps`` RK4 substeps (about ``40 n^2`` each)?"""
+    norm = _gershgorin(jac) * h
+    doublings = int(np.ceil(np.log2(norm / _TAYLOR_NORM))) if norm > _TAYLOR_NORM else 0
+    return 10.0 * max(doublings, 1) * n**3 < 40.0 * substeps * n**2
+
+
+def _precise(log_d, sigma, b0, b1, h) -> bool:
+    """Does the round trip ``Sigma -> D Sigma D -> eigenbasis -> back`` keep every variance to
+    relative precision ``_PRECISION``?  Its error on ``Sigma_aa`` is about
+    ``eps_mach max_b(d_b^2 s_b) / d_a^2`` with ``s`` the scale of the variances over the step
+    (variances below 1e-3 of the largest need only that absolute precision)."""
+    scale = np.maximum(np.diagonal(sigma), h * np.maximum(np.diagonal(b0), np.diagonal(b1)))
+    top = float(np.max(scale))
+    if top <= 0.0:
+        return True
+    weight = 2.0 * log_d
+    big = float(np.max(weight + np.log(np.maximum(scale, 1e-300))))
+    floor = np.log(np.maximum(scale, 1e-3 * top))
+    worst = float(np.max(big - weight - floor))
+    return np.finfo(float).eps * np.exp(min(worst, 700.0)) <= _PRECISION
+
+
+def _rk4_count(system, jac_mid, rho0, h) -> int:
+    """Substeps for RK4 over h: ``dt |L| <= 1.4`` with ``|L| <= 2 |J|`` the Lyapunov
+    operator's bound (RK4's amplification is then <= 0.3 on the fastest modes)."""
+    norm = max(_gershgorin(jac_mid), _gershgorin(system.jacobian(system.pack(rho0))))
+    return max(1, int(np.ceil(h * 2.0 * norm / 1.4)))
+
+
+def _rk4_substeps(system, state, rho0, h, m, rtol, atol):
+    """Classical RK4 on ``(Sigma, eps)`` over [0, h] in m substeps, with the mean field
+    re-solved on them; J is banded, so each stage costs a sparse-dense product."""
+    dt = h / m
+    sub = np.arange(2 * m + 1) * (0.5 * dt)
+    traj = solve_master(system.model, rho0, sub, rtol=rtol, atol=atol, top_tolerance=1.0)
+    if not traj.success:
+        raise RuntimeError(f"the master equation failed: {traj.status}")
+    ys = [system.pack(traj.density[j]) for j in range(sub.size)]
+    jacs = [system.jacobian(y).tocsr() for y in ys]
+    noises = [system.noise(y) for y in ys]
+
+    def rhs(j, sigma, eps):
+        product = jacs[j] @ sigma
+        d_sigma = product + product.T + noises[j]
+        d_eps = jacs[j] @ eps + system.source(ys[j], sigma)
+        return d_sigma, d_eps
+
+    sigma, eps = state.sigma, state.eps
+    for i in range(m):
+        a, b, c = 2 * i, 2 * i + 1, 2 * i + 2
+        k1s, k1e = rhs(a, sigma, eps)
+        k2s, k2e = rhs(b, sigma + 0.5 * dt * k1s, eps + 0.5 * dt * k1e)
+        k3s, k3e = rhs(b, sigma + 0.5 * dt * k2s, eps + 0.5 * dt * k2e)
+        k4s, k4e = rhs(c, sigma + dt * k3s, eps + dt * k3e)
+        sigma = sigma + (dt / 6.0) * (k1s + 2.0 * (k2s + k3s) + k4s)
+        eps = eps + (dt / 6.0) * (k1e + 2.0 * (k2e + k3e) + k4e)
+        sigma = system.project_matrix(sigma)
+    return sigma, eps, system.source(ys[-1], sigma), m
+
+
+def _gershgorin(jac: sp.csc_matrix) -> float:
+    """``max_j sum_i |J_ij|``, a bound on the spectral radius of J."""
+    return float(np.max(np.asarray(abs(jac).sum(axis=0)))) if jac.nnz else 0.0
+
+
+# ---------------------------------------------------------------------------- the expansion
+class _Expansion:
+    """Drift, Jacobian, noise and second-order source of the chain, plane-major packing
+    ``y[k S + i] = rho^i_k`` (that of :mod:`kinetic.master`), on the lowest ``planes``."""
+
+    def __init__(self, model: Model):
+        self.model = model
+        self.n_species = model.n_species
+        self.sizes = model.sizes.astype(float)
+        xs = model.x
+        self.p_up = xs / (1.0 + xs)
+        self.p_down = 1.0 / (1.0 + xs)
+        self.restrict(model.n_planes)
+
+    def restrict(self, planes: int) -> None:
+        self.planes = int(planes)
+        self.size = self.planes * self.n_species
+        self.sub = Model(self.planes, self.model.species, self.model.kind, self.model.parameters)
+        self.master = _MasterSystem(self.sub, self.model.x)
+        cons = np.zeros((self.size, self.n_species))
+        for i in range(self.n_species):
+            cons[i :: self.n_species, i] = 1.0
+        self.constraints = cons
+
+    def pack(self, density: np.ndarray) -> np.ndarray:
+        return np.ascontiguousarray(density[:, : self.planes].T).ravel()
+
+    def unpack(self, y: np.ndarray) -> np.ndarray:
+        return y.reshape(self.planes, self.n_species).T
+
+    def jacobian(self, y: np.ndarray) -> sp.csc_matrix:
+        return self.master.jacobian(0.0, y)
+
+    # -- noise ------------------------------------------------------------------
+    def _bond_vectors(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        up, down = self.sub.currents(self.unpack(y))  # (S, K-1)
+        rate = np.clip(up + down, 0.0, None)
+        s = self.n_species
+        lower = (np.arange(self.planes - 1)[None, :] * s + np.arange(s)[:, None]).ravel()
+        return lower, lower + s, rate.ravel()
+
+    def noise(self, y: np.ndarray) -> np.ndarray:
+        """``Bn = sum (A + B) v v^T`` as a dense matrix."""
+        lo, hi, rate = self._bond_vectors(y)
+        out = np.zeros((self.size, self.size))
+        np.add.at(out, (lo, lo), rate)
+        np.add.at(out, (hi, hi), rate)
+        np.add.at(out, (lo, hi), -rate)
+        np.add.at(out, (hi, lo), -rate)
+        return out
+
+    # -- second-order source -----------------------------------------------------
+    def source(self, y: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+        """``(1/2) sum_{m,n} d^2 a / d rho_m d rho_n Sigma_mn`` (plane-major)."""
+        s, k = self.n_species, self.planes
+        rho = self.unpack(y)
+        u = self.sub.volume_fraction(rho)
+        sizes = self.sizes
+        cov = sigma.reshape(k, s, k, s)
+        planes = np.arange(k)
+        same = cov[planes, :, planes, :]  # (K, S, S): Sigma within plane k
+        cross = cov[planes[:-1], :, planes[1:], :]  # (K-1, S, S): Sigma[(k, i), (k+1, j)]
+        var_u = np.einsum("kij,i,j->k", same, sizes, sizes)
+        rho_up_u = np.einsum("kij,j->ki", cross, sizes)  # Cov(rho^i_k, u_{k+1})
+        rho_dn_u = np.einsum("kji,j->ki", cross, sizes)  # Cov(rho^i_{k+1}, u_k)
+        half = np.zeros((s, k - 1))
+        for i, species in enumerate(self.sub.species):
+            f, df, ddf = _derivatives(species.activity, rho[i])
+            g, dg, ddg = _derivatives(species.mobility, u)
+            var_i = same[:, i, i]
+            up = (
+                0.5 * ddf[:-1] * g[1:] * var_i[:-1]
+                + df[:-1] * dg[1:] * rho_up_u[:, i]
+                + 0.5 * f[:-1] * ddg[1:] * var_u[1:]
+            )
+            down = (
+                0.5 * ddf[1:] * g[:-1] * var_i[1:]
+                + df[1:] * dg[:-1] * rho_dn_u[:, i]
+                + 0.5 * f[1:] * ddg[:-1] * var_u[:-1]
+            )
+            half[i] = self.p_up[i] * up - self.p_down[i] * down
+        out = np.zeros((s, k))
+        out[:, :-1] -= half
+        out[:, 1:] += half
+        return self.pack(out)
+
+    # -- mass conservation ------------------------------------------------------
+    def project_vector(self, v: np.ndarray) -> np.ndarray:
+        """Remove round-off along the conserved masses (each species' sum is exactly 0)."""
+        cons = self.constraints
+        return v - cons @ (cons.T @ v) / self.planes
+
+    def project_matrix(self, m: np.ndarray) -> np.ndarray:
+        cons = self.constraints
+        left = m - cons @ (cons.T @ m) / self.planes
+        out = left - (left @ cons) @ cons.T / self.planes
+        return 0.5 * (out + out.T)
+
+    # -- closed-form stationary covariance -------------------------------------
+    def stationary_covariance(self, y: np.ndarray) -> np.ndarray:
+        s, k = self.n_species, self.planes
+        rho = self.unpack(y)
+        u = self.sub.volume_fraction(rho)
+        inv = np.zeros((k, s, s))
+        # H_k = diag(f_i'/f_i) + a s^T with a_i = -g_i'/g_i(u_k); Sherman-Morrison with
+        # diag(f_i/f_i') (finite also on empty planes).
+        d = np.empty((k, s))
+        a = np.empty((k, s))
+        for i, species in enumerate(self.sub.species):
+            f, df, _ = _derivatives(species.activity, rho[i])
+            g, dg, _ = _derivatives(species.mobility, u)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                d[:, i] = np.where(df > 0, f / df, 0.0)
+                a[:, i] = np.where(g > 0, -dg / g, 0.0)
+        da = d * a  # D a
+        sd = d * self.sizes[None, :]  # s^T D
+        denom = 1.0 + np.sum(self.sizes[None, :] * da, axis=1)
+        for kk in range(k):
+            inv[kk] = np.diag(d[kk]) - np.outer(da[kk], sd[kk]) / denom[kk]
+        h_inv = scipy.linalg.block_diag(*inv)
+        h_inv = 0.5 * (h_inv + h_inv.T)
+        cons = self.constraints
+        hc = h_inv @ cons
+        gram = cons.T @ hc
+        return h_inv - hc @ np.linalg.solve(gram, hc.T)
+
+    # -- back to the public layout ------------------------------------------------
+    def expand(self, eps: np.ndarray, sigma: np.ndarray, capacity: int):
+        """Plane-major arrays on the kept planes -> species-major on every plane, over L."""
+        n_times = eps.shape[0]
+        s, k, full = self.n_species, self.planes, self.model.n_planes
+        correction = np.zeros((n_times, s, full))
+        correction[:, :, :k] = np.transpose(eps.reshape(n_times, k, s), (0, 2, 1)) / capacity
+        cov = np.zeros((n_times, s, full, s, full))
+        block = np.transpose(sigma.reshape(n_times, k, s, k, s), (0, 2, 1, 4, 3))
+        cov[:, :, :k, :, :k] = block / capacity
+        return correction, cov.reshape(n_times, s * full, s * full)
+
+
+def _symmetriser(jac: sp.csc_matrix):
+    """``(diagonal, off-diagonal, log d)`` of ``T = D J D^-1``, symmetric tridiagonal, for a
+    tridiagonal J with positive off-diagonal entries (``d_{k+1}/d_k = sqrt(J[k, k+1] /
+    J[k+1, k])``); None if J is not of that kind."""
+    diag = jac.diagonal()
+    upper = jac.diagonal(1)  # J[k, k+1]
+    lower = jac.diagonal(-1)  # J[k+1, k]
+    if diag.size < 2 or np.any(upper <= 0.0) or np.any(lower <= 0.0):
+        return None
+    log_d = np.concatenate([[0.0], np.cumsum(0.5 * (np.log(upper) - np.log(lower)))])
+    log_d -= 0.5 * (log_d.max() + log_d.min())
+    if np.max(np.abs(log_d)) > 300.0:
+        return None
+    return diag, np.sqrt(upper * lower), log_d
+
+
+def _eigen(diag, off, log_d):
+    """``(lambda, V, V^-1)`` of J from the eigenbasis Q of the symmetric T: V = D^-1 Q."""
+    lam, q = scipy.linalg.eigh_tridiagonal(diag, off)
+    d = np.exp(log_d)
+    return lam, q / d[:, None], q.T * d[None, :]
+
+
+_TAYLOR_ORDER = 24  # terms of the base series, on ||s J||_1 <= _TAYLOR_NORM (error < 2e-17)
+_TAYLOR_NORM = 2.0
+
+
+def _propagators(jac: sp.spmatrix, h: float, b0: np.ndarray, b1: np.ndarray):
+    """Frozen-J propagators over a step h, by scaling and squaring (no eigenvectors needed).
+
+    Returns ``E = e^{hJ}``, the noise integral ``int_0^h e^{Jt} B(h - t) e^{J^T t} dt`` for B
+    linear from ``b0`` to ``b1``, and a function ``v -> (Phi0 v, Phi1 v)`` with ``Phi0 =
+    int_0^h e^{Jt} dt``, ``Phi1 = int_0^h t e^{Jt} dt`` (for the correction: ``e(h) = E e0 +
+    Phi0 c1 - Phi1 (c1 - c0) / h``).  A Taylor series of order ``_TAYLOR_ORDER`` on
+    ``s = h / 2^m`` with ``||s J||_1 <= _TAYLOR_NORM``, its terms built by products with the
+    banded J (``O(n^2)`` each), then m doublings ``E(2s) = E(s)^2``, ``I0(2s) = I0(s) + E I0(s)
+    E^T`` for ``I0 = int_0^s e^{Jt} dB e^{J^T t} dt`` (``dB = b1 - b0``) and ``Q(2s) = Q(s) +
+    E (Q(s) - (s/h) I0(s)) E^T`` for the noise integral Q itself (``int_0^s e^{Jt} (b1 - (t/h)
+    dB) e^{J^T t} dt``): five dense products per doubling.  ``Phi0 v`` and ``Phi1 v`` double
+    by matrix-vector products through the stored ``E(s)``.  Every term decays, so long stiff
+    steps are as stable as the exponential itself.
+    """
+    band = _Banded(jac)
+    n = band.n
+    norm = _gershgorin(jac) * h
+    m = int(np.ceil(np.log2(norm / _TAYLOR_NORM))) if norm > _TAYLOR_NORM else 0
+    s = h / 2.0**m
+    delta = b1 - b0
+    e, q, i0 = np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
+    _taylor.taylor_base(
+        band.band, band.width, s, 1.0 / h, np.ascontiguousarray(b1), delta, _TAYLOR_ORDER,
+        e, q, i0,
+    )  # fmt: skip
+    base_s = s
+    stored = []
+    for _ in range(m):
+        stored.append((e, s))
+        # one product E [E, Q - (s/h) I0, I0], one [E (Q - (s/h) I0); E I0] E^T
+        left = e @ np.hstack([e, q - (s / h) * i0, i0])
+        both = np.vstack([left[:, n : 2 * n], left[:, 2 * n :]]) @ e.T
+        q = _flush(q + both[:n])
+        i0 = _flush(i0 + both[n:])
+        e = _flush(np.ascontiguousarray(left[:, :n]))
+        s *= 2.0
+
+    def phi_times(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        v = np.ascontiguousarray(v, dtype=float)
+        p0, p1 = np.empty_like(v), np.empty_like(v)
+        _taylor.phi_base(band.band, band.width, base_s, v, _TAYLOR_ORDER, p0, p1)
+        for e_j, s_j in stored:
+            p1 = p1 + e_j @ (p1 + s_j * p0)
+            p0 = p0 + e_j @ p0
+        return p0, p1
+
+    return e, 0.5 * (q + q.T), phi_times
+
+
+class _Banded:
+    """A banded matrix as its diagonals: ``band[width + o, i] = A[i, i + o]`` (0 outside the
+    matrix), for the ``O(width n^2)`` products of :mod:`kinetic._kernels.linear_noise`."""
+
+    def __init__(self, mat: sp.spmatrix):
+        self.n = mat.shape[0]
+        rows, cols = mat.nonzero()
+        self.width = int(np.max(np.abs(cols - rows))) if rows.size else 0
+        self.band = np.zeros((2 * self.width + 1, self.n))
+        for offset in range(-self.width, self.width + 1):
+            lo, hi = max(0, -offset), min(self.n, self.n - offset)
+            self.band[self.width + offset, lo:hi] = mat.diagonal(offset)
+
+
+def _flush(a: np.ndarray) -> np.ndarray:
+    """Zero the entries below 1e-250 in magnitude: subnormal numbers make matrix products
+    orders of magnitude slower, and entries this small carry nothing here."""
+    a[np.abs(a) < 1e-250] = 0.0
+    return a
+
+
+def _phi12(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``phi1 = (e^z - 1)/z`` and ``phi2 = (e^z - 1 - z)/z^2``, series for small |z|."""
+    z = np.asarray(z)
+    small = np.abs(z) < 1e-3
+    safe = np.where(small, 1.0, z)
+    em1 = np.expm1(safe)
+    phi1 = np.where(small, 1.0 + z / 2.0 + z * z / 6.0 + z**3 / 24.0, em1 / safe)
+    phi2 = np.where(
+        small, 0.5 + z / 6.0 + z * z / 24.0 + z**3 / 120.0, (em1 - safe) / (safe * safe)
+    )
+    return phi1, phi2
+
+
+def _lyapunov_step(sigma, b0, b1, lam, vec, inv, h):
+    """Exact step of ``S' = J S + S J^T + B(t)`` for frozen J and B linear in time."""
+    mu = (lam[:, None] + lam[None, :]) * h
+    phi1, phi2 = _phi12(mu)
+    decay = np.exp(np.minimum(mu.real, 700.0)) if np.isrealobj(mu) else np.exp(mu)
+    inv_t = inv.T
+    s0 = inv @ sigma @ inv_t
+    t0 = inv @ b0 @ inv_t
+    t1 = inv @ b1 @ inv_t
+    s1 = decay * s0 + h * (phi1 - phi2) * t0 + h * phi2 * t1
+    out = vec @ s1 @ vec.T
+    return out.real if np.iscomplexobj(out) else out
+
+
+def _linear_step(eps, c0, c1, lam, vec, inv, h):
+    """Exact step of ``e' = J e + c(t)`` for frozen J and c linear in time."""
+    z = lam * h
+    phi1, phi2 = _phi12(z)
+    decay = np.exp(np.minimum(z.real, 700.0)) if np.isrealobj(z) else np.exp(z)
+    e1 = decay * (inv @ eps) + h * (phi1 - phi2) * (inv @ c0) + h * phi2 * (inv @ c1)
+    out = vec @ e1
+    return out.real if np.iscomplexobj(out) else out
+
+
+# ---------------------------------------------------------------------------- helpers
+def _time_grid(obs: np.ndarray, steps_per_decade: int) -> np.ndarray:
+    t_end = float(obs[-1])
+    grid = [0.0, *obs.tolist()]
+    if t_end > 0.0:
+        first = min(1e-3, t_end)
+        n = max(2, int(np.ceil(steps_per_decade * np.log10(t_end / first))) + 1)
+        grid += np.geomspace(first, t_end, n).tolist()
+    return np.unique(np.asarray(grid))
+
+
+_REFINEMENTS = 8  # rounds of halving the steps over which the mean field moves too much
+
+
+def _refined_mean_field(model, rho0, grid, max_change, rtol, atol):
+    """The step grid, the mean field on it and at the steps' midpoints.
+
+    Steps over which some density changes by more than ``max_change`` are halved, up to
+    ``_REFINEMENTS`` rounds.  The master equation is solved once over the whole grid (landing
+    on every grid point and midpoint), then once more from the first step to be halved, landing
+    on every point the rounds of halving will ask for if each such step's change is spread
+    evenly over it (``ceil(log2(change / max_change))`` halvings, plus one); a round that still
+    asks for a point not yet solved solves again from its first such step.  A refined point is
+    thus never solved twice, and the values agree with a re-solve of the whole trajectory to
+    the solve's tolerance.
+    """
+    mids = 0.5 * (grid[1:] + grid[:-1])
+    phi, phi_mid = _mean_field(model, rho0, grid, mids, rtol, atol)
+    known: dict[float, np.ndarray] = {}
+
+    def solve_from(i: int, wanted: list[float]) -> None:
+        local = np.unique(np.asarray(wanted)) - grid[i]
+        traj = solve_master(model, phi[i], local, rtol=rtol, atol=atol, top_tolerance=1.0)
+        if not traj.success:
+            raise RuntimeError(f"the master equation failed: {traj.status}")
+        known.update(zip((local + grid[i]).tolist(), traj.density, strict=True))
+
+    change = np.max(np.abs(np.diff(phi, axis=0)), axis=(1, 2))
+    split = np.flatnonzero(change > max_change)
+    if split.size:
+        wanted = []
+        for i in split:
+            depth = int(np.ceil(np.log2(change[i] / max_change))) + 1
+            wanted += _dyadic(grid[i], mids[i], depth) + _dyadic(mids[i], grid[i + 1], depth)
+        solve_from(int(split[0]), wanted)
+    for round_ in range(_REFINEMENTS - 1):
+        if round_:
+            change = np.max(np.abs(np.diff(phi, axis=0)), axis=(1, 2))
+            split = np.flatnonzero(change > max_change)
+        if split.size == 0:
+            break
+        left = 0.5 * (grid[split] + mids[split])  # the halves' midpoints
+        right = 0.5 * (mids[split] + grid[split + 1])
+        missing = [j for j in range(split.size) if left[j] not in known or right[j] not in known]
+        if missing:
+            first = int(split[missing[0]])
+            solve_from(first, [t for j in missing for t in (left[j], right[j])])
+        # step i becomes [grid[i], mids[i]] and [mids[i], grid[i + 1]]
+        grid = np.insert(grid, split + 1, mids[split])
+        phi = np.insert(phi, split + 1, phi_mid[split], axis=0)
+        mids = np.insert(mids, split + 1, right)
+        mids[split + np.arange(split.size)] = left
+        phi_mid = np.insert(phi_mid, split + 1, [known[t] for t in right], axis=0)
+        phi_mid[split + np.arange(split.size)] = [known[t] for t in left]
+    return grid, phi, phi_mid
+
+
+def _dyadic(a: float, b: float, depth: int) -> list[float]:
+    """The midpoints of [a, b] halved recursively ``depth`` times, each computed as the
+    refinement computes it (``0.5 * (left + right)``), so the values match bit for bit."""
+    if depth <= 0:
+        return []
+    m = 0.5 * (a + b)
+    return [m, *_dyadic(a, m, depth - 1), *_dyadic(m, b, depth - 1)]
+
+
+def _mean_field(model, rho0, grid, mids, rtol, atol):
+    every = np.union1d(grid, mids)
+    if every.size == 1:
+        return rho0[None], np.empty((0, *rho0.shape))
+    traj = solve_master(model, rho0, every, rtol=rtol, atol=atol, top_tolerance=1.0)
+    if not traj.success:
+        raise RuntimeError(f"the master equation failed: {traj.status}")
+    index = np.searchsorted(every, grid)
+    index_mid = np.searchsorted(every, mids)
+    return traj.density[index], traj.density[index_mid]
+
+
+def _active_planes(model: Model, phi: np.ndarray) -> int:
+    volume = model.volume_fraction(phi)  # (T, K)
+    busy = np.flatnonzero(np.max(volume, axis=0) >= _ACTIVE)
+    top = int(busy[-1]) + 2 if busy.size else 2  # one empty plane above the last busy one
+    return min(model.n_planes, max(2, top))
+
+
+def _derivatives(fun: Function, u: np.ndarray):
+    """``(fun, fun', fun'')`` at u: closed forms for the built-in functions, the user's
+    derivative or accurate differences inside [0, 1] otherwise
+    (:meth:`kinetic.activity_mobility.Function.derivative`, ``second_derivative``)."""
+    u = np.asarray(u, dtype=float)
+    return fun(u), fun.derivative(u), fun.second_derivative(u)
