@@ -93,7 +93,7 @@ def smoke_run(tmp_path_factory):
     end-to-end checks).  Treat it as read-only: a test that resumes, overwrites or deletes
     copies it first (:func:`shutil.copytree`).
     """
-    from kinetic.workflow.cli import main
+    from kinetic.cli import main
 
     cache: dict[str, object] = {}
 

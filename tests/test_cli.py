@@ -10,12 +10,12 @@ import pandas as pd
 import pytest
 
 from kinetic import experiments
-from kinetic.workflow.cli import main
+from kinetic.cli import main
 
 
 def _kinetic(*args, cwd=None):
     return subprocess.run(
-        [sys.executable, "-m", "kinetic.workflow.cli", *args],
+        [sys.executable, "-m", "kinetic.cli", *args],
         capture_output=True,
         text=True,
         cwd=cwd,
@@ -319,7 +319,7 @@ def test_task_seeds_are_distinct_and_stable(tmp_path):
 def test_the_package_never_imports_pyplot():
     code = (
         "import sys, kinetic, kinetic.experiments\n"
-        "import kinetic.workflow.runs, kinetic.workflow.config, kinetic.workflow.cli\n"
+        "import kinetic.workflow.runs, kinetic.workflow.config, kinetic.cli\n"
         "from kinetic import experiments\n"
         "[experiments.study_module(name) for name in experiments.STUDIES]\n"
         "print('matplotlib.pyplot' in sys.modules)\n"

@@ -13,8 +13,8 @@ from typing import Literal
 import pytest
 
 from kinetic import experiments
+from kinetic.cli import main
 from kinetic.kmc import ALGORITHMS
-from kinetic.workflow.cli import main
 from kinetic.workflow.config import Algorithm, ConfigError, load_settings, merge
 from kinetic.workflow.schema import parse, setting, to_dict, toml_key, toml_value
 

@@ -13,7 +13,7 @@ import pandas as pd
 import pytest
 
 from kinetic import experiments
-from kinetic.workflow.cli import main
+from kinetic.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
 # The paper's \label{...} names, as a text would cite them ("Eq. temp2", "Fig. segfig").

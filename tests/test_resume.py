@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from kinetic.workflow.cli import main
+from kinetic.cli import main
 
 CONFIG = """
 study = "kmc_vs_ode"
@@ -62,7 +62,7 @@ def _start(config, out, *extra):
         [
             sys.executable,
             "-m",
-            "kinetic.workflow.cli",
+            "kinetic.cli",
             "run",
             str(config),
             "-o",

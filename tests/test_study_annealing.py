@@ -16,7 +16,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from kinetic.workflow.cli import main
+from kinetic.cli import main
 
 LEVELS = [0.05, 0.2, 0.4, 0.6, 0.8, 0.9]
 CAPACITY = 100

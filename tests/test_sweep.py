@@ -514,7 +514,7 @@ def test_missing_scheduler_file():
 
 def _cli(*args, env=None, timeout=240):
     return subprocess.run(
-        [sys.executable, "-m", "kinetic.workflow.cli", *map(str, args)],
+        [sys.executable, "-m", "kinetic.cli", *map(str, args)],
         capture_output=True, text=True, timeout=timeout, env=env,
     )  # fmt: skip
 
@@ -538,7 +538,7 @@ def _write_config(path: Path, cfg) -> Path:
 
 
 def test_cli_errors_are_one_line(tmp_path, capsys):
-    from kinetic.workflow.cli import main
+    from kinetic.cli import main
 
     def error(*args) -> str:
         capsys.readouterr()
@@ -578,7 +578,7 @@ def test_cli_sigint_then_resume_matches_uninterrupted(tmp_path):
     out = tmp_path / "run"
     env = {**os.environ, "KINETIC_SCHEDULER": ""}
     proc = subprocess.Popen(
-        [sys.executable, "-m", "kinetic.workflow.cli", "run", str(path), "-o", str(out),
+        [sys.executable, "-m", "kinetic.cli", "run", str(path), "-o", str(out),
          "--no-plot", "--workers", "1"], stderr=subprocess.PIPE, text=True, env=env,
     )  # fmt: skip
     err = interrupt_after_first_point(proc, out)

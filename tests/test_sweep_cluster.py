@@ -7,7 +7,7 @@ of a task costs time, not correctness (its tasks are recomputed elsewhere, nothi
 counted twice); a dead scheduler address is a one-line error with exit status 2.
 
 Everything runs as real processes (`python -m distributed.cli.dask_scheduler`, `...dask_worker
---no-nanny`, `python -m kinetic.workflow.cli`), ports are chosen by the OS (`--port 0` and a
+--no-nanny`, `python -m kinetic.cli`), ports are chosen by the OS (`--port 0` and a
 scheduler file) and every process is stopped by the fixtures, also when a test fails.  The
 checkout is put first on the subprocesses' PYTHONPATH, so the workers unpickle the tasks with
 the code under test.
@@ -205,7 +205,7 @@ def own_cluster(tmp_path):
 
 def _command(config: Path, out: Path, *args: str) -> list[str]:
     return [
-        sys.executable, "-m", "kinetic.workflow.cli", "run", str(config), "-o", str(out),
+        sys.executable, "-m", "kinetic.cli", "run", str(config), "-o", str(out),
         "--no-plot", "--no-progress", *args,
     ]  # fmt: skip
 

@@ -12,7 +12,7 @@ import pytest
 
 import kinetic
 from kinetic import FractionalGrainsWarning, Model, counts_from_density, simulate_kmc
-from kinetic.workflow.cli import main
+from kinetic.cli import main
 from kinetic.workflow.sweep import kmc_inputs
 
 MODEL = Model.monodisperse(6, 0.5)
