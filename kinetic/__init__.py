@@ -9,6 +9,7 @@ should find.
 """
 
 from ._ensemble import Cancelled, Interrupted
+from ._version import __version__
 from .acceleration import BondScaling
 from .activity_mobility import FrustratedMobility, Identity, UserFunction
 from .comparison import compare, standard_error, z_score
@@ -39,8 +40,6 @@ from .theory.exact_law import StationaryLaw, stationary_law
 from .theory.linear_noise import LinearNoise, linear_noise, linear_noise_stationary
 from .theory.mean_field import stationary_profile, step_profile
 from .trajectory import Trajectory
-
-__version__ = "0.1.0"
 
 __all__ = [
     "BondScaling",

@@ -425,7 +425,7 @@ def _fingerprint(
     initial counts, the settings, the seed, ``BLOCK_EVENTS``, the package version and the
     digest of the kernel sources.
     """
-    from . import __version__
+    from ._version import __version__
 
     def digest(*arrays) -> str:
         hasher = hashlib.sha256()

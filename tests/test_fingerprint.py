@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 import kinetic
+import kinetic._version
 from kinetic import Model, UserFunction, simulate_kmc
 from kinetic._identity import changes, content_digest
 from kinetic._kernels import _cache
@@ -238,7 +239,7 @@ def test_a_checkpoint_of_other_kernels_or_another_version_is_refused(tmp_path, m
     with pytest.raises(ValueError, match=r"kernel sources changed"):
         _resume(model, path, options)
     monkeypatch.undo()
-    monkeypatch.setattr(kinetic, "__version__", "0.0.1")
+    monkeypatch.setattr(kinetic._version, "__version__", "0.0.1")  # its one definition
     with pytest.raises(ValueError, match=r"kinetic version changed \('0\.1\.0' -> '0\.0\.1'\)"):
         _resume(model, path, options)
 

@@ -518,11 +518,11 @@ def test_interrupted_client_resumes_on_the_cluster(cluster, tmp_path):
 
 def test_workers_with_other_code_are_refused(cluster, monkeypatch):
     """The client compares kinetic's version and a digest of its code with every worker's."""
-    import kinetic
+    import kinetic._version
     from kinetic.workflow.executors import DaskExecutor
 
     DaskExecutor(cluster.address).close()  # the same install: accepted
-    monkeypatch.setattr(kinetic, "__version__", "0.0.0-other")
+    monkeypatch.setattr(kinetic._version, "__version__", "0.0.0-other")  # its one definition
     with pytest.raises(ValueError, match=r"install the same kinetic \(same code\)"):
         DaskExecutor(cluster.address)
     monkeypatch.undo()

@@ -144,7 +144,7 @@ def _versions() -> dict:
     import numba
     import numpy
 
-    from .. import __version__
+    from .._version import __version__
 
     return {
         "kinetic": __version__, "numpy": numpy.__version__, "numba": numba.__version__,

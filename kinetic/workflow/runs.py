@@ -27,7 +27,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .. import __version__, _progress
+from .. import _progress
+from .._version import __version__
 from .._atomic import atomic_write_bytes, atomic_write_text
 from .._identity import changes
 from .._kernels import SOURCE_DIGEST
