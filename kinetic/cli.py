@@ -306,6 +306,7 @@ def _run(args) -> int:
         name, config, outdir, seed=seed, smoke=args.smoke, resume=folder.resume,
         progress=args.progress, workers=args.workers, scheduler=args.scheduler,
         checkpoint_interval=args.checkpoint_interval, progress_interval=args.progress_interval,
+        settings=settings,
     )  # fmt: skip
     ctx.on_begin(folder.discard_old)
     ctx.on_begin(lambda: ctx.write_meta(complete=False, outcome="running"))

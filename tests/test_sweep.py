@@ -25,6 +25,7 @@ import kinetic
 from kinetic.workflow.config import ConfigError, load_config
 from kinetic.workflow.executors import LocalExecutor, executor_for
 from kinetic.workflow.runs import RunContext
+from kinetic.workflow.schema import parse
 from kinetic.workflow.sweep import (
     Moments,
     Sweep,
@@ -66,7 +67,8 @@ def assert_same_csvs(a: Path, b: Path) -> None:
 
 def run_study(cfg, outdir, *, workers=1, resume=False, seed=None):
     ctx = RunContext("sweep", cfg, outdir, seed=cfg["seed"] if seed is None else seed,
-                     resume=resume, workers=workers)  # fmt: skip
+                     resume=resume, workers=workers,
+                     settings=parse(study_module("sweep").Config, cfg))  # fmt: skip
     study_module("sweep").run(ctx)
     ctx.write_meta(complete=True)
     return json.loads((Path(outdir) / "meta.json").read_text())

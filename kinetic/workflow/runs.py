@@ -23,15 +23,16 @@ import subprocess
 import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
 from .. import _progress
-from .._version import __version__
 from .._atomic import atomic_write_bytes, atomic_write_text
 from .._identity import changes
 from .._kernels import SOURCE_DIGEST
+from .._version import __version__
 
 __all__ = [
     "RunContext",
@@ -167,7 +168,8 @@ class RunContext:
     study : str
         Study name (recorded in metadata).
     config : mapping
-        The merged configuration.
+        The merged configuration (plain TOML data: it is what the run's fingerprint and
+        ``meta.json`` record).
     outdir : path
         Output directory (created).
     seed : int
@@ -182,6 +184,9 @@ class RunContext:
         Seconds of wall clock between KMC checkpoints.
     progress_interval : float
         Seconds between progress status lines when standard error is no terminal.
+    settings : dataclass, optional
+        ``config`` already checked against the study's schema (its module's ``Config``), by
+        whoever read it (the command line); the study reads it as :attr:`settings`.
 
     Attributes
     ----------
@@ -209,6 +214,7 @@ class RunContext:
         scheduler: str | None = None,
         checkpoint_interval: float = 300.0,
         progress_interval: float = _progress.DEFAULT_INTERVAL,
+        settings: Any = None,
     ):
         self.study = study
         self.config = dict(config)
@@ -229,7 +235,7 @@ class RunContext:
         self._progress_file = self.outdir / "progress.json"
         self._fingerprint = run_fingerprint(study, self.config, self.seed)
         self._done: dict[str, dict] = {}
-        self._settings = None
+        self._settings = settings
         if resume and self._progress_file.is_file():
             saved = json.loads(self._progress_file.read_text())
             changed = changes(saved.get("fingerprint"), self._fingerprint)
@@ -260,12 +266,13 @@ class RunContext:
 
     @property
     def settings(self):
-        """The config checked against the study's schema (its module's ``Config``)."""
+        """The config checked against the study's schema, as the caller passed it (the
+        workflow does not know the studies: the command line parses the config once)."""
         if self._settings is None:
-            from ..experiments import study_module
-            from .schema import parse
-
-            self._settings = parse(study_module(self.study).Config, self.config)
+            raise RuntimeError(
+                f"this RunContext of study {self.study!r} was made without settings: pass "
+                "settings=parse(<the study module's Config>, config)"
+            )
         return self._settings
 
     # -------------------------------------------------------------- seeds and tasks
