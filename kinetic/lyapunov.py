@@ -10,13 +10,17 @@ The energy counts grains, not volume (docs/physics.md: the paper's ``gamma n rho
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 from numpy.typing import ArrayLike
 
 from .model import Model
 from .observables import profiles as _density
 from .observables import with_density_parameters
-from .trajectory import Trajectory
+
+if TYPE_CHECKING:
+    from .trajectory import Trajectory
 
 __all__ = ["entropy_slope", "free_energy", "free_energy_rate"]
 

@@ -18,13 +18,16 @@ occupied volume fractions ``u_k = sum_i s_i rho^i_k`` (big grains fill ``alpha``
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from . import _validate
 from .model import Model
-from .trajectory import Trajectory
+
+if TYPE_CHECKING:  # at run time a Trajectory is recognised by its fields (no import cycle)
+    from .trajectory import Trajectory
 
 __all__ = [
     "bottom_density",
@@ -66,7 +69,7 @@ def profiles(model: Model, density: object) -> np.ndarray:
     """
     if not isinstance(model, Model):
         raise ValueError(f"model must be a kinetic.Model, got {type(model).__name__}")
-    if isinstance(density, Trajectory):
+    if is_trajectory(density):
         check_trajectory(model, density)
         return np.asarray(density.density, dtype=float)
     arr = np.asarray(density, dtype=float)
@@ -88,6 +91,13 @@ def profiles(model: Model, density: object) -> np.ndarray:
             f"{k})){one}; got {arr.shape}{hint}"
         )
     return arr
+
+
+def is_trajectory(value: object) -> bool:
+    """True for a :class:`~kinetic.Trajectory` (or anything with its ``density``, ``times``,
+    ``species`` and ``metadata``): recognised by its fields, so that this module, which the
+    Trajectory's :meth:`~kinetic.Trajectory.frame` uses, need not import it."""
+    return all(hasattr(value, name) for name in ("density", "times", "species", "metadata"))
 
 
 def check_trajectory(model: Model, traj: Trajectory) -> None:

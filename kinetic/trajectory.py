@@ -4,13 +4,12 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
 
-if TYPE_CHECKING:
-    from .model import Model
+from . import lyapunov, observables
+from .model import Model
 
 __all__ = ["Trajectory"]
 
@@ -233,8 +232,6 @@ class Trajectory:
 
             Rows after an early stop (``status`` not ``"success"``) hold NaN.
         """
-        from . import lyapunov, observables
-
         if model is None:
             model = _model_from_metadata(self.metadata)
         observables.check_trajectory(model, self)
@@ -278,8 +275,6 @@ _STATUS_CODES = (
 
 def _model_from_metadata(metadata: Mapping) -> Model:
     """The monodisperse or bidisperse model that ``metadata["model"]`` describes."""
-    from .model import Model
-
     described = metadata.get("model") if isinstance(metadata, Mapping) else None
     kind = described.get("kind") if isinstance(described, Mapping) else None
     if kind == "monodisperse":
