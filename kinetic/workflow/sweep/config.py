@@ -5,15 +5,28 @@ See :mod:`kinetic.workflow.sweep` for the grid, the tasks and the seeds.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import functools
+import itertools
+import json
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 from ...acceleration import BondScaling
-from ..config import Algorithm, BondScalingTable, EnsembleConfig, ProtocolTable
-from ..schema import parse, setting
+from ..config import (
+    Algorithm,
+    BondScalingTable,
+    ConfigError,
+    EnsembleConfig,
+    ProtocolTable,
+    merge,
+)
+from ..runs import jsonable
+from ..schema import parse, setting, to_dict
 
-__all__ = ["PointConfig", "SweepConfig", "SweepKmcTable", "SweepTable", "kmc_inputs"]
+__all__ = [
+    "PointConfig", "SweepConfig", "SweepKmcTable", "SweepTable", "kmc_inputs", "point_slug",
+]  # fmt: skip
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -80,10 +93,72 @@ class SweepConfig(PointConfig):
     sweep: SweepTable = setting(doc="the parameter grid")
 
     def validate(self) -> None:
-        from .grid import Sweep
-
         super().validate()
-        Sweep(self)  # every grid key and every point checked before any work
+        _ = self.grid_points  # every grid key and every point checked before any work
+
+    @functools.cached_property
+    def grid_points(self) -> tuple[tuple[dict[str, Any], PointConfig], ...]:
+        """Every point of the grid: its swept values (dotted key -> value) and its config,
+        checked as a :class:`PointConfig` (computed once, when the config is checked)."""
+        base = to_dict(self)
+        del base["sweep"]
+        for key, values in self.sweep.grid.items():
+            _check_grid_key(key, values)
+            if len({json.dumps(jsonable(v), sort_keys=True) for v in values}) != len(values):
+                raise ConfigError(f'[sweep.grid] "{key}" lists a value twice')
+        points = []
+        for combo in itertools.product(*self.sweep.grid.values()):
+            values = dict(zip(self.sweep.grid, combo, strict=True))
+            try:
+                settings = parse(PointConfig, _with_overrides(base, values))
+            except ConfigError as exc:
+                raise ConfigError(f"sweep point {point_slug(values)}: {exc}") from None
+            points.append((values, settings))
+        slugs = [point_slug(values) for values, _ in points]
+        if len(set(slugs)) != len(slugs):
+            raise ConfigError(
+                "[sweep.grid] values give two points the same name; make them distinct"
+            )
+        return tuple(points)
+
+
+def point_slug(values: Mapping[str, Any]) -> str:
+    """A file-name-safe, human-readable name of a point, e.g. ``model.x=0.3_kmc.capacity=100``."""
+    return "_".join(f"{key}={_format_value(v)}" for key, v in values.items())
+
+
+def _check_grid_key(key: str, values: Sequence) -> None:
+    """Refuse a grid key that names no key of a point's tables, or values that do not suit
+    it (each value is checked as the key's own value would be)."""
+    parts = key.split(".")
+    if len(parts) < 2 or not all(parts):
+        raise ConfigError(
+            f'[sweep.grid] key "{key}" must be "table.key" naming a key of a config table; '
+            "the seed and study cannot be swept"
+        )
+    for value in values:
+        try:
+            parse(PointConfig, _with_overrides({}, {key: value}), partial=True)
+        except ConfigError as exc:
+            raise ConfigError(f'[sweep.grid] "{key}": {exc}') from None
+
+
+def _with_overrides(base: Mapping, values: Mapping[str, Any]) -> dict:
+    overrides: dict = {}
+    for key, value in values.items():
+        *path, leaf = key.split(".")
+        node = overrides
+        for part in path:
+            node = node.setdefault(part, {})
+        node[leaf] = value
+    return merge(base, overrides)
+
+
+def _format_value(value) -> str:
+    if isinstance(value, list):
+        return ",".join(_format_value(v) for v in value)
+    text = repr(value) if isinstance(value, float) else str(value)
+    return "".join(c if c.isalnum() or c in "-+.,e" else "-" for c in text)
 
 
 def kmc_inputs(config: PointConfig | Mapping):

@@ -3,18 +3,16 @@
 from __future__ import annotations
 
 import hashlib
-import itertools
 import json
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from ..config import ConfigError, merge
 from ..runs import jsonable as _plain
 from ..schema import parse, to_dict
-from .config import PointConfig, SweepConfig
+from .config import SweepConfig, point_slug
 
 __all__ = ["Sweep", "SweepPoint", "SweepTask"]
 
@@ -29,7 +27,7 @@ class SweepPoint:
     @property
     def slug(self) -> str:
         """A file-name-safe, human-readable name, e.g. ``model.x=0.3_kmc.capacity=100``."""
-        return "_".join(f"{key}={_format_value(v)}" for key, v in self.values.items())
+        return point_slug(self.values)
 
     def seed_words(self) -> tuple[int, ...]:
         """Four 32-bit words hashed from the point's values (key order does not matter)."""
@@ -75,32 +73,13 @@ class Sweep:
         table = config.sweep
         self.replicas = table.replicas
         self.block = table.replicas if table.block is None else table.block
-        base = to_dict(config)
-        del base["sweep"]
-        self.grid: dict[str, list] = {}
-        for key, values in table.grid.items():
-            _check_grid_key(key, values)
-            if len({json.dumps(_plain(v), sort_keys=True) for v in values}) != len(values):
-                raise ConfigError(f'[sweep.grid] "{key}" lists a value twice')
-            self.grid[key] = list(values)
+        self.grid: dict[str, list] = {key: list(v) for key, v in table.grid.items()}
         points, self._variants = [], set()
-        for combo in itertools.product(*self.grid.values()):
-            values = dict(zip(self.grid, combo, strict=True))
-            merged = _with_overrides(base, values)
-            try:
-                settings = parse(PointConfig, merged)
-            except ConfigError as exc:
-                slug = SweepPoint(values, merged).slug
-                raise ConfigError(f"sweep point {slug}: {exc}") from None
+        for values, settings in config.grid_points:  # each point parsed once, by the config
             points.append(SweepPoint(values, to_dict(settings)))
             accelerated = settings.kmc.acceleration == "bond-scaling"
             self._variants.add(settings.kmc.algorithm + ("+bond-scaling" if accelerated else ""))
         self.points: tuple[SweepPoint, ...] = tuple(points)
-        slugs = [p.slug for p in self.points]
-        if len(set(slugs)) != len(slugs):
-            raise ConfigError(
-                "[sweep.grid] values give two points the same name; make them distinct"
-            )
 
     def block_sizes(self) -> list[int]:
         """Replicas in each block of a point: ``block`` each, the remainder last."""
@@ -126,37 +105,3 @@ class Sweep:
 
     def describe(self) -> dict:
         return {"replicas": self.replicas, "block": self.block, "grid": self.grid}
-
-
-def _check_grid_key(key: str, values: Sequence) -> None:
-    """Refuse a grid key that names no key of a point's tables, or values that do not suit
-    it (each value is checked as the key's own value would be)."""
-    parts = key.split(".")
-    if len(parts) < 2 or not all(parts):
-        raise ConfigError(
-            f'[sweep.grid] key "{key}" must be "table.key" naming a key of a config table; '
-            "the seed and study cannot be swept"
-        )
-    for value in values:
-        try:
-            parse(PointConfig, _with_overrides({}, {key: value}), partial=True)
-        except ConfigError as exc:
-            raise ConfigError(f'[sweep.grid] "{key}": {exc}') from None
-
-
-def _with_overrides(base: Mapping, values: Mapping[str, Any]) -> dict:
-    overrides: dict = {}
-    for key, value in values.items():
-        *path, leaf = key.split(".")
-        node = overrides
-        for part in path:
-            node = node.setdefault(part, {})
-        node[leaf] = value
-    return merge(base, overrides)
-
-
-def _format_value(value) -> str:
-    if isinstance(value, list):
-        return ",".join(_format_value(v) for v in value)
-    text = repr(value) if isinstance(value, float) else str(value)
-    return "".join(c if c.isalnum() or c in "-+.,e" else "-" for c in text)
