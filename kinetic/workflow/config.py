@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import inspect
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -72,6 +73,11 @@ Algorithm = Literal["tree", "composition", "rejection"]
 
 
 # ------------------------------------------------------------------ shared tables
+def _default(function, name: str):
+    """The default of parameter ``name`` of ``function`` (quoted in a setting's doc)."""
+    return inspect.signature(function).parameters[name].default
+
+
 @dataclass(frozen=True, kw_only=True)
 class ModelTable:
     """``[model]``: the N-planes model (:class:`kinetic.Model`)."""
@@ -83,11 +89,16 @@ class ModelTable:
     x: float = setting(doc="gravity x = p_up/p_down (of the small grains)", ge=0.0, le=1.0)
     alpha: float | None = setting(
         None,
-        "monodisperse: frustration alpha of D(rho) = d0 exp(-alpha/(1 - rho)) (default 1); "
-        "bidisperse: side of the big grains in small-grain units, >= 1 (default 2)",
+        "monodisperse: frustration alpha of D(rho) = d0 exp(-alpha/(1 - rho)) (default "
+        f"{_default(Model.monodisperse, 'alpha')}); bidisperse: side of the big grains in "
+        f"small-grain units, >= 1 (default {_default(Model.bidisperse, 'alpha')})",
         ge=0.0,
     )
-    d0: float | None = setting(None, "monodisperse only: mobility prefactor d0 (default 1)", gt=0)
+    d0: float | None = setting(
+        None,
+        f"monodisperse only: mobility prefactor d0 (default {_default(Model.monodisperse, 'd0')})",
+        gt=0,
+    )
     x_big: float | None = setting(
         None, "bidisperse only: gravity of the big grains (default: x)", ge=0.0, le=1.0
     )
@@ -102,18 +113,15 @@ class ModelTable:
     def build(self, **changes) -> Model:
         """The :class:`kinetic.Model`; ``changes`` replace keys (e.g. a swept x)."""
         table = dataclasses.replace(self, **changes) if changes else self
+        # keys left out take the constructors' own defaults (defined there, once)
         if table.kind == "monodisperse":
-            return Model.monodisperse(
-                table.n_planes,
-                table.x,
-                alpha=1.0 if table.alpha is None else table.alpha,
-                d0=1.0 if table.d0 is None else table.d0,
-            )
-        return Model.bidisperse(
-            table.n_planes,
-            table.x,
-            alpha=2.0 if table.alpha is None else table.alpha,
-            x_big=table.x_big,
+            given = {"alpha": table.alpha, "d0": table.d0}
+            constructor = Model.monodisperse
+        else:
+            given = {"alpha": table.alpha, "x_big": table.x_big}
+            constructor = Model.bidisperse
+        return constructor(
+            table.n_planes, table.x, **{k: v for k, v in given.items() if v is not None}
         )
 
 
