@@ -16,7 +16,8 @@ Four parts, each printing a table (``--quick`` shrinks them):
    x10, a rarely firing scaled one raised x2) over its target.  The error is the mean over
    [1e6, 1e12] of |m - m_ref| / m_ref, where m_ref is the accelerated chain at margin 1000
    (whose agreement with the exact chain and the ODE parts 1 and 3 and the tests show):
-   against the ODE itself the finite-L bias (~0.65 % here) would hide the method's error.
+   against the ODE itself the finite-L bias (0.5-0.9 % over [1e6, 1e12] here:
+   ``benchmarks/finite_l_bias.py``) would hide the method's error.
 3. a big column: K = 80, L = 1e4, x = 0.05 to t = 1e14, wall time per replica and the
    deviation from the ODE at t = 1e8, 1e11, 1e14.
 4. the exact chain's events per second with ``acceleration=None`` and with a scaling that
