@@ -35,6 +35,7 @@ from .observables import (
     segregation_index,
 )
 from .protocol import Protocol
+from .scaling_error import ScalingErrorWarning, estimate_scaling_error
 from .theory.exact_law import StationaryLaw, stationary_law
 from .theory.linear_noise import LinearNoise, linear_noise, linear_noise_stationary
 from .theory.mean_field import stationary_profile, step_profile
@@ -54,6 +55,7 @@ __all__ = [
     "Model",
     "NegativeDensityWarning",
     "Protocol",
+    "ScalingErrorWarning",
     "Species",
     "StationaryLaw",
     "Trajectory",
@@ -72,6 +74,7 @@ __all__ = [
     "ei_law",
     "energy",
     "entropy_slope",
+    "estimate_scaling_error",
     "fit_compaction_laws",
     "free_energy",
     "free_energy_rate",

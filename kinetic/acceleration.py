@@ -149,6 +149,11 @@ class BondScaling:
         > 0: the Elmore delay of a run of scaled bonds (an upper bound of its slowest time
         constant, which it exceeds by about pi^2/2 for a uniform run) must stay this many
         times below the age.
+    tolerance : float
+        > 0: the largest estimated scaling error of the densities (occupied fraction of a
+        plane, ``stats["scaling_error"]``, :mod:`kinetic.scaling_error`) a run accepts
+        without a :class:`kinetic.ScalingErrorWarning`.  It does not change the run (nor its
+        checkpoint), only what is reported.
     """
 
     margin: float = 100.0
@@ -158,6 +163,7 @@ class BondScaling:
     guard_firings: int = 200
     collective: bool = True
     collective_margin: float = 10.0
+    tolerance: float = 0.005
 
     def __post_init__(self):
         checks = {
@@ -173,6 +179,9 @@ class BondScaling:
             "collective": _collective_flag,
             "collective_margin": lambda v: _validate.real(
                 "BondScaling.collective_margin", v, low=0.0, low_open=True
+            ),
+            "tolerance": lambda v: _validate.real(
+                "BondScaling.tolerance", v, low=0.0, low_open=True
             ),
         }
         for name, check in checks.items():

@@ -47,6 +47,7 @@ from .comparison import standard_error
 from .model import Model
 from .protocol import Protocol
 from .rates import rate_tables
+from .scaling_error import scaling_error_stats, warn_if_over
 from .trajectory import Trajectory
 
 __all__ = ["ALGORITHMS", "FractionalGrainsWarning", "counts_from_density", "simulate_kmc"]
@@ -302,11 +303,18 @@ def simulate_kmc(
         "acceleration": None if settings is None else settings.describe(),
     }
 
+    estimate = {}  # the scaling-error estimate, computed once the ensemble has run
+
     def trajectory(outcome, stopped=None) -> Trajectory:
+        wall = _time.perf_counter() - start
+        if plan is not None and not estimate:
+            estimate.update(
+                scaling_error_stats(model, counts0 / capacity, obs, protocol, plan, capacity)
+            )
         return _ensemble_trajectory(
-            outcome, _time.perf_counter() - start, stopped, model=model, obs=obs,
-            capacity=capacity, track=track, scaled=settings is not None, workers=n_workers,
-            metadata=metadata,
+            outcome, wall, stopped, model=model, obs=obs, capacity=capacity, track=track,
+            scaled=settings is not None, workers=n_workers, metadata=metadata,
+            estimate=estimate,
         )  # fmt: skip
 
     start = _time.perf_counter()
@@ -321,7 +329,10 @@ def simulate_kmc(
         if stopped.outcome is not None:  # what was computed travels with the exception
             stopped.result = trajectory(stopped.outcome, stopped)
         raise
-    return trajectory(outcome)
+    result = trajectory(outcome)
+    if settings is not None:
+        warn_if_over(result.stats, obs, result.observed, settings, stacklevel=2)
+    return result
 
 
 def _ensemble_trajectory(
@@ -336,6 +347,7 @@ def _ensemble_trajectory(
     scaled: bool,
     workers: int,
     metadata: dict,
+    estimate: dict | None = None,
 ) -> Trajectory:
     """The Trajectory of an ensemble run, finished or stopped (budget, signal, cancel): the
     rows every replica reached, NaN after them, and a status saying why it stopped."""
@@ -391,6 +403,7 @@ def _ensemble_trajectory(
     }
     if scaled:
         stats.update(_scaling_stats(results, reached, obs.size, model.n_planes))
+        stats.update(_reached_rows(estimate or {}, reached, obs.size))
     return Trajectory(
         obs,
         mean,
@@ -409,6 +422,17 @@ def _unreached_nan(per_replica: np.ndarray, reached: int) -> np.ndarray:
     """``per_replica`` (R, T, ...) as floats with the rows from ``reached`` on set to NaN."""
     out = np.array(per_replica, dtype=float)
     out[:, reached:] = np.nan
+    return out
+
+
+def _reached_rows(estimate: dict, reached: int, n_obs: int) -> dict:
+    """The scaling-error estimate with the per-time rows not reached by every replica NaN."""
+    out = {}
+    for key, value in estimate.items():
+        if isinstance(value, np.ndarray) and value.shape[:1] == (n_obs,):
+            value = np.array(value, dtype=float)
+            value[reached:] = np.nan
+        out[key] = value
     return out
 
 
@@ -463,9 +487,15 @@ def _fingerprint(
         "protocol": repr(protocol.describe()),
         "seed": repr((root.entropy, root.spawn_key)),
         "BLOCK_EVENTS": BLOCK_EVENTS,
-        "acceleration": None if settings is None else repr(settings.describe()),
+        "acceleration": None if settings is None else repr(_chain_settings(settings)),
     })  # fmt: skip
     return parts
+
+
+def _chain_settings(settings: BondScaling) -> dict:
+    """The settings that change the accelerated chain (the tolerance only changes what is
+    reported, so a checkpoint resumes whatever it is)."""
+    return {k: v for k, v in settings.describe().items() if k != "tolerance"}
 
 
 def _partial_result(replica, n_obs: int, n_planes: int, n_species: int) -> _ReplicaResult:

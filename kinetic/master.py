@@ -78,7 +78,11 @@ class _MasterSystem:
         self._indices, self._indptr, self._shape = probe.indices, probe.indptr, shape
 
     def jacobian(self, t: float, y: np.ndarray) -> sp.csc_matrix:
-        rho = self.unpack(y)
+        return self.assemble(*self.bond_derivatives(self.unpack(y)))
+
+    def bond_derivatives(self, rho: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(lower, upper)``, each (S, S, K-1): ``lower[i, j, k] = dJ^i_k / d rho^j_k`` and
+        ``upper[i, j, k] = dJ^i_k / d rho^j_{k+1}`` of the net currents J across the bonds."""
         s = self.n_species
         sizes = self.model.sizes
         u = self.model.volume_fraction(rho)
@@ -93,6 +97,11 @@ class _MasterSystem:
             upper[i] += pu * act[:-1] * dmob[1:] * sizes[:, None]
             lower[i, i] += pu * dact[:-1] * mob[1:]
             upper[i, i] -= pd * dact[1:] * mob[:-1]
+        return lower, upper
+
+    def assemble(self, lower: np.ndarray, upper: np.ndarray) -> sp.csc_matrix:
+        """The sparse Jacobian from the bonds' current derivatives (:meth:`bond_derivatives`)."""
+        s = self.n_species
         # rho_m' = J_{m-1} - J_m.
         below = np.moveaxis(lower, -1, 0)  # block (m, m-1) for m = 1..K-1
         diag = np.zeros((self.n_planes, s, s))

@@ -229,3 +229,87 @@ def stretch_allowances(rate, fire, cap, age, margin, collective_margin, out):
                 lo += 1
             else:
                 hi -= 1
+
+
+@njit(cache=True, nogil=True)
+def mean_field_bond_factors(y, sizes, capacity, sigma, allow, out):
+    """The factors of :func:`kinetic._kernels.kmc.bond_factor` on a mean-field column
+    (:mod:`kinetic.scaling_error`): ``y`` (K, S) densities, ``sigma`` (S, 2L+1) the stage's
+    tables, interpolated linearly in the bond's occupied sites ``U = L (u_k + u_{k+1})``;
+    a species counts on a bond holding half a grain of it or more; 1 where none does."""
+    n_planes, n_species = y.shape
+    top = sigma.shape[1] - 1
+    for k in range(n_planes - 1):
+        occ = 0.0
+        for i in range(n_species):
+            occ += sizes[i] * (y[k, i] + y[k + 1, i])
+        sites = min(max(capacity * occ, 0.0), float(top))
+        j = min(int(sites), top - 1)
+        w = sites - j
+        best = 0.0
+        for i in range(n_species):
+            if capacity * (y[k, i] + y[k + 1, i]) >= 0.5:
+                s = sigma[i, j] * (1.0 - w) + sigma[i, j + 1] * w
+                if s > best:
+                    best = s
+        if best <= 0.0:
+            out[k] = 1.0
+        else:
+            best *= allow[k]
+            out[k] = best if best < 1.0 else 1.0
+
+
+@njit(cache=True, nogil=True)
+def scaled_rate_of_change(act, mob, p_up, p_down, factors, out):
+    """Master equation right-hand side (K, S) with the net current across bond k multiplied
+    by ``factors[k]``; ``act`` and ``mob`` (K, S) the activities f_i(rho^i_k) and mobilities
+    g_i(u_k)."""
+    n_planes, n_species = act.shape
+    for k in range(n_planes):
+        for i in range(n_species):
+            out[k, i] = 0.0
+    for k in range(n_planes - 1):
+        for i in range(n_species):
+            net = p_up[i] * act[k, i] * mob[k + 1, i] - p_down[i] * act[k + 1, i] * mob[k, i]
+            net *= factors[k]
+            out[k, i] -= net
+            out[k + 1, i] += net
+
+
+@njit(cache=True, nogil=True)
+def frustrated_bond_derivatives(y, sizes, p_up, p_down, mob, dmob, lower, upper):
+    """``lower[i, j, k] = dJ^i_k / d rho^j_k``, ``upper[i, j, k] = dJ^i_k / d rho^j_{k+1}`` of
+    the net currents ``J^i_k = p_up rho^i_k g_i(u_{k+1}) - p_down rho^i_{k+1} g_i(u_k)``
+    (identity activities; ``mob``, ``dmob`` (K, S) the mobilities and their slopes)."""
+    n_planes, n_species = y.shape
+    for b in range(n_planes - 1):
+        for i in range(n_species):
+            for j in range(n_species):
+                lo = -p_down[i] * y[b + 1, i] * dmob[b, i] * sizes[j]
+                up = p_up[i] * y[b, i] * dmob[b + 1, i] * sizes[j]
+                if i == j:
+                    lo += p_up[i] * mob[b + 1, i]
+                    up -= p_down[i] * mob[b, i]
+                lower[i, j, b] = lo
+                upper[i, j, b] = up
+
+
+@njit(cache=True, nogil=True)
+def scaled_banded_jacobian(lower, upper, factors, band, ab):
+    """The Jacobian of :func:`scaled_rate_of_change` at frozen factors, packed plane-major
+    (row ``k S + i``) in LSODA's banded form ``ab[band + r - c, c] = J[r, c]``, from the
+    bonds' current derivatives (:func:`frustrated_bond_derivatives`)."""
+    n_species = lower.shape[0]
+    ab[:, :] = 0.0
+    for b in range(lower.shape[2]):
+        f = factors[b]
+        for i in range(n_species):
+            for j in range(n_species):
+                lo = lower[i, j, b] * f
+                up = upper[i, j, b] * f
+                above, below = b * n_species + i, (b + 1) * n_species + i  # rows
+                left, right = b * n_species + j, (b + 1) * n_species + j  # columns
+                ab[band + below - left, left] += lo  # rho_{b+1}' gains J_b
+                ab[band + below - right, right] += up
+                ab[band + above - left, left] -= lo  # rho_b' loses it
+                ab[band + above - right, right] -= up
