@@ -27,8 +27,9 @@ at the KMC's capacity L to O(1/L^2), the linear observables of :func:`kinetic.li
 Outputs: ``observables.csv`` (protocol, solver = ode | kmc | kmc_accelerated, time, tap,
 observable means and sems, the linear-noise prediction), ``tracers.csv`` (fixed x: solver,
 time, msd, mean_height and their sems, in planes), ``kmc_reach.csv`` (per KMC run: plane
-capacity, replicas, time requested and reached, status, events, wall time in s, and the
-acceleration settings), ``fits.csv``.
+capacity, replicas, time requested and reached, status, events, wall time in s, the
+acceleration settings and its estimated scaling error, :mod:`kinetic.scaling_error`),
+``fits.csv``.
 """
 
 from __future__ import annotations
@@ -300,7 +301,15 @@ def _reach_row(
         "acceleration": settings.get("method", "none"),
         **{f"bond_scaling_{k}": v for k, v in settings.items() if k != "method"},
         "guard_trips": record.get("guard_trips", 0),
+        # the estimated scaling error (kinetic.scaling_error): 0 for the exact chain; NaN for
+        # a record without it (written by an older version, or not estimated)
+        "scaling_error": _or_nan(record.get("scaling_error_max")) if settings else 0.0,
+        "scaling_error_margin": _or_nan(record.get("scaling_error_margin")) if settings else np.nan,
     }
+
+
+def _or_nan(value) -> float:
+    return np.nan if value is None else float(value)
 
 
 def _with_taps(frame: pd.DataFrame, protocol) -> pd.DataFrame:

@@ -48,9 +48,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from .acceleration import BondScaling, ScalingPlan, reference_column, resolve_acceleration
 from ._kernels import bond_scaling as _kernel
 from ._kernels import master_rodas as _rodas
+from .acceleration import BondScaling, ScalingPlan, reference_column, resolve_acceleration
 from .master import _builtin_functions, _MasterSystem
 from .model import Model
 from .observables import bulk_density, centre_of_mass, energy, lowest_planes_density
@@ -276,9 +276,7 @@ class _Estimator:
         self._exact = None  # (densities or None,) of the unscaled run, computed once
 
     def run(self, plan: ScalingPlan) -> dict | None:
-        segments = stage_schedule(
-            plan, self.protocol, float(self.obs[-1]), self.model.n_planes
-        )
+        segments = stage_schedule(plan, self.protocol, float(self.obs[-1]), self.model.n_planes)
         if self._exact is None:
             self._exact = (
                 _integrate(self.model, self.capacity, self.rho0, segments, self.obs, False),

@@ -269,6 +269,11 @@ class BondScalingTable:
         "a run of scaled bonds' Elmore delay stays this many times below the age",
         gt=0.0,
     )
+    tolerance: float = setting(
+        BondScaling.tolerance,
+        "estimated scaling error (fraction of a plane) above which the run warns",
+        gt=0.0,
+    )
 
     def build(self) -> BondScaling:
         """The :class:`kinetic.BondScaling` of these settings (a subclass's extra keys left out)."""

@@ -17,6 +17,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import math
 import os
 import platform
 import subprocess
@@ -134,8 +135,28 @@ def kmc_record(run) -> dict:
             final_scaling_min=None if last is None else float(stats["scaling_min"][last]),
             final_scaling_median=None if last is None else float(stats["scaling_median"][last]),
             final_scaled_bonds=None if last is None else float(stats["scaled_bonds"][last]),
+            **_scaling_error_record(stats, run.times, reached),
         )
     return record
+
+
+def _scaling_error_record(stats: Mapping, times: np.ndarray, reached: int) -> dict:
+    """The scaling-error estimate (:mod:`kinetic.scaling_error`) at the times reached:
+    per time, its largest value and where, the tolerance and the margin that meets it (None
+    where not finite: not estimated, or no margin tried meets it)."""
+    if "scaling_error" not in stats:  # a result of an older version
+        return {}
+    error = np.asarray(stats["scaling_error"][:reached], dtype=float)
+    known = np.isfinite(error)
+    worst = int(np.argmax(np.where(known, error, -1.0))) if known.any() else None
+    margin = float(stats["scaling_error_margin"])
+    return {
+        "scaling_error": [float(v) if np.isfinite(v) else None for v in error],
+        "scaling_error_max": None if worst is None else float(error[worst]),
+        "scaling_error_max_time": None if worst is None else float(times[worst]),
+        "scaling_error_tolerance": float(stats["scaling_error_tolerance"]),
+        "scaling_error_margin": margin if math.isfinite(margin) else None,
+    }
 
 
 def run_fingerprint(study: str, config: Mapping, seed: int) -> dict:
