@@ -17,6 +17,12 @@ the trajectory).  Each case is cheap (seconds to a minute on one core); run them
     python benchmarks/bench_scaling_accuracy.py --all   # every case, one after the other
     python benchmarks/bench_scaling_accuracy.py --case x0.8 --per-bond  # the rule before
                                                          # the collective criterion
+    python benchmarks/bench_scaling_accuracy.py --case x0.8 --margin 10 --per-bond
+
+Each line also gives the scaling-error estimate (``stats["scaling_error*"]``,
+:mod:`kinetic.scaling_error`) against the measured difference d: its largest value, the worst
+(|d| - 2 estimate) / se, the fraction of comparisons within 2 estimate + 2 se, and its wall
+time against the accelerated run's.
 """
 
 from __future__ import annotations
@@ -137,13 +143,43 @@ def run_case(name, replicas, seed=2026, n_times=16, acceleration="bond-scaling")
         t2 = time.perf_counter()
     z, what, j, rel = compare(model, exact, accel)
     ev_e, ev_a = exact.stats["events"], accel.stats["events"]
+    excess, coverage = calibration(model, exact, accel)
+    est_wall = accel.stats["scaling_error_wall_time"]
     print(
         f"{name:16s} K={model.n_planes:3d} L={capacity:4d} |z|max={abs(z):6.2f} on {what:12s} "
         f"at t={times[j]:8.3g} rel={rel:+.3%}  events acc/exact={ev_a / ev_e:.3f} "
-        f"trips={accel.stats['guard_trips']} wall {t1 - t0:.1f}+{t2 - t1:.1f} s",
+        f"trips={accel.stats['guard_trips']} wall {t1 - t0:.1f}+{t2 - t1:.1f} s | "
+        f"estimate max {np.nanmax(accel.stats['scaling_error']):.2g}, worst (|d| - 2 est)/se "
+        f"{excess:5.2f}, within 2 est + 2 se {coverage:.0%}, its wall {est_wall:.2f} s "
+        f"({est_wall / (t2 - t1):.1%} of the accelerated run)",
         flush=True,
     )
     return abs(z), ev_a / ev_e
+
+
+def calibration(model, exact, accel):
+    """The scaling-error estimate against the measured difference d = accelerated - exact:
+    the worst (|d| - 2 |estimate|) / se over observables and times, and the fraction of
+    comparisons with |d| <= 2 |estimate| + 2 se (kinetic.scaling_error)."""
+    keys = {
+        "1-rho0..9": "lowest_planes_density", "bulk": "bulk_density", "energy": "energy",
+    }  # fmt: skip
+    a, e = observables(model, accel.replicas), observables(model, exact.replicas)
+    com = accel.stats["scaling_error_centre_of_mass"]
+    excess = []
+    for name in a:
+        if name in keys:
+            est = accel.stats[f"scaling_error_{keys[name]}"]
+            est = -est if name == "1-rho0..9" else est
+        else:  # com[species]
+            est = com[:, model.species_names.index(name[4:-1])]
+        d = a[name].mean(axis=0) - e[name].mean(axis=0)
+        se = np.sqrt(a[name].var(axis=0, ddof=1) / a[name].shape[0]
+                     + e[name].var(axis=0, ddof=1) / e[name].shape[0])  # fmt: skip
+        moved = se > 0
+        excess.append((np.abs(d) - 2.0 * np.abs(est))[moved] / se[moved])
+    excess = np.concatenate(excess)
+    return float(excess.max()), float(np.mean(excess <= 2.0))
 
 
 def main():
@@ -156,12 +192,13 @@ def main():
     parser.add_argument(
         "--per-bond", action="store_true", help="BondScaling(collective=False): the old rule"
     )
+    parser.add_argument("--margin", type=float, default=BondScaling.margin)
     args = parser.parse_args()
     if args.list:
         print("\n".join(CASES))
         return
     names = list(CASES) if args.all else (args.case or ["x0.8"])
-    acceleration = BondScaling(collective=False) if args.per_bond else "bond-scaling"
+    acceleration = BondScaling(margin=args.margin, collective=not args.per_bond)
     for name in names:
         run_case(name, args.replicas, args.seed, acceleration=acceleration)
 

@@ -63,6 +63,10 @@ back towards 1 by itself.  A collapsing loose column (large x, early times) is n
 quasi-equilibrated and is not scaled: there the run is the exact chain (same events, measured
 by ``benchmarks/bench_scaling_accuracy.py``).  The cost grows like ``log(t)`` at small x.
 
+The error this costs the transient is estimated in every result
+(:mod:`kinetic.scaling_error`: the master equation with these factors against the unscaled
+one) and warned about above :attr:`BondScaling.tolerance`.
+
 Protocol switches reset every factor to 1 and restart the clock (a switch is a new quench).
 A guard watches the assumption: over each stage the hops across every bond are counted up
 and down; a scaled bond with at least :attr:`BondScaling.guard_firings` hops whose net

@@ -196,7 +196,10 @@ def simulate_kmc(
         :class:`kinetic.BondScaling`: hops across quasi-equilibrated fast bonds are slowed
         by one factor per bond, for long runs at small x (:mod:`kinetic.acceleration`):
         the stationary law of one-species models is kept exactly, the transient to an
-        accuracy set by ``BondScaling.margin``.  Not with ``algorithm="rejection"``.
+        accuracy set by ``BondScaling.margin``; a :class:`kinetic.ScalingErrorWarning` says
+        when the estimated scaling error exceeds ``BondScaling.tolerance`` at a time every
+        replica reached, and names the margin that meets it.  Not with
+        ``algorithm="rejection"``.
     strict_grains : bool
         Refuse (``ValueError``) densities that are not whole grains at this capacity,
         instead of warning and rounding them.
@@ -216,7 +219,13 @@ def simulate_kmc(
         ``scaling_min`` (smallest factor of any replica), ``scaling_median`` (median over
         replicas of each replica's median factor) and ``scaled_bonds`` (mean number of
         bonds with a factor < 1), and over the run ``stages`` and ``guard_trips`` (summed
-        over replicas); ``metadata["acceleration"]`` holds the settings.  Under a budget
+        over replicas); ``metadata["acceleration"]`` holds the settings.  Accelerated runs
+        also carry the estimate of their scaling error (:mod:`kinetic.scaling_error`, the
+        keys of :func:`kinetic.estimate_scaling_error`): ``scaling_error`` per time, the
+        largest occupied-volume difference of any plane between the master equation with
+        the run's bond factors and without, ``scaling_error_density`` and
+        ``scaling_error_<observable>`` the signed differences, ``scaling_error_margin``,
+        ``scaling_error_tolerance`` and ``scaling_error_wall_time``.  Under a budget
         every requested time keeps its row: the times not reached by every replica hold NaN
         (in ``density``, ``sem``, ``replicas``, ``tracers`` and the per-time ``stats``),
         ``observed`` counts the rows reached and ``status_code`` is

@@ -27,7 +27,7 @@ scaling), the noise of the ensemble (its ``sem``), and the clock restarts of the
 run with ``stats["guard_trips"] > 0`` followed another schedule after the trip).  It is
 calibrated against the exact chain in ``tests/test_scaling_error.py``: on the cases of the
 accuracy grid the accelerated ensemble's difference from the exact one stays within twice
-the estimate plus two standard errors (docs/physics.md, "The scaling error, estimated").
+the estimate plus two standard errors (docs/physics.md "The scaling error, estimated").
 
 Cost: two stiff integrations of K (S K for S species) equations over the run's stages, a
 fraction of a second to a few seconds, much less than the KMC it accompanies

@@ -220,7 +220,7 @@ def test_rows_not_reached_by_every_replica_hold_nan():
 
 def test_the_tolerance_is_validated_and_is_not_part_of_the_checkpoint():
     for bad in (0.0, -1.0, float("inf"), "0.5"):
-        with pytest.raises(ValueError, match="BondScaling.tolerance must be"):
+        with pytest.raises(ValueError, match=r"BondScaling\.tolerance must be"):
             BondScaling(tolerance=bad)
     model = Model.monodisperse(12, 0.3)
     counts = kmc_module.counts_from_density(model, loose(12, 6), 20)
