@@ -351,6 +351,11 @@ def warn_if_over(stats: dict, times: np.ndarray, reached: int, settings: BondSca
             f"no margin up to {settings.margin * 2.0**MARGIN_DOUBLINGS:g} meets it; raise "
             "collective_margin or run the exact chain"
         )
+    trips = int(stats.get("guard_trips", 0))
+    if trips:
+        advice += (
+            f"; the guard restarted the clock {trips} time(s), which the estimate does not follow"
+        )
     warnings.warn(
         f"acceleration: the estimated scaling error of the densities exceeds the tolerance "
         f"{settings.tolerance:g} at {over.size} of {reached} observation times (t = {shown}; "

@@ -397,6 +397,9 @@ def test_interrupted_accelerated_run_resumes_bit_for_bit(tmp_path, monkeypatch):
     for key in ("events", "stages", "guard_trips"):
         assert resumed.stats[key] == full.stats[key]
     assert np.array_equal(resumed.stats["bond_factors"], full.stats["bond_factors"])
+    assert np.array_equal(
+        resumed.stats["scaling_error_density"], full.stats["scaling_error_density"]
+    )
     with pytest.raises(ValueError, match="belongs to a different run"):
         simulate_kmc(model, loose(30, 15), times, checkpoint=path,
                      **{**kwargs, "acceleration": BondScaling(margin=50.0)})  # fmt: skip
@@ -454,9 +457,11 @@ def test_the_guard_restarts_the_clock_of_a_collapsing_column():
     # the per-bond rule alone (collective=False): the collective criterion would not scale
     # this collapsing column at all
     tight = BondScaling(margin=10.0, guard_imbalance=0.05, guard_firings=50, collective=False)
-    guarded = simulate_kmc(model, rho, [1e4], seed=1, acceleration=tight, **kwargs)
     off = BondScaling(margin=10.0, guard_imbalance=1.0, collective=False)
-    unguarded = simulate_kmc(model, rho, [1e4], seed=1, acceleration=off, **kwargs)
+    with pytest.warns(kinetic.ScalingErrorWarning):  # the scaling-error estimate sees it too
+        guarded = simulate_kmc(model, rho, [1e4], seed=1, acceleration=tight, **kwargs)
+    with pytest.warns(kinetic.ScalingErrorWarning):
+        unguarded = simulate_kmc(model, rho, [1e4], seed=1, acceleration=off, **kwargs)
     assert guarded.stats["guard_trips"] > 0
     assert unguarded.stats["guard_trips"] == 0
     reference = lowest_planes(exact.replicas)
@@ -781,8 +786,9 @@ def test_the_per_bond_rule_alone_lags_in_a_loose_column():
     times = np.logspace(0, np.log10(t_end), 8)
     kwargs = dict(capacity=capacity, replicas=64, protocol=protocol)
     exact = simulate_kmc(model, counts, times, seed=111, **kwargs)
-    old = simulate_kmc(model, counts, times, seed=112, acceleration=BondScaling(collective=False),
-                       **kwargs)  # fmt: skip
+    with pytest.warns(kinetic.ScalingErrorWarning, match="exceeds the tolerance"):
+        old = simulate_kmc(model, counts, times, seed=112,
+                           acceleration=BondScaling(collective=False), **kwargs)  # fmt: skip
     worst, n = _worst_z(model, old, exact)
     assert worst > 2 * z_threshold(n), worst
 

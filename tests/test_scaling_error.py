@@ -234,3 +234,44 @@ def test_the_tolerance_is_validated_and_is_not_part_of_the_checkpoint():
 
     assert fingerprint(BondScaling(tolerance=0.01)) == fingerprint(BondScaling(tolerance=0.5))
     assert fingerprint(BondScaling(margin=50.0)) != fingerprint(BondScaling())
+
+
+@pytest.mark.parametrize("kind", ["monodisperse", "bidisperse", "general"])
+def test_the_banded_jacobian_is_the_derivative_of_the_scaled_currents(kind, rng):
+    """At frozen factors the compiled (built-in functions) or assembled (user functions)
+    banded Jacobian equals a central difference of the scaled right-hand side."""
+    from helpers import general_model
+
+    from kinetic.scaling_error import _ScaledColumn, _Segment
+
+    model = {
+        "monodisperse": lambda: Model.monodisperse(7, 0.4),
+        "bidisperse": lambda: Model.bidisperse(7, 0.4, alpha=2.0),
+        "general": lambda: general_model(7, 0.4),
+    }[kind]()
+    segment = _Segment(0.0, 1.0, model.x.copy(), np.array([]), [], [])
+    column = _ScaledColumn(model, 20, segment, scaled=True)
+    frozen = rng.uniform(0.1, 1.0, model.n_planes - 1)
+    column.factors = lambda t, y: frozen
+    rho = rng.uniform(0.05, 0.3, (model.n_species, model.n_planes))
+    y = np.ascontiguousarray(rho.T).ravel()
+    band = column.band
+    ab = column.jacobian(0.0, y)
+    dense = np.zeros((y.size, y.size))
+    for r in range(y.size):
+        for c in range(max(0, r - band), min(y.size, r + band + 1)):
+            dense[r, c] = ab[band + r - c, c]
+    numeric = np.empty_like(dense)
+    h = 1e-6
+    for c in range(y.size):
+        step = np.zeros(y.size)
+        step[c] = h
+        numeric[:, c] = (column.rhs(0.0, y + step) - column.rhs(0.0, y - step)) / (2 * h)
+    assert np.allclose(dense, numeric, atol=1e-7), np.abs(dense - numeric).max()
+    # and the right-hand side is the master equation's with the bonds' currents scaled
+    up, down = model.currents(rho)
+    net = (up - down) * frozen
+    expected = np.zeros_like(rho)
+    expected[:, :-1] -= net
+    expected[:, 1:] += net
+    assert np.allclose(column.rhs(0.0, y), np.ascontiguousarray(expected.T).ravel(), atol=1e-14)
