@@ -330,7 +330,7 @@ def warn_if_over(stats: dict, times: np.ndarray, reached: int, settings: BondSca
     """The :class:`ScalingErrorWarning` of a run whose estimate, at the times every replica
     reached, exceeds the tolerance or could not be computed."""
     error = np.asarray(stats["scaling_error"][:reached], dtype=float)
-    if reached and np.isnan(stats["scaling_error"][0]) and np.isnan(error).all():
+    if reached and np.isnan(error).all():
         warnings.warn(
             "acceleration: the scaling error could not be estimated (the master equation "
             "failed); check convergence by rerunning at twice the margin",
@@ -414,6 +414,8 @@ def estimate_scaling_error(
     """
     from .kmc import _initial_counts  # deferred: kmc imports this module
 
+    if not isinstance(model, Model):
+        raise ValueError("model must be a kinetic.Model")
     settings = resolve_acceleration(acceleration)
     if settings is None:
         raise ValueError("acceleration must be 'bond-scaling' or a kinetic.BondScaling, got None")

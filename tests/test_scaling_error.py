@@ -275,3 +275,25 @@ def test_the_banded_jacobian_is_the_derivative_of_the_scaled_currents(kind, rng)
     expected[:, :-1] -= net
     expected[:, 1:] += net
     assert np.allclose(column.rhs(0.0, y), np.ascontiguousarray(expected.T).ravel(), atol=1e-14)
+
+
+def test_an_estimate_that_cannot_be_computed_says_so(monkeypatch):
+    from kinetic import scaling_error
+
+    monkeypatch.setattr(scaling_error, "_integrate", lambda *args: None)
+    model = Model.monodisperse(12, 0.3)
+    with pytest.warns(ScalingErrorWarning, match="could not be estimated"):
+        run = simulate_kmc(model, loose(12, 6), [1.0, 10.0], capacity=20, replicas=2, seed=1,
+                           acceleration="bond-scaling")  # fmt: skip
+    assert np.isnan(run.stats["scaling_error"]).all()
+    assert np.isnan(run.stats["scaling_error_margin"])
+
+
+def test_bad_arguments_of_the_estimate():
+    model = Model.monodisperse(6, 0.3)
+    with pytest.raises(ValueError, match="acceleration must be 'bond-scaling'"):
+        kinetic.estimate_scaling_error(model, loose(6, 3), [1.0], capacity=10, acceleration=None)
+    with pytest.raises(ValueError, match="capacity must be"):
+        kinetic.estimate_scaling_error(model, loose(6, 3), [1.0], capacity=0)
+    with pytest.raises(ValueError, match=r"model must be a kinetic\.Model"):
+        kinetic.estimate_scaling_error("model", loose(6, 3), [1.0], capacity=10)
