@@ -265,6 +265,14 @@ def test_compaction_smoke_end_to_end(smoke_run):
     assert fast.status == "success" and fast.acceleration == "bond-scaling"
     assert fast.bond_scaling_margin == 100.0 and exact.acceleration == "none"
     assert exact.time_reached < fast.time_reached
+    # its estimated scaling error (kinetic.scaling_error), within the tolerance; 0 without
+    # acceleration; per time in meta.json
+    assert 0 < fast.scaling_error <= fast.bond_scaling_tolerance
+    assert fast.scaling_error_margin == fast.bond_scaling_margin
+    assert (reach.loc[reach.acceleration == "none", "scaling_error"] == 0).all()
+    task = json.loads((tmp_path / "meta.json").read_text())["tasks"]["kmc_accelerated_fixed_x"]
+    assert len(task["scaling_error"]) == len(ode) and max(task["scaling_error"]) == task[
+        "scaling_error_max"] == fast.scaling_error  # fmt: skip
     kmc = data[(data.protocol == "fixed_x") & (data.solver == "kmc_accelerated")]
     assert kmc.time.max() == ode.time.max() and kmc.bulk_density_sem.notna().all()
     assert kmc.bulk_density_sem.iloc[-1] > 0  # replicas differ once grains have moved
