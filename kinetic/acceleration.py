@@ -63,6 +63,10 @@ back towards 1 by itself.  A collapsing loose column (large x, early times) is n
 quasi-equilibrated and is not scaled: there the run is the exact chain (same events, measured
 by ``benchmarks/bench_scaling_accuracy.py``).  The cost grows like ``log(t)`` at small x.
 
+The error this costs the transient is estimated in every result
+(:mod:`kinetic.scaling_error`: the master equation with these factors against the unscaled
+one) and warned about above :attr:`BondScaling.tolerance`.
+
 Protocol switches reset every factor to 1 and restart the clock (a switch is a new quench).
 A guard watches the assumption: over each stage the hops across every bond are counted up
 and down; a scaled bond with at least :attr:`BondScaling.guard_firings` hops whose net
@@ -149,6 +153,11 @@ class BondScaling:
         > 0: the Elmore delay of a run of scaled bonds (an upper bound of its slowest time
         constant, which it exceeds by about pi^2/2 for a uniform run) must stay this many
         times below the age.
+    tolerance : float
+        > 0: the largest estimated scaling error of the densities (occupied fraction of a
+        plane, ``stats["scaling_error"]``, :mod:`kinetic.scaling_error`) a run accepts
+        without a :class:`kinetic.ScalingErrorWarning`.  It does not change the run (nor its
+        checkpoint), only what is reported.
     """
 
     margin: float = 100.0
@@ -158,6 +167,7 @@ class BondScaling:
     guard_firings: int = 200
     collective: bool = True
     collective_margin: float = 10.0
+    tolerance: float = 0.005
 
     def __post_init__(self):
         checks = {
@@ -173,6 +183,9 @@ class BondScaling:
             "collective": _collective_flag,
             "collective_margin": lambda v: _validate.real(
                 "BondScaling.collective_margin", v, low=0.0, low_open=True
+            ),
+            "tolerance": lambda v: _validate.real(
+                "BondScaling.tolerance", v, low=0.0, low_open=True
             ),
         }
         for name, check in checks.items():

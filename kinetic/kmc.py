@@ -47,6 +47,7 @@ from .comparison import standard_error
 from .model import Model
 from .protocol import Protocol
 from .rates import rate_tables
+from .scaling_error import scaling_error_stats, warn_if_over
 from .trajectory import Trajectory
 
 __all__ = ["ALGORITHMS", "FractionalGrainsWarning", "counts_from_density", "simulate_kmc"]
@@ -195,7 +196,10 @@ def simulate_kmc(
         :class:`kinetic.BondScaling`: hops across quasi-equilibrated fast bonds are slowed
         by one factor per bond, for long runs at small x (:mod:`kinetic.acceleration`):
         the stationary law of one-species models is kept exactly, the transient to an
-        accuracy set by ``BondScaling.margin``.  Not with ``algorithm="rejection"``.
+        accuracy set by ``BondScaling.margin``; a :class:`kinetic.ScalingErrorWarning` says
+        when the estimated scaling error exceeds ``BondScaling.tolerance`` at a time every
+        replica reached, and names the margin that meets it.  Not with
+        ``algorithm="rejection"``.
     strict_grains : bool
         Refuse (``ValueError``) densities that are not whole grains at this capacity,
         instead of warning and rounding them.
@@ -215,7 +219,13 @@ def simulate_kmc(
         ``scaling_min`` (smallest factor of any replica), ``scaling_median`` (median over
         replicas of each replica's median factor) and ``scaled_bonds`` (mean number of
         bonds with a factor < 1), and over the run ``stages`` and ``guard_trips`` (summed
-        over replicas); ``metadata["acceleration"]`` holds the settings.  Under a budget
+        over replicas); ``metadata["acceleration"]`` holds the settings.  Accelerated runs
+        also carry the estimate of their scaling error (:mod:`kinetic.scaling_error`, the
+        keys of :func:`kinetic.estimate_scaling_error`): ``scaling_error`` per time, the
+        largest occupied-volume difference of any plane between the master equation with
+        the run's bond factors and without, ``scaling_error_density`` and
+        ``scaling_error_<observable>`` the signed differences, ``scaling_error_margin``,
+        ``scaling_error_tolerance`` and ``scaling_error_wall_time``.  Under a budget
         every requested time keeps its row: the times not reached by every replica hold NaN
         (in ``density``, ``sem``, ``replicas``, ``tracers`` and the per-time ``stats``),
         ``observed`` counts the rows reached and ``status_code`` is
@@ -302,11 +312,18 @@ def simulate_kmc(
         "acceleration": None if settings is None else settings.describe(),
     }
 
+    estimate = {}  # the scaling-error estimate, computed once the ensemble has run
+
     def trajectory(outcome, stopped=None) -> Trajectory:
+        wall = _time.perf_counter() - start
+        if plan is not None and not estimate:
+            estimate.update(
+                scaling_error_stats(model, counts0 / capacity, obs, protocol, plan, capacity)
+            )
         return _ensemble_trajectory(
-            outcome, _time.perf_counter() - start, stopped, model=model, obs=obs,
-            capacity=capacity, track=track, scaled=settings is not None, workers=n_workers,
-            metadata=metadata,
+            outcome, wall, stopped, model=model, obs=obs, capacity=capacity, track=track,
+            scaled=settings is not None, workers=n_workers, metadata=metadata,
+            estimate=estimate,
         )  # fmt: skip
 
     start = _time.perf_counter()
@@ -321,7 +338,10 @@ def simulate_kmc(
         if stopped.outcome is not None:  # what was computed travels with the exception
             stopped.result = trajectory(stopped.outcome, stopped)
         raise
-    return trajectory(outcome)
+    result = trajectory(outcome)
+    if settings is not None:
+        warn_if_over(result.stats, obs, result.observed, settings, stacklevel=2)
+    return result
 
 
 def _ensemble_trajectory(
@@ -336,6 +356,7 @@ def _ensemble_trajectory(
     scaled: bool,
     workers: int,
     metadata: dict,
+    estimate: dict | None = None,
 ) -> Trajectory:
     """The Trajectory of an ensemble run, finished or stopped (budget, signal, cancel): the
     rows every replica reached, NaN after them, and a status saying why it stopped."""
@@ -391,6 +412,7 @@ def _ensemble_trajectory(
     }
     if scaled:
         stats.update(_scaling_stats(results, reached, obs.size, model.n_planes))
+        stats.update(_reached_rows(estimate or {}, reached, obs.size))
     return Trajectory(
         obs,
         mean,
@@ -409,6 +431,17 @@ def _unreached_nan(per_replica: np.ndarray, reached: int) -> np.ndarray:
     """``per_replica`` (R, T, ...) as floats with the rows from ``reached`` on set to NaN."""
     out = np.array(per_replica, dtype=float)
     out[:, reached:] = np.nan
+    return out
+
+
+def _reached_rows(estimate: dict, reached: int, n_obs: int) -> dict:
+    """The scaling-error estimate with the per-time rows not reached by every replica NaN."""
+    out = {}
+    for key, value in estimate.items():
+        if isinstance(value, np.ndarray) and value.shape[:1] == (n_obs,):
+            value = np.array(value, dtype=float)
+            value[reached:] = np.nan
+        out[key] = value
     return out
 
 
@@ -463,9 +496,15 @@ def _fingerprint(
         "protocol": repr(protocol.describe()),
         "seed": repr((root.entropy, root.spawn_key)),
         "BLOCK_EVENTS": BLOCK_EVENTS,
-        "acceleration": None if settings is None else repr(settings.describe()),
+        "acceleration": None if settings is None else repr(_chain_settings(settings)),
     })  # fmt: skip
     return parts
+
+
+def _chain_settings(settings: BondScaling) -> dict:
+    """The settings that change the accelerated chain (the tolerance only changes what is
+    reported, so a checkpoint resumes whatever it is)."""
+    return {k: v for k, v in settings.describe().items() if k != "tolerance"}
 
 
 def _partial_result(replica, n_obs: int, n_planes: int, n_species: int) -> _ReplicaResult:
