@@ -39,7 +39,7 @@ from .protocol import Protocol
 from .theory.exact_law import StationaryLaw, stationary_law
 from .theory.linear_noise import LinearNoise, linear_noise, linear_noise_stationary
 from .theory.mean_field import stationary_profile, step_profile
-from .trajectory import Trajectory
+from .trajectory import Status, Trajectory
 
 __all__ = [
     "BondScaling",
@@ -55,6 +55,7 @@ __all__ = [
     "Protocol",
     "Species",
     "StationaryLaw",
+    "Status",
     "Trajectory",
     "UserFunction",
     "__version__",

@@ -394,6 +394,7 @@ def continuum_on_planes(pde: Trajectory, model: Model) -> Trajectory:
         stats=dict(pde.stats),
         coordinates=planes,
         status_code=pde.status_code,
+        observed=pde.observed,
     )
 
 

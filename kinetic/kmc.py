@@ -402,6 +402,7 @@ def _ensemble_trajectory(
         stats=stats,
         tracers=tracers,
         status_code=code,
+        observed=reached,
     )
 
 

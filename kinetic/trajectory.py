@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import enum
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -11,7 +12,30 @@ import pandas as pd
 from . import lyapunov, observables
 from .model import Model
 
-__all__ = ["Trajectory"]
+__all__ = ["Status", "Trajectory"]
+
+
+class Status(enum.IntEnum):
+    """How a run ended: :attr:`Trajectory.status_code` (an ``int`` too: ``Status.BUDGET == 1``).
+
+    The text of a status is derived from it (:attr:`label`); a Trajectory's ``status`` message
+    is ``"success"`` exactly when its code is :attr:`SUCCESS`.
+    """
+
+    #: the run reached every requested time
+    SUCCESS = 0
+    #: a wall-clock budget ran out (``simulate_kmc(max_wall_time=...)``)
+    BUDGET = 1
+    #: stopped on request (``cancel``, SIGINT, SIGTERM): the solvers raise, and this is the
+    #: code of the result the exception carries (``exc.result``)
+    CANCELLED = 2
+    #: the integrator failed (step size underflow, a non-finite right-hand side, ...)
+    FAILED = 3
+
+    @property
+    def label(self) -> str:
+        """``"success"``, ``"budget"``, ``"cancelled"`` or ``"failed"``."""
+        return self.name.lower()
 
 
 @dataclass(frozen=True, eq=False)
@@ -42,7 +66,8 @@ class Trajectory:
         early stop.
     species : tuple of str
     status : str
-        ``"success"``, or a message saying why the run stopped early (later rows are NaN).
+        ``"success"``, or a message saying why the run stopped early (later rows are NaN);
+        left out, the label of ``status_code`` (``"budget"``, ...).
     metadata : mapping
         Model parameters, solver settings, seeds: everything needed to reproduce the run.
     sem : ndarray or None
@@ -58,44 +83,51 @@ class Trajectory:
         Position of every column of ``density``, shape (n_planes,): the continuum solver's
         cell centres X (:func:`kinetic.solve_continuum`).  ``None`` for the discrete solvers,
         whose columns are the planes k = 0, ..., n_planes - 1.
-    status_code : int
-        :attr:`STATUS_SUCCESS` (0) with ``status == "success"`` (the default for that
-        status; another status defaults to :attr:`STATUS_FAILED`); otherwise
-        :attr:`STATUS_BUDGET` (1, a wall-clock budget ran out), :attr:`STATUS_CANCELLED`
-        (2, stopped on request: the ``result`` of a :class:`kinetic.Cancelled` or
-        :class:`kinetic.Interrupted`) or :attr:`STATUS_FAILED` (3, the integrator failed).
+    status_code : Status
+        How the run ended, a :class:`Status` (an ``int``): ``SUCCESS`` (0) with
+        ``status == "success"`` (the default for that status; another status message
+        defaults to ``FAILED``); otherwise ``BUDGET`` (1, a wall-clock budget ran out),
+        ``CANCELLED`` (2, stopped on request: the ``result`` of a :class:`kinetic.Cancelled`
+        or :class:`kinetic.Interrupted`) or ``FAILED`` (3, the integrator failed).  The
+        ``STATUS_*`` class attributes are the same members.
+    observed : int
+        Number of leading rows the run reached: ``n_times`` on success, fewer after an early
+        stop (the rows after them hold NaN).  Stored: the KMC records the rows every replica
+        reached; left out (the deterministic solvers, a hand-made trajectory) it is counted
+        once from the leading rows that hold no NaN.
     """
 
-    #: the run reached every requested time
-    STATUS_SUCCESS = 0
-    #: a wall-clock budget ran out (``simulate_kmc(max_wall_time=...)``)
-    STATUS_BUDGET = 1
-    #: stopped on request (``cancel``, SIGINT, SIGTERM): the solvers raise, and this is the
-    #: code of the result the exception carries (``exc.result``)
-    STATUS_CANCELLED = 2
-    #: the integrator failed (step size underflow, a non-finite right-hand side, ...)
-    STATUS_FAILED = 3
+    STATUS_SUCCESS = Status.SUCCESS
+    STATUS_BUDGET = Status.BUDGET
+    STATUS_CANCELLED = Status.CANCELLED
+    STATUS_FAILED = Status.FAILED
 
     times: np.ndarray
     density: np.ndarray
     species: tuple[str, ...]
-    status: str = "success"
+    status: str | None = None
     metadata: Mapping = field(default_factory=dict)
     sem: np.ndarray | None = None
     replicas: np.ndarray | None = None
     stats: Mapping = field(default_factory=dict)
     tracers: Mapping | None = None
     coordinates: np.ndarray | None = None
-    status_code: int | None = None
+    status_code: Status | int | None = None
+    observed: int | None = None
 
     def __post_init__(self) -> None:
         if self.status_code is None:  # a hand-made trajectory: inferred from the message
-            code = self.STATUS_SUCCESS if self.status == "success" else self.STATUS_FAILED
-            object.__setattr__(self, "status_code", code)
-        if self.status_code not in _STATUS_CODES:
+            ok = self.status in (None, "success")
+            object.__setattr__(self, "status_code", Status.SUCCESS if ok else Status.FAILED)
+        try:
+            object.__setattr__(self, "status_code", Status(self.status_code))
+        except ValueError:
+            codes = ", ".join(f"{int(s)} ({s.name})" for s in Status)
             raise ValueError(
-                f"status_code must be one of {_STATUS_CODES}, got {self.status_code!r}"
-            )
+                f"status_code must be one of {codes}, got {self.status_code!r}"
+            ) from None
+        if self.status is None:  # the text derived from the code
+            object.__setattr__(self, "status", self.status_code.label)
         if (self.status_code == 0) != (self.status == "success"):
             raise ValueError(
                 f"status_code = {self.status_code} does not match status = {self.status!r}: "
@@ -105,6 +137,16 @@ class Trajectory:
             raise ValueError(
                 f"density must have one row per time ({np.size(self.times)}), got shape "
                 f"{np.shape(self.density)}"
+            )
+        n_times = int(np.size(self.times))
+        if self.observed is None:
+            object.__setattr__(self, "observed", self._leading_finite_rows())
+        elif not 0 <= int(self.observed) <= n_times:
+            raise ValueError(f"observed must be in [0, {n_times}], got {self.observed!r}")
+        object.__setattr__(self, "observed", int(self.observed))
+        if self.success and self.observed != n_times:
+            raise ValueError(
+                f"a successful run observed every time ({n_times}), not {self.observed}"
             )
 
     def __repr__(self) -> str:
@@ -135,10 +177,17 @@ class Trajectory:
         """True when the run reached every requested time (``status_code == 0``)."""
         return self.status_code == self.STATUS_SUCCESS
 
-    @property
-    def observed(self) -> int:
-        """Number of leading rows the run reached: ``n_times`` on success, fewer after an
-        early stop (the rows after them hold NaN)."""
+    def __setstate__(self, state: dict) -> None:
+        """Unpickle, also a Trajectory pickled before ``observed`` was stored and
+        ``status_code`` was a :class:`Status` (a study's saved parts of an earlier version)."""
+        self.__dict__.update(state)
+        if state.get("status_code") is not None:
+            self.__dict__["status_code"] = Status(state["status_code"])
+        if "observed" not in state:
+            self.__dict__["observed"] = self._leading_finite_rows()
+
+    def _leading_finite_rows(self) -> int:
+        """The leading rows of ``density`` that hold no NaN (all of them on success)."""
         if self.success:
             return int(np.size(self.times))
         finite = np.isfinite(np.asarray(self.density, dtype=float)).reshape(len(self.times), -1)
@@ -263,14 +312,6 @@ class Trajectory:
                 else np.full(int(np.prod(rows)), np.nan)
             )
         return pd.DataFrame(frame)
-
-
-_STATUS_CODES = (
-    Trajectory.STATUS_SUCCESS,
-    Trajectory.STATUS_BUDGET,
-    Trajectory.STATUS_CANCELLED,
-    Trajectory.STATUS_FAILED,
-)
 
 
 def _model_from_metadata(metadata: Mapping) -> Model:

@@ -34,7 +34,9 @@ def test_status_code_must_match_the_status():
     with pytest.raises(ValueError, match="status_code = 0 does not match"):
         Trajectory(times, density, ("grains",), "budget: stopped", status_code=0)
     with pytest.raises(ValueError, match="does not match"):
-        Trajectory(times, density, ("grains",), status_code=Trajectory.STATUS_BUDGET)
+        Trajectory(times, density, ("grains",), "success", status_code=Trajectory.STATUS_BUDGET)
+    # a code alone: the text is derived from it
+    assert Trajectory(times, density, ("grains",), status_code=1).status == "budget"
     with pytest.raises(ValueError, match="status_code must be one of"):
         Trajectory(times, density, ("grains",), "odd", status_code=7)
     with pytest.raises(ValueError, match="one row per time"):

@@ -170,3 +170,49 @@ def test_the_compaction_fits_are_exported_at_the_top_level():
     for name in fits.__all__:
         assert getattr(kinetic, name) is getattr(fits, name)
         assert name in kinetic.__all__
+
+
+# ------------------------------------------------------------------ the typed status
+def test_status_is_an_enum_and_its_text_is_derived():
+    from kinetic import Status
+
+    made = Trajectory(np.arange(3.0), np.zeros((3, 1, 2)), ("g",), status_code=1)
+    assert made.status_code is Status.BUDGET and made.status_code == 1
+    assert made.status == "budget" and not made.success
+    assert Trajectory.STATUS_BUDGET is Status.BUDGET
+    plain = Trajectory(np.arange(3.0), np.zeros((3, 1, 2)), ("g",))
+    assert plain.status == "success" and plain.status_code is Status.SUCCESS
+    message = Trajectory(np.arange(3.0), np.zeros((3, 1, 2)), ("g",), "diverged")
+    assert message.status_code is Status.FAILED
+    with pytest.raises(ValueError, match=r"status_code must be one of 0 \(SUCCESS\)"):
+        Trajectory(np.arange(3.0), np.zeros((3, 1, 2)), ("g",), status_code=7)
+    with pytest.raises(ValueError, match="does not match"):
+        Trajectory(np.arange(3.0), np.zeros((3, 1, 2)), ("g",), "success", status_code=3)
+
+
+def test_observed_is_stored_and_checked():
+    rows = np.zeros((4, 1, 2))
+    rows[2:] = np.nan
+    counted = Trajectory(np.arange(4.0), rows, ("g",), "stopped", status_code=1)
+    assert counted.observed == 2  # counted once from the NaN rows
+    given = Trajectory(np.arange(4.0), rows, ("g",), "stopped", status_code=1, observed=1)
+    assert given.observed == 1  # what the solver recorded wins
+    with pytest.raises(ValueError, match=r"observed must be in \[0, 4\]"):
+        Trajectory(np.arange(4.0), rows, ("g",), "stopped", status_code=1, observed=5)
+    with pytest.raises(ValueError, match="a successful run observed every time"):
+        Trajectory(np.arange(4.0), np.zeros((4, 1, 2)), ("g",), observed=3)
+
+
+def test_a_trajectory_pickled_before_status_and_observed_were_typed_loads():
+    import pickle
+
+    from kinetic import Status
+
+    new = Trajectory(np.arange(3.0), np.zeros((3, 1, 2)), ("g",), "stopped", status_code=1)
+    assert pickle.loads(pickle.dumps(new)).status_code is Status.BUDGET
+    old = object.__new__(Trajectory)
+    state = dict(vars(new))
+    del state["observed"]
+    state["status_code"] = 1  # a plain int, as earlier versions stored it
+    old.__setstate__(state)
+    assert old.observed == 3 and old.status_code is Status.BUDGET
