@@ -40,7 +40,7 @@ from .scaling_error import ScalingErrorWarning, estimate_scaling_error
 from .theory.exact_law import StationaryLaw, stationary_law
 from .theory.linear_noise import LinearNoise, linear_noise, linear_noise_stationary
 from .theory.mean_field import stationary_profile, step_profile
-from .trajectory import Trajectory
+from .trajectory import Status, Trajectory
 
 __all__ = [
     "BondScaling",
@@ -57,6 +57,7 @@ __all__ = [
     "ScalingErrorWarning",
     "Species",
     "StationaryLaw",
+    "Status",
     "Trajectory",
     "UserFunction",
     "__version__",
