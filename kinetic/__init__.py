@@ -22,7 +22,7 @@ from .continuum import (
     solve_continuum,
 )
 from .fits import ei_law, fit_compaction_laws, inverse_ei, knight_law, kww_law, loglog_slope
-from .kmc import FractionalGrainsWarning, counts_from_density, simulate_kmc
+from .kmc import simulate_kmc
 from .lyapunov import entropy_slope, free_energy, free_energy_rate
 from .master import ColumnTooShortWarning, NegativeDensityWarning, solve_master
 from .model import Model, Species
@@ -41,6 +41,7 @@ from .theory.exact_law import StationaryLaw, stationary_law
 from .theory.linear_noise import LinearNoise, linear_noise, linear_noise_stationary
 from .theory.mean_field import stationary_profile, step_profile
 from .trajectory import Status, Trajectory
+from .whole_grains import FractionalGrainsWarning, counts_from_density
 
 __all__ = [
     "BondScaling",

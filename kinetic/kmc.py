@@ -49,6 +49,12 @@ from .protocol import Protocol
 from .rates import rate_tables
 from .scaling_error import scaling_error_stats, warn_if_over
 from .trajectory import Trajectory
+from .whole_grains import (
+    FractionalGrainsWarning,
+    _check_whole_grains,
+    _initial_counts,
+    counts_from_density,
+)
 
 __all__ = ["ALGORITHMS", "FractionalGrainsWarning", "counts_from_density", "simulate_kmc"]
 
@@ -56,33 +62,6 @@ ALGORITHMS = ("tree", "composition", "rejection")
 # Kernels return to Python at least every BLOCK_EVENTS events (attempts for "rejection"), so
 # long chunks can be checkpointed; fixed, so the random stream never depends on the caller.
 BLOCK_EVENTS = 1 << 22
-
-
-def counts_from_density(model: Model, density, capacity: int) -> np.ndarray:
-    """Integer grain counts per plane from densities, preserving each species' total.
-
-    Cumulative rounding, plane by plane from the bottom: ``n_k = R(C_k) - R(C_{k-1})`` with
-    ``C_k = L sum_{j<=k} rho_j`` and ``R(c) = floor(c + 1/2)``.  Every count is within one grain
-    of ``L rho_k``, each species keeps ``R(L sum_k rho_k)`` grains, and the leftover grains of a
-    uniform block are spread evenly through it instead of piling up at one end.  Raises
-    ``ValueError`` if a plane then holds more occupied sites than ``capacity``.
-    """
-    rho = model.as_density(density)
-    capacity = _validate.integer("capacity", capacity, minimum=1)
-    cumulative = np.floor(np.cumsum(rho * capacity, axis=1) + 0.5 + 1e-9).astype(np.int64)
-    counts = np.diff(cumulative, axis=1, prepend=0)
-    _check_capacity(model, counts, capacity)
-    return counts
-
-
-def _check_capacity(model: Model, counts: np.ndarray, capacity: int) -> None:
-    occupied = model.sizes.astype(np.int64) @ counts
-    if np.any(occupied > capacity):
-        k = int(np.argmax(occupied))
-        raise ValueError(
-            f"capacity = {capacity} is too small for the initial state: plane {k} needs "
-            f"{int(occupied[k])} sites"
-        )
 
 
 def simulate_kmc(
@@ -539,55 +518,6 @@ def _scaling_stats(results, reached: int, n_obs: int, n_planes: int) -> dict:
         "stages": int(sum(res.stages for res in results)),
         "guard_trips": int(sum(res.trips for res in results)),
     }
-
-
-def _initial_counts(model: Model, initial, capacity: int) -> np.ndarray:
-    arr = np.asarray(initial)
-    if arr.dtype.kind in "iu":
-        counts = arr.astype(np.int64)
-        if counts.ndim == 1 and model.n_species == 1:
-            counts = counts[None, :]
-        if counts.shape != (model.n_species, model.n_planes):
-            raise ValueError(
-                f"initial counts must have shape (n_species, n_planes) = "
-                f"({model.n_species}, {model.n_planes}), got {arr.shape}"
-            )
-        if np.any(counts < 0):
-            raise ValueError("initial counts must be >= 0")
-        _check_capacity(model, counts, capacity)
-        return counts
-    return counts_from_density(model, initial, capacity)
-
-
-class FractionalGrainsWarning(UserWarning):
-    """Initial densities were not whole grains at the capacity: the KMC started from the
-    rounded counts (:func:`counts_from_density`), not from the densities given."""
-
-
-def _check_whole_grains(model: Model, initial, counts: np.ndarray, capacity: int, strict: bool):
-    """Warn (or, ``strict``, refuse) when ``initial`` densities are not whole grains."""
-    arr = np.asarray(initial)
-    if arr.dtype.kind in "iu":
-        return
-    wanted = model.as_density(arr) * capacity
-    off = np.abs(wanted - counts)
-    if np.all(off <= 1e-9 * np.maximum(1.0, wanted)):
-        return
-    planes = int(np.count_nonzero(np.any(off > 1e-9 * np.maximum(1.0, wanted), axis=0)))
-    names = [""] if model.n_species == 1 else [f"{name} " for name in model.species_names]
-    used = " and ".join(
-        f"{int(n)} {name}grains (capacity x density: {w:.6g})"
-        for name, n, w in zip(names, counts.sum(axis=1), wanted.sum(axis=1), strict=True)
-    )
-    message = (
-        f"initial densities are not whole grains at capacity {capacity} on {planes} plane(s): "
-        f"the KMC starts from {used}, rounded plane by plane by counts_from_density; start "
-        "references from counts_from_density(model, initial, capacity) / capacity, or pass "
-        "integer counts"
-    )
-    if strict:
-        raise ValueError(f"initial: {message} (strict_grains=True)")
-    warnings.warn(message, FractionalGrainsWarning, stacklevel=3)
 
 
 def _chunks(protocol: Protocol, obs: np.ndarray, n_species: int):

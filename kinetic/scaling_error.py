@@ -414,7 +414,7 @@ def estimate_scaling_error(
         tolerance at every time; inf if none up to ``2**10`` times does, NaN if the master
         equation failed) and ``scaling_error_wall_time`` (s).
     """
-    from .kmc import _initial_counts  # deferred: kmc imports this module
+    from .whole_grains import _initial_counts
 
     if not isinstance(model, Model):
         raise ValueError("model must be a kinetic.Model")

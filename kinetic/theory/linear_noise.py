@@ -84,9 +84,9 @@ import scipy.sparse.linalg
 from .. import _validate
 from .._kernels import linear_noise as _taylor
 from ..activity_mobility import Function
-from ..kmc import _initial_counts
 from ..master import _MasterSystem, solve_master
 from ..model import Model
+from ..whole_grains import _initial_counts
 from .mean_field import stationary_profile
 
 __all__ = ["LinearNoise", "linear_noise", "linear_noise_stationary"]

@@ -66,7 +66,7 @@ class PointConfig(EnsembleConfig):
     kmc: SweepKmcTable = setting(doc="the KMC ensemble of each point")
 
     def validate(self) -> None:
-        from ...kmc import counts_from_density
+        from ...whole_grains import counts_from_density
 
         super().validate()
         model = self.model.build()
@@ -168,7 +168,7 @@ def kmc_inputs(config: PointConfig | Mapping):
     The initial densities are the KMC's whole-grain state, ``counts_from_density(model,
     [initial], capacity) / capacity``, so the KMC and its master equation start alike.
     """
-    from ...kmc import counts_from_density
+    from ...whole_grains import counts_from_density
 
     if isinstance(config, Mapping):
         config = parse(PointConfig, config)

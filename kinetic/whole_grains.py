@@ -1,0 +1,93 @@
+"""Whole grains: the KMC's state is integer grain counts per plane, the solvers' densities.
+
+:func:`counts_from_density` turns densities into the counts the KMC starts from (so the
+deterministic solvers can start from the same state), and the KMC's start is checked here:
+counts that fit the planes, densities that are whole grains at the capacity.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+
+from . import _validate
+from .model import Model
+
+__all__ = ["FractionalGrainsWarning", "counts_from_density"]
+
+
+def counts_from_density(model: Model, density, capacity: int) -> np.ndarray:
+    """Integer grain counts per plane from densities, preserving each species' total.
+
+    Cumulative rounding, plane by plane from the bottom: ``n_k = R(C_k) - R(C_{k-1})`` with
+    ``C_k = L sum_{j<=k} rho_j`` and ``R(c) = floor(c + 1/2)``.  Every count is within one grain
+    of ``L rho_k``, each species keeps ``R(L sum_k rho_k)`` grains, and the leftover grains of a
+    uniform block are spread evenly through it instead of piling up at one end.  Raises
+    ``ValueError`` if a plane then holds more occupied sites than ``capacity``.
+    """
+    rho = model.as_density(density)
+    capacity = _validate.integer("capacity", capacity, minimum=1)
+    cumulative = np.floor(np.cumsum(rho * capacity, axis=1) + 0.5 + 1e-9).astype(np.int64)
+    counts = np.diff(cumulative, axis=1, prepend=0)
+    _check_capacity(model, counts, capacity)
+    return counts
+
+
+def _check_capacity(model: Model, counts: np.ndarray, capacity: int) -> None:
+    occupied = model.sizes.astype(np.int64) @ counts
+    if np.any(occupied > capacity):
+        k = int(np.argmax(occupied))
+        raise ValueError(
+            f"capacity = {capacity} is too small for the initial state: plane {k} needs "
+            f"{int(occupied[k])} sites"
+        )
+
+
+def _initial_counts(model: Model, initial, capacity: int) -> np.ndarray:
+    arr = np.asarray(initial)
+    if arr.dtype.kind in "iu":
+        counts = arr.astype(np.int64)
+        if counts.ndim == 1 and model.n_species == 1:
+            counts = counts[None, :]
+        if counts.shape != (model.n_species, model.n_planes):
+            raise ValueError(
+                f"initial counts must have shape (n_species, n_planes) = "
+                f"({model.n_species}, {model.n_planes}), got {arr.shape}"
+            )
+        if np.any(counts < 0):
+            raise ValueError("initial counts must be >= 0")
+        _check_capacity(model, counts, capacity)
+        return counts
+    return counts_from_density(model, initial, capacity)
+
+
+class FractionalGrainsWarning(UserWarning):
+    """Initial densities were not whole grains at the capacity: the KMC started from the
+    rounded counts (:func:`counts_from_density`), not from the densities given."""
+
+
+def _check_whole_grains(model: Model, initial, counts: np.ndarray, capacity: int, strict: bool):
+    """Warn (or, ``strict``, refuse) when ``initial`` densities are not whole grains."""
+    arr = np.asarray(initial)
+    if arr.dtype.kind in "iu":
+        return
+    wanted = model.as_density(arr) * capacity
+    off = np.abs(wanted - counts)
+    if np.all(off <= 1e-9 * np.maximum(1.0, wanted)):
+        return
+    planes = int(np.count_nonzero(np.any(off > 1e-9 * np.maximum(1.0, wanted), axis=0)))
+    names = [""] if model.n_species == 1 else [f"{name} " for name in model.species_names]
+    used = " and ".join(
+        f"{int(n)} {name}grains (capacity x density: {w:.6g})"
+        for name, n, w in zip(names, counts.sum(axis=1), wanted.sum(axis=1), strict=True)
+    )
+    message = (
+        f"initial densities are not whole grains at capacity {capacity} on {planes} plane(s): "
+        f"the KMC starts from {used}, rounded plane by plane by counts_from_density; start "
+        "references from counts_from_density(model, initial, capacity) / capacity, or pass "
+        "integer counts"
+    )
+    if strict:
+        raise ValueError(f"initial: {message} (strict_grains=True)")
+    warnings.warn(message, FractionalGrainsWarning, stacklevel=3)
