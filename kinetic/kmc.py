@@ -51,9 +51,9 @@ from .scaling_error import scaling_error_stats, warn_if_over
 from .trajectory import Trajectory
 from .whole_grains import (
     FractionalGrainsWarning,
-    _check_whole_grains,
-    _initial_counts,
+    check_whole_grains,
     counts_from_density,
+    initial_counts,
 )
 
 __all__ = ["ALGORITHMS", "FractionalGrainsWarning", "counts_from_density", "simulate_kmc"]
@@ -226,8 +226,8 @@ def simulate_kmc(
     if cancel is not None and not callable(getattr(cancel, "is_set", None)):
         raise ValueError(f"cancel must be a threading.Event or None, got {cancel!r}")
     protocol = Protocol.resolve(protocol, model.x, model.n_species)
-    counts0 = _initial_counts(model, initial, capacity)
-    _check_whole_grains(model, initial, counts0, capacity, strict_grains)
+    counts0 = initial_counts(model, initial, capacity)
+    check_whole_grains(model, initial, counts0, capacity, strict_grains)
     tables = rate_tables(model, capacity)
     identity = all(isinstance(s.activity, Identity) for s in model.species)
     if algorithm == "rejection" and not identity:

@@ -414,7 +414,7 @@ def estimate_scaling_error(
         tolerance at every time; inf if none up to ``2**10`` times does, NaN if the master
         equation failed) and ``scaling_error_wall_time`` (s).
     """
-    from .whole_grains import _initial_counts
+    from .whole_grains import initial_counts
 
     if not isinstance(model, Model):
         raise ValueError("model must be a kinetic.Model")
@@ -426,7 +426,7 @@ def estimate_scaling_error(
     capacity = _validate.integer("capacity", capacity, minimum=1)
     obs = _validate.times("times", times)
     protocol = Protocol.resolve(protocol, model.x, model.n_species)
-    counts = _initial_counts(model, initial, capacity)
+    counts = initial_counts(model, initial, capacity)
     plan = plan_for(model, settings, counts / capacity, protocol, obs, capacity)
     return scaling_error_stats(model, counts / capacity, obs, protocol, plan, capacity)
 

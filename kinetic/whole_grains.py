@@ -14,7 +14,10 @@ import numpy as np
 from . import _validate
 from .model import Model
 
-__all__ = ["FractionalGrainsWarning", "counts_from_density"]
+__all__ = [
+    "FractionalGrainsWarning", "check_capacity", "check_whole_grains", "counts_from_density",
+    "initial_counts",
+]  # fmt: skip
 
 
 def counts_from_density(model: Model, density, capacity: int) -> np.ndarray:
@@ -30,11 +33,12 @@ def counts_from_density(model: Model, density, capacity: int) -> np.ndarray:
     capacity = _validate.integer("capacity", capacity, minimum=1)
     cumulative = np.floor(np.cumsum(rho * capacity, axis=1) + 0.5 + 1e-9).astype(np.int64)
     counts = np.diff(cumulative, axis=1, prepend=0)
-    _check_capacity(model, counts, capacity)
+    check_capacity(model, counts, capacity)
     return counts
 
 
-def _check_capacity(model: Model, counts: np.ndarray, capacity: int) -> None:
+def check_capacity(model: Model, counts: np.ndarray, capacity: int) -> None:
+    """Raise ``ValueError`` if a plane's grains need more than ``capacity`` sites."""
     occupied = model.sizes.astype(np.int64) @ counts
     if np.any(occupied > capacity):
         k = int(np.argmax(occupied))
@@ -44,7 +48,11 @@ def _check_capacity(model: Model, counts: np.ndarray, capacity: int) -> None:
         )
 
 
-def _initial_counts(model: Model, initial, capacity: int) -> np.ndarray:
+def initial_counts(model: Model, initial, capacity: int) -> np.ndarray:
+    """The grain counts, shape (n_species, n_planes), a run from ``initial`` starts from:
+    integer ``initial`` as given (checked against the model's shape and the capacity),
+    densities through :func:`counts_from_density`.  The KMC, the linear-noise expansion and
+    the scaling-error estimate all start from these counts."""
     arr = np.asarray(initial)
     if arr.dtype.kind in "iu":
         counts = arr.astype(np.int64)
@@ -57,7 +65,7 @@ def _initial_counts(model: Model, initial, capacity: int) -> np.ndarray:
             )
         if np.any(counts < 0):
             raise ValueError("initial counts must be >= 0")
-        _check_capacity(model, counts, capacity)
+        check_capacity(model, counts, capacity)
         return counts
     return counts_from_density(model, initial, capacity)
 
@@ -67,7 +75,7 @@ class FractionalGrainsWarning(UserWarning):
     rounded counts (:func:`counts_from_density`), not from the densities given."""
 
 
-def _check_whole_grains(model: Model, initial, counts: np.ndarray, capacity: int, strict: bool):
+def check_whole_grains(model: Model, initial, counts: np.ndarray, capacity: int, strict: bool):
     """Warn (or, ``strict``, refuse) when ``initial`` densities are not whole grains."""
     arr = np.asarray(initial)
     if arr.dtype.kind in "iu":

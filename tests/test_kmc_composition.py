@@ -116,7 +116,7 @@ def assert_same_law_as_tree(model, initial, times, capacity, replicas, seed, pro
 # ============================================================================ white-box runs
 def replicas_of(model, initial, capacity, times, replicas, seed, protocol=None, track=False):
     """``_Replica`` objects built exactly as ``simulate_kmc`` builds them (not yet run)."""
-    counts0 = kmc_module._initial_counts(model, initial, capacity)
+    counts0 = kmc_module.initial_counts(model, initial, capacity)
     tables = rate_tables(model, capacity)
     protocol = Protocol.resolve(protocol, model.x, model.n_species)
     obs = np.asarray(times, dtype=float)

@@ -86,7 +86,7 @@ from .._kernels import linear_noise as _taylor
 from ..activity_mobility import Function
 from ..master import _MasterSystem, solve_master
 from ..model import Model
-from ..whole_grains import _initial_counts
+from ..whole_grains import initial_counts
 from .mean_field import stationary_profile
 
 __all__ = ["LinearNoise", "linear_noise", "linear_noise_stationary"]
@@ -224,7 +224,7 @@ def linear_noise(
     steps_per_decade = _validate.integer("steps_per_decade", steps_per_decade, minimum=1)
     max_change = _validate.real("max_change", max_change, low=0.0, low_open=True, high=1.0)
     start = _time.perf_counter()
-    counts = _initial_counts(model, initial, capacity)
+    counts = initial_counts(model, initial, capacity)
     rho0 = counts / float(capacity)
     system = _Expansion(model)
 
