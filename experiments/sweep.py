@@ -61,6 +61,7 @@ def point_reducer(ctx: RunContext, sweep: Sweep):
             frame["replicas"] = kmc.metadata["replicas"]
         ctx.write_csv(f"points/{point['slug']}.observables.csv", observables)
         ctx.write_csv(f"points/{point['slug']}.csv", profiles)
+        ctx.write_dataset(f"points/{point['slug']}.nc", kmc)  # per-replica observables
 
     return reduce_point
 

@@ -35,6 +35,7 @@ from .observables import (
     segregation_index,
 )
 from .protocol import Protocol
+from .storage import Run, load, load_model, open_run, save
 from .theory.exact_law import StationaryLaw, stationary_law
 from .theory.linear_noise import LinearNoise, linear_noise, linear_noise_stationary
 from .theory.mean_field import stationary_profile, step_profile
@@ -54,6 +55,7 @@ __all__ = [
     "Model",
     "NegativeDensityWarning",
     "Protocol",
+    "Run",
     "Species",
     "StationaryLaw",
     "Trajectory",
@@ -80,9 +82,13 @@ __all__ = [
     "kww_law",
     "linear_noise",
     "linear_noise_stationary",
+    "load",
+    "load_model",
     "loglog_slope",
     "lowest_planes_density",
     "mass",
+    "open_run",
+    "save",
     "segregation_index",
     "simulate_kmc",
     "solve_continuum",

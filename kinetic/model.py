@@ -205,6 +205,81 @@ class Model:
         }
         return cls(n_planes, (grain,), "general", MappingProxyType(params))
 
+    @classmethod
+    def from_description(
+        cls, description: Mapping, *, functions: Mapping[str, Callable] | None = None
+    ) -> Model:
+        """The model that :meth:`describe` described (a result's ``metadata["model"]``).
+
+        Monodisperse and bidisperse models are rebuilt from their parameters.  A general
+        model's ``f`` and ``g`` are recorded by name and content digest only: pass them again
+        as ``functions={"f": f, "g": g}`` (with ``"df"``, ``"dg"``, ``"log_f"``, ``"log_g"``
+        where the original had them).  Functions whose digests differ from the recorded
+        ones are used with a :class:`UserWarning` saying so.
+
+        Raises
+        ------
+        ValueError
+            A general model without ``functions``, a hand-built model (its species are not
+            recorded in full), or a description the rebuilt model does not reproduce.
+        """
+        import warnings
+
+        if not isinstance(description, Mapping) or not isinstance(description.get("kind"), str):
+            raise ValueError(
+                "description must be a mapping with a 'kind' (Model.describe(), a result's "
+                f"metadata['model']), got {description!r}"
+            )
+        kind = description["kind"]
+        if kind == "monodisperse":
+            model = cls.monodisperse(
+                description["n_planes"], description["x"], description["alpha"],
+                description["d0"],
+            )  # fmt: skip
+        elif kind == "bidisperse":
+            x_small, x_big = description["x"]
+            model = cls.bidisperse(description["n_planes"], x_small, description["alpha"], x_big)
+        elif kind == "general":
+            if functions is None:
+                raise ValueError(
+                    f"functions: this general model's user functions f = {description.get('f')!r}"
+                    f" and g = {description.get('g')!r} are recorded by name and digest only; "
+                    "pass them again, functions={'f': f, 'g': g} (and 'df', 'dg', 'log_f', "
+                    "'log_g' where the original had them)"
+                )
+            allowed = {"f", "g", "df", "dg", "log_f", "log_g"}
+            unknown = set(functions) - allowed
+            if unknown or not {"f", "g"} <= set(functions):
+                raise ValueError(
+                    f"functions must have the keys 'f' and 'g' and only {sorted(allowed)}, got "
+                    f"{sorted(functions)}"
+                )
+            model = cls.general(description["n_planes"], description["x"], **functions)
+            rebuilt = model.describe()
+            for role in ("f", "g"):
+                recorded = description.get(f"{role}_digest")
+                if recorded is not None and rebuilt.get(f"{role}_digest") != recorded:
+                    warnings.warn(
+                        f"functions[{role!r}] differs from the {role} the model was recorded "
+                        f"with (digest {rebuilt.get(f'{role}_digest')} != {recorded}): the "
+                        "rebuilt model may not be the one the result was computed with",
+                        UserWarning,
+                        stacklevel=2,
+                    )
+            return model
+        else:
+            raise ValueError(
+                f"description: a {kind!r} model cannot be rebuilt from its description (its "
+                "species are not recorded in full); pass the model itself"
+            )
+        rebuilt, given = _plain_description(model.describe()), _plain_description(description)
+        if any(rebuilt.get(key) != value for key, value in given.items()):
+            raise ValueError(
+                f"description: the rebuilt {kind} model is described as {model.describe()}, "
+                f"not {dict(description)}"
+            )
+        return model
+
     # ---------------------------------------------------------------- structure
     @property
     def n_species(self) -> int:
@@ -473,3 +548,16 @@ def _check_user_function(fun: UserFunction, role: str, label: str = "") -> None:
             raise ValueError(
                 f"{name} must satisfy g(1) = 0 (a full plane accepts nothing) and g(0) > 0"
             )
+
+
+def _plain_description(description: Mapping) -> dict:
+    """A description with tuples as lists (a description read back from JSON has lists)."""
+
+    def plain(value):
+        if isinstance(value, Mapping):
+            return {k: plain(v) for k, v in value.items()}
+        if isinstance(value, list | tuple):
+            return [plain(v) for v in value]
+        return value
+
+    return plain(description)

@@ -10,6 +10,8 @@ import numpy as np
 import pandas as pd
 
 if TYPE_CHECKING:
+    import xarray as xr
+
     from .model import Model
 
 __all__ = ["Trajectory"]
@@ -192,6 +194,34 @@ class Trajectory:
             frame = pd.concat([frame, *per], ignore_index=True)
         return frame
 
+    def to_xarray(self) -> xr.Dataset:
+        """This trajectory as an :class:`xarray.Dataset` with named dimensions.
+
+        Dimensions ``time``, ``species``, ``plane`` (or ``X``, the positions in
+        :attr:`coordinates`), ``replica`` (KMC) and ``bond`` (bond-scaling factors); data
+        variables ``density``, ``sem``, ``replicas``, the tracers and the arrays of
+        :attr:`stats`, each with ``attrs["units"]``; attributes ``solver``, ``status``,
+        ``status_code``, ``model`` and ``settings`` (JSON), ``seed``, ``kinetic_version``.
+        :meth:`from_xarray` inverts it bit for bit (layout: :mod:`kinetic.labelled`).
+        """
+        from .labelled import to_xarray
+
+        return to_xarray(self)
+
+    @classmethod
+    def from_xarray(cls, dataset: xr.Dataset) -> Trajectory:
+        """The Trajectory a Dataset of :meth:`to_xarray` holds, bit for bit.
+
+        Raises ``ValueError`` for a Dataset that holds no trajectory."""
+        from .labelled import from_xarray
+
+        if dataset.attrs.get("kinetic_type") != "Trajectory":
+            raise ValueError(
+                "dataset must be one made by Trajectory.to_xarray (attrs['kinetic_type'] == "
+                f"'Trajectory'), got kinetic_type = {dataset.attrs.get('kinetic_type')!r}"
+            )
+        return from_xarray(dataset)
+
     def observables(
         self, model: Model | None = None, *, lowest: int = 10, replicas: bool = True
     ) -> pd.DataFrame:
@@ -282,13 +312,8 @@ def _model_from_metadata(metadata: Mapping) -> Model:
 
     described = metadata.get("model") if isinstance(metadata, Mapping) else None
     kind = described.get("kind") if isinstance(described, Mapping) else None
-    if kind == "monodisperse":
-        return Model.monodisperse(
-            described["n_planes"], described["x"], described["alpha"], described["d0"]
-        )
-    if kind == "bidisperse":
-        x_small, x_big = described["x"]
-        return Model.bidisperse(described["n_planes"], x_small, described["alpha"], x_big)
+    if kind in ("monodisperse", "bidisperse"):
+        return Model.from_description(described)
     raise ValueError(
         "model: pass the model the trajectory was computed with (its metadata describes "
         f"{'no model' if kind is None else f'a {kind} model, which it cannot rebuild'})"

@@ -21,6 +21,7 @@ import os
 import platform
 import subprocess
 import time
+import warnings
 from collections.abc import Callable, Mapping
 from pathlib import Path
 
@@ -368,17 +369,37 @@ class RunContext:
 
     def kmc(self, task: str, model, initial, times, **kwargs):
         """:func:`kinetic.simulate_kmc` for ``task``: seeded from the task name, checkpointed
-        to :meth:`checkpoint_path`, with the run's workers and progress setting."""
+        to :meth:`checkpoint_path`, with the run's workers and progress setting.
+
+        The ensemble (per-replica densities, tracers, bond factors) is written to
+        :meth:`dataset_path` (``ensembles/<task>.nc``, :func:`kinetic.save`) as soon as it
+        returns, and so is what a stopped run computed (the ``result`` of
+        :class:`kinetic.Cancelled` / :class:`kinetic.Interrupted`, NaN rows after the last
+        time reached) before the exception goes on."""
+        from .._ensemble import Cancelled, Interrupted
         from ..kmc import simulate_kmc
 
         self.begin()
         kwargs.setdefault("seed", self.seed_for(task))
         with self._in_task(task):
-            return simulate_kmc(
-                model, initial, times, workers=self.workers, progress=self.progress,
-                checkpoint=self.checkpoint_path(task),
-                checkpoint_interval=self.checkpoint_interval, **kwargs,
-            )  # fmt: skip
+            try:
+                run = simulate_kmc(
+                    model, initial, times, workers=self.workers, progress=self.progress,
+                    checkpoint=self.checkpoint_path(task),
+                    checkpoint_interval=self.checkpoint_interval, **kwargs,
+                )  # fmt: skip
+            except (Cancelled, Interrupted) as stopped:
+                if stopped.result is not None:
+                    try:
+                        self.write_dataset(self.dataset_path(task), stopped.result)
+                    except Exception as exc:  # the stop goes on; say what was not kept
+                        warnings.warn(
+                            f"{task}: the stopped ensemble was not written to "
+                            f"{self.dataset_path(task)}: {exc}", RuntimeWarning, stacklevel=2,
+                        )  # fmt: skip
+                raise
+            self.write_dataset(self.dataset_path(task), run)
+            return run
 
     # -------------------------------------------------------------- outputs
     def write_csv(self, name: str, frame: pd.DataFrame) -> Path:
@@ -388,6 +409,18 @@ class RunContext:
 
     def read_csv(self, name: str) -> pd.DataFrame:
         return pd.read_csv(self.outdir / name)
+
+    def dataset_path(self, task: str) -> str:
+        """Where :meth:`kmc` writes the ensemble of ``task``: ``ensembles/<task>.nc``
+        (relative to the output directory)."""
+        return f"ensembles/{self.checkpoint_path(task).stem}.nc"
+
+    def write_dataset(self, name: str, result) -> Path:
+        """Write ``result`` (a :class:`kinetic.Trajectory`, ...) to ``outdir/name`` as netCDF
+        (:func:`kinetic.save`, atomic); :func:`kinetic.open_run` reads it back."""
+        from ..storage import save
+
+        return save(result, self.outdir / name)
 
     def write_meta(self, **extra) -> Path:
         """Write ``meta.json``: config, seed, versions, machine, command line, git commit, the

@@ -1,0 +1,589 @@
+"""Results as labelled data: :class:`xarray.Dataset` views of every result type, and back.
+
+:func:`to_xarray` turns a :class:`~kinetic.Trajectory` (any solver), a
+:class:`~kinetic.LinearNoise` or a :class:`~kinetic.StationaryLaw` into a Dataset with named
+dimensions, coordinates, data variables (each with ``attrs["units"]`` and ``long_name``) and
+attributes; :func:`from_xarray` rebuilds the result from it exactly (the arrays with their
+dtypes and NaN rows, the status, the metadata, the statistics).  :func:`kinetic.save` writes
+such a Dataset to netCDF-4 and :func:`kinetic.load` reads it back.
+
+Trajectory layout
+-----------------
+Dimensions ``time``, ``species``, ``plane`` (the discrete solvers; coordinate ``plane`` =
+k = 0 at the bottom) or ``X`` (a trajectory with ``coordinates``: the continuum solver's cell
+centres, or :func:`kinetic.continuum_on_planes`' plane positions, with the plane index as the
+non-index coordinate ``plane``), ``replica`` (KMC), ``bond`` (the K - 1 bonds (k, k+1) of
+the bond-scaling factors).
+
+Data variables: ``density`` (time, species, plane), ``sem`` and ``replicas`` (replica, time,
+species, plane) where present, the tracers (``msd``, ``mean_height`` and their ``*_sem``:
+time, species), and every array of ``stats`` (``bond_factors`` (time, bond),
+``scaling_min``, ..., a sweep's ``replica_observables.<name>``).  Attributes: ``solver``,
+``status``, ``status_code``, ``model`` (the model's description, JSON), ``settings`` (the
+rest of the metadata, JSON), ``seed``/``seed_entropy`` (KMC), ``kinetic_version``, and the
+exact records the round trip reads (``kinetic_metadata``, ``kinetic_stats``,
+``kinetic_tracers``: JSON in which every array is the name of its data variable).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from typing import TYPE_CHECKING, Any, ClassVar
+
+import numpy as np
+
+if TYPE_CHECKING:
+    import xarray as xr
+
+    from .theory.exact_law import StationaryLaw
+    from .theory.linear_noise import LinearNoise
+    from .trajectory import Trajectory
+
+__all__ = ["from_xarray", "to_xarray"]
+
+#: attribute naming the result type a Dataset holds
+TYPE_ATTR = "kinetic_type"
+
+_DENSITY_UNITS = "1"  # grains per site: the fraction of a plane's capacity filled
+_DENSITY_NAME = "density: grains per site of the plane (fraction of its capacity)"
+_TIME_NAME = "observation time"
+_TIME_UNITS = {
+    # the model's time unit (docs/physics.md): one move attempt per grain
+    "discrete": "one move attempt per grain",
+}
+
+
+# ---------------------------------------------------------------------------- public API
+def to_xarray(result: Trajectory | LinearNoise | StationaryLaw) -> xr.Dataset:
+    """``result`` as an :class:`xarray.Dataset` (layout in the module docstring).
+
+    Parameters
+    ----------
+    result : Trajectory, LinearNoise or StationaryLaw
+
+    Returns
+    -------
+    xarray.Dataset
+        :func:`from_xarray` of it is ``result`` again, bit for bit.
+    """
+    from .theory.exact_law import StationaryLaw
+    from .theory.linear_noise import LinearNoise
+    from .trajectory import Trajectory
+
+    if isinstance(result, Trajectory):
+        return _trajectory_to_xarray(result)
+    if isinstance(result, LinearNoise):
+        return _linear_noise_to_xarray(result)
+    if isinstance(result, StationaryLaw):
+        return _stationary_law_to_xarray(result)
+    raise ValueError(
+        "result must be a kinetic.Trajectory, LinearNoise or StationaryLaw, got "
+        f"{type(result).__name__}"
+    )
+
+
+def from_xarray(dataset: xr.Dataset) -> Trajectory | LinearNoise | StationaryLaw:
+    """The result a Dataset of :func:`to_xarray` holds (its ``attrs["kinetic_type"]``)."""
+    kind = dataset.attrs.get(TYPE_ATTR)
+    readers = {
+        "Trajectory": _trajectory_from_xarray,
+        "LinearNoise": _linear_noise_from_xarray,
+        "StationaryLaw": _stationary_law_from_xarray,
+    }
+    if kind not in readers:
+        raise ValueError(
+            f"dataset: attrs[{TYPE_ATTR!r}] must be one of {sorted(readers)} (a Dataset made by "
+            f"kinetic.to_xarray or Trajectory.to_xarray), got {kind!r}"
+        )
+    return readers[kind](dataset)
+
+
+# ---------------------------------------------------------------------------- Trajectory
+def _trajectory_to_xarray(traj: Trajectory) -> xr.Dataset:
+    import xarray as xr
+
+    from . import __version__
+
+    density = np.asarray(traj.density)
+    n_times, n_species, n_planes = density.shape
+    metadata = dict(traj.metadata) if isinstance(traj.metadata, Mapping) else {}
+    solver = metadata.get("solver")
+    plane_dim = "plane" if traj.coordinates is None else "X"
+    grid = ("time", "species", plane_dim)
+    coords: dict[str, Any] = {
+        "time": ("time", np.asarray(traj.times), _time_attrs(solver)),
+        "species": (
+            "species",
+            np.array(list(traj.species), dtype=object),
+            {
+                "long_name": "grain species",
+            },
+        ),
+        "plane": (
+            plane_dim,
+            np.arange(n_planes, dtype=np.int64),
+            {
+                "long_name": "plane index k (0 = bottom)",
+                "units": "1",
+            },
+        ),
+    }
+    if traj.coordinates is not None:
+        coords["X"] = (
+            "X",
+            np.asarray(traj.coordinates),
+            {
+                "long_name": "position X = eps k of the cell or plane centre (0 <= X <= height)",
+                "units": "1",
+            },
+        )
+    data: dict[str, Any] = {"density": (grid, density, _density_attrs(solver))}
+    if traj.sem is not None:
+        data["sem"] = (
+            grid,
+            np.asarray(traj.sem),
+            {
+                "long_name": "standard error of the ensemble mean density",
+                "units": _DENSITY_UNITS,
+            },
+        )
+    if traj.replicas is not None:
+        data["replicas"] = (
+            ("replica", *grid),
+            np.asarray(traj.replicas),
+            {
+                "long_name": f"{_DENSITY_NAME}, per replica",
+                "units": _DENSITY_UNITS,
+            },
+        )
+    sizes = {"time": n_times, "species": n_species, plane_dim: n_planes}
+    sizes["bond"] = n_planes - 1
+    if traj.replicas is not None:
+        sizes["replica"] = int(np.shape(traj.replicas)[0])
+    arrays = _Arrays(data, sizes, plane_dim)
+    tracers = None if traj.tracers is None else _encode(dict(traj.tracers), "", arrays, "tracer")
+    stats = _encode(dict(traj.stats), "", arrays, "stats")
+    meta = _encode(metadata, "metadata.", arrays, "metadata")
+    attrs: dict[str, Any] = {
+        TYPE_ATTR: "Trajectory",
+        "title": f"kinetic {solver or 'solver'} result",
+        "solver": str(solver) if solver is not None else "unknown",
+        "status": traj.status,
+        "status_code": int(traj.status_code),
+        "observed": int(traj.observed),
+    }
+    if "model" in metadata:
+        attrs["model"] = _json(_plain(metadata["model"]))
+    attrs["settings"] = _json(_plain({k: v for k, v in metadata.items() if k != "model"}))
+    attrs.update(_seed_attrs(metadata))
+    attrs["kinetic_version"] = __version__
+    attrs["kinetic_metadata"] = _json(meta)
+    attrs["kinetic_stats"] = _json(stats)
+    if tracers is not None:
+        attrs["kinetic_tracers"] = _json(tracers)
+    used = {dim for dims, *_ in data.values() for dim in dims}
+    if "bond" in used:
+        coords["bond"] = (
+            "bond",
+            np.arange(n_planes - 1, dtype=np.int64),
+            {
+                "long_name": "bond (k, k+1), by its lower plane k",
+                "units": "1",
+            },
+        )
+    if "replica" in used and "replica" not in coords:
+        coords["replica"] = ("replica", np.arange(sizes["replica"], dtype=np.int64))
+    return xr.Dataset(data, coords=coords, attrs=attrs)
+
+
+def _trajectory_from_xarray(ds: xr.Dataset) -> Trajectory:
+    from .trajectory import Trajectory
+
+    plane_dim = "X" if "X" in ds.dims else "plane"
+    grid = ("time", "species", plane_dim)
+    sem = _values(ds["sem"].transpose(*grid)) if "sem" in ds else None
+    replicas = _values(ds["replicas"].transpose("replica", *grid)) if "replicas" in ds else None
+    tracers = None
+    if "kinetic_tracers" in ds.attrs:
+        tracers = _decode(json.loads(ds.attrs["kinetic_tracers"]), ds)
+    return Trajectory(
+        times=_values(ds["time"]),
+        density=_values(ds["density"].transpose(*grid)),
+        species=tuple(str(name) for name in ds["species"].values),
+        status=str(ds.attrs["status"]),
+        metadata=_decode(json.loads(ds.attrs.get("kinetic_metadata", "{}")), ds),
+        sem=sem,
+        replicas=replicas,
+        stats=_decode(json.loads(ds.attrs.get("kinetic_stats", "{}")), ds),
+        tracers=tracers,
+        coordinates=_values(ds["X"]) if plane_dim == "X" else None,
+        status_code=int(ds.attrs["status_code"]),
+    )
+
+
+# ---------------------------------------------------------------------------- LinearNoise
+def _linear_noise_to_xarray(theory: LinearNoise) -> xr.Dataset:
+    import xarray as xr
+
+    from . import __version__
+
+    n_times, n_species, n_planes = np.shape(theory.mean_field)
+    grid = ("time", "species", "plane")
+    cov = np.asarray(theory.covariance).reshape(n_times, n_species, n_planes, n_species, n_planes)
+    species = np.array(list(theory.species), dtype=object)
+    coords = {
+        "time": ("time", np.asarray(theory.times), _time_attrs("master")),
+        "species": ("species", species, {"long_name": "grain species"}),
+        "plane": (
+            "plane",
+            np.arange(n_planes, dtype=np.int64),
+            {
+                "long_name": "plane index k (0 = bottom)",
+                "units": "1",
+            },
+        ),
+        "species_2": (
+            "species_2",
+            species,
+            {"long_name": "grain species j of Cov(rho^i_k, rho^j_l)"},
+        ),
+        "plane_2": (
+            "plane_2",
+            np.arange(n_planes, dtype=np.int64),
+            {
+                "long_name": "plane index l of Cov(rho^i_k, rho^j_l)",
+                "units": "1",
+            },
+        ),
+    }
+    data: dict[str, Any] = {
+        "mean_field": (
+            grid,
+            np.asarray(theory.mean_field),
+            {
+                "long_name": "mean-field density phi (the L -> infinity mean)",
+                "units": "1",
+            },
+        ),
+        "correction": (
+            grid,
+            np.asarray(theory.correction),
+            {
+                "long_name": "1/L correction of the mean, eps / L",
+                "units": "1",
+            },
+        ),
+        "covariance": (
+            ("time", "species", "plane", "species_2", "plane_2"),
+            cov,
+            {
+                "long_name": "covariance of the densities Sigma / L, Cov(rho^i_k, rho^j_l)",
+                "units": "1",
+            },
+        ),
+    }
+    arrays = _Arrays(data, {"time": n_times, "species": n_species, "plane": n_planes}, "plane")
+    stats = _encode(dict(theory.stats), "", arrays, "stats")
+    attrs = {
+        TYPE_ATTR: "LinearNoise",
+        "title": "kinetic linear-noise (system-size) expansion",
+        "capacity": int(theory.capacity),
+        "kinetic_version": __version__,
+        "kinetic_stats": _json(stats),
+    }
+    return xr.Dataset(data, coords=coords, attrs=attrs)
+
+
+def _linear_noise_from_xarray(ds: xr.Dataset) -> LinearNoise:
+    from .theory.linear_noise import LinearNoise
+
+    grid = ("time", "species", "plane")
+    cov = _values(ds["covariance"].transpose("time", "species", "plane", "species_2", "plane_2"))
+    n_times, n_species, n_planes = cov.shape[:3]
+    return LinearNoise(
+        times=_values(ds["time"]),
+        mean_field=_values(ds["mean_field"].transpose(*grid)),
+        correction=_values(ds["correction"].transpose(*grid)),
+        covariance=cov.reshape(n_times, n_species * n_planes, n_species * n_planes),
+        capacity=int(ds.attrs["capacity"]),
+        species=tuple(str(name) for name in ds["species"].values),
+        stats=_decode(json.loads(ds.attrs.get("kinetic_stats", "{}")), ds),
+    )
+
+
+# ---------------------------------------------------------------------------- StationaryLaw
+def _stationary_law_to_xarray(law: StationaryLaw) -> xr.Dataset:
+    import xarray as xr
+
+    from . import __version__
+
+    n_planes = np.shape(law.mean)[1]
+    coords: dict[str, Any] = {
+        "plane": (
+            "plane",
+            np.arange(n_planes, dtype=np.int64),
+            {
+                "long_name": "plane index k (0 = bottom)",
+                "units": "1",
+            },
+        ),
+        "bond": (
+            "bond",
+            np.arange(n_planes - 1, dtype=np.int64),
+            {
+                "long_name": "bond (k, k+1), by its lower plane k",
+                "units": "1",
+            },
+        ),
+    }
+    data: dict[str, Any] = {
+        "mean": (
+            ("species", "plane"),
+            np.asarray(law.mean),
+            {
+                "long_name": "mean density E[n_k] / L",
+                "units": "1",
+            },
+        ),
+        "var": (
+            ("species", "plane"),
+            np.asarray(law.var),
+            {
+                "long_name": "variance of the density Var[n_k] / L^2",
+                "units": "1",
+            },
+        ),
+        "neighbour_cov": (
+            ("species", "bond"),
+            np.asarray(law.neighbour_cov),
+            {
+                "long_name": "covariance of neighbouring planes Cov[n_k, n_k+1] / L^2",
+                "units": "1",
+            },
+        ),
+    }
+    if law.occupancy is not None:
+        occupancy = np.asarray(law.occupancy)
+        data["occupancy"] = (
+            ("species", "plane", "grains_in_plane"),
+            occupancy,
+            {
+                "long_name": "probability P(n_k = n) of n grains in plane k",
+                "units": "1",
+            },
+        )
+        coords["grains_in_plane"] = (
+            "grains_in_plane",
+            np.arange(occupancy.shape[-1], dtype=np.int64),
+            {"long_name": "grains n in the plane", "units": "grains"},
+        )
+    attrs = {
+        TYPE_ATTR: "StationaryLaw",
+        "title": f"kinetic stationary law of the chain ({law.ensemble})",
+        "grains": int(law.grains),
+        "capacity": int(law.capacity),
+        "ensemble": str(law.ensemble),
+        "log_fugacity": float(law.log_fugacity),
+        "kinetic_version": __version__,
+    }
+    return xr.Dataset(data, coords=coords, attrs=attrs)
+
+
+def _stationary_law_from_xarray(ds: xr.Dataset) -> StationaryLaw:
+    from .theory.exact_law import StationaryLaw
+
+    occupancy = None
+    if "occupancy" in ds:
+        occupancy = _values(ds["occupancy"].transpose("species", "plane", "grains_in_plane"))
+    return StationaryLaw(
+        mean=_values(ds["mean"].transpose("species", "plane")),
+        var=_values(ds["var"].transpose("species", "plane")),
+        neighbour_cov=_values(ds["neighbour_cov"].transpose("species", "bond")),
+        occupancy=occupancy,
+        grains=int(ds.attrs["grains"]),
+        capacity=int(ds.attrs["capacity"]),
+        ensemble=str(ds.attrs["ensemble"]),
+        log_fugacity=float(ds.attrs["log_fugacity"]),
+    )
+
+
+# ---------------------------------------------------------------------------- helpers
+def _time_attrs(solver: str | None) -> dict:
+    if solver == "continuum":
+        units = "the PDE's time tau = eps^2 t / 2, or t with eps given (metadata tau_scale)"
+    else:
+        units = _TIME_UNITS["discrete"]
+    return {"long_name": _TIME_NAME, "units": units}
+
+
+def _density_attrs(solver: str | None) -> dict:
+    name = _DENSITY_NAME
+    if solver == "kmc":
+        name = f"{name}, ensemble mean"
+    elif solver == "continuum":
+        name = "continuum density u(X) (fraction of a plane's capacity)"
+    return {"long_name": name, "units": _DENSITY_UNITS}
+
+
+def _values(variable) -> np.ndarray:
+    """A variable's values as a fresh, writable NumPy array."""
+    return np.array(variable.values)
+
+
+def _json(value) -> str:
+    return json.dumps(value, allow_nan=True)
+
+
+def _plain(value):
+    """``value`` in JSON types, for the human-readable attributes (arrays as lists)."""
+    if isinstance(value, Mapping):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if value is None or isinstance(value, bool | int | float | str):
+        return value
+    return repr(value)
+
+
+def _seed_attrs(metadata: Mapping) -> dict:
+    out = {}
+    seed = metadata.get("seed")
+    if isinstance(seed, int | np.integer) and not isinstance(seed, bool):
+        out["seed"] = int(seed) if -(2**63) <= int(seed) < 2**63 else str(seed)
+    if metadata.get("seed_entropy") is not None:
+        out["seed_entropy"] = str(metadata["seed_entropy"])
+    return out
+
+
+class _Arrays:
+    """Collects the arrays of a nested record as data variables with labelled dimensions."""
+
+    #: dimensions of the arrays the solvers put in ``stats`` (others are matched by shape)
+    KNOWN: ClassVar[dict[str, tuple[str, ...]]] = {
+        "bond_factors": ("time", "bond"),
+        "scaling_min": ("time",),
+        "scaling_median": ("time",),
+        "scaled_bonds": ("time",),
+    }
+    #: layouts tried in turn for an array whose dimensions are not known
+    LAYOUTS = (
+        ("time",),
+        ("time", "species"),
+        ("time", "species", "PLANE"),
+        ("time", "bond"),
+        ("replica", "time"),
+        ("replica", "time", "species"),
+        ("replica", "time", "species", "PLANE"),
+    )
+
+    def __init__(self, data: dict, sizes: dict, plane_dim: str):
+        self.data, self.sizes, self.plane_dim = data, sizes, plane_dim
+
+    def add(self, path: str, array: np.ndarray, role: str) -> str:
+        name = path
+        if name in self.data or name in self.sizes or name in ("time", "species", "plane", "X"):
+            name = f"{role}.{path}"
+        if name in self.data:
+            raise ValueError(f"{role}: two arrays would be stored as {name!r}")
+        dims = self._dims(path, array.shape)
+        attrs = {"long_name": f"{role} {path}", "kinetic_role": role}
+        if role == "tracer":
+            attrs.update(_TRACER_ATTRS.get(path, {}))
+        self.data[name] = (dims, array, attrs)
+        return name
+
+    def _dims(self, path: str, shape: tuple) -> tuple[str, ...]:
+        leaf = path.rsplit(".", 1)[-1]
+        candidates = []
+        if leaf in self.KNOWN:
+            candidates.append(self.KNOWN[leaf])
+        candidates += [
+            tuple(self.plane_dim if d == "PLANE" else d for d in layout) for layout in self.LAYOUTS
+        ]
+        for dims in candidates:
+            if len(dims) == len(shape) and all(
+                self.sizes.get(d, n if d == "replica" else -1) == n
+                for d, n in zip(dims, shape, strict=True)
+            ):
+                if "replica" in dims:
+                    self.sizes.setdefault("replica", shape[dims.index("replica")])
+                return dims
+        return tuple(f"{path}_dim{i}" for i in range(len(shape)))
+
+
+_TRACER_ATTRS = {
+    "msd": {"long_name": "mean square displacement of the tracked grains", "units": "planes^2"},
+    "msd_sem": {"long_name": "standard error of msd", "units": "planes^2"},
+    "mean_height": {"long_name": "mean plane index of the tracked grains", "units": "planes"},
+    "mean_height_sem": {"long_name": "standard error of mean_height", "units": "planes"},
+}
+
+# tags of the exact JSON records: an array stored as a data variable, a NumPy scalar, a tuple
+_ARRAY, _SCALAR, _TUPLE, _DICT = "__array__", "__numpy_scalar__", "__tuple__", "__dict__"
+
+
+def _encode(value, path: str, arrays: _Arrays, role: str):
+    """``value`` as JSON with its arrays moved into ``arrays`` (exactly invertible)."""
+    if isinstance(value, np.ndarray):
+        if value.dtype.kind not in "biuf":
+            raise ValueError(
+                f"{role} {path.removeprefix(f'{role}.')!r}: arrays of dtype {value.dtype} cannot "
+                "be saved (numeric and bool arrays can)"
+            )
+        return {_ARRAY: arrays.add(path, value, role)}
+    if isinstance(value, np.generic):
+        if value.dtype.kind not in "biuf":
+            raise ValueError(f"{role} {path!r}: a {value.dtype} scalar cannot be saved")
+        return {_SCALAR: [value.dtype.str, _json_number(value.item())]}
+    if isinstance(value, Mapping):
+        keys = list(value)
+        if all(isinstance(k, str) for k in keys) and not any(k.startswith("__") for k in keys):
+            sep = "." if path and not path.endswith(".") else ""
+            return {k: _encode(v, f"{path}{sep}{k}", arrays, role) for k, v in value.items()}
+        return {
+            _DICT: [
+                [_encode(k, f"{path}[key]", arrays, role), _encode(v, f"{path}.{k}", arrays, role)]
+                for k, v in value.items()
+            ]
+        }
+    if isinstance(value, tuple):
+        return {_TUPLE: [_encode(v, f"{path}.{i}", arrays, role) for i, v in enumerate(value)]}
+    if isinstance(value, list):
+        return [_encode(v, f"{path}.{i}", arrays, role) for i, v in enumerate(value)]
+    if value is None or isinstance(value, bool | int | str):
+        return value
+    if isinstance(value, float):
+        return _json_number(value)
+    raise ValueError(
+        f"{role} {path.removeprefix(f'{role}.')!r}: a value of type {type(value).__name__} "
+        "cannot be saved (allowed: numbers, strings, None, lists, tuples, dicts and numeric "
+        "NumPy arrays)"
+    )
+
+
+def _json_number(value):
+    """Floats as JSON numbers (NaN and infinities as the tokens Python's json reads back)."""
+    return float(value) if isinstance(value, float) and not math.isfinite(value) else value
+
+
+def _decode(value, ds: xr.Dataset):
+    if isinstance(value, dict):
+        if set(value) == {_ARRAY}:
+            return _values(ds[value[_ARRAY]])
+        if set(value) == {_SCALAR}:
+            dtype, number = value[_SCALAR]
+            return np.array(number, dtype=np.dtype(dtype))[()]
+        if set(value) == {_TUPLE}:
+            return tuple(_decode(v, ds) for v in value[_TUPLE])
+        if set(value) == {_DICT}:
+            return {_decode(k, ds): _decode(v, ds) for k, v in value[_DICT]}
+        return {k: _decode(v, ds) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_decode(v, ds) for v in value]
+    return value
