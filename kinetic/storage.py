@@ -136,6 +136,8 @@ class _Lazy(Mapping):
         self._files, self._reader, self._cache = dict(files), reader, {}
 
     def __getitem__(self, key: str):
+        if key not in self._files:
+            raise KeyError(f"{key!r}: no such file in the run; it has {', '.join(self._files)}")
         if key not in self._cache:
             self._cache[key] = self._reader(self._files[key])
         return self._cache[key]

@@ -1,0 +1,120 @@
+"""Studies keep their ensembles (issue 21, part 3): every study that runs KMC writes each
+ensemble as netCDF beside its CSVs, and ``kinetic.open_run`` returns the frames, meta.json and
+datasets of a finished or an interrupted run."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+import kinetic
+from kinetic import Trajectory
+from kinetic.workflow.cli import main
+
+KMC_STUDIES = ["annealing", "compaction", "kmc_vs_ode", "lyapunov", "segregation", "sweep"]
+
+
+def _dataset_name(study: str, task: str) -> str:
+    return f"points/{task.removeprefix('point:')}" if study == "sweep" else f"ensembles/{task}"
+
+
+@pytest.mark.parametrize("study", KMC_STUDIES)
+def test_every_kmc_task_of_a_study_keeps_its_ensemble(smoke_run, study):
+    run = kinetic.open_run(smoke_run(study))
+    assert run.complete and run.meta["study"] == study
+    # the KMC tasks are those whose record counts events
+    kmc_tasks = {task: rec for task, rec in run.meta["tasks"].items() if "events" in rec}
+    assert kmc_tasks, "the study ran no KMC"
+    for task, record in kmc_tasks.items():
+        name = _dataset_name(study, task)
+        assert name in run.datasets, (name, list(run.datasets))
+        ensemble = run.trajectory(name)
+        assert ensemble.metadata["solver"] == "kmc"
+        assert ensemble.status == record.get("status", "success")  # a budget stop is kept too
+        assert ensemble.stats["events"] == record["events"]  # the task's own ensemble
+        dataset = run.datasets[name]
+        if study == "sweep":  # the sweep keeps per-replica observables, not densities
+            assert any(v.startswith("replica_observables.") for v in dataset.data_vars)
+        else:
+            assert dataset.sizes["replica"] == ensemble.metadata["replicas"]
+            np.testing.assert_array_equal(
+                dataset["replicas"].mean("replica").values, ensemble.density
+            )  # NaN rows of a budget stop included
+    for name in run.frames:  # every CSV is there too
+        assert len(run.frames[name].columns) > 0
+
+
+def test_the_ensemble_is_the_one_the_csvs_were_made_from(smoke_run):
+    run = kinetic.open_run(smoke_run("kmc_vs_ode"))
+    profiles = run.frames["profiles"]
+    for capacity in profiles["capacity"].unique():
+        ens = run.datasets[f"ensembles/kmc_L{capacity}"]
+        rows = profiles[profiles["capacity"] == capacity]
+        # the ensemble mean at each CSV row's (time, species, plane)
+        picked = ens["density"].to_numpy()[
+            np.searchsorted(ens["time"].values, rows["time"].to_numpy()),
+            [list(ens["species"].values).index(s) for s in rows["species"]],
+            rows["plane"].to_numpy(),
+        ]
+        assert picked.size == len(rows) > 0
+        np.testing.assert_allclose(picked, rows["mean"].to_numpy(), rtol=1e-14, atol=0.0)
+
+
+def test_open_run_reads_what_a_killed_run_left(tmp_path, smoke_run):
+    """A run killed before it wrote meta.json: the CSVs and datasets it finished are read."""
+    out = tmp_path / "run"
+    shutil.copytree(smoke_run("kmc_vs_ode"), out)
+    (out / "meta.json").unlink()
+    (out / "ensembles" / "kmc_L400.nc").unlink()
+    run = kinetic.open_run(out)
+    assert run.meta is None and not run.complete and run.progress["tasks"]
+    assert "ensembles/kmc_L400" not in run.datasets and "ensembles/kmc_L25" in run.datasets
+    with pytest.raises(KeyError, match="ensembles/kmc_L25"):  # the message lists what exists
+        run.datasets["ensembles/kmc_L400"]
+
+
+def test_open_run_refuses_a_missing_directory(tmp_path):
+    with pytest.raises(ValueError, match="path: no directory"):
+        kinetic.open_run(tmp_path / "nothing")
+
+
+# the interrupted run of test_cli: SIGINT once the first kernel call has started
+INTERRUPTIBLE = (
+    'study = "kmc_vs_ode"\nseed = 3\n[model]\nn_planes = 24\nx = 0.5\n'
+    "[initial]\ndensity = 0.5\nfill = 0.5\n[times]\nvalues = [1.0, 30.0, 300.0]\n"
+    "[kmc]\ncapacities = [2000, 50]\nreplicas = 2\n"
+)
+
+
+def test_an_interrupted_run_keeps_what_its_ensemble_computed(tmp_path, monkeypatch, capsys):
+    from helpers import kernel_started, sigint_main_thread_when
+
+    config = tmp_path / "run.toml"
+    config.write_text(INTERRUPTIBLE)
+    out = tmp_path / "out"
+    quick = ["-o", str(out), "--no-progress", "--no-plot", "--workers", "2"]
+    sender = sigint_main_thread_when(kernel_started(monkeypatch))
+    assert main(["run", str(config), *quick]) == 130
+    assert sender.sent_at is not None
+    monkeypatch.undo()
+    capsys.readouterr()
+
+    run = kinetic.open_run(out)
+    assert not run.complete and run.meta["sessions"][-1]["outcome"] == "interrupted"
+    assert list(run.datasets) == ["ensembles/kmc_L2000"]
+    stopped = run.trajectory("ensembles/kmc_L2000")
+    assert stopped.status_code == Trajectory.STATUS_CANCELLED
+    assert stopped.observed < stopped.times.size
+    assert np.isnan(stopped.replicas[:, stopped.observed :]).all()
+    assert run.datasets["ensembles/kmc_L2000"].attrs["status_code"] == 2
+
+    assert main(["run", str(config), *quick, "--resume"]) == 0
+    capsys.readouterr()
+    done = kinetic.open_run(out)
+    assert done.complete and sorted(done.datasets) == ["ensembles/kmc_L2000", "ensembles/kmc_L50"]
+    finished = done.trajectory("ensembles/kmc_L2000")
+    assert finished.success and np.isfinite(finished.replicas).all()
+    assert json.loads((out / "meta.json").read_text())["complete"]
