@@ -493,8 +493,7 @@ class _Arrays:
             raise ValueError(f"{role}: two arrays would be stored as {name!r}")
         dims = self._dims(path, array.shape)
         attrs = {"long_name": f"{role} {path}", "kinetic_role": role}
-        if role == "tracer":
-            attrs.update(_TRACER_ATTRS.get(path, {}))
+        attrs.update(_KNOWN_ATTRS.get(path, {}))
         self.data[name] = (dims, array, attrs)
         return name
 
@@ -517,7 +516,23 @@ class _Arrays:
         return tuple(f"{path}_dim{i}" for i in range(len(shape)))
 
 
-_TRACER_ATTRS = {
+_KNOWN_ATTRS = {
+    "bond_factors": {
+        "long_name": "bond-scaling factor of each bond (ensemble median)",
+        "units": "1",
+    },
+    "scaling_min": {"long_name": "smallest bond-scaling factor", "units": "1"},
+    "scaling_median": {"long_name": "median bond-scaling factor", "units": "1"},
+    "scaled_bonds": {"long_name": "bonds scaled (factor < 1), replica mean", "units": "bonds"},
+    "replica_observables.bulk_density": {"long_name": "bulk density per replica", "units": "1"},
+    "replica_observables.centre_of_mass": {
+        "long_name": "centre of mass per replica and species",
+        "units": "planes",
+    },
+    "replica_observables.segregation_index": {
+        "long_name": "segregation index per replica",
+        "units": "1",
+    },
     "msd": {"long_name": "mean square displacement of the tracked grains", "units": "planes^2"},
     "msd_sem": {"long_name": "standard error of msd", "units": "planes^2"},
     "mean_height": {"long_name": "mean plane index of the tracked grains", "units": "planes"},

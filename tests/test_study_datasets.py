@@ -5,6 +5,7 @@ datasets of a finished or an interrupted run."""
 from __future__ import annotations
 
 import json
+import re
 import shutil
 
 import numpy as np
@@ -118,3 +119,38 @@ def test_an_interrupted_run_keeps_what_its_ensemble_computed(tmp_path, monkeypat
     finished = done.trajectory("ensembles/kmc_L2000")
     assert finished.success and np.isfinite(finished.replicas).all()
     assert json.loads((out / "meta.json").read_text())["complete"]
+
+
+def test_the_readme_analysis_of_a_run_runs(smoke_run):
+    """The README's three-line analysis with ``kinetic.open_run``, on the smoke run."""
+    import re
+    from pathlib import Path
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    lines = re.findall(r"^    (run = kinetic\.open_run.*\n(?:    .*\n){2})", readme, re.M)
+    assert len(lines) == 1, "the README's open_run example is gone"
+    code = re.sub(r"^    ", "", lines[0], flags=re.M).replace(
+        '"out/kmc_vs_ode"', repr(str(smoke_run("kmc_vs_ode")))
+    )
+    namespace = {"kinetic": kinetic}
+    exec(compile(code, "README open_run example", "exec"), namespace)
+    ens = namespace["ens"]
+    assert ens.sizes["replica"] >= 2 and "replicas" in ens
+
+
+@pytest.mark.parametrize("study", KMC_STUDIES)
+def test_the_study_page_names_its_netcdf_files(smoke_run, study):
+    """Every netCDF file of the smoke run matches a file pattern the study's page names in
+    backticks (``ensembles/kmc_L<capacity>.nc``: ``<...>`` stands for any name part)."""
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "studies" / f"{study}.md").read_text()
+    patterns = [
+        re.compile("".join("[^/]+" if p.startswith("<") else re.escape(p)
+                           for p in re.split(r"(<[^>]+>)", name)))
+        for name in re.findall(r"`([\w/<>.=-]+\.nc)`", text)
+    ]  # fmt: skip
+    run = kinetic.open_run(smoke_run(study))
+    assert run.datasets
+    for name in run.datasets:
+        assert any(p.fullmatch(f"{name}.nc") for p in patterns), f"{study}.md: {name}.nc"
