@@ -84,8 +84,22 @@ def to_xarray(result: Trajectory | LinearNoise | StationaryLaw) -> xr.Dataset:
     )
 
 
-def from_xarray(dataset: xr.Dataset) -> Trajectory | LinearNoise | StationaryLaw:
-    """The result a Dataset of :func:`to_xarray` holds (its ``attrs["kinetic_type"]``)."""
+def from_xarray(
+    dataset: xr.Dataset, *, expect: type | None = None
+) -> Trajectory | LinearNoise | StationaryLaw:
+    """The result a Dataset of :func:`to_xarray` holds (its ``attrs["kinetic_type"]``).
+
+    Parameters
+    ----------
+    dataset : xarray.Dataset
+    expect : type, optional
+        The result type the caller needs (``Trajectory.from_xarray`` passes its class): a
+        Dataset of another type raises ``ValueError``.
+    """
+    import xarray as xr
+
+    if not isinstance(dataset, xr.Dataset):
+        raise ValueError(f"dataset must be an xarray.Dataset, got {type(dataset).__name__}")
     kind = dataset.attrs.get(TYPE_ATTR)
     readers = {
         "Trajectory": _trajectory_from_xarray,
@@ -95,7 +109,12 @@ def from_xarray(dataset: xr.Dataset) -> Trajectory | LinearNoise | StationaryLaw
     if kind not in readers:
         raise ValueError(
             f"dataset: attrs[{TYPE_ATTR!r}] must be one of {sorted(readers)} (a Dataset made by "
-            f"kinetic.to_xarray or Trajectory.to_xarray), got {kind!r}"
+            f"kinetic.labelled.to_xarray or a result's to_xarray()), got {kind!r}"
+        )
+    if expect is not None and kind != expect.__name__:
+        raise ValueError(
+            f"dataset holds a {kind} ({expect.__name__}.from_xarray needs a Dataset made by "
+            f"{expect.__name__}.to_xarray); read it with kinetic.labelled.from_xarray"
         )
     return readers[kind](dataset)
 

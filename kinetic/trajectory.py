@@ -215,12 +215,7 @@ class Trajectory:
         Raises ``ValueError`` for a Dataset that holds no trajectory."""
         from .labelled import from_xarray
 
-        if dataset.attrs.get("kinetic_type") != "Trajectory":
-            raise ValueError(
-                "dataset must be one made by Trajectory.to_xarray (attrs['kinetic_type'] == "
-                f"'Trajectory'), got kinetic_type = {dataset.attrs.get('kinetic_type')!r}"
-            )
-        return from_xarray(dataset)
+        return from_xarray(dataset, expect=cls)
 
     def observables(
         self, model: Model | None = None, *, lowest: int = 10, replicas: bool = True

@@ -233,8 +233,10 @@ def test_bad_input_names_the_parameter(tmp_path):
     other.to_netcdf(tmp_path / "other.nc", engine="h5netcdf")
     with pytest.raises(ValueError, match="kinetic_type"):
         kinetic.load(tmp_path / "other.nc")
-    with pytest.raises(ValueError, match=r"Trajectory\.to_xarray"):
-        Trajectory.from_xarray(kinetic.labelled.to_xarray(RESULTS["stationary_law"]))
+    with pytest.raises(ValueError, match=r"holds a StationaryLaw \(Trajectory\.from_xarray"):
+        Trajectory.from_xarray(RESULTS["stationary_law"].to_xarray())
+    with pytest.raises(ValueError, match=r"dataset must be an xarray\.Dataset"):
+        Trajectory.from_xarray({"density": 1})
     bad = Trajectory(np.zeros(1), np.zeros((1, 1, 2)), ("a",), metadata={"x": object()})
     with pytest.raises(ValueError, match="metadata 'x'"):
         kinetic.save(bad, tmp_path / "bad.nc")
@@ -298,7 +300,8 @@ def test_load_model_rebuilds_built_in_models_and_asks_for_user_functions(tmp_pat
         kinetic.load_model({**hand.describe()})
 
 
-def test_results_of_theory_keep_their_type(tmp_path):
-    for name in ("linear_noise", "stationary_law"):
-        back = kinetic.load(kinetic.save(RESULTS[name], tmp_path / f"{name}.nc"))
-        assert isinstance(back, LinearNoise | StationaryLaw)
+@pytest.mark.parametrize("name", ["linear_noise", "stationary_law"])
+def test_results_of_theory_convert_through_their_own_methods(name):
+    result = RESULTS[name]
+    assert_same_result(result, type(result).from_xarray(result.to_xarray()))
+    assert isinstance(result, LinearNoise | StationaryLaw)

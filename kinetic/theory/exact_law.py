@@ -85,6 +85,22 @@ class StationaryLaw:
         with np.errstate(divide="ignore", invalid="ignore"):
             return self.neighbour_cov / np.sqrt(self.var[:, :-1] * self.var[:, 1:])
 
+    def to_xarray(self):
+        """An :class:`xarray.Dataset`: ``mean``, ``var`` (species, plane), ``neighbour_cov``
+        (species, bond), ``occupancy`` (species, plane, grains_in_plane) where computed;
+        :func:`kinetic.save` writes it, :meth:`from_xarray` inverts it
+        (:mod:`kinetic.labelled`)."""
+        from ..labelled import to_xarray
+
+        return to_xarray(self)
+
+    @classmethod
+    def from_xarray(cls, dataset) -> StationaryLaw:
+        """The StationaryLaw a Dataset of :meth:`to_xarray` holds, bit for bit."""
+        from ..labelled import from_xarray
+
+        return from_xarray(dataset, expect=cls)
+
 
 def stationary_law(
     model: Model,

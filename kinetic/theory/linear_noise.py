@@ -140,6 +140,21 @@ class LinearNoise:
         """Standard deviations of the densities, shape (n_times, n_species, n_planes)."""
         return np.sqrt(np.clip(self.var, 0.0, None))
 
+    def to_xarray(self):
+        """An :class:`xarray.Dataset`: ``mean_field``, ``correction`` (time, species, plane),
+        ``covariance`` (time, species, plane, species_2, plane_2); :func:`kinetic.save` writes
+        it, :meth:`from_xarray` inverts it (:mod:`kinetic.labelled`)."""
+        from ..labelled import to_xarray
+
+        return to_xarray(self)
+
+    @classmethod
+    def from_xarray(cls, dataset) -> LinearNoise:
+        """The LinearNoise a Dataset of :meth:`to_xarray` holds, bit for bit."""
+        from ..labelled import from_xarray
+
+        return from_xarray(dataset, expect=cls)
+
     def to_frame(self) -> pd.DataFrame:
         """Tidy long frame: ``time, plane, species, mean_field, correction, mean, std``."""
         n_times, _, k = self.mean_field.shape
