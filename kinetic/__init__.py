@@ -5,7 +5,8 @@ kinetic Monte Carlo of individual grains (:func:`simulate_kmc`) and the continuu
 (:func:`solve_continuum`), all returning a :class:`Trajectory`.  At finite plane capacity L the
 chain's exact stationary law (:func:`stationary_law`) and its system-size expansion
 (:func:`linear_noise`: covariances and the 1/L correction of the mean) say what the KMC
-should find.
+should find.  Every result converts to an :class:`xarray.Dataset` (``to_xarray``) and saves to
+netCDF-4 (:func:`save`, :func:`load`); :func:`open_run` reads a study's output folder.
 """
 
 from ._ensemble import Cancelled, Interrupted

@@ -28,7 +28,6 @@ exact records the round trip reads (``kinetic_metadata``, ``kinetic_stats``,
 from __future__ import annotations
 
 import json
-import math
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any, ClassVar
 
@@ -49,10 +48,8 @@ TYPE_ATTR = "kinetic_type"
 _DENSITY_UNITS = "1"  # grains per site: the fraction of a plane's capacity filled
 _DENSITY_NAME = "density: grains per site of the plane (fraction of its capacity)"
 _TIME_NAME = "observation time"
-_TIME_UNITS = {
-    # the model's time unit (docs/physics.md): one move attempt per grain
-    "discrete": "one move attempt per grain",
-}
+#: the model's time unit (docs/physics.md)
+_TIME_UNIT = "one move attempt per grain"
 
 
 # ---------------------------------------------------------------------------- public API
@@ -433,7 +430,7 @@ def _time_attrs(solver: str | None) -> dict:
     if solver == "continuum":
         units = "the PDE's time tau = eps^2 t / 2, or t with eps given (metadata tau_scale)"
     else:
-        units = _TIME_UNITS["discrete"]
+        units = _TIME_UNIT
     return {"long_name": _TIME_NAME, "units": units}
 
 
@@ -574,7 +571,7 @@ def _encode(value, path: str, arrays: _Arrays, role: str):
     if isinstance(value, np.generic):
         if value.dtype.kind not in "biuf":
             raise ValueError(f"{role} {path!r}: a {value.dtype} scalar cannot be saved")
-        return {_SCALAR: [value.dtype.str, _json_number(value.item())]}
+        return {_SCALAR: [value.dtype.str, value.item()]}
     if isinstance(value, Mapping):
         keys = list(value)
         if all(isinstance(k, str) for k in keys) and not any(k.startswith("__") for k in keys):
@@ -590,20 +587,13 @@ def _encode(value, path: str, arrays: _Arrays, role: str):
         return {_TUPLE: [_encode(v, f"{path}.{i}", arrays, role) for i, v in enumerate(value)]}
     if isinstance(value, list):
         return [_encode(v, f"{path}.{i}", arrays, role) for i, v in enumerate(value)]
-    if value is None or isinstance(value, bool | int | str):
-        return value
-    if isinstance(value, float):
-        return _json_number(value)
+    if value is None or isinstance(value, bool | int | float | str):
+        return value  # JSON keeps floats exactly (repr), NaN and infinities as tokens
     raise ValueError(
         f"{role} {path.removeprefix(f'{role}.')!r}: a value of type {type(value).__name__} "
         "cannot be saved (allowed: numbers, strings, None, lists, tuples, dicts and numeric "
         "NumPy arrays)"
     )
-
-
-def _json_number(value):
-    """Floats as JSON numbers (NaN and infinities as the tokens Python's json reads back)."""
-    return float(value) if isinstance(value, float) and not math.isfinite(value) else value
 
 
 def _decode(value, ds: xr.Dataset):
