@@ -210,7 +210,11 @@ def _trajectory_to_xarray(traj: Trajectory) -> xr.Dataset:
             },
         )
     if "replica" in used and "replica" not in coords:
-        coords["replica"] = ("replica", np.arange(sizes["replica"], dtype=np.int64))
+        coords["replica"] = (
+            "replica",
+            np.arange(sizes["replica"], dtype=np.int64),
+            {"long_name": "replica index r of the ensemble"},
+        )
     return xr.Dataset(data, coords=coords, attrs=attrs)
 
 

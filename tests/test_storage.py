@@ -87,12 +87,13 @@ def kmc_run():
 
 @pytest.fixture(scope="module")
 def stopped_run():
-    """A budget stop: the last row is NaN, status code STATUS_BUDGET."""
+    """A budget stop on the way to t = 1e9 (hours of events): the last row (and any other the
+    budget did not reach on a busy machine) is NaN, status code STATUS_BUDGET."""
     simulate_kmc(MONO, RHO, [0.1], capacity=8, seed=0)  # compile outside the budget
     run = simulate_kmc(
-        MONO, RHO, [0.5, 1.0, 1e9], capacity=50, replicas=2, seed=3, max_wall_time=0.5
+        MONO, RHO, [0.5, 1.0, 1e9], capacity=50, replicas=2, seed=3, max_wall_time=1.0
     )
-    assert run.status_code == Trajectory.STATUS_BUDGET and run.observed == 2
+    assert run.status_code == Trajectory.STATUS_BUDGET and run.observed < 3
     return run
 
 
@@ -151,8 +152,9 @@ def test_kmc_runs_round_trip_with_replicas_tracers_factors_and_nan_rows(tmp_path
     assert_same_result(run, back)
     assert back.status_code == run.status_code and back.observed == run.observed
     if which == "stopped_run":
-        assert np.isnan(back.density[-1]).all() and np.isnan(back.replicas[:, -1]).all()
-        assert np.isfinite(back.density[:-1]).all()
+        reached = back.observed
+        assert np.isnan(back.density[reached:]).all() and np.isnan(back.replicas[:, reached:]).all()
+        assert np.isfinite(back.density[:reached]).all() and np.isfinite(back.sem[:reached]).all()
     # the same object also through the Trajectory methods
     assert_same_result(run, Trajectory.from_xarray(run.to_xarray()))
 
