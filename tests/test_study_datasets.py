@@ -107,10 +107,14 @@ def test_an_interrupted_run_keeps_what_its_ensemble_computed(tmp_path, monkeypat
     assert not run.complete and run.meta["sessions"][-1]["outcome"] == "interrupted"
     assert list(run.datasets) == ["ensembles/kmc_L2000"]
     stopped = run.trajectory("ensembles/kmc_L2000")
-    assert stopped.status_code == Trajectory.STATUS_CANCELLED
-    assert stopped.observed < stopped.times.size
-    assert np.isnan(stopped.replicas[:, stopped.observed :]).all()
-    assert run.datasets["ensembles/kmc_L2000"].attrs["status_code"] == 2
+    # the signal stops the ensemble (its rows up to the last time reached, NaN after), or on
+    # a loaded machine it lands just after the ensemble finished (then all rows are there)
+    if stopped.status_code == Trajectory.STATUS_CANCELLED:
+        assert stopped.observed < stopped.times.size
+        assert np.isnan(stopped.replicas[:, stopped.observed :]).all()
+        assert run.datasets["ensembles/kmc_L2000"].attrs["status_code"] == 2
+    else:
+        assert stopped.success and np.isfinite(stopped.replicas).all()
 
     assert main(["run", str(config), *quick, "--resume"]) == 0
     capsys.readouterr()
@@ -154,3 +158,67 @@ def test_the_study_page_names_its_netcdf_files(smoke_run, study):
     assert run.datasets
     for name in run.datasets:
         assert any(p.fullmatch(f"{name}.nc") for p in patterns), f"{study}.md: {name}.nc"
+
+
+def _cancel_when_all_replicas_observed(monkeypatch, index: int, replicas: int, cancel) -> None:
+    """Set ``cancel`` once every replica has observed row ``index`` (no wall-clock race)."""
+    import threading
+
+    from kinetic import kmc as kmc_module
+
+    seen: set[int] = set()
+    lock = threading.Lock()
+    real = kmc_module._Replica._observe
+
+    def observe(self, i):
+        real(self, i)
+        if i == index:
+            with lock:
+                seen.add(id(self))
+                if len(seen) == replicas:
+                    cancel.set()
+
+    monkeypatch.setattr(kmc_module._Replica, "_observe", observe)
+
+
+def test_run_context_keeps_what_a_stopped_ensemble_computed(tmp_path, monkeypatch):
+    """``RunContext.kmc`` writes the result a cancelled ensemble carries before the exception
+    goes on: rows up to the last time every replica reached, NaN after, code CANCELLED."""
+    import threading
+
+    from kinetic import Cancelled, Model
+    from kinetic.workflow.runs import RunContext
+
+    model = Model.monodisperse(10, 0.5)
+    cancel = threading.Event()
+    _cancel_when_all_replicas_observed(monkeypatch, 1, 2, cancel)
+    ctx = RunContext("kmc_vs_ode", {}, tmp_path, seed=4)
+    with pytest.raises(Cancelled) as stop:
+        ctx.kmc("kmc_L50", model, np.full(10, 0.5), [0.5, 1.0, 1e9], capacity=50, replicas=2,
+                cancel=cancel)  # fmt: skip
+    partial = stop.value.result
+    assert partial.status_code == Trajectory.STATUS_CANCELLED and partial.observed == 2
+    run = kinetic.open_run(tmp_path)
+    assert list(run.datasets) == ["ensembles/kmc_L50"]
+    kept = run.trajectory("ensembles/kmc_L50")
+    assert kept.status == partial.status and kept.observed == 2
+    np.testing.assert_array_equal(kept.replicas, partial.replicas)  # NaN rows included
+    assert np.isnan(kept.replicas[:, 2]).all() and np.isfinite(kept.replicas[:, :2]).all()
+
+
+def test_a_stopped_ensemble_that_cannot_be_written_still_stops(tmp_path, monkeypatch):
+    import threading
+
+    from kinetic import Cancelled, Model
+    from kinetic.workflow.runs import RunContext
+
+    def broken(self, name, result):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(RunContext, "write_dataset", broken)
+    cancel = threading.Event()
+    _cancel_when_all_replicas_observed(monkeypatch, 0, 2, cancel)
+    ctx = RunContext("kmc_vs_ode", {}, tmp_path, seed=4)
+    with pytest.warns(RuntimeWarning, match="not written .*disk full"), pytest.raises(Cancelled):
+        ctx.kmc("kmc_L50", Model.monodisperse(10, 0.5), np.full(10, 0.5), [0.5, 1e9],
+                capacity=50, replicas=2, cancel=cancel)  # fmt: skip
