@@ -141,8 +141,8 @@ def _trajectory_to_xarray(traj: Trajectory) -> xr.Dataset:
             plane_dim,
             np.arange(n_planes, dtype=np.int64),
             {
-                "long_name": "plane index k (0 = bottom)",
-                "units": "1",
+                "long_name": "plane k: its height above the floor (0 = bottom plane)",
+                "units": "plane spacings",
             },
         ),
     }
@@ -260,8 +260,8 @@ def _linear_noise_to_xarray(theory: LinearNoise) -> xr.Dataset:
             "plane",
             np.arange(n_planes, dtype=np.int64),
             {
-                "long_name": "plane index k (0 = bottom)",
-                "units": "1",
+                "long_name": "plane k: its height above the floor (0 = bottom plane)",
+                "units": "plane spacings",
             },
         ),
         "species_2": (
@@ -273,8 +273,8 @@ def _linear_noise_to_xarray(theory: LinearNoise) -> xr.Dataset:
             "plane_2",
             np.arange(n_planes, dtype=np.int64),
             {
-                "long_name": "plane index l of Cov(rho^i_k, rho^j_l)",
-                "units": "1",
+                "long_name": "plane l of Cov(rho^i_k, rho^j_l)",
+                "units": "plane spacings",
             },
         ),
     }
@@ -345,8 +345,8 @@ def _stationary_law_to_xarray(law: StationaryLaw) -> xr.Dataset:
             "plane",
             np.arange(n_planes, dtype=np.int64),
             {
-                "long_name": "plane index k (0 = bottom)",
-                "units": "1",
+                "long_name": "plane k: its height above the floor (0 = bottom plane)",
+                "units": "plane spacings",
             },
         ),
         "bond": (
