@@ -5,7 +5,8 @@ kinetic Monte Carlo of individual grains (:func:`simulate_kmc`) and the continuu
 (:func:`solve_continuum`), all returning a :class:`Trajectory`.  At finite plane capacity L the
 chain's exact stationary law (:func:`stationary_law`) and its system-size expansion
 (:func:`linear_noise`: covariances and the 1/L correction of the mean) say what the KMC
-should find.
+should find.  Every result converts to an :class:`xarray.Dataset` (``to_xarray``) and saves to
+netCDF-4 (:func:`save`, :func:`load`); :func:`open_run` reads a study's output folder.
 """
 
 from ._ensemble import Cancelled, Interrupted
@@ -37,6 +38,7 @@ from .observables import (
 )
 from .protocol import Protocol
 from .scaling_error import ScalingErrorWarning, estimate_scaling_error
+from .storage import Run, load, load_model, open_run, save
 from .theory.exact_law import StationaryLaw, stationary_law
 from .theory.linear_noise import LinearNoise, linear_noise, linear_noise_stationary
 from .theory.mean_field import stationary_profile, step_profile
@@ -55,6 +57,7 @@ __all__ = [
     "Model",
     "NegativeDensityWarning",
     "Protocol",
+    "Run",
     "ScalingErrorWarning",
     "Species",
     "StationaryLaw",
@@ -84,9 +87,13 @@ __all__ = [
     "kww_law",
     "linear_noise",
     "linear_noise_stationary",
+    "load",
+    "load_model",
     "loglog_slope",
     "lowest_planes_density",
     "mass",
+    "open_run",
+    "save",
     "segregation_index",
     "simulate_kmc",
     "solve_continuum",
