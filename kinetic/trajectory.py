@@ -5,6 +5,7 @@ from __future__ import annotations
 import enum
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
@@ -253,18 +254,19 @@ class Trajectory:
         ``status_code``, ``model`` and ``settings`` (JSON), ``seed``, ``kinetic_version``.
         :meth:`from_xarray` inverts it bit for bit (layout: :mod:`kinetic.labelled`).
         """
-        from .labelled import to_xarray
+        from ._labelled_codec import trajectory_to_xarray
 
-        return to_xarray(self)
+        return trajectory_to_xarray(self)
 
     @classmethod
     def from_xarray(cls, dataset: xr.Dataset) -> Trajectory:
         """The Trajectory a Dataset of :meth:`to_xarray` holds, bit for bit.
 
         Raises ``ValueError`` for a Dataset that holds no trajectory."""
-        from .labelled import from_xarray
+        from ._labelled_codec import check_kind, trajectory_from_xarray
 
-        return from_xarray(dataset, expect=cls)
+        check_kind(dataset, "Trajectory")
+        return trajectory_from_xarray(dataset, cls)
 
     def observables(
         self, model: Model | None = None, *, lowest: int = 10, replicas: bool = True

@@ -13,7 +13,7 @@ import pytest
 
 import kinetic
 from kinetic import Trajectory
-from kinetic.workflow.cli import main
+from kinetic.cli import main
 
 KMC_STUDIES = ["annealing", "compaction", "kmc_vs_ode", "lyapunov", "segregation", "sweep"]
 

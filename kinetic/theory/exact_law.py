@@ -90,16 +90,17 @@ class StationaryLaw:
         (species, bond), ``occupancy`` (species, plane, grains_in_plane) where computed;
         :func:`kinetic.save` writes it, :meth:`from_xarray` inverts it
         (:mod:`kinetic.labelled`)."""
-        from ..labelled import to_xarray
+        from .._labelled_codec import stationary_law_to_xarray
 
-        return to_xarray(self)
+        return stationary_law_to_xarray(self)
 
     @classmethod
     def from_xarray(cls, dataset) -> StationaryLaw:
         """The StationaryLaw a Dataset of :meth:`to_xarray` holds, bit for bit."""
-        from ..labelled import from_xarray
+        from .._labelled_codec import check_kind, stationary_law_from_xarray
 
-        return from_xarray(dataset, expect=cls)
+        check_kind(dataset, "StationaryLaw")
+        return stationary_law_from_xarray(dataset, cls)
 
 
 def stationary_law(

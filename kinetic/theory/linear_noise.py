@@ -144,16 +144,17 @@ class LinearNoise:
         """An :class:`xarray.Dataset`: ``mean_field``, ``correction`` (time, species, plane),
         ``covariance`` (time, species, plane, species_2, plane_2); :func:`kinetic.save` writes
         it, :meth:`from_xarray` inverts it (:mod:`kinetic.labelled`)."""
-        from ..labelled import to_xarray
+        from .._labelled_codec import linear_noise_to_xarray
 
-        return to_xarray(self)
+        return linear_noise_to_xarray(self)
 
     @classmethod
     def from_xarray(cls, dataset) -> LinearNoise:
         """The LinearNoise a Dataset of :meth:`to_xarray` holds, bit for bit."""
-        from ..labelled import from_xarray
+        from .._labelled_codec import check_kind, linear_noise_from_xarray
 
-        return from_xarray(dataset, expect=cls)
+        check_kind(dataset, "LinearNoise")
+        return linear_noise_from_xarray(dataset, cls)
 
     def to_frame(self) -> pd.DataFrame:
         """Tidy long frame: ``time, plane, species, mean_field, correction, mean, std``."""
