@@ -16,6 +16,9 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
+from matplotlib.lines import Line2D
+from matplotlib.ticker import MaxNLocator
+from scipy.stats import norm
 
 from ._common import (
     DENSITY,
@@ -38,6 +41,13 @@ def _capacity_colours(capacities) -> dict:
     return dict(zip(values, palette(len(values)), strict=True))
 
 
+def plane_axis(ax, n_planes: int) -> None:
+    """Integer plane ticks over the whole column, k = 0 ... n_planes - 1."""
+    ax.set_xlim(-0.5, n_planes - 0.5)
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True, steps=[1, 2, 5, 10]))
+    ax.set_xlabel(PLANE)
+
+
 def profiles_axes(ax, profiles: pd.DataFrame, capacity: int):
     """KMC means (error bars: one sem) over ODE lines, one colour per time."""
     data = profiles[profiles["capacity"] == capacity]
@@ -48,7 +58,7 @@ def profiles_axes(ax, profiles: pd.DataFrame, capacity: int):
                     color=colour, capsize=2)  # fmt: skip
     ax.plot([], [], "ko", ms=3, label=f"KMC, L = {capacity} (mean, 1 sem)")
     ax.plot([], [], "k-", lw=1.2, label="master equation")
-    ax.set_xlabel(PLANE)
+    plane_axis(ax, int(profiles["plane"].max()) + 1)
     ax.set_ylabel(rf"density $\rho_k$ {DENSITY}")
     ax.set_title(f"(a) profiles: KMC (points, L = {capacity}), master equation (lines)")
     legend(ax)
@@ -69,9 +79,9 @@ def deviation_axes(ax, profiles: pd.DataFrame, capacity: int):
         if "corrected" in group:
             ax.plot(group["plane"], group["corrected"] - group["ode"], "-", color=colour, lw=1.0)
     if "corrected" in data:
-        ax.plot([], [], "k-", lw=1.0, label="predicted 1/L correction")
+        ax.plot([], [], "k-", lw=1.0, label="predicted 1/L correction (line in its time's colour)")
     ax.axhline(0.0, color="k", lw=0.6)
-    ax.set_xlabel(PLANE)
+    plane_axis(ax, int(profiles["plane"].max()) + 1)
     ax.set_ylabel(f"KMC mean - master equation\n{DENSITY}")
     ax.set_title(f"(b) deviation at L = {capacity} (points, 1 sem), 1/L theory (lines)")
     legend(ax)
@@ -92,6 +102,7 @@ def z_axes(ax, profiles: pd.DataFrame, column: str = "z"):
         ax.axhline(level, color="k", ls="--", lw=0.8)
     ax.axhline(0.0, color="k", lw=0.5)
     ax.plot([], [], "k--", lw=0.8, label="z = -2, +2")
+    plane_axis(ax, int(profiles["plane"].max()) + 1)
     ax.set_xlabel(f"{PLANE}; every observation time")
     reference = "master equation" if column == "z" else "master eq. + 1/L correction"
     ax.set_ylabel(f"z = (KMC mean - {reference}) / sem")
@@ -103,21 +114,56 @@ def z_axes(ax, profiles: pd.DataFrame, column: str = "z"):
     return ax
 
 
-def max_z_axes(ax, summary: pd.DataFrame):
-    """Largest |z| over planes and times against L, for the ODE and the corrected mean."""
+def max_abs_z_quantile(n: np.ndarray | float, q: float) -> np.ndarray:
+    """The q-quantile of the largest of n independent |z|, z standard normal.
+
+    ``P(max |z| <= m) = (1 - 2 Phi(-m))^n``, so ``m_q = Phi^-1(1 - (1 - q^(1/n)) / 2)``: what the
+    largest |z| of an unbiased comparison reaches by chance.  The z of one time are positively
+    correlated across neighbouring planes, which makes the true maximum slightly smaller.
+    """
+    n = np.asarray(n, dtype=float)
+    return norm.isf(-np.expm1(np.log(q) / n) / 2.0)
+
+
+def max_z_axes(ax, summary: pd.DataFrame, profiles: pd.DataFrame | None = None):
+    """Largest |z| over planes and times against L, for the ODE and the corrected mean.
+
+    With ``profiles``, the band where the largest of that L's n values of |z| (n = the planes
+    and times with sem > 0) falls with 90 % probability when the KMC agrees (the largest |z|
+    grows with n, it does not shrink with more replicas), and beside a corrected maximum above
+    the band the probability P of one so large by chance.
+    """
     L = summary["capacity"].to_numpy(float)
+    if profiles is not None:
+        counts = profiles[profiles["sem"] > 0].groupby("capacity").size()
+        n = counts.reindex(summary["capacity"]).to_numpy(float)
+        ax.fill_between(L, max_abs_z_quantile(n, 0.05), max_abs_z_quantile(n, 0.95),
+                        color="0.85", zorder=0,
+                        label="90 % range of the largest of n unbiased |z|")  # fmt: skip
+        ax.semilogx(L, max_abs_z_quantile(n, 0.5), color="0.45", ls=":", lw=1.0,
+                    label=f"its median (n = {int(n.min())} to {int(n.max())} per L)")  # fmt: skip
     ax.semilogx(L, summary["max_abs_z"], "o-", color=PALETTE[0], label="mean vs master equation")
     if "max_abs_z_corrected" in summary:
-        ax.semilogx(L, summary["max_abs_z_corrected"], "s-", color=PALETTE[1],
+        worst = summary["max_abs_z_corrected"].to_numpy(float)
+        ax.semilogx(L, worst, "s-", color=PALETTE[1],
                     label="mean vs master eq. + 1/L correction")  # fmt: skip
+        if profiles is not None:
+            # the chance of so large a maximum when the KMC agrees, where it leaves the band
+            chance = -np.expm1(n * np.log1p(-2.0 * norm.sf(worst)))
+            high = max_abs_z_quantile(n, 0.95)
+            for capacity, value, p, top in zip(L, worst, chance, high, strict=True):
+                if value > top:
+                    ax.annotate(
+                        f"P = {100 * p:.1g} %", (capacity, value), xytext=(6, 4),
+                        textcoords="offset points", fontsize=7, color=PALETTE[1],
+                    )  # fmt: skip
     if "max_abs_z_std" in summary:
         ax.semilogx(L, summary["max_abs_z_std"], "^-", color=PALETTE[2],
                     label="replicas' std vs linear noise")  # fmt: skip
-    ax.axhline(3.0, color="k", ls="--", lw=0.8, label="3 standard errors")
     value_ticks(ax, L)
     ax.set_xlabel(CAPACITY)
     ax.set_ylabel("largest |z| over planes and times")
-    ax.set_title("(e) worst z-score against L")
+    ax.set_title("(e) worst z-score against L, and where chance puts it")
     legend(ax)
     return ax
 
@@ -165,20 +211,29 @@ def bias_axes(ax, profiles: pd.DataFrame, n_planes: int = 3):
 
 
 def spread_axes(ax, profiles: pd.DataFrame):
-    """sqrt(L) std of the replicas (points) against the linear-noise value (lines), last time."""
+    """sqrt(L) std of the replicas (points) against the linear-noise value (lines), last time.
+
+    One colour, marker and line style per L; each legend entry shows that L's marker on its
+    line, so the legend's colours are those of the lines.
+    """
     last = profiles[profiles["time"] == profiles["time"].max()]
     colours = _capacity_colours(last["capacity"])
+    handles = []
     for i, (capacity, group) in enumerate(last.groupby("capacity")):
-        colour = colours[capacity]
-        ax.plot(group["plane"], group["theory_scaled_std"], color=colour,
-                ls=("-", "--", ":", "-.")[i % 4], lw=1.2)  # fmt: skip
-        ax.plot(group["plane"], group["scaled_std"], MARKERS[i % len(MARKERS)], ms=3.5,
-                color=colour, mfc="none", label=f"L = {capacity}")  # fmt: skip
-    ax.plot([], [], "k-", lw=1.2, label="linear noise (one line per L)")
-    ax.set_xlabel(PLANE)
+        colour, style = colours[capacity], ("-", "--", ":", "-.")[i % 4]
+        marker = MARKERS[i % len(MARKERS)]
+        # the lines nearly coincide: wide under narrow, so that every L's line stays visible
+        width = max(3.2 - 1.0 * i, 0.8)
+        ax.plot(group["plane"], group["theory_scaled_std"], color=colour, ls=style, lw=width)
+        ax.plot(group["plane"], group["scaled_std"], marker, ms=3.5, color=colour, mfc="none")
+        handles.append(Line2D([], [], color=colour, ls=style, lw=1.2, marker=marker, ms=3.5,
+                              mfc="none", label=f"L = {capacity}"))  # fmt: skip
+    plane_axis(ax, int(profiles["plane"].max()) + 1)
     ax.set_ylabel(r"$\sqrt{L}\ \mathrm{std}(\rho_k)$ over replicas")
-    ax.set_title(f"(h) spread at t = {last['time'].max():g}: replicas (points), theory (lines)")
-    legend(ax)
+    ax.set_title(
+        f"(h) spread at t = {last['time'].max():g}: replicas (points), linear noise (lines)"
+    )
+    legend(ax, handles, [h.get_label() for h in handles])
     return ax
 
 
@@ -201,7 +256,7 @@ def fluctuations_axes(ax, fluctuations: pd.DataFrame):
         rows = first[first["quantity"] == quantity]
         ax.plot(rows["plane"], rows["linear_noise"], "k--", lw=1, label="linear noise (L -> inf)")
     ax.axhline(0.0, color="k", lw=0.5)
-    ax.set_xlabel(PLANE)
+    plane_axis(ax, int(fluctuations["plane"].max()) + 1)
     ax.set_ylabel(
         r"$L\,\mathrm{Var}(\rho_k)$ (upper), $L\,\mathrm{Cov}(\rho_k, \rho_{k+1})$ (lower)"
     )
@@ -223,7 +278,7 @@ def plot(outdir: Path) -> list[Path]:
         z_axes(axes[1, 0], profiles, "z_corrected")
     else:
         axes[1, 0].set_axis_off()
-    max_z_axes(axes[1, 1], summary)
+    max_z_axes(axes[1, 1], summary, profiles)
     scaling_axes(axes[1, 2], summary)
     if "scaled_bias" in profiles:
         bias_axes(axes[2, 0], profiles)

@@ -157,3 +157,75 @@ def test_annealing_branches_are_distinguishable(figures):
     for cycle in (1, 2, 3):
         for direction in ("up", "down"):
             assert any(label.startswith(f"cycle {cycle} {direction}") for label in labels)
+
+
+# --------------------------------------------------------------------------- kmc_vs_ode panels
+def _kmc_vs_ode_profiles(n_planes=24, busy=16, capacities=(25, 100), times=(3.0, 300.0)):
+    """A profiles.csv-shaped frame: the upper planes empty (sem = 0), as in a real run."""
+    import pandas as pd
+
+    rows = []
+    rng = np.random.default_rng(7)
+    for capacity in capacities:
+        for time in times:
+            for k in range(n_planes):
+                ode = 0.8 * np.exp(-k / 4) if k < busy else 0.0
+                sem = 0.01 if k < busy else 0.0
+                std = np.sqrt(ode * (1 - ode) / capacity)
+                rows.append({
+                    "time": time, "plane": k, "capacity": capacity, "ode": ode,
+                    "mean": ode + sem * rng.normal(), "sem": sem, "corrected": ode + 0.1 / capacity,
+                    "scaled_std": np.sqrt(capacity) * std * (1 + 0.05 * rng.normal()),
+                    "theory_scaled_std": np.sqrt(capacity) * std,
+                })  # fmt: skip
+    return pd.DataFrame(rows)
+
+
+def test_kmc_vs_ode_plane_panels_span_the_column_with_integer_ticks():
+    import matplotlib.pyplot as plt
+    from kinetic.analysis import kmc_vs_ode
+
+    profiles = _kmc_vs_ode_profiles()
+    fig, axes = plt.subplots(1, 3)
+    kmc_vs_ode.deviation_axes(axes[0], profiles, 25)  # only planes 0..15 have sem > 0
+    kmc_vs_ode.spread_axes(axes[1], profiles)
+    kmc_vs_ode.z_axes(axes[2], profiles.assign(z=0.5))
+    for ax in axes:
+        low, high = ax.get_xlim()
+        assert low <= 0 and high >= 23, f"{ax.get_title()}: planes shown {low}..{high}"
+        ticks = [t for t in ax.get_xticks() if low <= t <= high]
+        assert len(ticks) >= 3 and all(float(t).is_integer() for t in ticks), ticks
+    plt.close(fig)
+
+
+def test_kmc_vs_ode_spread_legend_shows_each_capacity_in_its_lines_colour():
+    import matplotlib.pyplot as plt
+    from kinetic.analysis import kmc_vs_ode
+
+    fig, ax = plt.subplots()
+    kmc_vs_ode.spread_axes(ax, _kmc_vs_ode_profiles(capacities=(10, 100, 1600)))
+    drawn = [line for line in ax.get_lines() if len(np.ravel(line.get_xdata()))]
+    lines = [ln for ln in drawn if ln.get_marker() in ("None", "")]
+    markers = [ln for ln in drawn if ln.get_linestyle() == "None"]
+    theory = {(to_rgb(ln.get_color()), ln.get_linestyle()) for ln in lines}
+    points = {(to_rgb(ln.get_color()), ln.get_marker()) for ln in markers}
+    handles = ax.get_legend().legend_handles
+    for handle in handles:
+        colour = to_rgb(handle.get_color())
+        assert (colour, handle.get_linestyle()) in theory, f"{handle.get_label()}: no such line"
+        assert (colour, handle.get_marker()) in points, f"{handle.get_label()}: no such points"
+    assert len(handles) == 3
+    plt.close(fig)
+
+
+def test_largest_abs_z_quantile_matches_simulated_maxima():
+    from kinetic.analysis.kmc_vs_ode import max_abs_z_quantile
+
+    rng = np.random.default_rng(20261221)
+    draws, n = 40_000, 79
+    maxima = np.abs(rng.standard_normal((draws, n))).max(axis=1)
+    for q in (0.05, 0.5, 0.95):
+        m = max_abs_z_quantile(n, q)
+        fraction = np.mean(maxima <= m)
+        # binomial standard error of the empirical fraction below the predicted quantile
+        assert abs(fraction - q) <= 4 * np.sqrt(q * (1 - q) / draws), (q, m, fraction)
