@@ -1,4 +1,10 @@
-"""Figure of the stationary study: profiles (linear and log axes) and the tail ratio against x."""
+"""Figures of the stationary study.
+
+``stationary.png``: profiles (linear and log axes) and the tail ratio against x.
+``stationary_paper_fig1.png``: the paper's Fig. 1, the bidisperse stationary state at the
+paper's numbers: rho^b_k and rho^s_k against rho_k with paper Eq. (12), and the same against
+the height k.
+"""
 
 from __future__ import annotations
 
@@ -8,7 +14,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
-from ._common import DENSITY, GRAVITY, legend, ordered_colours, save, truncated_cmap
+from ._common import DENSITY, GRAVITY, PALETTE, legend, ordered_colours, save, truncated_cmap
 
 
 def profiles_axes(ax, profiles: pd.DataFrame, *, log: bool = False, max_plane: float | None = None):
@@ -90,6 +96,60 @@ def deviation_axes(ax, ratios: pd.DataFrame):
     return ax
 
 
+def paper_figure_axes(ax, frame: pd.DataFrame, summary: pd.Series):
+    """The paper's Fig. 1: rho^b_k and rho^s_k against rho_k, planes on paper Eq. (12)."""
+    planes = frame[(frame["source"] == "stationary") & (frame["rho_total"] > 1e-6)]
+    ax.plot(planes["rho_total"], planes["rho_small"], "o", ms=3.5, mfc="none", color=PALETTE[0],
+            label=r"small $\rho^s_k$, stationary planes")  # fmt: skip
+    ax.plot(planes["rho_total"], planes["rho_big"], "s", ms=3.5, mfc="none", color=PALETTE[1],
+            label=r"big $\rho^b_k$, stationary planes")  # fmt: skip
+    for source, style, what in (
+        ("eq12_h0_eq13", "-", f"h0 = {summary['h0_eq13']:.0f} (paper Eq. (13))"),
+        ("eq12_h0_caption", "--", f"h0 = {summary['h0_caption']:.0f} (the paper's text)"),
+    ):
+        curve = frame[frame["source"] == source]
+        ax.plot(curve["rho_total"], curve["rho_small"], style, color=PALETTE[0], lw=1.0)
+        ax.plot(curve["rho_total"], curve["rho_big"], style, color=PALETTE[1], lw=1.0)
+        ax.plot([], [], "k", ls=style, lw=1.0, label=f"paper Eq. (12), {what}")
+    ax.set_xlabel(rf"total density $\rho_k = \rho^s_k + \alpha\rho^b_k$ {DENSITY}")
+    ax.set_ylabel("grains per site of each species")
+    ax.set_title(
+        f"(a) the paper's Fig. 1: x = {summary['x']:g}, alpha = {summary['alpha']:g}, "
+        f"$\\rho_0$ = {summary['rho_0']:.2f},\n"
+        f"$\\rho^b_0/\\rho^s_0$ = {summary['bottom_ratio']:.2g}: big grains on the dilute "
+        "(top) planes",
+        fontsize=10,
+    )
+    legend(ax, loc="upper left")
+    return ax
+
+
+def paper_profile_axes(ax, frame: pd.DataFrame, summary: pd.Series):
+    """The same stationary state against the height: small grains low, big grains on top."""
+    planes = frame[frame["source"] == "stationary"]
+    k = planes["plane"].to_numpy()
+    alpha = float(summary["alpha"])
+    ax.plot(k, planes["rho_total"], "k-", lw=1.4, label=r"total $\rho_k$")
+    ax.plot(k, planes["rho_small"], "-", color=PALETTE[0], lw=1.2, label=r"small $\rho^s_k$")
+    ax.plot(k, alpha * planes["rho_big"], "--", color=PALETTE[1], lw=1.2,
+            label=r"big, volume $\alpha\rho^b_k$")  # fmt: skip
+    for centre, colour, name in (
+        (summary["centre_small"], PALETTE[0], "small"),
+        (summary["centre_big"], PALETTE[1], "big"),
+    ):
+        ax.axvline(centre, color=colour, ls=":", lw=1.0, label=f"centre of mass, {name}")
+    ax.set_xlim(0, float(k[planes["rho_total"] > 1e-4].max()) + 1)
+    ax.set_xlabel("plane k (0 = bottom)")
+    ax.set_ylabel(f"occupied volume {DENSITY}")
+    ax.set_title(
+        f"(b) the same against height; masses {summary['m_small']:.1f} (small) and\n"
+        f"{summary['m_big']:.1f} (big) planes' worth of grains",
+        fontsize=10,
+    )
+    legend(ax, loc="upper right")
+    return ax
+
+
 def plot(outdir: Path) -> list[Path]:
     outdir = Path(outdir)
     profiles = pd.read_csv(outdir / "profiles.csv")
@@ -100,4 +160,13 @@ def plot(outdir: Path) -> list[Path]:
     profiles_axes(axes[0, 1], profiles, log=True, max_plane=3 * mass)
     ratio_axes(axes[1, 0], ratios)
     deviation_axes(axes[1, 1], ratios)
-    return save(fig, outdir / "stationary")
+    paths = save(fig, outdir / "stationary")
+    figure_file = outdir / "paper_figure.csv"
+    if figure_file.is_file():
+        frame = pd.read_csv(figure_file)
+        summary = pd.read_csv(outdir / "paper_figure_summary.csv").iloc[0]
+        fig, axes = plt.subplots(1, 2, figsize=(12, 5))
+        paper_figure_axes(axes[0], frame, summary)
+        paper_profile_axes(axes[1], frame, summary)
+        paths += save(fig, outdir / "stationary_paper_fig1")
+    return paths

@@ -18,6 +18,17 @@ asymptotic columns are NaN outside their regime), ``tail_ratio.csv`` (x, plane, 
 ratio, ratio_over_x, first_order, reference: every tail plane with rho_k <= tail_density above
 M*; ``reference`` marks the lowest one), ``summary.csv`` (per x: gamma, lambda, m_star, rho_0,
 mass_error, l1_from_step, max_from_step).
+
+The paper's Fig. 1 (``[paper_figure]``): the bidisperse stationary state (paper Eq. (12)) at the
+paper's own numbers, x = 0.82, alpha = 2, bottom density rho_0 = 0.9 and bottom ratio
+rho^b_0 / rho^s_0 = 1.5e-3.  The two species' masses are built from these (``rho^i_k = c_i x^k
+D^i(rho_k)`` with c_i fixed by plane 0, every plane solved for rho_k), the profile is then
+solved from the masses alone by :func:`kinetic.stationary_profile`, and rho^b_k, rho^s_k are
+written against rho_k beside the paper's curve, Eq. (12) with h0 from Eq. (13) and with the
+caption's h0 = 1e3 (Eq. (13) gives 330 at these numbers).  Outputs ``paper_figure.csv``
+(source, plane, rho_total, rho_small, rho_big, h0) and ``paper_figure_summary.csv`` (x, alpha,
+n_planes, m_small, m_big, volume, rho_0, bottom_ratio, h0, h0_rel_spread, h0_eq13, h0_caption,
+implied_c, crossover_density, crossover_plane, centre_small, centre_big, top_density).
 """
 
 from __future__ import annotations
@@ -26,13 +37,17 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
+from scipy.optimize import brentq
 
 from kinetic import Model, stationary_profile, step_profile
 from kinetic.workflow.config import ModelTable, StudyConfig
 from kinetic.workflow.runs import RunContext
 from kinetic.workflow.schema import setting
 
-DESCRIPTION = "Stationary profiles from x = 0.9 to the step limit; asymptotics and tail ratio -> x"
+DESCRIPTION = (
+    "Stationary profiles from x = 0.9 to the step limit; asymptotics and tail ratio -> x; "
+    "the paper's Fig. 1 (bidisperse) at its own parameters"
+)
 
 # Densities below this are left out of the tail ratio (subnormal numbers lose precision).
 _TINY = 1e-280
@@ -161,11 +176,152 @@ class StationaryTable:
 
 
 @dataclass(frozen=True, kw_only=True)
+class PaperFigureTable:
+    """``[paper_figure]``: the paper's Fig. 1, the bidisperse stationary state at its numbers."""
+
+    x: float = setting(0.82, "gravity ratio of both species", gt=0.0, lt=1.0)
+    alpha: float = setting(2.0, "size (sites) and frustration of a big grain", gt=1.0)
+    bottom_density: float = setting(0.9, "rho_0 = rho^s_0 + alpha rho^b_0", gt=0.0, lt=1.0)
+    bottom_ratio: float = setting(1.5e-3, "rho^b_0 / rho^s_0 on the bottom plane", gt=0.0)
+    n_planes: int = setting(200, "column height, tall enough for an empty top plane", ge=2)
+    caption_h0: float = setting(1e3, "the h0 the paper quotes, drawn for comparison", gt=0.0)
+    curve_points: int = setting(200, "points of each continuous curve of paper Eq. (12)", ge=2)
+
+
+def _big_over_small_mobility(rho: np.ndarray, alpha: float) -> np.ndarray:
+    """``h(rho) = D^b / D^s = (1 - rho)^(alpha - 1) exp(-(alpha - 1)/(1 - rho))``."""
+    return (1.0 - rho) ** (alpha - 1.0) * np.exp(-(alpha - 1.0) / (1.0 - rho))
+
+
+def solution_curve(h0: float, alpha: float, rho: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Paper Eq. (12): ``rho^b = rho h0 h / (1 + alpha h0 h)``, ``rho^s = rho - alpha rho^b``.
+
+    Parameters
+    ----------
+    h0 : float
+        The constant of paper Eq. (13), ``rho^b_k / rho^s_k = h0 h(rho_k)`` on every plane.
+    alpha : float
+        Size of a big grain (sites).
+    rho : ndarray
+        Total (occupied-volume) densities.
+
+    Returns
+    -------
+    small, big : ndarray
+        ``rho^s`` and ``rho^b`` (grains per site) at each ``rho``.
+    """
+    weight = h0 * _big_over_small_mobility(rho, alpha)
+    big = rho * weight / (1.0 + alpha * weight)
+    return rho - alpha * big, big
+
+
+def paper_masses(table: PaperFigureTable) -> tuple[float, float]:
+    """The species' masses whose stationary state has the paper's bottom density and ratio.
+
+    Plane 0 fixes ``c_i = rho^i_0 / D^i(rho_0)``; every plane k then solves ``rho_k = x^k (c_s
+    D^s(rho_k) + alpha c_b D^b(rho_k))`` (one root: the left side increases, the right side
+    decreases), and ``m_i = sum_k c_i x^k D^i(rho_k)``.  Independent of
+    :func:`kinetic.stationary_profile`, which is then asked for the profile of these masses.
+
+    Returns
+    -------
+    m_small, m_big : float
+        Grains per plane capacity.
+    """
+    x, alpha, rho0 = table.x, table.alpha, table.bottom_density
+
+    def d_small(u):
+        return (1.0 - u) * np.exp(-1.0 / (1.0 - u))
+
+    def d_big(u):
+        return (1.0 - u) ** alpha * np.exp(-alpha / (1.0 - u))
+
+    small0 = rho0 / (1.0 + alpha * table.bottom_ratio)
+    c_small, c_big = small0 / d_small(rho0), table.bottom_ratio * small0 / d_big(rho0)
+    m_small = m_big = 0.0
+    for k in range(table.n_planes):
+        weight = x**k
+        rho = rho0 if k == 0 else brentq(
+            lambda u, w=weight: u - w * (c_small * d_small(u) + alpha * c_big * d_big(u)),
+            0.0, 1.0 - 1e-15, xtol=1e-300, rtol=4 * np.finfo(float).eps,
+        )  # fmt: skip
+        m_small += c_small * weight * d_small(rho)
+        m_big += c_big * weight * d_big(rho)
+    return m_small, m_big
+
+
+def paper_figure(table: PaperFigureTable) -> tuple[pd.DataFrame, dict]:
+    """The stationary profile at the paper's Fig. 1 numbers and the curves of paper Eq. (12).
+
+    Returns
+    -------
+    frame : DataFrame
+        ``source`` (stationary: one row per plane; eq12_h0_eq13, eq12_h0_caption: the
+        continuous curves for rho in (0, rho_0]), ``plane`` (NaN on the curves),
+        ``rho_total``, ``rho_small``, ``rho_big`` and ``h0`` (on a plane ``rho^b_k /
+        (rho^s_k h(rho_k))``, constant by paper Eq. (12); on a curve its h0).
+    summary : dict
+        One row of ``paper_figure_summary.csv`` (see the module docstring).
+    """
+    alpha = table.alpha
+    model = Model.bidisperse(table.n_planes, table.x, alpha)
+    m_small, m_big = paper_masses(table)
+    small, big = stationary_profile(model, (m_small, m_big))
+    total = small + alpha * big
+    with np.errstate(divide="ignore", invalid="ignore"):
+        h0_planes = big / (small * _big_over_small_mobility(total, alpha))
+    busy = total > 1e-12
+    rho0 = float(total[0])
+    # paper Eq. (13): h0 from the bottom plane's density and ratio
+    h0_eq13 = (1.0 - rho0) ** (1.0 - alpha) * np.exp((alpha - 1.0) / (1.0 - rho0))
+    h0_eq13 *= float(big[0] / small[0])
+    frames = [pd.DataFrame({
+        "source": "stationary", "plane": np.arange(table.n_planes, dtype=float),
+        "rho_total": total, "rho_small": small, "rho_big": big, "h0": h0_planes,
+    })]  # fmt: skip
+    grid = np.linspace(0.0, rho0, table.curve_points + 1)[1:]
+    for source, h0 in (("eq12_h0_eq13", h0_eq13), ("eq12_h0_caption", table.caption_h0)):
+        curve_small, curve_big = solution_curve(h0, alpha, grid)
+        frames.append(pd.DataFrame({
+            "source": source, "plane": np.nan, "rho_total": grid, "rho_small": curve_small,
+            "rho_big": curve_big, "h0": h0,
+        }))  # fmt: skip
+    crossing = np.flatnonzero(big > small)
+    k = np.arange(table.n_planes)
+    h0_values = h0_planes[busy]
+    summary = {
+        "x": table.x,
+        "alpha": alpha,
+        "n_planes": table.n_planes,
+        "m_small": m_small,
+        "m_big": m_big,
+        "volume": float(total.sum()),
+        "rho_0": rho0,
+        "bottom_ratio": float(big[0] / small[0]),
+        "h0": float(np.median(h0_values)),
+        "h0_rel_spread": float(np.ptp(h0_values) / np.median(h0_values)),
+        "h0_eq13": float(h0_eq13),
+        "h0_caption": table.caption_h0,
+        # the paper writes rho_0 = 1 - c / (M log(1/x)) without giving c
+        "implied_c": float((1.0 - rho0) * total.sum() * np.log(1.0 / table.x)),
+        "crossover_density": float(total[crossing[0]]) if crossing.size else np.nan,
+        "crossover_plane": int(crossing[0]) if crossing.size else -1,
+        "centre_small": float(k @ small / small.sum()),
+        "centre_big": float(k @ big / big.sum()),
+        "top_density": float(total[-1]),
+    }
+    return pd.concat(frames, ignore_index=True), summary
+
+
+@dataclass(frozen=True, kw_only=True)
 class Config(StudyConfig):
     """The stationary study's config."""
 
     model: ModelTable = setting(doc="the model (n_planes, alpha, d0; x is swept)")
     stationary: StationaryTable = setting(factory=StationaryTable, doc="what is computed")
+    paper_figure: PaperFigureTable = setting(
+        factory=PaperFigureTable, doc="the paper's Fig. 1: bidisperse, at its own numbers"
+    )
 
     def validate(self) -> None:
         super().validate()
@@ -234,5 +390,8 @@ def run(ctx: RunContext) -> None:
     ctx.write_csv("profiles.csv", pd.concat(profiles, ignore_index=True))
     ctx.write_csv("tail_ratio.csv", pd.concat(ratios, ignore_index=True))
     ctx.write_csv("summary.csv", pd.DataFrame(summary))
+    frame, figure_summary = paper_figure(cfg.paper_figure)
+    ctx.write_csv("paper_figure.csv", frame)
+    ctx.write_csv("paper_figure_summary.csv", pd.DataFrame([figure_summary]))
     ctx.info["mass"] = mass
     ctx.info["n_planes"] = cfg.model.n_planes

@@ -63,7 +63,9 @@ def _texts(fig) -> list[str]:
 def test_figure_builds_and_reads(figures, study):
     drawn, files = figures(study)
     assert len(drawn) >= 1
-    assert sorted(p.suffix for p in files) == [".pdf", ".png"]
+    # one PNG and one PDF per figure drawn
+    assert sorted(p.suffix for p in files) == [".pdf"] * len(drawn) + [".png"] * len(drawn)
+    assert len({p.stem for p in files}) == len(drawn)
     assert all(p.stat().st_size > 0 for p in files)
     for fig in drawn:
         for ax in _plot_axes(fig):

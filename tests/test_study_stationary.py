@@ -89,3 +89,63 @@ def test_asymptotic_forms_use_the_corrected_m_star(profiles, out):
     # With the prefactor D0 e^{-alpha} the tail form is exact up to O(rho_k).
     np.testing.assert_allclose(group["tail_asymptotic"].to_numpy()[tail], rho[tail], rtol=1e-9)
     assert np.all(np.isnan(group["tail_asymptotic"].to_numpy()[k < m_star]))
+
+
+# --------------------------------------------------------------------------- the paper's Fig. 1
+# Bidisperse mobilities written out (docs/physics.md "Bidisperse model"), alpha = 2, x = 0.82.
+def _d_small(rho):
+    return (1.0 - rho) * np.exp(-1.0 / (1.0 - rho))
+
+
+def _d_big(rho):
+    return (1.0 - rho) ** 2 * np.exp(-2.0 / (1.0 - rho))
+
+
+@pytest.fixture(scope="module")
+def paper(out):
+    frame = pd.read_csv(out / "paper_figure.csv")
+    planes = frame[frame["source"] == "stationary"].sort_values("plane")
+    return frame, planes, pd.read_csv(out / "paper_figure_summary.csv").iloc[0]
+
+
+def test_paper_figure_has_the_papers_bottom_plane(paper):
+    # the profile was solved from the two masses alone: rho_0 and the ratio must come back
+    _, planes, summary = paper
+    bottom = planes.iloc[0]
+    assert bottom["rho_total"] == pytest.approx(0.9, abs=1e-10)
+    assert bottom["rho_big"] / bottom["rho_small"] == pytest.approx(1.5e-3, rel=1e-9)
+    assert planes["rho_small"].sum() == pytest.approx(summary["m_small"], rel=1e-10)
+    assert planes["rho_big"].sum() == pytest.approx(summary["m_big"], rel=1e-10)
+    assert planes["rho_total"].iloc[-1] < 1e-8  # the lid does not matter
+
+
+def test_paper_figure_planes_balance_every_bond_for_both_species(paper):
+    # stationarity: p_up rho^i_k D^i(rho_{k+1}) = p_down rho^i_{k+1} D^i(rho_k) on every bond
+    _, planes, _ = paper
+    rho = planes["rho_total"].to_numpy()
+    busy = rho[1:] > 1e-9
+    for column, mobility in (("rho_small", _d_small), ("rho_big", _d_big)):
+        n = planes[column].to_numpy()
+        up = 0.82 * n[:-1] * mobility(rho[1:])
+        down = n[1:] * mobility(rho[:-1])
+        np.testing.assert_allclose(up[busy], down[busy], rtol=1e-8)
+
+
+def test_paper_figure_h0_is_that_of_the_papers_eq13(paper):
+    # paper Eq. (13) at rho_0 = 0.9, ratio 1.5e-3, alpha = 2: h0 = e^10 / 0.1 * 1.5e-3 = 330.4,
+    # not the 1e3 the text quotes; every plane has rho^b/rho^s = h0 (1-rho) e^{-1/(1-rho)}
+    frame, planes, summary = paper
+    h0 = np.exp(10.0) / 0.1 * 1.5e-3
+    assert summary["h0_eq13"] == pytest.approx(h0, rel=1e-9)
+    assert summary["h0"] == pytest.approx(h0, rel=1e-9)
+    busy = planes[planes["rho_total"] > 1e-9]
+    rho = busy["rho_total"]
+    ratio = busy["rho_big"] / busy["rho_small"]
+    np.testing.assert_allclose(ratio, h0 * (1 - rho) * np.exp(-1 / (1 - rho)), rtol=1e-8)
+    for source, value in (("eq12_h0_eq13", h0), ("eq12_h0_caption", 1e3)):
+        curve = frame[frame["source"] == source]
+        rho = curve["rho_total"]
+        np.testing.assert_allclose(curve["rho_small"] + 2 * curve["rho_big"], rho, rtol=1e-12)
+        weight = value * (1 - rho) * np.exp(-1 / (1 - rho))
+        np.testing.assert_allclose(curve["rho_big"] / curve["rho_small"], weight, rtol=1e-10)
+    assert summary["centre_big"] > summary["centre_small"] + 10  # big grains on top
