@@ -13,8 +13,11 @@ toward ``X = 0``.  The free energy
 
     F[u] = int_0^height (beta u X - S(u)) dX,   S' = log(g/f),
 
-decreases: ``dF/dtau = -int D (d_X mu)^2 dX <= 0`` (paper Eq. (21)), and the stationary states are
-``(f/g)(u) = C exp(-beta X)``.
+decreases: ``dF/dtau = int mu d_tau u dX = -int D (d_X mu)^2 dX <= 0`` (paper Eqs. (21), (22),
+after an integration by parts that the zero flux at both ends makes exact; the paper's Eq. (22)
+prints ``-D (dF/du)^2``, without the integral and the ``d_X``), and the stationary states are
+``(f/g)(u) = C exp(-beta X)``.  The equation is a gradient flow of F with mobility D: S and beta
+alone fix the stationary state, D only how fast it is reached (the paper's conclusion).
 
 The scheme
 ----------
@@ -446,7 +449,7 @@ def continuum_dissipation(
     beta: float | None = None,
     height: float | None = None,
 ) -> float | np.ndarray:
-    """``dF/dtau = -int D (d_X mu)^2 dX`` (paper Eq. (21)) as the scheme dissipates it, exactly.
+    """``dF/dtau = -int D (d_X mu)^2 dX`` (paper Eqs. (21), (22)) as the scheme dissipates it.
 
     With ``a_j, b_j`` of the module docstring and ``mu_{j+1} - mu_j = log(a_j / b_j)``,
 

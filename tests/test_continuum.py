@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy.integrate import quad
 from scipy.interpolate import CubicSpline
+from scipy.optimize import brentq
 
 import kinetic
 from kinetic.continuum import (
@@ -705,3 +707,74 @@ def test_plane_densities_start_the_pde_with_one_cell_per_plane():
         solve_continuum(model, LOWER_HALF, [0.0, 1.0], eps=0.25)
     pde = solve_continuum(model, LOWER_HALF[None, :], [0.0, 1.0], eps=0.25, n_cells=16)
     np.testing.assert_array_equal(pde.density[0, 0], LOWER_HALF)
+
+
+# --------------------------------------------------------------------------- gradient flow
+# The continuum limit is the gradient flow d_tau u = d_X (D d_X mu), mu = dF/du = beta X -
+# log(g/f)(u), D = f g, so dF/dtau = -int D (d_X mu)^2 dX (paper Eqs. (20), (21); the paper's
+# Eq. (22) prints it without the integral and without the d_X).  Below, a profile given by its
+# mu(X) = m0 + A cos(pi X / H), which has d_X mu = 0, i.e. zero flux, at the floor and the lid,
+# and the integral evaluated by adaptive quadrature from f and g written out here.
+def _gradient_flow_case(name):
+    if name == "general":  # f = u^2, g = (1-u)^2: log(f/g) = 2 logit(u)
+        model = _general_model()
+
+        def profile(X, mu):
+            return expit_((mu - BETA * X) / 2.0)
+
+        def mobility(u):
+            return u**2 * (1.0 - u) ** 2
+
+    else:  # frustrated, alpha = 1, d0 = 1: f = u, g = (1-u) exp(-1/(1-u))
+        model = MODELS["frustrated"]()
+
+        def log_f_over_g(u):
+            return np.log(u) - np.log1p(-u) + 1.0 / (1.0 - u)
+
+        def profile(X, mu):
+            target = np.broadcast_to(mu - BETA * X, np.shape(X))
+            return np.array([brentq(lambda u, t=t: log_f_over_g(u) - t, 1e-12, 1 - 1e-3)
+                             for t in np.ravel(target)]).reshape(np.shape(X))  # fmt: skip
+
+        def mobility(u):
+            return u * (1.0 - u) * np.exp(-1.0 / (1.0 - u))
+
+    return model, profile, mobility
+
+
+BETA, HEIGHT, AMPLITUDE = 2.0, 1.0, 0.8
+
+
+def _mu_of(X):
+    return 1.0 + AMPLITUDE * np.cos(np.pi * X / HEIGHT)
+
+
+def expit_(z):
+    return 1.0 / (1.0 + np.exp(-z))
+
+
+@pytest.mark.parametrize("name", ["frustrated", "general"])
+def test_solver_free_energy_falls_at_the_continuum_rate_to_second_order(name):
+    model, profile, mobility = _gradient_flow_case(name)
+
+    def u0(X):
+        return profile(X, _mu_of(X))
+
+    def integrand(X):
+        grad_mu = -AMPLITUDE * np.pi / HEIGHT * np.sin(np.pi * X / HEIGHT)
+        return mobility(u0(X)) * grad_mu**2
+
+    exact = -quad(integrand, 0.0, HEIGHT, epsabs=1e-14, epsrel=1e-12)[0]
+    delta = 1e-4
+    errors = []
+    for n in (20, 40, 80):
+        traj = solve_continuum(model, u0, np.array([0.0, delta, 2 * delta]), beta=BETA,
+                               height=HEIGHT, n_cells=n, rtol=1e-12, atol=1e-14)  # fmt: skip
+        F = continuum_free_energy(model, traj.density, beta=BETA, height=HEIGHT)
+        from_solver = (-3 * F[0] + 4 * F[1] - F[2]) / (2 * delta)  # second-order one-sided
+        closed = continuum_dissipation(model, traj.density[0], beta=BETA, height=HEIGHT)
+        assert from_solver == pytest.approx(closed, rel=1e-5)
+        errors.append(abs(from_solver - exact) / abs(exact))
+    order = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
+    assert np.all((order > 1.7) & (order < 2.3)), (errors, order)
+    assert errors[-1] < 2e-3, errors
