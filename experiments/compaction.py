@@ -16,9 +16,9 @@ empty); for the ODE, ``mean_height`` is the centre of mass sum k rho_k / M, whic
 mean height estimates.
 
 Fits (``fits.csv``) with standard errors from ``scipy.optimize.curve_fit`` of Knight et al.'s
-law, a KWW stretched exponential and the exact single-plane Ei law (1 - rho ~ alpha/(ln t +
-ln ln t)) to rho_0(t) and to the bulk density, over t >= ``[fits] t_min``.  These laws fit the
-model only approximately; compare their residuals.
+law, a KWW stretched exponential and the Ei law (exact for the bottom plane at x = 0 under a
+full plane; 1 - rho ~ alpha/(ln t + ln ln t)) to rho_0(t) and to the bulk density, over
+t >= ``[fits] t_min``.  These laws fit the model only approximately; compare their residuals.
 
 The ODE is the L -> infinity mean field; at fixed x the ODE rows also carry the chain's mean
 at the KMC's capacity L to O(1/L^2), the linear observables of :func:`kinetic.linear_noise`

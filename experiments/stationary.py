@@ -1,10 +1,10 @@
 """Stationary profiles from x = 0.9 to the step limit, against the paper's asymptotics.
 
-Reproduces the stationary-state discussion of the paper (after paper Eq. (4)): the exact
+Reproduces the stationary-state discussion of the paper (paper Eqs. (5)-(8)): the exact
 minimum of the Lyapunov functional at fixed mass M solves ``phi(rho_k) = phi(rho_0) x^k`` with
 ``phi = f/g = rho / ((1-rho) D(rho))`` (:func:`kinetic.stationary_profile`); as x -> 0 it tends
 to the step ``theta(M - k)`` (:func:`kinetic.step_profile`; the paper prints ``theta(k - M)``).
-Beside it the explicit forms of paper Eq. (8) with the corrections of docs/physics.md: with
+Beside it the explicit forms of paper Eqs. (7), (8) with the corrections of docs/physics.md: with
 ``lambda = log phi(rho_0)``, ``gamma = log(1/x)`` and ``M* = lambda / gamma``,
 
     deep (k < M*):  rho_k ~ 1 - alpha / ((M* - k) gamma)      (the paper's form for alpha = 1)
@@ -57,7 +57,7 @@ def multiplier(model: Model, rho: np.ndarray) -> tuple[float, float]:
     """``lambda = log phi(rho_0)`` and ``M* = lambda / gamma`` of a stationary profile.
 
     Every plane obeys ``log phi(rho_k) = lambda - gamma k`` (detailed balance on every bond,
-    paper after paper Eq. (4)); lambda is read off the best-conditioned plane, the one with the
+    paper Eqs. (5), (6)); lambda is read off the best-conditioned plane, the one with the
     largest ``rho (1 - rho)``, so that neither ``log rho`` nor ``log(1 - rho)`` loses digits.
 
     Parameters
@@ -81,7 +81,7 @@ def multiplier(model: Model, rho: np.ndarray) -> tuple[float, float]:
 
 
 def asymptotic_forms(model: Model, m_star: float) -> tuple[np.ndarray, np.ndarray]:
-    """The deep and tail forms of paper Eq. (8), corrected as in docs/physics.md.
+    """The deep and tail forms of paper Eqs. (7), (8), corrected as in docs/physics.md.
 
     Parameters
     ----------

@@ -2,7 +2,8 @@
 
 * Knight et al., PRE 51, 3957 (1995): ``rho(t) = rho_inf - drho / (1 + B ln(1 + t/tau))``.
 * Kohlrausch-Williams-Watts stretched exponential: ``rho_inf - drho exp(-(t/tau)^beta)``.
-* The exact single-plane law (Ben-Naim, Knight, Nowak, Physica D 123, 380 (1998)):
+* The exact law of the bottom plane at x = 0 fed by a full plane above it (a single plane has
+  no moves; Ben-Naim, Knight, Nowak, Physica D 123, 380 (1998), free volume):
   ``d rho/dt = D0 (1-rho) exp(-alpha/(1-rho))`` gives, with ``w = alpha/(1-rho)``,
   ``Ei(w(t)) = Ei(w0) + D0 t``, hence ``1 - rho ~ alpha/(ln t + ln ln t)`` at long times.
 
@@ -88,7 +89,7 @@ def _fit(law, t, rho, p0, bounds, names):
 
 
 def fit_compaction_laws(t, rho, *, alpha: float | None = None) -> pd.DataFrame:
-    """Fit the Knight, KWW and single-plane Ei laws to a compaction curve rho(t).
+    """Fit the Knight, KWW and Ei (bottom plane under a full one) laws to a curve rho(t).
 
     Points with t <= 0 are dropped.  Returns a tidy frame with columns
     ``law, parameter, value, stderr, rms_residual, converged, at_bound, t_min, t_max``.
