@@ -1,12 +1,13 @@
 """Figure of the kmc_vs_ode study: the KMC ensemble mean against the master equation.
 
-Panels: (a) profiles, KMC on the master equation; (b) the deviation KMC mean - master equation
-per plane with one-sem error bars and the predicted 1/L correction; (c) z-scores against the
-master equation and (d) against the master equation plus its 1/L correction, every plane and
-time, with the +-2 lines; (e) the largest |z| against L; (f) the rms discrepancy against L with
-L^-1/2 and L^-1 guides; (g) the 1/L bias, L (KMC mean - master equation), against its theory;
-(h) the replicas' spread against linear noise; (i) stationary variances and neighbour
-covariances: exact finite-L law, linear noise and KMC.
+Every plane axis spans the column with integer ticks. Panels: (a) profiles, KMC on the master
+equation; (b) the deviation KMC mean - master equation per plane with one-sem error bars and the
+predicted 1/L correction; (c) z-scores against the master equation and (d) against the master
+equation plus its 1/L correction, every plane and time, with the +-2 lines; (e) the largest |z|
+against L, with the range chance gives the largest of that many unbiased |z|; (f) the rms
+discrepancy against L with L^-1/2 and L^-1 guides; (g) the 1/L bias, L (KMC mean - master
+equation), against its theory; (h) the replicas' spread against linear noise; (i) stationary
+variances and neighbour covariances: exact finite-L law, linear noise and KMC.
 """
 
 from __future__ import annotations
