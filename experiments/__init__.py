@@ -2,7 +2,7 @@
 
 Each study module defines ``DESCRIPTION`` (one line: what it shows) and ``run(ctx)`` which
 writes tidy CSV files through the :class:`kinetic.workflow.runs.RunContext`.  The figures are
-drawn by the twin module of the same name in ``analysis/`` from those CSV files alone.
+drawn by the twin module of the same name in :mod:`kinetic.analysis` from those CSV files alone.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Annealing cycles: x stepped up and down from a loose packing (Nowak et al., PRE 57, 1971 (1998)).
 
-The column starts loose (a uniform block, docs/physics.md "Compaction") and x follows
+The column starts loose (a uniform block, physics notes "Compaction") and x follows
 :meth:`kinetic.Protocol.ramp`: up through ``levels`` and back down, ``dwell`` per level, for
 ``cycles`` cycles.  At the end of every dwell the bulk density ``M / (2<k> + 1)``
 (:func:`kinetic.bulk_density`) is recorded for the master equation (paper Eq. (1), with the

@@ -4,8 +4,8 @@ The free energy of paper Eq. (10) with the entropy of paper Eq. (11),
 
     F = sum_k [ sum_i gamma_i k rho^i_k - S(rho^s_k, rho^b_k) ],   gamma_i = log(1/x_i),
 
-(the energy counts grains: docs/physics.md) decreases along the master equation (paper
-Eq. (9)) with the exact rate ``dF/dt = -sum (A - B) log(A/B) <= 0``
+(the energy counts grains: physics notes "Lyapunov functional") decreases along the
+master equation (paper Eq. (9)) with the exact rate ``dF/dt = -sum (A - B) log(A/B) <= 0``
 (:func:`kinetic.free_energy_rate`) and is minimal, at fixed masses, in the stationary state
 (:func:`kinetic.stationary_profile`).  There
 ``dS/dE = S'_i(k+1) - S'_i(k) = log(1/x)`` on every bond and for both species (paper Eqs. (14),

@@ -4,7 +4,7 @@ Reproduces the stationary-state discussion of the paper (after paper Eq. (4)): t
 minimum of the Lyapunov functional at fixed mass M solves ``phi(rho_k) = phi(rho_0) x^k`` with
 ``phi = f/g = rho / ((1-rho) D(rho))`` (:func:`kinetic.stationary_profile`); as x -> 0 it tends
 to the step ``theta(M - k)`` (:func:`kinetic.step_profile`; the paper prints ``theta(k - M)``).
-Beside it the explicit forms of paper Eq. (8) with the corrections of docs/physics.md: with
+Beside it the explicit forms of paper Eq. (8) with the corrections of the physics notes: with
 ``lambda = log phi(rho_0)``, ``gamma = log(1/x)`` and ``M* = lambda / gamma``,
 
     deep (k < M*):  rho_k ~ 1 - alpha / ((M* - k) gamma)      (the paper's form for alpha = 1)
@@ -66,7 +66,7 @@ def multiplier(model: Model, rho: np.ndarray) -> tuple[float, float]:
 
 
 def asymptotic_forms(model: Model, m_star: float) -> tuple[np.ndarray, np.ndarray]:
-    """The deep and tail forms of paper Eq. (8), corrected as in docs/physics.md.
+    """The deep and tail forms of paper Eq. (8), corrected as in the physics notes.
 
     Parameters
     ----------

@@ -1,5 +1,5 @@
-"""Is the column tall enough for its lid to be inert?  (docs/physics.md: the top planes must
-be empty; the stationary tail falls like x^k.)
+"""Is the column tall enough for its lid to be inert?  (physics notes "Monodisperse master
+equation in flux form": the top planes must be empty; the stationary tail falls like x^k.)
 
 A filled top plane is reported where it means something: when the exact stationary state of a
 gravity ratio the run holds (same masses) fills it too, so the lid shapes where the run goes

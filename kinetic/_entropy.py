@@ -4,7 +4,7 @@
 
 * Identity activity with frustrated mobility ``g = d0 (1-u)^p exp(-a/(1-u))``:
   ``S = rho log d0 - p((1-rho) log(1-rho) + rho) + a log(1-rho) - rho log rho + rho``;
-  for p = 1 this is ``rho log((1-rho)/rho) + (a-1) log(1-rho) + rho log d0`` (docs/physics.md).
+  for p = 1 this is ``rho log((1-rho)/rho) + (a-1) log(1-rho) + rho log d0`` (physics notes).
 * Several species with identity activities and mobilities ``g_i = g_i(0) h(u)^{s_i}``:
   ``S = sum_i [rho_i log g_i(0) - rho_i (log rho_i - 1)] + int_0^u log h``; for the bidisperse
   model (paper Eq. (11)) ``u = rho^s + alpha rho^b`` and this is

@@ -16,7 +16,7 @@ stationary law, the product measure of the particle chain.  Only the transient i
 approximated.  The one exception is the guard (below): it restarts the clock from the
 run's own hop counts, so the factors depend on the run's history after a trip; the law is
 exact as long as the guard does not trip (``Trajectory.stats["guard_trips"]``, 0 in every
-case of ``benchmarks/bench_scaling_accuracy.py``).
+case of the validation in the guide's "Long runs" section).
 
 The rule.  After a quench - the start of the run, or a protocol switch - the column at age
 ``a`` (time since the quench) has relaxed every mode faster than about 1/a and changes on
@@ -61,7 +61,7 @@ front - are never scaled, and a run of scaled bonds stays ``collective_margin`` 
 than the age as a whole.  As the packing compacts ``Lambda(U_k)`` falls and the factor rises
 back towards 1 by itself.  A collapsing loose column (large x, early times) is not
 quasi-equilibrated and is not scaled: there the run is the exact chain (same events, measured
-by ``benchmarks/bench_scaling_accuracy.py``).  The cost grows like ``log(t)`` at small x.
+in the same validation).  The cost grows like ``log(t)`` at small x.
 
 Protocol switches reset every factor to 1 and restart the clock (a switch is a new quench).
 A guard watches the assumption: over each stage the hops across every bond are counted up

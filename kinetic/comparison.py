@@ -40,11 +40,11 @@ Two rules keep z to what it can mean:
       P(|t| > 1e3) 6e-4  1e-6   2e-9  2e-14  3e-19  1e-28  1e-37  8e-55    0
       Var(t)       inf    inf    3.0   1.67   1.40   1.22   1.15   1.10   1
 
-  At R = 2 a |z| of 1000 happens once in 1600 values (the exact chain's 2-replica runs
+  At R = 2 a ``|z|`` of 1000 happens once in 1600 values (the exact chain's 2-replica runs
   showed 4665), and below R = 4 the variance of z is infinite.  :func:`z_score` given
   ``replicas`` returns NaN below :data:`MIN_REPLICAS_FOR_Z` ``= 8``: the first R at which
   the variance of z, ``(R - 1)/(R - 3)``, is at most 1.4 (an rms z at most 1.18), where
-  |z| > 4 comes once in 190 values and a |z| above 1e3 is impossible in practice (3e-19)
+  ``|z|`` > 4 comes once in 190 values and a ``|z|`` above 1e3 is impossible in practice (3e-19)
   -- so a large z means a discrepancy.
   :func:`compare` and every study pass their replica counts.
 """

@@ -1,4 +1,4 @@
-"""Fits of compaction laws and of power laws (docs/physics.md, "Compaction").
+"""Fits of compaction laws and of power laws (physics notes "Compaction").
 
 * Knight et al., PRE 51, 3957 (1995): ``rho(t) = rho_inf - drho / (1 + B ln(1 + t/tau))``.
 * Kohlrausch-Williams-Watts stretched exponential: ``rho_inf - drho exp(-(t/tau)^beta)``.

@@ -1,6 +1,7 @@
 """Kinetic Monte Carlo of individual grains, run as reproducible ensembles.
 
-Simulates the particle chain of docs/physics.md ("The particle model behind the equations"): plane
+Simulates the particle chain of the physics notes ("The particle model behind the
+equations"): plane
 k has ``capacity`` = L sites; every grain carries a rate-1 clock, picks up (p_up) or down
 (p_down), and is accepted with probability ``g(n_target/L)`` (the target's occupancy before
 the move); a move through the floor or the lid, or one that would overfill the target, is
@@ -139,8 +140,8 @@ def simulate_kmc(
         ``"composition"``: composition-rejection (Slepoy, Thompson & Plimpton, J. Chem. Phys.
         128, 205101 (2008)): planes grouped by the binary exponent of their exit rate, a
         group picked by a short linear search, a plane inside it by rejection, O(1) per
-        event; for tall columns, K >~ 1e3 planes (about 1.1-1.5x the tree's events/s at
-        K = 1e3, 1.4-2x at 1e4, no gain at K = 100).  The same chain as ``"tree"`` (equal
+        event; for tall columns, K >~ 1e3 planes, where it is faster than the tree (no gain
+        at K = 100; timings on the Performance page).  The same chain as ``"tree"`` (equal
         in distribution) with a different random stream, so the two give different numbers
         for the same seed.  Use the tree below K ~ 100, and for columns where nearly every
         plane is jammed (rates below 2^-64 of the tables' largest land in a tail group

@@ -3,8 +3,8 @@
     F = sum_k [ sum_i gamma_i k rho^i_k - S(rho_k) ],   gamma_i = log(1/x_i),
     dF/dt = - sum_{i,k} (A^i_k - B^i_k) log(A^i_k / B^i_k) <= 0     (term by term).
 
-The energy counts grains, not volume (docs/physics.md: the paper's ``gamma n rho_k`` with
-``rho = rho^s + alpha rho^b`` is a typo).  At stationarity every bond has
+The energy counts grains, not volume (physics notes "Lyapunov functional": the paper's
+``gamma n rho_k`` with ``rho = rho^s + alpha rho^b`` is a typo).  At stationarity every bond has
 ``dS/dE = S'_i(k+1) - S'_i(k) = gamma_i`` (paper Eqs. (14), (15)).
 """
 

@@ -141,31 +141,11 @@ def solve_master(
         ``"rodas4"``: the compiled L-stable Rosenbrock integrator of
         :mod:`kinetic._kernels.master_rodas` (built-in functions only).  The scipy integrators
         accept any model; BDF and Radau use the sparse analytic Jacobian, LSODA its banded
-        form.  ``"auto"`` (default) follows :func:`auto_method`, chosen by measurement
-        (``benchmarks/bench_master.py``, AMD EPYC, 2 cores shared with other jobs, load 3-5,
-        OPENBLAS_NUM_THREADS=1; long run x = 0.1 to t = 1e12, 24 outputs, default
-        tolerances; median wall seconds of 3 interleaved runs, ``n = 1`` marked ``*``)::
-
-            model        K     rodas4    BDF     LSODA   Radau
-            mono        50      0.044    1.38    0.94    3.24
-            mono       200      0.38     1.95    1.74    4.46
-            mono      1000      7.8      9.9    16.1*     -
-            mono      2000     21.0*    15.9*   16.0*     -
-            bidisperse 100      0.19     1.53    0.99    3.43
-            bidisperse 500      3.6      9.0     4.5      -
-            bidisperse 1000    15.1*    26.6*   12.2      -
-            general     50       -       0.87    4.75    2.14
-            general    200       -       9.4     11.0     4.2
-
-        so rodas4 up to 1400 planes for one species (log-interpolated crossover with BDF
-        between 1000 and 2000) and 700 for two (between 500 and 1000; then LSODA); for user
-        functions BDF up to 100 planes and Radau above, where BDF and LSODA also lost
-        accuracy (max errors 1e-3 and 5e-6 against 9e-10 for Radau at 200 planes: the
-        clipped user activity cannot drive a negative excursion back).  Short runs (x = 0.5 to
-        t = 10) cost < 0.15 s with every method and do not change the choice (rodas4 fastest
-        for built-in functions up to 1000 planes, LSODA by ~0.01 s at 2000 mono and 1000
-        bidisperse; LSODA 2-3x faster than BDF for user functions, in absolute terms
-        0.04 s).  The chosen method is in ``stats["method"]``.
+        form.  ``"auto"`` (default) follows :func:`auto_method`, chosen by measurement (the
+        timings are on the Performance page): rodas4 up to 1400 planes for one species and
+        700 for two, then BDF (one species) or LSODA (two); for user functions BDF up to 100
+        planes and Radau above, where BDF and LSODA also lose accuracy.  The chosen method is
+        in ``stats["method"]``.
     top_tolerance : float
         A :class:`ColumnTooShortWarning` is issued if the top plane's occupied volume fraction
         exceeds this at the last observation time, or at any observation time when the exact

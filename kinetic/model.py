@@ -1,4 +1,4 @@
-"""The N-planes model as data (paper Eqs. (1), (9), (16); flux form of docs/physics.md).
+"""The N-planes model as data (paper Eqs. (1), (9), (16); flux form of the physics notes).
 
 A :class:`Model` is a column of ``n_planes`` stacked planes, plane 0 at the bottom, holding one
 or more grain species.  Species i has a size ``s_i`` (sites per grain), its own gravity ratio
@@ -87,8 +87,8 @@ class Model:
       ``rho^i_k = c_i x_i^k g_i(u_k)``) and the mobilities are ``g_i(u) = g_i(0) h(u)^{s_i}``
       for one function h (checked on a 1000-point grid of [0, 1) to 1e-8): the condition for
       an entropy ``S`` with ``dS/drho^i = log(g_i(u)/rho^i)`` to exist, i.e. for the Lyapunov
-      functional of :func:`kinetic.free_energy` (docs/physics.md: ``D^b = (D^s)^alpha`` gives
-      the bidisperse model its entropy).
+      functional of :func:`kinetic.free_energy` (physics notes "Bidisperse model":
+      ``D^b = (D^s)^alpha`` gives the bidisperse model its entropy).
     """
 
     n_planes: int
@@ -437,7 +437,7 @@ def _check_several_species(species: tuple[Species, ...]) -> None:
                 raise ValueError(
                     f"mobility of species {sp_.name!r} must be g(u) = g(0) h(u)^size with the "
                     f"h of species {species[0].name!r} (log(g_i/g_i(0))/s_i the same for every "
-                    f"species; docs/physics.md: D^b = (D^s)^alpha): otherwise the model has no "
+                    f"species; the physics notes: D^b = (D^s)^alpha): otherwise the model has no "
                     f"entropy and no Lyapunov functional; it differs at u = {u:.3g}"
                 )
 

@@ -1,4 +1,4 @@
-"""Observables of density profiles, read against their model (docs/physics.md "Compaction").
+"""Observables of density profiles, read against their model (physics notes "Compaction").
 
 Every function takes the :class:`~kinetic.Model` first, then the densities: an array whose
 trailing axes are exactly ``(n_species, n_planes)`` -- one profile ``(S, K)``, a trajectory
@@ -169,7 +169,8 @@ def lowest_planes_density(model: Model, density: ArrayLike | Trajectory, n: int 
 
 @with_density_parameters
 def energy(model: Model, density: ArrayLike | Trajectory) -> np.ndarray:
-    """``E = sum_i sum_k k rho^i_k`` (grains, not volume; docs/physics.md), shape (...).
+    """``E = sum_i sum_k k rho^i_k`` (grains, not volume; physics notes "Lyapunov functional"),
+    shape (...).
 
     {parameters}
 
@@ -202,7 +203,7 @@ def centre_of_mass(model: Model, density: ArrayLike | Trajectory) -> np.ndarray:
 
 @with_density_parameters
 def bulk_density(model: Model, density: ArrayLike | Trajectory) -> np.ndarray:
-    """``rho_bulk = V / (2<k>_V + 1)`` of the occupied volume (docs/physics.md "Compaction").
+    """``rho_bulk = V / (2<k>_V + 1)`` of the occupied volume (physics notes "Compaction").
 
     ``V = sum_k u_k`` and ``<k>_V = sum_k k u_k / V``.  A uniform block of volume fraction u
     filling planes 0..h-1 has ``<k>_V = (h-1)/2``, so the formula returns u exactly: the height

@@ -217,14 +217,14 @@ class Trajectory:
         -------
         DataFrame
             Columns ``time`` (the model's time unit, one move attempt per grain;
-            docs/physics.md), ``replica`` (replica rows only), then
+            physics notes "Notation and conventions"), ``replica`` (replica rows only), then
 
             - ``mass_<species>``: grains of each species, in planes' worth (sum_k rho^i_k),
             - ``energy``: sum_k k rho_k over all grains, in plane spacings x planes' worth,
             - ``centre_of_mass_<species>``: mean plane index of each species (0 = bottom),
             - ``bottom_density``, ``lowest_planes_density``, ``bulk_density``: occupied
               volume fractions (dimensionless, in [0, 1]) of plane 0, of the lowest
-              ``lowest`` planes and of the packing, M / (2<k> + 1) (docs/physics.md
+              ``lowest`` planes and of the packing, M / (2<k> + 1) (physics notes
               "Compaction"),
             - ``segregation_index`` (two species only): dimensionless, in (-1, 1), > 0 when
               big grains sit above small ones,

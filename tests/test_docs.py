@@ -1,9 +1,11 @@
 """Docs that resolve: no LaTeX label of the paper reaches a user, every citation of the
-package's physics notes names a section that exists, and every study has its docs page,
-which names every CSV file the study writes and every column of it."""
+package's physics notes names a section that exists, no docstring cites a file an installed
+wheel lacks, and every study has its docs page, which names every CSV file the study writes and
+every column of it."""
 
 from __future__ import annotations
 
+import ast
 import fnmatch
 import re
 import subprocess
@@ -16,6 +18,8 @@ from kinetic import experiments
 from kinetic.workflow.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
+# Checkout folders a wheel holds (as kinetic, kinetic.experiments, kinetic.analysis)
+PACKAGE_DIRS = ("kinetic", "experiments", "analysis")
 # The paper's \label{...} names, as a text would cite them ("Eq. temp2", "Fig. segfig").
 LABELS = (
     "n-plan|drho|functional2?|funcmono(?:gen)?|stationary|dymo(?:gen)?|entropy|solution|"
@@ -48,14 +52,50 @@ def test_kinetic_list_cites_no_latex_label(capsys):
     assert not LATEX_CITATION.search(out), out
 
 
+# A docs page cites `docs/physics.md "Section"`, a docstring `physics notes "Section"` (the
+# site links the words to the page); a section name may wrap onto the next line.
+SECTION_CITATION = re.compile(r'(?:physics\.md|physics notes) "([^"]+)"')
+
+
 def test_every_physics_notes_citation_names_an_existing_section():
     notes = (REPO / "docs" / "physics.md").read_text()
     sections = {line.lstrip("#").strip() for line in notes.splitlines() if line.startswith("#")}
     cited = set()
     for path in _shipped_text_files():
-        cited |= set(re.findall(r'physics\.md "([^"]+)"', path.read_text()))
+        found = SECTION_CITATION.findall(path.read_text())
+        cited |= {" ".join(name.split()) for name in found}
     assert cited, "no section citations found: the pattern is wrong"
     assert cited <= sections, sorted(cited - sections)
+
+
+# Files of the checkout that an installed wheel does not hold: a docstring citing one sends
+# the reader of help() or of the site to a file they cannot open.
+CHECKOUT_PATH = re.compile(r"\b(?:docs|tests|benchmarks)/|\bREADME\b|\b[\w/]+\.md\b")
+
+
+def _docstrings(path: Path):
+    """(line, text) of every docstring in a module, and of every ``X.__doc__ = "..."``."""
+    tree = ast.parse(path.read_text())
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Module | ast.ClassDef | ast.FunctionDef | ast.AsyncFunctionDef):
+            text = ast.get_docstring(node, clean=False)
+            if text is not None:
+                yield (node.body[0].lineno, text)
+        elif isinstance(node, ast.Assign) and isinstance(node.value, ast.Constant):
+            if any(isinstance(t, ast.Attribute) and t.attr == "__doc__" for t in node.targets):
+                yield (node.lineno, str(node.value.value))
+
+
+def test_no_docstring_cites_a_file_an_installed_wheel_lacks():
+    sources = [p for p in _shipped_text_files() if p.suffix == ".py"]
+    package = [p for p in sources if p.relative_to(REPO).parts[0] in PACKAGE_DIRS]
+    assert len(package) > 30, "too few package modules found"
+    hits = []
+    for path in package:
+        for line, text in _docstrings(path):
+            for match in CHECKOUT_PATH.finditer(text):
+                hits.append(f"{path.relative_to(REPO)}:{line}: docstring cites {match[0]!r}")
+    assert not hits, "\n".join(hits)
 
 
 @pytest.mark.parametrize("study", experiments.STUDIES)

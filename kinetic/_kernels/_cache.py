@@ -22,7 +22,7 @@ recompiles every kernel once (a few tens of seconds), never runs stale code.
 The hook uses Numba's locator list (``numba.core.caching.CacheImpl._locator_classes``, named
 ``_CacheImpl`` before Numba 0.61), which is not public API: if it is missing, or
 ``NUMBA_CACHE_LOCATOR_CLASSES`` overrides it, :func:`install` warns that the cache may run
-stale kernels and how to clear it (``tests/test_kernel_cache.py`` checks the hook is live).
+stale kernels and how to clear it.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Kinetic Monte Carlo kernels for the particle chain of docs/physics.md.
+"""Kinetic Monte Carlo kernels for the particle chain of the physics notes.
 
 Plane j holds ``counts[j, i]`` grains of species i and ``occ[j] = sum_i size_i counts[j, i]``
 occupied sites out of L.  Species i hops from plane j to a neighbour j' at rate
@@ -33,7 +33,7 @@ arrays travel in named tuples: :class:`State` (the integer state, changed in pla
 and :class:`Scaling` (the bond-scaling state).  Inside the compiled code a field is read like
 a local variable, so the events per second are those of flat arguments; only the call itself
 costs a few microseconds more (Numba types a named tuple in Python, field by field), once per
-observation time - the last line of ``benchmarks/bench_kmc.py`` measures it.
+observation time (measured on the Performance page).
 
 The tree and composition kernels take an optional bond-scaling state (``scaling``, None for
 the exact chain): a factor per bond multiplying both directions of every hop across it

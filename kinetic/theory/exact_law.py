@@ -109,9 +109,9 @@ def stationary_law(
         ``"canonical"`` (default): the exact law at fixed N.  Cost: two passes of cumulative
         convolutions over planes plus the marginals and the neighbour pairs, at most
         ``~5 K N L`` multiply-adds (in practice less: only occupancies within ~1e-280 of the
-        most probable ones are visited), memory ``2 K (N + 1)`` floats.  On one core
-        K N L = 1e9 takes 0.1 s (K = 100, L = 1000, N = 1e4, x = 0.5) to 1.1 s (the same at
-        x = 1, where every plane's law is broad); 5e9 at x = 1 takes 3.3 s.
+        most probable ones are visited), memory ``2 K (N + 1)`` floats; K N L = 1e9 takes
+        about a second on one core, more at x = 1, where every plane's law is broad (timings
+        on the Performance page).
         ``"grand"``: independent planes ``P_k(n) ∝ w_k(n) z^n`` with z fixing the mean grain
         count at N; cost K L per Newton step.  The variances are then corrected for the fixed
         grain count to leading order (Gaussian conditioning on the total):
@@ -120,8 +120,8 @@ def stationary_law(
         laws.  Both errors are O(1/L) in density, and smaller than the finite-size effect
         itself: at x = 0.5, alpha = 1, ``L max_k |mean_grand - mean_exact| = 0.023`` against
         ``L max_k |mean_exact - mean field| = 0.18`` (K = 10, N = 3L) and 0.020 against 0.37
-        (K = 100, N = 10L); the variances differ by about 0.3/L relative (1.7 % at L = 20)
-        (tests/test_finite_size.py).
+        (K = 100, N = 10L); the variances differ by about 0.3/L relative (1.7 % at L = 20;
+        measured by the test suite).
     occupancy : bool
         Also return ``P(n_k = n)`` for every plane (shape (1, K, L + 1)).
 

@@ -48,18 +48,18 @@ first whenever at most 8 of them cover the step: they are then the cheapest):
 * classical fourth-order Runge-Kutta substeps with ``h |J| <= 0.7`` (``|J|`` the largest column
   sum), each ``O(n^2)`` with the banded J (large columns at short steps).
 
-All three give the same answers to round-off (tests/test_linear_noise.py checks them against
-the scheme done by matrix exponentials of the vectorised system, to 1e-8).  The answers
+All three give the same answers to round-off (the test suite checks them against the
+scheme done by matrix exponentials of the vectorised system, to 1e-8).  The answers
 themselves are fixed only to the accuracy of the mean field: near jammed planes the mobility
 ``exp(-alpha / (1 - u))`` amplifies its relative error, so that at x = 0.1 the covariance at
 t = 1e12 moves by ~1e-6 of its size when the master equation's ``rtol`` goes from 1e-10 to
-1e-11 (``benchmarks/bench_linear_noise.py --conditioning``).
+1e-11 (a benchmark listed on the Performance page measures it).
 
 Planes whose volume fraction stays below 1e-12 throughout (the scale of the mean-field
 solve's absolute tolerance) are left out: their densities, variances and corrections are
 below that.  Costs: the doublings dominate long runs, ``~5 m n^3`` per step with ~24 steps per
 decade, so a run to t = 1e12 costs ``O(n^3)`` per step times ``log(t)``;
-``benchmarks/bench_linear_noise.py`` measures the compaction study's start (x = 0.1, 0.5 on
+The Performance page gives the cost at the compaction study's start (x = 0.1, 0.5 on
 60 % of the planes, to t = 1e12) at several column heights against the code before this
 scheme.
 
@@ -204,7 +204,7 @@ def linear_noise(
     max_change : float
         Largest change of any density over one step.  The error of the covariance and the
         correction is second order in the step, about 1e-3 of their size at the defaults
-        (tests/test_linear_noise.py measures the order).
+        (the test suite measures the order).
     rtol, atol : float
         Tolerances of the master-equation solve for the mean field.
 

@@ -1,6 +1,6 @@
 """Exact stationary states: the minimum of the Lyapunov functional at fixed mass.
 
-One species (after paper Eq. (4); docs/physics.md "Stationary states"): detailed balance on
+One species (after paper Eq. (4); physics notes "Stationary states"): detailed balance on
 every bond gives ``phi(rho_k) = phi(rho_0) x^k`` with ``phi = f/g``.  ``log phi`` is increasing,
 so with ``lambda = log phi(rho_0)`` each plane solves ``log phi(rho_k) = lambda - gamma k`` for a
 unique root, found here in the logit variable ``z = log(rho/(1-rho))`` (Newton safeguarded by

@@ -1,5 +1,7 @@
 """The ``kinetic`` command line: run built-in studies or TOML configs, list them, plot results.
 
+Usage::
+
     kinetic run STUDY_OR_CONFIG [-o OUTDIR] [--smoke] [--resume | --overwrite] [--workers N]
                 [--seed S] [--scheduler ADDRESS] [--check] [--progress-interval SECONDS]
     kinetic status OUTDIR

@@ -175,8 +175,9 @@ class RunContext:
     workers : int or None
         Worker threads for KMC ensembles (and for the local executor of sweeps).
     scheduler : str or None
-        Dask scheduler address or scheduler file for sweeps (:func:`kinetic.workflow.executors.
-        executor_for`; None: ``$KINETIC_SCHEDULER`` or local threads).
+        Dask scheduler address or scheduler file for sweeps
+        (:func:`kinetic.workflow.executors.executor_for`; None: ``$KINETIC_SCHEDULER`` or
+        local threads).
     checkpoint_interval : float
         Seconds of wall clock between KMC checkpoints.
     progress_interval : float
@@ -363,6 +364,7 @@ class RunContext:
         return self.outdir / "checkpoints"
 
     def checkpoint_path(self, task: str) -> Path:
+        """The checkpoint file of ``task``, in the run's ``checkpoints/`` folder."""
         safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in task)
         return self.checkpoint_dir / f"{safe}.pkl"
 

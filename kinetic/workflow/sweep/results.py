@@ -51,7 +51,7 @@ class Moments:
 def replica_observables(model, replicas: np.ndarray) -> dict[str, np.ndarray]:
     """Per-replica observables of densities (R, T, S, K): arrays (R, T) or (R, T, S).
 
-    ``bulk_density`` (occupied volume, docs/physics.md "Compaction"), ``centre_of_mass`` per
+    ``bulk_density`` (occupied volume, physics notes "Compaction"), ``centre_of_mass`` per
     species and, for two species, ``segregation_index``.
     """
     from ...observables import bulk_density, centre_of_mass, segregation_index
