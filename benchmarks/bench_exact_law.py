@@ -14,6 +14,7 @@ loads from Numba's cache, before the timings).
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import time
 
@@ -38,7 +39,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5, help="runs per case (default 5)")
     args = parser.parse_args()
-    print(f"# machine: {platform.machine()}, {platform.processor() or 'cpu'}, one core")
+    load = os.getloadavg()[0]
+    print(f"# machine: {platform.machine()}, {os.cpu_count()} cpu(s), load {load:.1f}; one core")
     print(f"# median wall seconds of {args.repeats} runs")
     warm = kinetic.Model.monodisperse(5, 0.5)
     for ensemble in ("canonical", "grand"):

@@ -13,6 +13,8 @@ into links as they stand; autosummary gives every public name its own page; the 
 from __future__ import annotations
 
 import re
+import shutil
+from pathlib import Path
 
 import kinetic
 
@@ -40,6 +42,8 @@ myst_enable_extensions = ["colon_fence"]
 
 # API: one page per public name, generated from the autosummary lists of api.md / workflow.md
 autosummary_generate = True
+# the stubs are regenerated on every build, so a name dropped from a list leaves no stale page
+shutil.rmtree(Path(__file__).parent / "generated", ignore_errors=True)
 autosummary_imported_members = True
 autodoc_typehints = "none"  # the numpydoc sections give the types
 numpydoc_show_class_members = False

@@ -3,7 +3,7 @@
 Writes ``docs/gallery/example_<i>.png`` (small PNGs, committed) and ``docs/gallery.md`` (the
 page: each example's code, exactly as the README prints it, and its figure).  The examples run
 KMC ensembles (about 3 minutes on one core), so the site build does not run them: rerun this
-script after changing a README example (``tests/test_gallery.py`` checks the page still holds
+script after changing a README example (``tests/test_site.py`` checks the page still holds
 the README's code); ``--page-only`` rewrites the page and keeps the figures::
 
     python docs/gallery/make_gallery.py [--page-only]

@@ -109,9 +109,8 @@ def stationary_law(
         ``"canonical"`` (default): the exact law at fixed N.  Cost: two passes of cumulative
         convolutions over planes plus the marginals and the neighbour pairs, at most
         ``~5 K N L`` multiply-adds (in practice less: only occupancies within ~1e-280 of the
-        most probable ones are visited), memory ``2 K (N + 1)`` floats; K N L = 1e9 takes
-        about a second on one core, more at x = 1, where every plane's law is broad (timings
-        on the Performance page).
+        most probable ones are visited), memory ``2 K (N + 1)`` floats; the cost rises with x,
+        most at x = 1, where every plane's law is broad (timings on the Performance page).
         ``"grand"``: independent planes ``P_k(n) ∝ w_k(n) z^n`` with z fixing the mean grain
         count at N; cost K L per Newton step.  The variances are then corrected for the fixed
         grain count to leading order (Gaussian conditioning on the total):

@@ -68,6 +68,7 @@ __all__ = [
     "read_toml",
 ]
 
+#: the KMC algorithms a config may name (``[kmc] algorithm``; see :func:`kinetic.simulate_kmc`)
 Algorithm = Literal["tree", "composition", "rejection"]
 
 

@@ -32,6 +32,7 @@ from .sweep import BlockResult, SweepError, SweepTask, run_block, warm_up_kernel
 
 __all__ = ["SCHEDULER_ENV", "DaskExecutor", "LocalExecutor", "executor_for"]
 
+#: the environment variable naming the Dask scheduler when ``--scheduler`` is not given
 SCHEDULER_ENV = "KINETIC_SCHEDULER"
 
 
