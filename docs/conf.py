@@ -1,8 +1,9 @@
 """Sphinx configuration of the kinetic documentation site.
 
-Build it (warnings are errors, as in CI) from the repository root::
+Build it (warnings and unresolved cross-references are errors, as in CI) from the repository
+root::
 
-    pip install -e '.[docs]' && sphinx-build -W -b html docs docs/_build/html
+    pip install -e '.[docs]' && sphinx-build -n -W -b html docs docs/_build/html
 
 Why Sphinx: the docstrings are NumPy style (numpydoc renders their sections) and written in
 reStructuredText with Sphinx roles (``:func:``, ``:class:``, ``:mod:``), which Sphinx resolves
@@ -33,7 +34,7 @@ extensions = [
 ]
 source_suffix = {".md": "markdown", ".rst": "restructuredtext"}
 root_doc = "index"
-exclude_patterns = ["_build", "generated/*.md", "gallery/*.py"]
+exclude_patterns = ["_build"]
 templates_path = ["_templates"]
 
 # Markdown: heading anchors for links such as ``physics.md#compaction``
@@ -92,7 +93,7 @@ def _resolve_elsewhere(app, env, node, contnode):
     if node.get("refdomain") != "py":
         return None
     target = node["reftarget"]
-    if any(part.startswith("_") for part in target.split(".")):
+    if any(p.startswith("_") and not p.startswith("__") for p in target.split(".")):
         return contnode
     domain = env.get_domain("py")
     if not node.get("refspecific"):
