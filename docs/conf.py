@@ -56,7 +56,8 @@ html_title = f"kinetic {release}"
 html_static_path: list[str] = []
 
 # Docstrings are read with help() as much as on this site, so they cite pages in words:
-# 'the physics notes "Section"', 'the Performance page'.  Here those words become links.
+# the physics notes (and a section name in double quotes), the Performance page.  Here those
+# words become links.
 _PAGES = {"physics notes": "/physics", "Performance page": "/performance"}
 _CITATION = re.compile(r"(?<![`<])\b(" + "|".join(_PAGES) + r")\b(?![`>])")
 _FENCE = re.compile(r"^(\s*)```(\w*)\s*$")
