@@ -25,18 +25,18 @@ boundaries, so up to the first scaled stage the estimate is exactly 0.
 What it does not include: the finite-L bias of the chain itself (the same with and without
 scaling), the noise of the ensemble (its ``sem``), and the clock restarts of the guard (a
 run with ``stats["guard_trips"] > 0`` followed another schedule after the trip).  It is
-calibrated against the exact chain in ``tests/test_scaling_error.py``: on the cases of the
-accuracy grid the accelerated ensemble's difference from the exact one stays within twice
-the estimate plus two standard errors (docs/physics.md "The scaling error, estimated").
+calibrated against the exact chain in the test suite: on the cases of the accuracy grid the
+accelerated ensemble's difference from the exact one stays within twice the estimate plus
+two standard errors (physics notes "The scaling error, estimated").
 
 Cost: two stiff integrations of S K equations (LSODA, banded Jacobian; right-hand side and
 Jacobian compiled for the built-in functions) over the run's stages, measured on a loaded
 2-core machine: 0.7 s for K = 40, L = 200 to t = 1e12 (the compaction study's smoke run,
-under 2 % of its 8-replica accelerated KMC), 0.9-2 s on the cases of
-``benchmarks/bench_scaling_accuracy.py`` (1-30 % of those short accelerated runs, which the
-script prints).  When the estimate exceeds :attr:`kinetic.BondScaling.tolerance` the margin
-is doubled until the estimate meets it (re-running the scaled integration only), and a
-:class:`ScalingErrorWarning` names the times and that margin.
+under 2 % of its 8-replica accelerated KMC), 0.9-2 s on the cases of the scaling-accuracy
+benchmark (1-30 % of those short accelerated runs; Performance page).  When the estimate
+exceeds :attr:`kinetic.BondScaling.tolerance` the margin is doubled until the estimate meets
+it (re-running the scaled integration only), and a :class:`ScalingErrorWarning` names the
+times and that margin.
 """
 
 from __future__ import annotations

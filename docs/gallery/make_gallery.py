@@ -4,9 +4,10 @@ Writes ``docs/gallery/example_<i>.png`` (small PNGs, committed) and ``docs/galle
 page: each example's code, exactly as the README prints it, and its figure).  The examples run
 KMC ensembles (about 3 minutes on one core), so the site build does not run them: rerun this
 script after changing a README example (``tests/test_site.py`` checks the page still holds
-the README's code); ``--page-only`` rewrites the page and keeps the figures::
+the README's code); ``--page-only`` rewrites the page and keeps the figures, ``--only I``
+reruns those examples alone::
 
-    python docs/gallery/make_gallery.py [--page-only]
+    python docs/gallery/make_gallery.py [--page-only | --only 5]
 """
 
 from __future__ import annotations
@@ -97,7 +98,15 @@ def _finite_capacity(ax, ns):
     ax.set_title("L = 20 sites per plane, t = 20", fontsize=9)
 
 
-PLOTS = (_profiles, _continuum, _fits, _long_run, _finite_capacity)
+def _labelled(ax, ns):
+    """Example 6: the replicas' spread per plane, read from the labelled Dataset."""
+    spread = ns["spread"]
+    ax.plot(spread["plane"], spread.values, "k.-")
+    ax.set(xlabel="plane k", ylabel="std over replicas")
+    ax.set_title("ds.replicas.std('replica') at t = 10 (4 replicas, L = 100)", fontsize=9)
+
+
+PLOTS = (_profiles, _continuum, _fits, _long_run, _finite_capacity, _labelled)
 CAPTIONS = (
     "Density profiles of the master equation and of the KMC ensemble at four times, and the "
     "stationary profile of the same mass.",
@@ -108,6 +117,8 @@ CAPTIONS = (
     "from the same start, to t = 1e12.",
     "KMC minus ODE at capacity L = 20, with the ensemble's standard errors: the 1/L "
     "correction of linear noise accounts for it.",
+    "The spread of the replicas' densities per plane, selected by name from the run's "
+    "xarray Dataset (the same numbers come back from the saved netCDF file).",
 )
 
 
@@ -129,6 +140,9 @@ def page(blocks: list[str]) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--page-only", action="store_true", help="rewrite the page only")
+    parser.add_argument(
+        "--only", type=int, nargs="+", metavar="I", help="rerun these examples (0-based) only"
+    )
     args = parser.parse_args()
     blocks = BLOCK.findall((REPO / "README.md").read_text())
     if len(blocks) != len(PLOTS):
@@ -136,6 +150,8 @@ def main() -> None:
     for i, (code, plot) in enumerate(zip(blocks, PLOTS, strict=True)):
         if args.page_only:
             break
+        if args.only is not None and i not in args.only:
+            continue
         start = time.perf_counter()
         namespace: dict = {}
         exec(compile(code, f"README.md python block {i}", "exec"), namespace)
