@@ -25,6 +25,12 @@ copyright = "2026, the kinetic maintainers"
 release = version = kinetic.__version__
 
 nitpicky = True  # every cross-reference must resolve (with -W: or the build fails)
+# other projects' classes: no intersphinx here (the build runs offline), so not linked
+nitpick_ignore = [
+    ("py:class", "xarray.Dataset"),
+    ("py:class", "xr.Dataset"),
+    ("py:class", "enum.IntEnum"),
+]
 extensions = [
     "myst_parser",
     "numpydoc",

@@ -12,7 +12,7 @@ that bond,
 
     s_k(t, u) = min(1, G_k(t) max_i sigma_i(t, U_k)),    U_k = L (u_k + u_{k+1}),
 
-replayed stage by stage exactly as :class:`kinetic.acceleration.ScalingClock` plans it: the
+replayed stage by stage exactly as ``kinetic.acceleration.ScalingClock`` plans it: the
 same stage ages ``a_j = a_0 r^j`` after the start and after every protocol switch, the same
 per-bond tables ``sigma_i = min(1, margin / (a_j Lambda_i(U)))`` (interpolated linearly
 between whole occupied sites) and the same collective allowances ``G_k`` (computed on the
@@ -93,7 +93,7 @@ class _Segment:
 def stage_schedule(
     plan: ScalingPlan, protocol: Protocol, t_end: float, n_planes: int
 ) -> list[_Segment]:
-    """The stages of :class:`~kinetic.acceleration.ScalingClock` over ``[0, t_end]`` (without
+    """The stages of ``ScalingClock`` over ``[0, t_end]`` (without
     guard trips), per protocol segment.
 
     In a segment starting at ``t_s`` nothing is scaled before ``t_s + a_0``
