@@ -78,7 +78,6 @@ def test_the_gallery_shows_every_readme_example_as_printed():
 
 @pytest.mark.slow  # builds the whole site: about a minute on two cores
 def test_the_built_site_has_an_entry_for_every_public_name(tmp_path):
-    pytest.importorskip("sphinx", reason="the site needs the docs extra: pip install -e .[docs]")
     source = tmp_path / "checkout"  # a copy: the build writes its stubs into docs/generated
     shutil.copytree(DOCS, source / "docs", ignore=shutil.ignore_patterns("_build", "generated"))
     shutil.copy(REPO / "README.md", source)  # the guide page includes it
