@@ -229,8 +229,10 @@ def _frozen_midpoint_reference(model, counts, times, capacity):
             np.array([[0.3, 0.3, 0.0, 0.0], [0.15, 0.15, 0.0, 0.0]]),
         ),
         (general_model(5, 0.5), np.r_[np.full(3, 0.5), np.zeros(2)]),
+        # strong gravity: the steps grow to 12 planes (t ~ 3e-3), then shrink to 11 (t ~ 100)
+        (Model.monodisperse(12, 0.002, 1.0), np.r_[np.full(9, 0.5), np.zeros(3)]),
     ],
-    ids=["mono", "mono-small-x", "bidisperse", "general"],
+    ids=["mono", "mono-small-x", "bidisperse", "general", "mono-resized"],
 )
 @pytest.mark.parametrize("stepper", ["default", "eigen"])
 def test_steps_match_an_independent_kronecker_solution_of_the_same_scheme(
@@ -247,6 +249,8 @@ def test_steps_match_an_independent_kronecker_solution_of_the_same_scheme(
     counts = counts_from_density(model, initial, capacity)
     times = [1e-2, 0.3, 2.0, 30.0, 1e3, 1e5, 1e8]
     expansion = linear_noise(model, counts, times, capacity=capacity)
+    low, high = expansion.stats["planes_stepped"]
+    assert (low < high) == (model.n_planes == 12), expansion.stats
     if stepper == "default":
         assert expansion.stats["propagator_steps"] == expansion.stats["steps"]
     elif model.n_species == 1:

@@ -55,9 +55,11 @@ themselves are fixed only to the accuracy of the mean field: near jammed planes 
 t = 1e12 moves by ~1e-6 of its size when the master equation's ``rtol`` goes from 1e-10 to
 1e-11 (``benchmarks/bench_linear_noise.py --conditioning``).
 
-Planes whose volume fraction stays below 1e-12 throughout (the scale of the mean-field
-solve's absolute tolerance) are left out: their densities, variances and corrections are
-below that.  Costs: the doublings dominate long runs, ``~5 m n^3`` per step with ~24 steps per
+Planes whose volume fraction stays below 1e-12 (the scale of the mean-field solve's absolute
+tolerance) are left out, step by step: each step works on the planes up to one empty plane
+above the last holding 1e-12 at its start, midpoint or end (a compacting column ends on about
+half its starting height), and the variances and corrections cut or added with a plane are
+below that scale.  Costs: the doublings dominate long runs, ``~5 m n^3`` per step with ~24 steps per
 decade, so a run to t = 1e12 costs ``O(n^3)`` per step times ``log(t)``;
 ``benchmarks/bench_linear_noise.py`` measures the compaction study's start (x = 0.1, 0.5 on
 60 % of the planes, to t = 1e12) at several column heights against the code before this
@@ -113,7 +115,8 @@ class LinearNoise:
         The plane capacity L.
     species : tuple of str
     stats : mapping
-        Steps, eigendecompositions of each kind, planes kept, wall time.
+        Steps, eigendecompositions of each kind, planes kept (``planes_kept``; the fewest and
+        most planes a step worked on, ``planes_stepped``), wall time.
     """
 
     times: np.ndarray
@@ -233,29 +236,37 @@ def linear_noise(
     )
     active = _active_planes(model, phi)
     system.restrict(active)
+    plan = _step_planes(model, phi, phi_mid, active)
+    systems = {active: system}
+
+    def restricted(planes: int) -> _Expansion:
+        if planes not in systems:
+            systems[planes] = _Expansion(model, planes)
+        return systems[planes]
 
     n = system.size
-    sigma = np.zeros((n, n))
-    eps = np.zeros(n)
     out_sigma = np.zeros((obs.size, n, n))
     out_eps = np.zeros((obs.size, n))
     where = {t: j for j, t in enumerate(obs)}
     used = {"eigen": 0, "propagator": 0, "rk4": 0, "rk4_substeps": 0}
-    state = _State(sigma, eps, system.noise(system.pack(phi[0])), None)
-    state.source = system.source(system.pack(phi[0]), sigma)
-    if grid[0] in where:
-        out_sigma[where[grid[0]]] = sigma
-        out_eps[where[grid[0]]] = eps
+    sub = restricted(int(plan[0]) if plan.size else active)
+    sigma = np.zeros((sub.size, sub.size))
+    state = _State(sigma, np.zeros(sub.size), sub.noise(sub.pack(phi[0])), None)
+    state.source = sub.source(sub.pack(phi[0]), sigma)
     for step in range(grid.size - 1):
         t0, t1 = grid[step], grid[step + 1]
-        kind = _advance(system, state, phi[step], phi_mid[step], phi[step + 1], t1 - t0, rtol, atol)
+        if plan[step] != sub.planes:
+            sub = restricted(int(plan[step]))
+            _resize(sub, state, phi[step])
+        kind = _advance(sub, state, phi[step], phi_mid[step], phi[step + 1], t1 - t0, rtol, atol)
         used[kind if kind in used else "rk4"] += 1
         if kind.startswith("rk4"):
             used["rk4_substeps"] += int(kind[3:])
         j = where.get(t1)
         if j is not None:
-            out_sigma[j] = state.sigma
-            out_eps[j] = state.eps
+            m = sub.size
+            out_sigma[j, :m, :m] = state.sigma
+            out_eps[j, :m] = state.eps
     rows = np.searchsorted(grid, obs)
     mean_field = phi[rows]
     correction, covariance = system.expand(out_eps, out_sigma, capacity)
@@ -266,6 +277,7 @@ def linear_noise(
         "rk4_steps": used["rk4"],
         "rk4_substeps": used["rk4_substeps"],
         "planes_kept": int(active),
+        "planes_stepped": [int(plan.min()), int(plan.max())] if plan.size else [active, active],
         "wall_time": _time.perf_counter() - start,
     }
     return LinearNoise(
@@ -457,14 +469,14 @@ class _Expansion:
     """Drift, Jacobian, noise and second-order source of the chain, plane-major packing
     ``y[k S + i] = rho^i_k`` (that of :mod:`kinetic.master`), on the lowest ``planes``."""
 
-    def __init__(self, model: Model):
+    def __init__(self, model: Model, planes: int | None = None):
         self.model = model
         self.n_species = model.n_species
         self.sizes = model.sizes.astype(float)
         xs = model.x
         self.p_up = xs / (1.0 + xs)
         self.p_down = 1.0 / (1.0 + xs)
-        self.restrict(model.n_planes)
+        self.restrict(model.n_planes if planes is None else planes)
 
     def restrict(self, planes: int) -> None:
         self.planes = int(planes)
@@ -812,6 +824,49 @@ def _mean_field(model, rho0, grid, mids, rtol, atol):
     index = np.searchsorted(every, grid)
     index_mid = np.searchsorted(every, mids)
     return traj.density[index], traj.density[index_mid]
+
+
+_SHRINK = 0.95  # a step drops planes once it needs at most this fraction of those in use
+
+
+def _step_planes(model: Model, phi: np.ndarray, phi_mid: np.ndarray, most: int) -> np.ndarray:
+    """Planes each step works on: those holding a volume fraction >= ``_ACTIVE`` at the step's
+    start, midpoint or end, plus one empty plane above (as :func:`_active_planes`, but per
+    step: a compacting column leaves most of its early height nearly empty).  The count grows
+    as soon as a step needs more and shrinks only once it needs at most ``_SHRINK`` of it, so
+    that a slowly moving top does not resize the problem at every step."""
+    steps = phi.shape[0] - 1
+    if steps < 1:
+        return np.zeros(0, dtype=int)
+    volume = np.maximum(model.volume_fraction(phi[:-1]), model.volume_fraction(phi[1:]))
+    volume = np.maximum(volume, model.volume_fraction(phi_mid))  # (steps, K)
+    busy = volume >= _ACTIVE
+    last = np.where(busy.any(axis=1), volume.shape[1] - 1 - np.argmax(busy[:, ::-1], axis=1), 0)
+    need = np.clip(last + 2, 2, most)
+    plan = np.empty(steps, dtype=int)
+    current = int(need[0])
+    for step, wanted in enumerate(need):
+        if wanted > current or wanted <= _SHRINK * current:
+            current = int(wanted)
+        plan[step] = current
+    return plan
+
+
+def _resize(system: _Expansion, state: _State, rho: np.ndarray) -> None:
+    """Carry ``state`` over to ``system``'s planes at density ``rho``: the planes dropped hold
+    volume fractions below ``_ACTIVE`` (so do their variances and corrections, which are cut);
+    planes added start from 0 (their values were below that too)."""
+    m = system.size
+    keep = min(m, state.eps.size)
+    sigma = np.zeros((m, m))
+    sigma[:keep, :keep] = state.sigma[:keep, :keep]
+    eps = np.zeros(m)
+    eps[:keep] = state.eps[:keep]
+    y = system.pack(rho)
+    state.sigma = system.project_matrix(sigma)
+    state.eps = system.project_vector(eps)
+    state.noise = system.noise(y)
+    state.source = system.source(y, state.sigma)
 
 
 def _active_planes(model: Model, phi: np.ndarray) -> int:
