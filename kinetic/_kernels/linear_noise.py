@@ -42,40 +42,88 @@ def _band_product(band, width, x, out):
 
 
 @njit(cache=True)
+def _band_square(band, width, x, reach, out):
+    """out = J x for the banded J and an n x n x that is 0 wherever ``|row - column| >
+    reach``; only the band ``|row - column| <= reach + width`` of out is written (the product
+    is 0 outside it; tiny entries flushed)."""
+    n = x.shape[0]
+    new = reach + width
+    for i in range(n):
+        lo, hi = max(0, i - new), min(n, i + new + 1)
+        for c in range(lo, hi):
+            out[i, c] = 0.0
+        for o in range(-width, width + 1):
+            j = i + o
+            if j < 0 or j >= n:
+                continue
+            a = band[width + o, i]
+            if a == 0.0:
+                continue
+            for c in range(max(lo, j - reach), min(hi, j + reach + 1)):
+                out[i, c] += a * x[j, c]
+        for c in range(lo, hi):
+            if abs(out[i, c]) < TINY:
+                out[i, c] = 0.0
+
+
+@njit(cache=True)
 def taylor_base(band, width, s, inv_h, b1, delta, order, e, q, i0):
-    """Fill e, q, i0 (n x n) with the sums above, up to the term ``p = order``."""
+    """Fill e, q, i0 (n x n) with the sums above, up to the term ``p = order``.
+
+    Every term is banded (``J^p`` within ``p width`` of the diagonal, ``L^p(B)`` within ``p
+    width`` more than B), so each is built and summed on its band only: ``O(order^2 width^2
+    n)`` work while the bands are narrower than n, the same sums (bit for bit) as on the full
+    matrices."""
     n = b1.shape[0]
+    reach_b = 0  # B1 and dB are 0 beyond this distance from the diagonal
+    for i in range(n):
+        for c in range(n):
+            if b1[i, c] != 0.0 or delta[i, c] != 0.0:
+                reach_b = max(reach_b, abs(i - c))
     power = np.zeros((n, n))
-    y_b1 = b1.copy()
-    y_d = delta.copy()
-    work = np.empty((n, n))
+    y_b1 = np.zeros((n, n))
+    y_d = np.zeros((n, n))
+    work = np.zeros((n, n))
     for i in range(n):
         power[i, i] = 1.0
         for c in range(n):
-            e[i, c] = power[i, c]
+            e[i, c] = 0.0
+            q[i, c] = 0.0
+            i0[i, c] = 0.0
+        e[i, i] = 1.0
+        for c in range(max(0, i - reach_b), min(n, i + reach_b + 1)):
+            y_b1[i, c] = b1[i, c]
+            y_d[i, c] = delta[i, c]
             q[i, c] = s * b1[i, c] - 0.5 * s * s * inv_h * delta[i, c]
             i0[i, c] = s * delta[i, c]
+    reach_e = 0
     factorial = 1.0
     for p in range(1, order + 1):
         factorial *= p
-        _band_product(band, width, power, work)
-        power[:, :] = work
-        _band_product(band, width, y_b1, work)
+        _band_square(band, width, power, reach_e, work)
+        reach_e += width
         for i in range(n):
-            for c in range(n):
+            for c in range(max(0, i - reach_e), min(n, i + reach_e + 1)):
+                power[i, c] = work[i, c]
+        _band_square(band, width, y_b1, reach_b, work)
+        wide = reach_b + width
+        for i in range(n):
+            for c in range(max(0, i - wide), min(n, i + wide + 1)):
                 v = work[i, c] + work[c, i]
                 y_b1[i, c] = v if abs(v) >= TINY else 0.0
-        _band_product(band, width, y_d, work)
+        _band_square(band, width, y_d, reach_b, work)
         for i in range(n):
-            for c in range(n):
+            for c in range(max(0, i - wide), min(n, i + wide + 1)):
                 v = work[i, c] + work[c, i]
                 y_d[i, c] = v if abs(v) >= TINY else 0.0
+        reach_b = wide
         e_coef = s**p / factorial
         i0_coef = s ** (p + 1) / (factorial * (p + 1))
         d_coef = s ** (p + 2) / (factorial * (p + 2)) * inv_h
         for i in range(n):
-            for c in range(n):
+            for c in range(max(0, i - reach_e), min(n, i + reach_e + 1)):
                 e[i, c] += e_coef * power[i, c]
+            for c in range(max(0, i - reach_b), min(n, i + reach_b + 1)):
                 q[i, c] += i0_coef * y_b1[i, c] - d_coef * y_d[i, c]
                 i0[i, c] += i0_coef * y_d[i, c]
     for i in range(n):
