@@ -628,32 +628,47 @@ def _eigen(diag, off, log_d):
 
 _TAYLOR_ORDER = 24  # terms of the base series, on ||s J||_1 <= _TAYLOR_NORM (error < 2e-17)
 _TAYLOR_NORM = 2.0
+_TAYLOR_TAIL = 1e-16  # a shorter series where its first term left out is below this
+
+
+def _taylor_order(theta: float) -> int:
+    """Terms of the base series on ``||s J||_1 = theta``: the first p whose next term of the
+    noise series, bounded by ``(2 theta)^(p+1) / (p+2)!`` (``||L|| <= 2 ||J||``), is below
+    ``_TAYLOR_TAIL`` (it also bounds that of the exponential, ``theta^(p+1) / (p+1)!``), at
+    most ``_TAYLOR_ORDER``: short steps need far fewer than the 24 terms of ``theta = 2``."""
+    term = 2.0 * theta / 2.0  # (2 theta)^1 / 2!
+    for p in range(_TAYLOR_ORDER):
+        if term <= _TAYLOR_TAIL:
+            return max(p, 1)
+        term *= 2.0 * theta / (p + 3)
+    return _TAYLOR_ORDER
 
 
 def _propagators(jac: sp.spmatrix, h: float, b0: np.ndarray, b1: np.ndarray):
     """Frozen-J propagators over a step h, by scaling and squaring (no eigenvectors needed).
 
     Returns ``E = e^{hJ}``, the noise integral ``int_0^h e^{Jt} B(h - t) e^{J^T t} dt`` for B
-    linear from ``b0`` to ``b1``, and a function ``v -> (Phi0 v, Phi1 v)`` with ``Phi0 =
-    int_0^h e^{Jt} dt``, ``Phi1 = int_0^h t e^{Jt} dt`` (for the correction: ``e(h) = E e0 +
-    Phi0 c1 - Phi1 (c1 - c0) / h``).  A Taylor series of order ``_TAYLOR_ORDER`` on
-    ``s = h / 2^m`` with ``||s J||_1 <= _TAYLOR_NORM``, its terms built by products with the
-    banded J (``O(n^2)`` each), then m doublings ``E(2s) = E(s)^2``, ``I0(2s) = I0(s) + E I0(s)
-    E^T`` for ``I0 = int_0^s e^{Jt} dB e^{J^T t} dt`` (``dB = b1 - b0``) and ``Q(2s) = Q(s) +
-    E (Q(s) - (s/h) I0(s)) E^T`` for the noise integral Q itself (``int_0^s e^{Jt} (b1 - (t/h)
-    dB) e^{J^T t} dt``): five dense products per doubling.  ``Phi0 v`` and ``Phi1 v`` double
-    by matrix-vector products through the stored ``E(s)``.  Every term decays, so long stiff
-    steps are as stable as the exponential itself.
+    linear from ``b0`` to ``b1``, and a function ``v -> (Phi0 v, Phi1 v)`` with ``Phi0 = int_0^h
+    e^{Jt} dt``, ``Phi1 = int_0^h t e^{Jt} dt`` (for the correction: ``e(h) = E e0 + Phi0 c1 -
+    Phi1 (c1 - c0) / h``). A Taylor series of order up to ``_TAYLOR_ORDER``
+    (:func:`_taylor_order`) on ``s = h / 2^m`` with ``||s J||_1 <= _TAYLOR_NORM``, its terms
+    built by products with the banded J (each on its band only), then m doublings ``E(2s) =
+    E(s)^2``, ``I0(2s) = I0(s) + E I0(s) E^T`` for ``I0 = int_0^s e^{Jt} dB e^{J^T t} dt`` (``dB
+    = b1 - b0``) and ``Q(2s) = Q(s) + E (Q(s) - (s/h) I0(s)) E^T`` for the noise integral Q
+    itself (``int_0^s e^{Jt} (b1 - (t/h) dB) e^{J^T t} dt``): five dense products per doubling.
+    ``Phi0 v`` and ``Phi1 v`` double by matrix-vector products through the stored ``E(s)``.
+    Every term decays, so long stiff steps are as stable as the exponential itself.
     """
     band = _Banded(jac)
     n = band.n
     norm = _gershgorin(jac) * h
     m = int(np.ceil(np.log2(norm / _TAYLOR_NORM))) if norm > _TAYLOR_NORM else 0
     s = h / 2.0**m
+    order = _taylor_order(norm / 2.0**m)
     delta = b1 - b0
     e, q, i0 = np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
     _taylor.taylor_base(
-        band.band, band.width, s, 1.0 / h, np.ascontiguousarray(b1), delta, _TAYLOR_ORDER,
+        band.band, band.width, s, 1.0 / h, np.ascontiguousarray(b1), delta, order,
         e, q, i0,
     )  # fmt: skip
     base_s = s
@@ -671,7 +686,7 @@ def _propagators(jac: sp.spmatrix, h: float, b0: np.ndarray, b1: np.ndarray):
     def phi_times(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         v = np.ascontiguousarray(v, dtype=float)
         p0, p1 = np.empty_like(v), np.empty_like(v)
-        _taylor.phi_base(band.band, band.width, base_s, v, _TAYLOR_ORDER, p0, p1)
+        _taylor.phi_base(band.band, band.width, base_s, v, order, p0, p1)
         for e_j, s_j in stored:
             p1 = p1 + e_j @ (p1 + s_j * p0)
             p0 = p0 + e_j @ p0
