@@ -29,6 +29,8 @@ Usage::
     ... --sizes 40 80 --repeats 3          # quicker
     ... --sizes 1000 --old-max-k 0         # the new code alone
     ... --sizes 1000 --old-max-k 0 --t-end 1e4   # a shorter run
+    ... --old c3995db --sizes 40 200       # against the code before the per-step planes,
+                                           # the banded Taylor base and its adaptive order
 """
 
 from __future__ import annotations

@@ -461,7 +461,11 @@ def _rk4_substeps(system, state, rho0, h, m, rtol, atol):
 
 def _gershgorin(jac: sp.csc_matrix) -> float:
     """``max_j sum_i |J_ij|``, a bound on the spectral radius of J."""
-    return float(np.max(np.asarray(abs(jac).sum(axis=0)))) if jac.nnz else 0.0
+    if not jac.nnz:
+        return 0.0
+    jac = sp.csc_matrix(jac)
+    columns = np.repeat(np.arange(jac.shape[1]), np.diff(jac.indptr))
+    return float(np.max(np.bincount(columns, weights=np.abs(jac.data), minlength=jac.shape[1])))
 
 
 # ---------------------------------------------------------------------------- the expansion
@@ -509,10 +513,10 @@ class _Expansion:
         """``Bn = sum (A + B) v v^T`` as a dense matrix."""
         lo, hi, rate = self._bond_vectors(y)
         out = np.zeros((self.size, self.size))
-        np.add.at(out, (lo, lo), rate)
-        np.add.at(out, (hi, hi), rate)
-        np.add.at(out, (lo, hi), -rate)
-        np.add.at(out, (hi, lo), -rate)
+        out[lo, lo] += rate  # each of lo, hi lists a variable once
+        out[hi, hi] += rate
+        out[lo, hi] -= rate
+        out[hi, lo] -= rate
         return out
 
     # -- second-order source -----------------------------------------------------
@@ -700,13 +704,14 @@ class _Banded:
     matrix), for the ``O(width n^2)`` products of :mod:`kinetic._kernels.linear_noise`."""
 
     def __init__(self, mat: sp.spmatrix):
+        mat = sp.csc_matrix(mat)
         self.n = mat.shape[0]
-        rows, cols = mat.nonzero()
-        self.width = int(np.max(np.abs(cols - rows))) if rows.size else 0
+        rows = mat.indices
+        cols = np.repeat(np.arange(mat.shape[1]), np.diff(mat.indptr))
+        offsets = cols - rows
+        self.width = int(np.max(np.abs(offsets))) if rows.size else 0
         self.band = np.zeros((2 * self.width + 1, self.n))
-        for offset in range(-self.width, self.width + 1):
-            lo, hi = max(0, -offset), min(self.n, self.n - offset)
-            self.band[self.width + offset, lo:hi] = mat.diagonal(offset)
+        np.add.at(self.band, (self.width + offsets, rows), mat.data)
 
 
 def _flush(a: np.ndarray) -> np.ndarray:
