@@ -6,7 +6,8 @@ planes (``experiments/compaction.toml``), 151 outputs log-spaced from 1e-3 to 1e
 
 The earlier code (``--old``, a git revision; default the commit before the speed-up) is
 loaded from ``git show <rev>:kinetic/theory/linear_noise.py`` (``kinetic/system_size.py`` before
-the module moved) as a module of the installed package,
+the module moved) as a module of the installed package, with that revision's Numba kernels
+(``kinetic/_kernels/linear_noise.py``) where it has them,
 so both run in the same process on the same machine.  Each K runs old, new, old, new, ...
 (``--repeats`` times each, interleaved, so drifts of a shared machine hit both alike); the
 table shows the median wall seconds, the steps and which stepper took them, and the largest
@@ -70,9 +71,22 @@ def old_module(rev: str):
             break
     else:
         raise SystemExit(f"error: no linear-noise module at revision {rev}")
-    path = Path(tempfile.mkdtemp()) / "linear_noise_old.py"
+    tag = rev.replace("-", "_").replace("~", "_")
+    module = _load(source, f"{package}._linear_noise_{tag}")
+    kernel = subprocess.run(
+        ["git", "-C", str(ROOT), "show", f"{rev}:kinetic/_kernels/linear_noise.py"],
+        capture_output=True,
+        text=True,
+    )
+    if kernel.returncode == 0 and hasattr(module, "_taylor"):
+        # the Numba kernels of that revision too (the module imports the installed ones)
+        module._taylor = _load(kernel.stdout, f"kinetic._kernels._linear_noise_{tag}")
+    return module
+
+
+def _load(source: str, name: str):
+    path = Path(tempfile.mkdtemp()) / f"{name.rsplit('.', 1)[-1]}.py"
     path.write_text(source)
-    name = f"{package}._linear_noise_{rev.replace('-', '_').replace('~', '_')}"
     spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(spec)
     sys.modules[name] = module
