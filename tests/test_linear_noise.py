@@ -263,6 +263,40 @@ def test_steps_match_an_independent_kronecker_solution_of_the_same_scheme(
             np.testing.assert_allclose(got[t], want[t], rtol=0, atol=1e-8 * scale)
 
 
+@pytest.mark.parametrize("theta", [0.05, 1.0, 2.0, 40.0, 3e3])
+def test_propagators_match_matrix_exponentials(theta):
+    """The frozen-Jacobian propagators over a step h with ``h ||J||_1 = theta`` against
+    scipy.linalg.expm: ``E = e^{hJ}``, the noise integral for B linear in time (the vectorised
+    Lyapunov system augmented with ``(1, t)``) and ``Phi0 c1 - Phi1 (c1 - c0) / h`` (J augmented
+    likewise), to 1e-11 of each one's largest entry (the doublings, 11 at theta = 3e3, grow the
+    round-off like 2^m).  Short steps take a base series of a few terms summed on its band,
+    theta = 2 the full 24, longer ones doublings."""
+    model = Model.monodisperse(8, 0.3, 1.0)
+    system = ln_module._Expansion(model)
+    rho0 = np.array([0.9, 0.8, 0.7, 0.5, 0.3, 0.1, 0.01, 0.0])
+    rho1 = np.array([0.9, 0.82, 0.68, 0.52, 0.28, 0.11, 0.02, 0.001])
+    y0, y1 = system.pack(rho0[None]), system.pack(rho1[None])
+    jac = system.jacobian(0.5 * (y0 + y1))
+    h = theta / ln_module._gershgorin(jac)
+    b0, b1 = system.noise(y0), system.noise(y1)
+    decay, noise, phi_times = ln_module._propagators(jac, h, b0, b1)
+    dense = jac.toarray()
+    n = dense.shape[0]
+    want = scipy.linalg.expm(h * dense)
+    np.testing.assert_allclose(decay, want, rtol=0, atol=1e-11 * np.max(np.abs(want)))
+    kron = np.kron(np.eye(n), dense) + np.kron(dense, np.eye(n))
+    zero = np.zeros(n * n)
+    want = _augmented_step(kron, zero, b0.ravel(order="F"), b1.ravel(order="F"), h)
+    want = want.reshape(n, n, order="F")
+    np.testing.assert_allclose(noise, want, rtol=0, atol=1e-11 * np.max(np.abs(want)))
+    rng = np.random.default_rng(5)
+    c0, c1 = rng.normal(size=n), rng.normal(size=n)
+    p0, p1 = phi_times(np.column_stack([c1, (c1 - c0) / h]))
+    want = _augmented_step(dense, np.zeros(n), c0, c1, h)
+    got = p0[:, 0] - p1[:, 1]
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-11 * np.max(np.abs(want)))
+
+
 def test_refined_grid_and_mean_field_match_the_full_re_solves():
     """The refinement with short solves across the halved steps gives the grid of the loop
     that re-solved everything each round, and the same mean field there to the solve's
