@@ -53,17 +53,22 @@ the scheme done by matrix exponentials of the vectorised system, to 1e-8).  The 
 themselves are fixed only to the accuracy of the mean field: near jammed planes the mobility
 ``exp(-alpha / (1 - u))`` amplifies its relative error, so that at x = 0.1 the covariance at
 t = 1e12 moves by ~1e-6 of its size when the master equation's ``rtol`` goes from 1e-10 to
-1e-11 (``benchmarks/bench_linear_noise.py --conditioning``).
+1e-11 (``benchmarks/bench_linear_noise.py --conditioning``), and round-off alone moves it
+by as much: the doublings of a late step (m ~ 35 at t = 1e12) grow the rounding of the slow
+modes like ``2^m eps``, and one more or one fewer of them (``_TAYLOR_NORM`` 1 or 0.5 instead
+of 2) changes the covariance by up to 6e-7 and the correction by up to 5e-6 of their sizes at
+t ~ 1e11-1e12 on the study's K = 40 column (none before t ~ 1e4).
 
 Planes whose volume fraction stays below 1e-12 (the scale of the mean-field solve's absolute
 tolerance) are left out, step by step: each step works on the planes up to one empty plane
 above the last holding 1e-12 at its start, midpoint or end (a compacting column ends on about
 half its starting height), and the variances and corrections cut or added with a plane are
-below that scale.  Costs: the doublings dominate long runs, ``~5 m n^3`` per step with ~24 steps per
-decade, so a run to t = 1e12 costs ``O(n^3)`` per step times ``log(t)``;
-``benchmarks/bench_linear_noise.py`` measures the compaction study's start (x = 0.1, 0.5 on
-60 % of the planes, to t = 1e12) at several column heights against the code before this
-scheme.
+below that scale.  Costs: the doublings dominate long runs, ``~5 m n^3`` multiply-adds per
+step (n the variables of that step) with ~24 steps per decade, more where the mean field is
+refined, so a run to t = 1e12 costs ``O(n^3)`` per step times ``log(t)``; the base series and
+the rest of a step cost ``O(n^2)``.  ``benchmarks/bench_linear_noise.py`` measures the
+compaction study's start (x = 0.1, 0.5 on 60 % of the planes, to t = 1e12) at several column
+heights against an earlier revision.
 
 The stationary covariance has a closed form (:func:`linear_noise_stationary`): where every bond
 is balanced species by species, ``J = -(Bn/2) H`` with ``H`` the Hessian of the Lyapunov
