@@ -56,8 +56,9 @@ t = 1e12 moves by ~1e-6 of its size when the master equation's ``rtol`` goes fro
 1e-11 (``benchmarks/bench_linear_noise.py --conditioning``), and round-off alone moves it
 by as much: the doublings of a late step (m ~ 35 at t = 1e12) grow the rounding of the slow
 modes like ``2^m eps``, and one more or one fewer of them (``_TAYLOR_NORM`` 1 or 0.5 instead
-of 2) changes the covariance by up to 6e-7 and the correction by up to 5e-6 of their sizes at
-t ~ 1e11-1e12 on the study's K = 40 column (none before t ~ 1e4).
+of 2) changes the covariance by up to 1.4e-6 and the correction by up to 5e-6 of their
+sizes (normwise per time) at t ~ 3e11-8e11 on the study's K = 40 column, by less than 1e-8
+before t ~ 1.6e9.
 
 Planes whose volume fraction stays below 1e-12 (the scale of the mean-field solve's absolute
 tolerance) are left out, step by step: each step works on the planes up to one empty plane
