@@ -53,15 +53,23 @@ scheme done by matrix exponentials of the vectorised system, to 1e-8).  The answ
 themselves are fixed only to the accuracy of the mean field: near jammed planes the mobility
 ``exp(-alpha / (1 - u))`` amplifies its relative error, so that at x = 0.1 the covariance at
 t = 1e12 moves by ~1e-6 of its size when the master equation's ``rtol`` goes from 1e-10 to
-1e-11 (a benchmark listed on the Performance page measures it).
+1e-11 (the linear-noise benchmark's ``--conditioning``; Performance page), and round-off
+alone moves it by as much: the doublings of a late step (m ~ 35 at t = 1e12) grow the rounding of the slow
+modes like ``2^m eps``, and one more or one fewer of them (``_TAYLOR_NORM`` 1 or 0.5 instead
+of 2) changes the covariance by up to 1.4e-6 and the correction by up to 5e-6 of their
+sizes (normwise per time) at t ~ 3e11-8e11 on the study's K = 40 column, by less than 1e-8
+before t ~ 1.6e9.
 
-Planes whose volume fraction stays below 1e-12 throughout (the scale of the mean-field
-solve's absolute tolerance) are left out: their densities, variances and corrections are
-below that.  Costs: the doublings dominate long runs, ``~5 m n^3`` per step with ~24 steps per
-decade, so a run to t = 1e12 costs ``O(n^3)`` per step times ``log(t)``;
-The Performance page gives the cost at the compaction study's start (x = 0.1, 0.5 on
-60 % of the planes, to t = 1e12) at several column heights against the code before this
-scheme.
+Planes whose volume fraction stays below 1e-12 (the scale of the mean-field solve's absolute
+tolerance) are left out, step by step: each step works on the planes up to one empty plane
+above the last holding 1e-12 at its start, midpoint or end (a compacting column ends on about
+half its starting height), and the variances and corrections cut or added with a plane are
+below that scale.  Costs: the doublings dominate long runs, ``~5 m n^3`` multiply-adds per
+step (n the variables of that step) with ~24 steps per decade, more where the mean field is
+refined, so a run to t = 1e12 costs ``O(n^3)`` per step times ``log(t)``; the base series and
+the rest of a step cost ``O(n^2)``.  The Performance page gives the cost at the compaction
+study's start (x = 0.1, 0.5 on 60 % of the planes, to t = 1e12) at several column heights
+against an earlier revision.
 
 The stationary covariance has a closed form (:func:`linear_noise_stationary`): where every bond
 is balanced species by species, ``J = -(Bn/2) H`` with ``H`` the Hessian of the Lyapunov
@@ -113,7 +121,8 @@ class LinearNoise:
         The plane capacity L.
     species : tuple of str
     stats : mapping
-        Steps, eigendecompositions of each kind, planes kept, wall time.
+        Steps, eigendecompositions of each kind, planes kept (``planes_kept``; the fewest and
+        most planes a step worked on, ``planes_stepped``), wall time.
     """
 
     times: np.ndarray
@@ -249,29 +258,37 @@ def linear_noise(
     )
     active = _active_planes(model, phi)
     system.restrict(active)
+    plan = _step_planes(model, phi, phi_mid, active)
+    systems = {active: system}
+
+    def restricted(planes: int) -> _Expansion:
+        if planes not in systems:
+            systems[planes] = _Expansion(model, planes)
+        return systems[planes]
 
     n = system.size
-    sigma = np.zeros((n, n))
-    eps = np.zeros(n)
     out_sigma = np.zeros((obs.size, n, n))
     out_eps = np.zeros((obs.size, n))
     where = {t: j for j, t in enumerate(obs)}
     used = {"eigen": 0, "propagator": 0, "rk4": 0, "rk4_substeps": 0}
-    state = _State(sigma, eps, system.noise(system.pack(phi[0])), None)
-    state.source = system.source(system.pack(phi[0]), sigma)
-    if grid[0] in where:
-        out_sigma[where[grid[0]]] = sigma
-        out_eps[where[grid[0]]] = eps
+    sub = restricted(int(plan[0]) if plan.size else active)
+    sigma = np.zeros((sub.size, sub.size))
+    state = _State(sigma, np.zeros(sub.size), sub.noise(sub.pack(phi[0])), None)
+    state.source = sub.source(sub.pack(phi[0]), sigma)
     for step in range(grid.size - 1):
         t0, t1 = grid[step], grid[step + 1]
-        kind = _advance(system, state, phi[step], phi_mid[step], phi[step + 1], t1 - t0, rtol, atol)
+        if plan[step] != sub.planes:
+            sub = restricted(int(plan[step]))
+            _resize(sub, state, phi[step])
+        kind = _advance(sub, state, phi[step], phi_mid[step], phi[step + 1], t1 - t0, rtol, atol)
         used[kind if kind in used else "rk4"] += 1
         if kind.startswith("rk4"):
             used["rk4_substeps"] += int(kind[3:])
         j = where.get(t1)
         if j is not None:
-            out_sigma[j] = state.sigma
-            out_eps[j] = state.eps
+            m = sub.size
+            out_sigma[j, :m, :m] = state.sigma
+            out_eps[j, :m] = state.eps
     rows = np.searchsorted(grid, obs)
     mean_field = phi[rows]
     correction, covariance = system.expand(out_eps, out_sigma, capacity)
@@ -282,6 +299,7 @@ def linear_noise(
         "rk4_steps": used["rk4"],
         "rk4_substeps": used["rk4_substeps"],
         "planes_kept": int(active),
+        "planes_stepped": [int(plan.min()), int(plan.max())] if plan.size else [active, active],
         "wall_time": _time.perf_counter() - start,
     }
     return LinearNoise(
@@ -465,7 +483,11 @@ def _rk4_substeps(system, state, rho0, h, m, rtol, atol):
 
 def _gershgorin(jac: sp.csc_matrix) -> float:
     """``max_j sum_i |J_ij|``, a bound on the spectral radius of J."""
-    return float(np.max(np.asarray(abs(jac).sum(axis=0)))) if jac.nnz else 0.0
+    if not jac.nnz:
+        return 0.0
+    jac = sp.csc_matrix(jac)
+    columns = np.repeat(np.arange(jac.shape[1]), np.diff(jac.indptr))
+    return float(np.max(np.bincount(columns, weights=np.abs(jac.data), minlength=jac.shape[1])))
 
 
 # ---------------------------------------------------------------------------- the expansion
@@ -473,14 +495,14 @@ class _Expansion:
     """Drift, Jacobian, noise and second-order source of the chain, plane-major packing
     ``y[k S + i] = rho^i_k`` (that of :mod:`kinetic.master`), on the lowest ``planes``."""
 
-    def __init__(self, model: Model):
+    def __init__(self, model: Model, planes: int | None = None):
         self.model = model
         self.n_species = model.n_species
         self.sizes = model.sizes.astype(float)
         xs = model.x
         self.p_up = xs / (1.0 + xs)
         self.p_down = 1.0 / (1.0 + xs)
-        self.restrict(model.n_planes)
+        self.restrict(model.n_planes if planes is None else planes)
 
     def restrict(self, planes: int) -> None:
         self.planes = int(planes)
@@ -513,10 +535,10 @@ class _Expansion:
         """``Bn = sum (A + B) v v^T`` as a dense matrix."""
         lo, hi, rate = self._bond_vectors(y)
         out = np.zeros((self.size, self.size))
-        np.add.at(out, (lo, lo), rate)
-        np.add.at(out, (hi, hi), rate)
-        np.add.at(out, (lo, hi), -rate)
-        np.add.at(out, (hi, lo), -rate)
+        out[lo, lo] += rate  # each of lo, hi lists a variable once
+        out[hi, hi] += rate
+        out[lo, hi] -= rate
+        out[hi, lo] -= rate
         return out
 
     # -- second-order source -----------------------------------------------------
@@ -632,32 +654,47 @@ def _eigen(diag, off, log_d):
 
 _TAYLOR_ORDER = 24  # terms of the base series, on ||s J||_1 <= _TAYLOR_NORM (error < 2e-17)
 _TAYLOR_NORM = 2.0
+_TAYLOR_TAIL = 1e-16  # a shorter series where its first term left out is below this
+
+
+def _taylor_order(theta: float) -> int:
+    """Terms of the base series on ``||s J||_1 = theta``: the first p whose next term of the
+    noise series, bounded by ``(2 theta)^(p+1) / (p+2)!`` (``||L|| <= 2 ||J||``), is below
+    ``_TAYLOR_TAIL`` (it also bounds that of the exponential, ``theta^(p+1) / (p+1)!``), at
+    most ``_TAYLOR_ORDER``: short steps need far fewer than the 24 terms of ``theta = 2``."""
+    term = 2.0 * theta / 2.0  # (2 theta)^1 / 2!
+    for p in range(_TAYLOR_ORDER):
+        if term <= _TAYLOR_TAIL:
+            return max(p, 1)
+        term *= 2.0 * theta / (p + 3)
+    return _TAYLOR_ORDER
 
 
 def _propagators(jac: sp.spmatrix, h: float, b0: np.ndarray, b1: np.ndarray):
     """Frozen-J propagators over a step h, by scaling and squaring (no eigenvectors needed).
 
     Returns ``E = e^{hJ}``, the noise integral ``int_0^h e^{Jt} B(h - t) e^{J^T t} dt`` for B
-    linear from ``b0`` to ``b1``, and a function ``v -> (Phi0 v, Phi1 v)`` with ``Phi0 =
-    int_0^h e^{Jt} dt``, ``Phi1 = int_0^h t e^{Jt} dt`` (for the correction: ``e(h) = E e0 +
-    Phi0 c1 - Phi1 (c1 - c0) / h``).  A Taylor series of order ``_TAYLOR_ORDER`` on
-    ``s = h / 2^m`` with ``||s J||_1 <= _TAYLOR_NORM``, its terms built by products with the
-    banded J (``O(n^2)`` each), then m doublings ``E(2s) = E(s)^2``, ``I0(2s) = I0(s) + E I0(s)
-    E^T`` for ``I0 = int_0^s e^{Jt} dB e^{J^T t} dt`` (``dB = b1 - b0``) and ``Q(2s) = Q(s) +
-    E (Q(s) - (s/h) I0(s)) E^T`` for the noise integral Q itself (``int_0^s e^{Jt} (b1 - (t/h)
-    dB) e^{J^T t} dt``): five dense products per doubling.  ``Phi0 v`` and ``Phi1 v`` double
-    by matrix-vector products through the stored ``E(s)``.  Every term decays, so long stiff
-    steps are as stable as the exponential itself.
+    linear from ``b0`` to ``b1``, and a function ``v -> (Phi0 v, Phi1 v)`` with ``Phi0 = int_0^h
+    e^{Jt} dt``, ``Phi1 = int_0^h t e^{Jt} dt`` (for the correction: ``e(h) = E e0 + Phi0 c1 -
+    Phi1 (c1 - c0) / h``). A Taylor series of order up to ``_TAYLOR_ORDER``
+    (:func:`_taylor_order`) on ``s = h / 2^m`` with ``||s J||_1 <= _TAYLOR_NORM``, its terms
+    built by products with the banded J (each on its band only), then m doublings ``E(2s) =
+    E(s)^2``, ``I0(2s) = I0(s) + E I0(s) E^T`` for ``I0 = int_0^s e^{Jt} dB e^{J^T t} dt`` (``dB
+    = b1 - b0``) and ``Q(2s) = Q(s) + E (Q(s) - (s/h) I0(s)) E^T`` for the noise integral Q
+    itself (``int_0^s e^{Jt} (b1 - (t/h) dB) e^{J^T t} dt``): five dense products per doubling.
+    ``Phi0 v`` and ``Phi1 v`` double by matrix-vector products through the stored ``E(s)``.
+    Every term decays, so long stiff steps are as stable as the exponential itself.
     """
     band = _Banded(jac)
     n = band.n
     norm = _gershgorin(jac) * h
     m = int(np.ceil(np.log2(norm / _TAYLOR_NORM))) if norm > _TAYLOR_NORM else 0
     s = h / 2.0**m
+    order = _taylor_order(norm / 2.0**m)
     delta = b1 - b0
     e, q, i0 = np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
     _taylor.taylor_base(
-        band.band, band.width, s, 1.0 / h, np.ascontiguousarray(b1), delta, _TAYLOR_ORDER,
+        band.band, band.width, s, 1.0 / h, np.ascontiguousarray(b1), delta, order,
         e, q, i0,
     )  # fmt: skip
     base_s = s
@@ -675,7 +712,7 @@ def _propagators(jac: sp.spmatrix, h: float, b0: np.ndarray, b1: np.ndarray):
     def phi_times(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         v = np.ascontiguousarray(v, dtype=float)
         p0, p1 = np.empty_like(v), np.empty_like(v)
-        _taylor.phi_base(band.band, band.width, base_s, v, _TAYLOR_ORDER, p0, p1)
+        _taylor.phi_base(band.band, band.width, base_s, v, order, p0, p1)
         for e_j, s_j in stored:
             p1 = p1 + e_j @ (p1 + s_j * p0)
             p0 = p0 + e_j @ p0
@@ -689,13 +726,14 @@ class _Banded:
     matrix), for the ``O(width n^2)`` products of :mod:`kinetic._kernels.linear_noise`."""
 
     def __init__(self, mat: sp.spmatrix):
+        mat = sp.csc_matrix(mat)
         self.n = mat.shape[0]
-        rows, cols = mat.nonzero()
-        self.width = int(np.max(np.abs(cols - rows))) if rows.size else 0
+        rows = mat.indices
+        cols = np.repeat(np.arange(mat.shape[1]), np.diff(mat.indptr))
+        offsets = cols - rows
+        self.width = int(np.max(np.abs(offsets))) if rows.size else 0
         self.band = np.zeros((2 * self.width + 1, self.n))
-        for offset in range(-self.width, self.width + 1):
-            lo, hi = max(0, -offset), min(self.n, self.n - offset)
-            self.band[self.width + offset, lo:hi] = mat.diagonal(offset)
+        np.add.at(self.band, (self.width + offsets, rows), mat.data)
 
 
 def _flush(a: np.ndarray) -> np.ndarray:
@@ -828,6 +866,49 @@ def _mean_field(model, rho0, grid, mids, rtol, atol):
     index = np.searchsorted(every, grid)
     index_mid = np.searchsorted(every, mids)
     return traj.density[index], traj.density[index_mid]
+
+
+_SHRINK = 0.95  # a step drops planes once it needs at most this fraction of those in use
+
+
+def _step_planes(model: Model, phi: np.ndarray, phi_mid: np.ndarray, most: int) -> np.ndarray:
+    """Planes each step works on: those holding a volume fraction >= ``_ACTIVE`` at the step's
+    start, midpoint or end, plus one empty plane above (as :func:`_active_planes`, but per
+    step: a compacting column leaves most of its early height nearly empty).  The count grows
+    as soon as a step needs more and shrinks only once it needs at most ``_SHRINK`` of it, so
+    that a slowly moving top does not resize the problem at every step."""
+    steps = phi.shape[0] - 1
+    if steps < 1:
+        return np.zeros(0, dtype=int)
+    volume = np.maximum(model.volume_fraction(phi[:-1]), model.volume_fraction(phi[1:]))
+    volume = np.maximum(volume, model.volume_fraction(phi_mid))  # (steps, K)
+    busy = volume >= _ACTIVE
+    last = np.where(busy.any(axis=1), volume.shape[1] - 1 - np.argmax(busy[:, ::-1], axis=1), 0)
+    need = np.clip(last + 2, 2, most)
+    plan = np.empty(steps, dtype=int)
+    current = int(need[0])
+    for step, wanted in enumerate(need):
+        if wanted > current or wanted <= _SHRINK * current:
+            current = int(wanted)
+        plan[step] = current
+    return plan
+
+
+def _resize(system: _Expansion, state: _State, rho: np.ndarray) -> None:
+    """Carry ``state`` over to ``system``'s planes at density ``rho``: the planes dropped hold
+    volume fractions below ``_ACTIVE`` (so do their variances and corrections, which are cut);
+    planes added start from 0 (their values were below that too)."""
+    m = system.size
+    keep = min(m, state.eps.size)
+    sigma = np.zeros((m, m))
+    sigma[:keep, :keep] = state.sigma[:keep, :keep]
+    eps = np.zeros(m)
+    eps[:keep] = state.eps[:keep]
+    y = system.pack(rho)
+    state.sigma = system.project_matrix(sigma)
+    state.eps = system.project_vector(eps)
+    state.noise = system.noise(y)
+    state.source = system.source(y, state.sigma)
 
 
 def _active_planes(model: Model, phi: np.ndarray) -> int:
