@@ -286,7 +286,7 @@ def _run_threads(target: Callable[[], None], n: int, stop: threading.Event) -> N
     ]
     started: list[threading.Thread] = []
     try:
-        with _signals_held():  # a pending SIGINT is delivered when this block ends
+        with signals_held():  # a pending SIGINT is delivered when this block ends
             for thread in threads:
                 thread.start()
                 started.append(thread)
@@ -309,7 +309,7 @@ _HELD = (signal.SIGINT, signal.SIGTERM)
 
 
 @contextlib.contextmanager
-def _signals_held():
+def signals_held():
     """Block SIGINT and SIGTERM in this thread for the block, then restore the mask: threads
     started inside inherit the blocked mask (so the signals always reach the main thread,
     whose waits they interrupt), and a signal sent meanwhile waits until the threads are all

@@ -464,6 +464,8 @@ def test_interrupt_stops_running_tasks_promptly(monkeypatch):
     tasks = [t for p in sweep.points for t in sweep.tasks(p, 1)]
     executor = LocalExecutor(2)
     warm_up_kernels(("tree",))  # a cold Numba cache must not delay the stop
+    # the run's own warm-up is then a no-op: the signal goes while the tasks run, not in it
+    monkeypatch.setattr("kinetic.workflow.executors.warm_up_kernels", lambda algorithms: None)
     started = kernel_started(monkeypatch)
     # threads other tests in this process left running (a Dask cluster's, say) are not ours
     before = set(threading.enumerate())
@@ -475,6 +477,37 @@ def test_interrupt_stops_running_tasks_promptly(monkeypatch):
     assert sender.sent_at is not None, "no task started"
     assert stopped - sender.sent_at < 15.0  # within a kernel call (about a second)
     left = [t.name for t in set(threading.enumerate()) - before if t is not sender]
+    assert not left, f"the run left threads running: {left}"
+
+
+def test_a_signal_while_the_pool_starts_its_threads_leaves_none_running(monkeypatch):
+    """SIGINT inside the pool's Thread.start (the race of a Ctrl-C just as a sweep starts):
+    the signal waits until every task is submitted, so every thread is the pool's and is
+    joined (a signal inside start() used to leave its started thread out of the pool)."""
+    import signal
+
+    cfg = copy.deepcopy(BASE)
+    cfg["times"] = {"values": [1e6]}  # each block would take minutes
+    cfg["kmc"]["capacity"] = 2000
+    sweep = Sweep(cfg)
+    tasks = [t for p in sweep.points for t in sweep.tasks(p, 1)]
+    warm_up_kernels(("tree",))
+    monkeypatch.setattr("kinetic.workflow.executors.warm_up_kernels", lambda algorithms: None)
+    real_start = threading.Thread.start
+    fired: list[str] = []
+
+    def start(thread):
+        real_start(thread)
+        if thread.name.startswith("ThreadPoolExecutor") and not fired:
+            fired.append(thread.name)
+            signal.raise_signal(signal.SIGINT)  # to this (the main) thread, now
+
+    monkeypatch.setattr(threading.Thread, "start", start)
+    before = set(threading.enumerate())
+    with pytest.raises(KeyboardInterrupt):
+        LocalExecutor(2).run(tasks, lambda result: None, algorithms=("tree",))
+    assert fired, "the pool started no thread"
+    left = [t.name for t in set(threading.enumerate()) - before]
     assert not left, f"the run left threads running: {left}"
 
 

@@ -28,6 +28,7 @@ from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from pathlib import Path
 
 from .. import _validate
+from .._ensemble import signals_held
 from .sweep import BlockResult, SweepError, SweepTask, run_block, warm_up_kernels
 
 __all__ = ["SCHEDULER_ENV", "DaskExecutor", "LocalExecutor", "executor_for"]
@@ -116,10 +117,13 @@ class LocalExecutor(_Executor):
         order: dict = {}
         futures: set = set()
         try:  # the submissions too: a Ctrl-C while the first tasks already run stops them
-            for i, task in enumerate(tasks):
-                future = pool.submit(run_block, task, cancel)
-                order[future] = i
-                futures.add(future)
+            # SIGINT/SIGTERM wait until every task is submitted (a signal inside the pool's
+            # Thread.start would leave a started thread out of the pool: never joined)
+            with signals_held():
+                for i, task in enumerate(tasks):
+                    future = pool.submit(run_block, task, cancel)
+                    order[future] = i
+                    futures.add(future)
             while futures:
                 done, futures = wait(futures, return_when=FIRST_COMPLETED)
                 for future in sorted(done, key=order.__getitem__):  # one worker: task order
