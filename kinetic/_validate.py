@@ -6,8 +6,11 @@ user reading the message alone knows what to change.
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import typing
 from numbers import Integral, Real
+from typing import Any
 
 import numpy as np
 
@@ -60,6 +63,53 @@ def times(name: str, values: object) -> np.ndarray:
     if np.any(np.diff(arr) <= 0):
         raise ValueError(f"{name} must be strictly increasing")
     return arr
+
+
+def setting_metadata(
+    doc: str,
+    *,
+    gt: float | None = None,
+    ge: float | None = None,
+    lt: float | None = None,
+    le: float | None = None,
+    increasing: bool = False,
+) -> dict:
+    """The metadata of a settings field: its one-line documentation and allowed range.  Both
+    the library's settings classes (:func:`setting`, :func:`check_settings`) and the config
+    schema of the studies (``kinetic.workflow.schema``) read it, so a TOML table can be made
+    from a library class and each range is written once."""
+    return {"doc": doc, "gt": gt, "ge": ge, "lt": lt, "le": le, "increasing": increasing}
+
+
+def setting(default: Any, doc: str, **bounds: float | None) -> Any:
+    """A field of a library settings dataclass: its default, documentation and range
+    (``gt``, ``ge``, ``lt``, ``le``), checked by :func:`check_settings`."""
+    return dataclasses.field(default=default, metadata=setting_metadata(doc, **bounds))
+
+
+def check_settings(settings: object, owner: str) -> None:
+    """Check every field of the frozen settings dataclass ``settings`` against its type
+    (bool, int or float) and its range, and store the checked value; a ``ValueError`` names
+    ``<owner>.<field>`` and the allowed range."""
+    hints = typing.get_type_hints(type(settings))
+    for field in dataclasses.fields(settings):
+        meta, value, name = field.metadata, getattr(settings, field.name), f"{owner}.{field.name}"
+        kind = hints[field.name]
+        if kind is bool:
+            if not isinstance(value, bool | np.bool_):
+                raise ValueError(f"{name} must be True or False, got {value!r}")
+            value = bool(value)
+        elif kind is int:
+            low = meta.get("ge")
+            if meta.get("gt") is not None:
+                low = math.floor(meta["gt"]) + 1
+            value = integer(name, value, minimum=low)
+        elif kind is float:
+            low_open, high_open = meta.get("gt") is not None, meta.get("lt") is not None
+            low = meta["gt"] if low_open else meta.get("ge")
+            high = meta["lt"] if high_open else meta.get("le")
+            value = real(name, value, low=low, high=high, low_open=low_open, high_open=high_open)
+        object.__setattr__(settings, field.name, value)
 
 
 def _range_text(minimum: int | None, maximum: int | None) -> str:

@@ -127,9 +127,11 @@ class BondScaling:
         The accuracy knob, > 0: per e-fold of the run's age (time since the start or the
         last protocol switch) a scaled bond still relaxes ``margin`` times and passes
         ``margin`` reservoirs (see ``reservoir``), so it stays ``margin`` times faster than
-        the slowest bonds that still move.  The error of the transient falls like
-        ``1/margin``; the events per decade of time grow like ``margin``.  Check
-        convergence by running at half and at twice the margin.
+        the slowest bonds that still move.  The error of the transient falls as the margin
+        grows, in no fixed power of it (the measurements are in the guide's long-runs
+        section); the events per decade of time grow like ``margin``.  Check convergence
+        by running at half and at twice the margin, and read the run's own estimate
+        (``stats["scaling_error"]``).
     reservoir : float
         >= 0: the fraction of a bond's grains (at most of a plane's capacity) whose worth
         of hops it must still make ``margin`` times per e-fold; 0 keeps only the bond's own
@@ -160,36 +162,33 @@ class BondScaling:
         checkpoint), only what is reported.
     """
 
-    margin: float = 100.0
-    reservoir: float = 0.1
-    stage_ratio: float = 1.25
-    guard_imbalance: float = 0.5
-    guard_firings: int = 200
-    collective: bool = True
-    collective_margin: float = 10.0
-    tolerance: float = 0.005
+    margin: float = _validate.setting(
+        100.0,
+        "accuracy knob: larger is closer to the exact chain; events per decade ~ margin",
+        gt=0.0,
+    )
+    reservoir: float = _validate.setting(
+        0.1, "fraction of a bond's grains it must still exchange", ge=0.0
+    )
+    stage_ratio: float = _validate.setting(1.25, "growth of the age between factor updates", gt=1.0)
+    guard_imbalance: float = _validate.setting(
+        0.5, "net-flow fraction that restarts the clock", gt=0.0, le=1.0
+    )
+    guard_firings: int = _validate.setting(
+        200, "hops across a bond before its balance is judged", ge=1
+    )
+    collective: bool = _validate.setting(
+        True, "slow runs of scaled bonds only as far as their collective relaxation allows"
+    )
+    collective_margin: float = _validate.setting(
+        10.0, "a run of scaled bonds' Elmore delay stays this many times below the age", gt=0.0
+    )
+    tolerance: float = _validate.setting(
+        0.005, "estimated scaling error (fraction of a plane) above which the run warns", gt=0.0
+    )
 
     def __post_init__(self):
-        checks = {
-            "margin": lambda v: _validate.real("BondScaling.margin", v, low=0.0, low_open=True),
-            "reservoir": lambda v: _validate.real("BondScaling.reservoir", v, low=0.0),
-            "stage_ratio": lambda v: _validate.real(
-                "BondScaling.stage_ratio", v, low=1.0, low_open=True
-            ),
-            "guard_imbalance": lambda v: _validate.real(
-                "BondScaling.guard_imbalance", v, low=0.0, high=1.0, low_open=True
-            ),
-            "guard_firings": lambda v: _validate.integer("BondScaling.guard_firings", v, minimum=1),
-            "collective": _collective_flag,
-            "collective_margin": lambda v: _validate.real(
-                "BondScaling.collective_margin", v, low=0.0, low_open=True
-            ),
-            "tolerance": lambda v: _validate.real(
-                "BondScaling.tolerance", v, low=0.0, low_open=True
-            ),
-        }
-        for name, check in checks.items():
-            object.__setattr__(self, name, check(getattr(self, name)))
+        _validate.check_settings(self, "BondScaling")  # the types and ranges of the fields
 
     def describe(self) -> dict:
         """The settings, for run metadata."""
@@ -206,12 +205,6 @@ def resolve_acceleration(acceleration) -> BondScaling | None:
     raise ValueError(
         f"acceleration must be None, 'bond-scaling' or a kinetic.BondScaling, got {acceleration!r}"
     )
-
-
-def _collective_flag(value):
-    if not isinstance(value, bool | np.bool_):
-        raise ValueError(f"BondScaling.collective must be True or False, got {value!r}")
-    return bool(value)
 
 
 #: reference-column samples per decade of time (the mean-field profile is interpolated

@@ -40,6 +40,7 @@ import copy
 import dataclasses
 import inspect
 import tomllib
+import typing
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -254,41 +255,37 @@ class OdeTable:
     atol: float = setting(1e-14, "absolute tolerance on a density", gt=0.0, lt=1.0)
 
 
-@dataclass(frozen=True, kw_only=True)
-class BondScalingTable:
-    """Settings of :class:`kinetic.BondScaling` (bond-symmetric rate scaling)."""
+def _table_of(settings: type, name: str, doc: str, *, leave_out: tuple[str, ...] = ()) -> type:
+    """A config table made from the library's settings dataclass ``settings``: the same field
+    names, types, defaults, docs and ranges (defined once, on ``settings``), less
+    ``leave_out``, with a ``build()`` returning the ``settings`` object."""
+    hints = typing.get_type_hints(settings)
+    fields = []
+    for f in dataclasses.fields(settings):
+        if f.name in leave_out:
+            continue
+        bounds = {key: f.metadata.get(key) for key in ("gt", "ge", "lt", "le")}
+        fields.append((f.name, hints[f.name], setting(f.default, f.metadata["doc"], **bounds)))
 
-    margin: float = setting(
-        BondScaling.margin, "accuracy knob: error ~ 1/margin, events per decade ~ margin", gt=0.0
-    )
-    reservoir: float = setting(
-        BondScaling.reservoir, "fraction of a bond's grains it must still exchange", ge=0.0
-    )
-    stage_ratio: float = setting(
-        BondScaling.stage_ratio, "growth of the age between factor updates", gt=1.0
-    )
-    guard_imbalance: float = setting(
-        BondScaling.guard_imbalance, "net-flow fraction that restarts the clock", gt=0.0, le=1.0
-    )
-    guard_firings: int = setting(
-        BondScaling.guard_firings, "hops across a bond before its balance is judged", ge=1
-    )
-    collective_margin: float = setting(
-        BondScaling.collective_margin,
-        "a run of scaled bonds' Elmore delay stays this many times below the age",
-        gt=0.0,
-    )
-    tolerance: float = setting(
-        BondScaling.tolerance,
-        "estimated scaling error (fraction of a plane) above which the run warns",
-        gt=0.0,
-    )
+    def build(self):
+        """The library's settings object of these keys (a subclass's extra keys left out)."""
+        return settings(**{f.name: getattr(self, f.name) for f in dataclasses.fields(table)})
 
-    def build(self) -> BondScaling:
-        """The :class:`kinetic.BondScaling` of these settings (a subclass's extra keys left out)."""
-        return BondScaling(
-            **{f.name: getattr(self, f.name) for f in dataclasses.fields(BondScalingTable)}
-        )
+    table = dataclasses.make_dataclass(
+        name, fields, frozen=True, kw_only=True, namespace={"__doc__": doc, "build": build}
+    )
+    table.__module__ = __name__
+    return table
+
+
+#: ``[kmc.bond_scaling]`` and the like: the fields of :class:`kinetic.BondScaling` (all but
+#: ``collective``, whose False is kept for comparisons in code only)
+BondScalingTable = _table_of(
+    BondScaling,
+    "BondScalingTable",
+    "Settings of :class:`kinetic.BondScaling` (bond-symmetric rate scaling), made from its fields.",
+    leave_out=("collective",),
+)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -31,6 +31,8 @@ from collections.abc import Mapping
 from itertools import pairwise
 from typing import Any, Literal, Union
 
+from .. import _validate
+
 __all__ = ["ConfigError", "describe", "parse", "render", "setting", "to_dict"]
 
 
@@ -54,7 +56,7 @@ def setting(
     The bounds apply to a number, or to every element of an array; ``increasing`` asks an
     array to be strictly increasing.  ``factory`` builds the default of a sub-table.
     """
-    metadata = {"doc": doc, "gt": gt, "ge": ge, "lt": lt, "le": le, "increasing": increasing}
+    metadata = _validate.setting_metadata(doc, gt=gt, ge=ge, lt=lt, le=le, increasing=increasing)
     if factory is not dataclasses.MISSING:
         return dataclasses.field(default_factory=factory, metadata=metadata)
     return dataclasses.field(default=default, metadata=metadata)
