@@ -339,3 +339,20 @@ def test_an_unknown_study_name_gets_the_nearest_built_in_one(capsys, tmp_path):
     assert main(["run", "zzzz", "-o", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err
     assert "did you mean" not in err and "built-in studies: kmc_vs_ode, compaction" in err
+
+
+def test_the_bond_scaling_table_is_made_from_bond_scaling_itself():
+    """One definition: every field of kinetic.BondScaling (but ``collective``) is a key of
+    [kmc.bond_scaling] with the same default, doc and range."""
+    from kinetic import BondScaling
+    from kinetic.workflow.config import BondScalingTable
+
+    library = {f.name: f for f in dataclasses.fields(BondScaling)}
+    table = {f.name: f for f in dataclasses.fields(BondScalingTable)}
+    assert set(table) == set(library) - {"collective"}
+    for name, field in table.items():
+        assert field.default == library[name].default, name
+        assert dict(field.metadata) == dict(library[name].metadata), name
+    assert BondScalingTable(margin=30.0).build() == BondScaling(margin=30.0)
+    with pytest.raises(ConfigError, match="margin"):
+        parse(BondScalingTable, {"margin": 0.0}, "kmc.bond_scaling")
