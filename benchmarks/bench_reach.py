@@ -81,7 +81,12 @@ def one_replica_wall(model, counts, capacity, times, acceleration, repeats):
 
 # ------------------------------------------------------------------ the issue's prototype
 def prototype_run(model, counts0, times, capacity, seed, target, stage_events=20_000):
-    """The prototype rule, on the package's tree kernel with factors held fixed per stage."""
+    """The prototype rule, on the package's tree kernel with factors held fixed per stage.
+
+    The kernel's factor of bond k is ``min(1, allow[k] max_i sigma[i, U])``; with ``sigma = 1``
+    it is ``allow[k]`` (at most 1) for every bond holding a grain, whatever its state: the
+    rule's own factors, passed as ``allow``, stay fixed through a kernel call.
+    """
     tables = rate_tables(model, capacity)
     counts = np.ascontiguousarray(counts0.T).astype(np.int64)
     occ = counts @ tables.sizes
@@ -89,12 +94,12 @@ def prototype_run(model, counts0, times, capacity, seed, target, stage_events=20
     p_up, p_down = model.x / (1 + model.x), 1 / (1 + model.x)
     tree = np.zeros(2 * (1 << max(1, int(np.ceil(np.log2(n_planes))))))
     members = np.zeros((1, 1, 1), dtype=np.int32)
-    bond = np.ones(n_planes - 1)
+    factor = np.ones(n_planes - 1)  # the rule's factors
+    bond = np.ones(n_planes - 1)  # the kernel's: factor, and 1 on an empty bond (no hop)
+    sigma = np.ones((1, 2 * capacity + 1))
     fires = np.zeros((2, n_planes - 1), dtype=np.int64)
-    # guard[0] = 2 never trips; guard[2] = 1 holds the factors fixed during a kernel call
-    scaling = kmc_kernels.Scaling(
-        bond, np.ones((1, 2 * capacity + 1)), fires, np.array([2.0, 1.0, 1.0])
-    )
+    # guard[0] = 2 never trips
+    scaling = kmc_kernels.Scaling(bond, sigma, fires, np.array([2.0, 1.0]), factor)
     state = kmc_kernels.State(counts, occ)
     rates = kmc_kernels.Rates(tables.act, tables.mob, tables.sizes, p_up, p_down)
     rng = np.random.Generator(np.random.PCG64(seed))
@@ -102,6 +107,7 @@ def prototype_run(model, counts0, times, capacity, seed, target, stage_events=20
     out = np.zeros((len(times), model.n_species, n_planes))
     for i, t_obs in enumerate(times):
         while t < t_obs:
+            kmc_kernels.set_bond_factors(bond, counts, occ, sigma, factor)
             t, moved, _ = kmc_kernels.advance_tree(
                 state, rates, tree, t, t_obs, stage_events - in_stage, rng, False, members, scaling
             )
@@ -111,15 +117,15 @@ def prototype_run(model, counts0, times, capacity, seed, target, stage_events=20
                 n = fires[0] + fires[1]
                 rare = n < target / 2
                 balanced = np.abs(fires[0] - fires[1]) <= 0.2 * n
-                scaled = bond < 1.0
-                new = bond.copy()
+                scaled = factor < 1.0
+                new = factor.copy()
                 down = balanced & ~rare & (n > target)
-                new[down] = bond[down] * target / n[down]
+                new[down] = factor[down] * target / n[down]
                 up = scaled & ~balanced & ~rare
-                new[up] = np.minimum(1.0, 10 * bond[up])
+                new[up] = np.minimum(1.0, 10 * factor[up])
                 raise2 = scaled & rare
-                new[raise2] = np.minimum(1.0, 2 * bond[raise2])
-                bond[:] = new
+                new[raise2] = np.minimum(1.0, 2 * factor[raise2])
+                factor[:] = new
                 fires[:] = 0
                 in_stage = 0
         out[i] = counts.T / capacity

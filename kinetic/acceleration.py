@@ -307,7 +307,7 @@ class ScalingClock:
         self.fires = np.zeros((2, n_planes - 1), dtype=np.int64)
         self.allow = np.full(n_planes - 1, np.inf)
         self.p_up = self.p_down = None
-        self.guard = np.array([settings.guard_imbalance, float(settings.guard_firings), 0.0])
+        self.guard = np.array([settings.guard_imbalance, float(settings.guard_firings)])
         self.rates = np.zeros_like(self.sigma)
         self.first_age = math.inf
         self.origin = 0.0

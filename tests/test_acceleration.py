@@ -422,7 +422,7 @@ def test_guard_bookkeeping():
     counts = np.array([[3], [2], [0], [0]], dtype=np.int64)
     occ = counts[:, 0].copy()
     sigma = np.full((1, 9), 0.5)
-    guard = np.array([0.5, 4.0, 0.0])
+    guard = np.array([0.5, 4.0])
     bond = np.array([0.5, 1.0, 0.5])
     fires = np.zeros((2, n_planes - 1), dtype=np.int64)
     state = kmc_kernels.State(counts, occ)
@@ -439,7 +439,7 @@ def test_guard_bookkeeping():
     bond[1] = 0.5
     for source, target in [(1, 2), (2, 1), (1, 2), (2, 1)]:  # balanced: never trips
         assert after_move(source, target, state, scaling) == -1
-    # the neighbouring factors follow the stage table (guard[2] == 0); an empty bond is 1
+    # the neighbouring factors follow the stage table; an empty bond is 1
     assert bond[0] == 0.5 and bond[2] == 1.0
 
 

@@ -67,8 +67,8 @@ Scaling.__doc__ = """The bond-scaling state a kernel call reads and updates (Non
 
 ``bond`` (K-1): the current factor of every bond; ``sigma`` (S, 2L+1) and ``allow`` (K-1):
 the stage tables of :func:`bond_factor`; ``fires`` (2, K-1) int64: up and down hops per bond
-since the stage began; ``guard`` (3,): net-transfer fraction and hop count that trip a scaled
-bond, and a flag (nonzero: factors held fixed).  See :func:`_after_scaled_move`."""
+since the stage began; ``guard`` (2,): net-transfer fraction and hop count that trip a scaled
+bond.  See :func:`_after_scaled_move`."""
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -168,7 +168,7 @@ def _after_scaled_move(j, target, state, scaling):
     bond whose guard tripped, or -1.
 
     The hop changes the invariants of the two neighbouring bonds only, whose factors are
-    recomputed from ``sigma`` (unless ``guard[2] != 0``: factors held fixed by the caller).
+    recomputed from ``sigma``.
     ``fires[0, k]`` / ``fires[1, k]`` count the up / down hops across bond k since the stage
     began; a scaled bond (factor < 1) with at least ``guard[1]`` hops whose net transfer
     exceeds ``guard[0]`` of them is no longer quasi-equilibrated: it trips the guard
@@ -178,11 +178,10 @@ def _after_scaled_move(j, target, state, scaling):
     bond, sigma, fires, guard = scaling.bond, scaling.sigma, scaling.fires, scaling.guard
     allow = scaling.allow
     b = min(j, target)
-    if guard[2] == 0.0:
-        if b > 0:
-            bond[b - 1] = bond_factor(b - 1, counts, occ, sigma, allow)
-        if b + 1 < bond.size:
-            bond[b + 1] = bond_factor(b + 1, counts, occ, sigma, allow)
+    if b > 0:
+        bond[b - 1] = bond_factor(b - 1, counts, occ, sigma, allow)
+    if b + 1 < bond.size:
+        bond[b + 1] = bond_factor(b + 1, counts, occ, sigma, allow)
     fires[0 if target > j else 1, b] += 1
     if bond[b] < 1.0:
         n = fires[0, b] + fires[1, b]
