@@ -23,12 +23,12 @@ PROBE = Path(__file__).with_name("kernel_cache_probe.py")
 # (the later definition is the one both kernels compile against).
 EDIT = """
 
-_original_plane_rate = _plane_rate
+_original_hop_rate = _hop_rate
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _plane_rate(j, state, rates, bond):
-    return 2.0 * _original_plane_rate(j, state, rates, bond)
+def _hop_rate(a, p, m):
+    return 2.0 * _original_hop_rate(a, p, m)
 """
 
 
@@ -99,7 +99,7 @@ def _probe(root: Path, cache: Path) -> dict:
 @pytest.mark.slow  # six cold or partly cold compilations of the KMC kernels: minutes
 def test_an_edit_of_a_shared_helper_reaches_both_algorithms(tmp_path):
     """Two copies of the package, with the hook and without it (the control), each run once,
-    then their kmc.py helper ``_plane_rate`` is changed and each runs again on its warm cache
+    then their kmc.py helper ``_hop_rate`` is changed and each runs again on its warm cache
     (the hooked copy first in two processes at once, then once more from what they wrote);
     the edited hooked copy compiled into an empty cache says what the edit gives.
     With the hook both algorithms give what the fresh compilation gives; without it the

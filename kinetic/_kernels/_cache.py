@@ -2,7 +2,7 @@
 
 Numba caches a compiled function in an index file (``*.nbi``) stamped with its own source
 file only, and its index key hashes the function's own bytecode only.  A kernel that inlines
-or calls a helper of another file (``kmc_composition`` inlines ``_plane_rate``,
+or calls a helper of another file (``kmc_composition`` inlines ``_hop_rate``, ``_plane_rate``,
 ``_pick_channel``, ``_move_grain`` and ``_after_scaled_move`` of ``kmc.py``) compiles that
 helper into its own cache entry, so after an edit of ``kmc.py`` (or a ``git pull`` in an
 editable install) Numba would load the composition kernel with the *old* helpers while the

@@ -72,6 +72,14 @@ bond.  See :func:`_after_scaled_move`."""
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _hop_rate(a, p, m):
+    """Rate of one channel: activity ``a = act[i, n]`` times hop probability ``p`` times
+    mobility ``m = mob[i, u]`` of the target, rounded as ``(a p) m``; every kernel computes
+    its rates here (a bond factor multiplies the result)."""
+    return a * p * m
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _plane_rate(j, state, rates, bond):
     """Total exit rate of plane j; ``bond`` (None: the exact chain) scales both directions
     of every hop across bond (k, k+1) by ``bond[k]``.  ``bond is None`` is resolved when
@@ -86,14 +94,14 @@ def _plane_rate(j, state, rates, bond):
             continue
         if j + 1 < n_planes:
             if bond is None:
-                total += a * p_up[i] * mob[i, occ[j + 1]]
+                total += _hop_rate(a, p_up[i], mob[i, occ[j + 1]])
             else:
-                total += a * p_up[i] * mob[i, occ[j + 1]] * bond[j]
+                total += _hop_rate(a, p_up[i], mob[i, occ[j + 1]]) * bond[j]
         if j > 0:
             if bond is None:
-                total += a * p_down[i] * mob[i, occ[j - 1]]
+                total += _hop_rate(a, p_down[i], mob[i, occ[j - 1]])
             else:
-                total += a * p_down[i] * mob[i, occ[j - 1]] * bond[j - 1]
+                total += _hop_rate(a, p_down[i], mob[i, occ[j - 1]]) * bond[j - 1]
     return total
 
 
@@ -112,9 +120,9 @@ def _pick_channel(j, r, state, rates, bond):
             continue
         if j + 1 < n_planes:
             if bond is None:
-                rate = a * p_up[i] * mob[i, occ[j + 1]]
+                rate = _hop_rate(a, p_up[i], mob[i, occ[j + 1]])
             else:
-                rate = a * p_up[i] * mob[i, occ[j + 1]] * bond[j]
+                rate = _hop_rate(a, p_up[i], mob[i, occ[j + 1]]) * bond[j]
             if rate > 0.0:
                 last_i, last_target = i, j + 1
                 if r < rate:
@@ -122,15 +130,65 @@ def _pick_channel(j, r, state, rates, bond):
                 r -= rate
         if j > 0:
             if bond is None:
-                rate = a * p_down[i] * mob[i, occ[j - 1]]
+                rate = _hop_rate(a, p_down[i], mob[i, occ[j - 1]])
             else:
-                rate = a * p_down[i] * mob[i, occ[j - 1]] * bond[j - 1]
+                rate = _hop_rate(a, p_down[i], mob[i, occ[j - 1]]) * bond[j - 1]
             if rate > 0.0:
                 last_i, last_target = i, j - 1
                 if r < rate:
                     return i, j - 1
                 r -= rate
     return last_i, last_target  # round-off in the scan: the last open channel of the plane
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _channel_rates(j, counts, occ, act, mob, p_up, p_down, bond, up, down):
+    """:func:`_plane_rate` of plane j that also stores its channels' rates in the cache
+    ``up[j, i]`` / ``down[j, i]`` (0 for a closed channel): the same sum, rounded alike.
+
+    It takes the arrays themselves, not the named tuples: the kernels unpack those once per
+    call, outside the event loop (a field read inside the loop costs reference counting)."""
+    n_planes, n_species = counts.shape
+    total = 0.0
+    for i in range(n_species):
+        a = act[i, counts[j, i]]
+        rate_up = 0.0
+        rate_down = 0.0
+        if a != 0.0:
+            if j + 1 < n_planes:
+                rate_up = _hop_rate(a, p_up[i], mob[i, occ[j + 1]])
+                if bond is not None:
+                    rate_up *= bond[j]
+            if j > 0:
+                rate_down = _hop_rate(a, p_down[i], mob[i, occ[j - 1]])
+                if bond is not None:
+                    rate_down *= bond[j - 1]
+        up[j, i] = rate_up
+        down[j, i] = rate_down
+        total += rate_up  # adding an exact 0 changes nothing: _plane_rate's sum
+        total += rate_down
+    return total
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _pick_cached(j, r, up, down):
+    """:func:`_pick_channel` from the channel cache of :func:`_channel_rates`."""
+    last_i = -1
+    last_target = -1
+    for i in range(up.shape[1]):
+        rate = up[j, i]
+        if rate > 0.0:
+            last_i, last_target = i, j + 1
+            if r < rate:
+                return i, j + 1
+            r -= rate
+        rate = down[j, i]
+        if rate > 0.0:
+            last_i, last_target = i, j - 1
+            if r < rate:
+                return i, j - 1
+            r -= rate
+    return last_i, last_target
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -144,14 +202,20 @@ def bond_factor(k, counts, occ, sigma, allow):
     hop and its reverse alike, so detailed balance, and with it the stationary law of a
     reversible chain, is exactly kept.  The least scaled species sets it.
     """
+    scale = allow[k]
+    if scale == np.inf:  # never scaled: the factor below is 1 for every state
+        return 1.0
     u = occ[k] + occ[k + 1]
-    best = 0.0
-    for i in range(counts.shape[1]):
-        if counts[k, i] + counts[k + 1, i] > 0 and sigma[i, u] > best:
-            best = sigma[i, u]
+    if counts.shape[1] == 1:  # one species: it is on the bond if any site is occupied
+        best = sigma[0, u] if u > 0 else 0.0
+    else:
+        best = 0.0
+        for i in range(counts.shape[1]):
+            if counts[k, i] + counts[k + 1, i] > 0 and sigma[i, u] > best:
+                best = sigma[i, u]
     if best <= 0.0:
         return 1.0
-    best *= allow[k]
+    best *= scale
     return best if best < 1.0 else 1.0
 
 
@@ -165,7 +229,17 @@ def set_bond_factors(bond, counts, occ, sigma, allow):
 @njit(cache=True, nogil=True, inline="always")
 def _after_scaled_move(j, target, state, scaling):
     """Book-keeping of a hop j -> target under bond scaling (a :class:`Scaling`); returns the
-    bond whose guard tripped, or -1.
+    bond whose guard tripped, or -1 (:func:`_scaled_bookkeeping` on the tuples' arrays)."""
+    return _scaled_bookkeeping(
+        j, target, state.counts, state.occ, scaling.bond, scaling.sigma, scaling.fires,
+        scaling.guard, scaling.allow,
+    )  # fmt: skip
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _scaled_bookkeeping(j, target, counts, occ, bond, sigma, fires, guard, allow):
+    """Book-keeping of a hop j -> target under bond scaling; returns the bond whose guard
+    tripped, or -1.
 
     The hop changes the invariants of the two neighbouring bonds only, whose factors are
     recomputed from ``sigma``.
@@ -173,28 +247,46 @@ def _after_scaled_move(j, target, state, scaling):
     began; a scaled bond (factor < 1) with at least ``guard[1]`` hops whose net transfer
     exceeds ``guard[0]`` of them is no longer quasi-equilibrated: it trips the guard
     (``guard[0] >= 1`` never trips).
+
+    A bond the stage never scales (``allow[k] = inf``) keeps the factor 1 that
+    :func:`set_bond_factors` gave it and is never judged, so neither its factor nor its
+    counters are touched: the stage's unscaled bonds cost no bookkeeping.
     """
-    counts, occ = state.counts, state.occ
-    bond, sigma, fires, guard = scaling.bond, scaling.sigma, scaling.fires, scaling.guard
-    allow = scaling.allow
+    # advance_tree runs these lines written out in its event loop (see there): keep the two
+    # in step (tests/test_acceleration.py checks both kernels against bond_factor)
     b = min(j, target)
-    if b > 0:
-        bond[b - 1] = bond_factor(b - 1, counts, occ, sigma, allow)
-    if b + 1 < bond.size:
-        bond[b + 1] = bond_factor(b + 1, counts, occ, sigma, allow)
-    fires[0 if target > j else 1, b] += 1
-    if bond[b] < 1.0:
-        n = fires[0, b] + fires[1, b]
-        if n >= guard[1] and abs(fires[0, b] - fires[1, b]) > guard[0] * n:
-            return b
-    return -1
+    n_species = counts.shape[1]
+    for k in (b - 1, b + 1):
+        if 0 <= k < bond.size:
+            scale = allow[k]
+            if scale != np.inf:  # bond_factor(k, counts, occ, sigma, allow)
+                u = occ[k] + occ[k + 1]
+                best = 0.0
+                for i in range(n_species):
+                    if counts[k, i] + counts[k + 1, i] > 0:
+                        s = sigma[i, u]
+                        if s > best:
+                            best = s
+                f = best * scale
+                bond[k] = f if (best > 0.0 and f < 1.0) else 1.0
+    tripped = -1
+    if allow[b] != np.inf:
+        fires[0 if target > j else 1, b] += 1
+        if bond[b] < 1.0:
+            n = fires[0, b] + fires[1, b]
+            if n >= guard[1] and abs(fires[0, b] - fires[1, b]) > guard[0] * n:
+                tripped = b
+    return tripped
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _refresh(tree, leaf_offset, low, high, state, rates, bond):
-    """Recompute the leaves of planes low..high, then their ancestors level by level."""
+def _refresh(tree, leaf_offset, low, high, counts, occ, act, mob, p_up, p_down, bond, up, down):
+    """Recompute the leaves (and channel caches) of planes low..high, then their ancestors
+    level by level."""
     for plane in range(low, high + 1):
-        tree[leaf_offset + plane] = _plane_rate(plane, state, rates, bond)
+        tree[leaf_offset + plane] = _channel_rates(
+            plane, counts, occ, act, mob, p_up, p_down, bond, up, down
+        )
     first = (leaf_offset + low) >> 1
     last = (leaf_offset + high) >> 1
     while first >= 1:
@@ -205,13 +297,18 @@ def _refresh(tree, leaf_offset, low, high, state, rates, bond):
 
 
 @njit(cache=True, nogil=True)
-def build_tree(tree, state, rates, bond):
-    """Fill the sum tree (size 2P, leaves P..P+K-1) from scratch."""
-    n_planes = state.counts.shape[0]
+def build_tree(tree, state, rates, bond, up, down):
+    """Fill the sum tree (size 2P, leaves P..P+K-1) and the channel caches ``up``, ``down``
+    (K, S) from scratch."""
+    counts, occ = state.counts, state.occ
+    act, mob, p_up, p_down = rates.act, rates.mob, rates.p_up, rates.p_down
+    n_planes = counts.shape[0]
     leaf_offset = tree.shape[0] // 2
     tree[:] = 0.0
     for j in range(n_planes):
-        tree[leaf_offset + j] = _plane_rate(j, state, rates, bond)
+        tree[leaf_offset + j] = _channel_rates(
+            j, counts, occ, act, mob, p_up, p_down, bond, up, down
+        )
     for node in range(leaf_offset - 1, 0, -1):
         tree[node] = tree[2 * node] + tree[2 * node + 1]
 
@@ -260,17 +357,24 @@ def advance_tree(state, rates, tree, t, t_stop, max_events, rng, track, members,
     :func:`set_bond_factors`), kept up to date after every hop.  The call returns early,
     right after the hop, when a scaled bond trips the guard; ``tripped`` is then that bond.
     """
+    # every array unpacked once: a named tuple's field read inside the event loop costs
+    # reference counting; ``scaling is None`` is resolved when Numba compiles
     if scaling is None:
-        bond = None
+        bond = sigma = fires = guard = allow = None
     else:
-        bond = scaling.bond
-    counts, occ, sizes = state.counts, state.occ, rates.sizes
-    n_planes = counts.shape[0]
+        bond, sigma, fires = scaling.bond, scaling.sigma, scaling.fires
+        guard, allow = scaling.guard, scaling.allow
+    counts, occ = state.counts, state.occ
+    act, mob, sizes, p_up, p_down = rates.act, rates.mob, rates.sizes, rates.p_up, rates.p_down
+    n_planes, n_species = counts.shape
     leaf_offset = tree.shape[0] // 2
-    build_tree(tree, state, rates, bond)
+    # every channel's rate, cached: the scan of a plane's channels reads them
+    up = np.empty((n_planes, n_species))
+    down = np.empty((n_planes, n_species))
+    build_tree(tree, state, rates, bond, up, down)
     events = 0
     tripped = -1
-    while events < max_events:
+    while events < max_events and tripped < 0:  # a tripped guard ends the call after its hop
         total = tree[1]
         if total <= 0.0:
             return t_stop, events, tripped
@@ -292,7 +396,7 @@ def advance_tree(state, rates, tree, t, t_stop, max_events, rng, track, members,
         j = node - leaf_offset
         if r >= tree[node]:
             r = tree[node] * 0.9999999999999999
-        chosen, target = _pick_channel(j, r, state, rates, bond)
+        chosen, target = _pick_cached(j, r, up, down)
         if track:
             _move_grain(j, target, chosen, counts, members, rng)
         counts[j, chosen] -= 1
@@ -301,16 +405,35 @@ def advance_tree(state, rates, tree, t, t_stop, max_events, rng, track, members,
         occ[target] += sizes[chosen]
         events += 1
         if scaling is not None:
-            tripped = _after_scaled_move(j, target, state, scaling)
+            # _scaled_bookkeeping, written out: as an inlined call (arrays passed in) the
+            # same lines cost every event of this loop 10-15 % more
+            b = min(j, target)
+            for k in (b - 1, b + 1):
+                if 0 <= k < bond.size:
+                    scale = allow[k]
+                    if scale != np.inf:  # bond_factor(k, counts, occ, sigma, allow)
+                        u = occ[k] + occ[k + 1]
+                        best = 0.0
+                        for i in range(n_species):
+                            if counts[k, i] + counts[k + 1, i] > 0:
+                                s = sigma[i, u]
+                                if s > best:
+                                    best = s
+                        f = best * scale
+                        bond[k] = f if (best > 0.0 and f < 1.0) else 1.0
+            if allow[b] != np.inf:
+                fires[0 if target > j else 1, b] += 1
+                if bond[b] < 1.0:
+                    n = fires[0, b] + fires[1, b]
+                    if n >= guard[1] and abs(fires[0, b] - fires[1, b]) > guard[0] * n:
+                        tripped = b
         low = min(j, target) - 1
         high = max(j, target) + 1
         if low < 0:
             low = 0
         if high > n_planes - 1:
             high = n_planes - 1
-        _refresh(tree, leaf_offset, low, high, state, rates, bond)
-        if tripped >= 0:
-            return t, events, tripped
+        _refresh(tree, leaf_offset, low, high, counts, occ, act, mob, p_up, p_down, bond, up, down)
     return t, events, tripped
 
 

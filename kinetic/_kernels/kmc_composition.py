@@ -60,7 +60,7 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
-from .kmc import _after_scaled_move, _move_grain, _pick_channel, _plane_rate
+from .kmc import _after_scaled_move, _hop_rate, _move_grain, _pick_channel, _plane_rate
 
 WINDOW = 64  # exponent groups below the bound; rates below 2^-WINDOW of it go to the tail
 TAIL = WINDOW  # group index of the tail
@@ -114,8 +114,8 @@ def rate_bound(rates):
     for i in range(act.shape[0]):
         a = act[i].max()
         m = mob[i].max()
-        bound += a * p_up[i] * m
-        bound += a * p_down[i] * m
+        bound += _hop_rate(a, p_up[i], m)
+        bound += _hop_rate(a, p_down[i], m)
     return bound
 
 
