@@ -19,9 +19,10 @@ Four parts, each printing a table (``--quick`` shrinks them):
    against the ODE itself the finite-L bias (~0.65 % here) would hide the method's error.
 3. a big column: K = 80, L = 1e4, x = 0.05 to t = 1e14, wall time per replica and the
    deviation from the ODE at t = 1e8, 1e11, 1e14.
-4. the exact chain's events per second with ``acceleration=None`` and with a scaling that
-   never scales (the accelerated specialisation of the kernel, factors exactly 1): the cost
-   of the scaling bookkeeping per event.
+4. events per second of the exact chain (``acceleration=None``) and of the accelerated one
+   (default ``BondScaling``) on the same column, each run for about the same events: the
+   cost of the scaling's bookkeeping per event, in a real run (``benchmarks/bench_yardstick.py``
+   times the kernel's two specialisations on the same events).
 
     python benchmarks/bench_reach.py            # all parts (about 40 minutes on 2 cores)
     python benchmarks/bench_reach.py --quick    # smaller ensembles (a few minutes)
@@ -234,23 +235,35 @@ def big_column(quick: bool) -> None:
 
 def exact_cost(quick: bool) -> None:
     repeats = 3 if quick else 7
-    print(f"\n## 4. events per second of the exact chain (one replica, median of {repeats})")
+    print(f"\n## 4. events per second, exact against scaled (one replica, median of {repeats}, "
+          "alternating; the scaled run to the time where it has done as many events)")  # fmt: skip
     for x, capacity in ((0.1, 1000), (0.5, 1000)):
         model, counts = column(x, capacity)
         t_end = 3e6 / (100.0 * capacity / 1000)
-        rates = {"acceleration=None": [], "scaling that never scales": []}
+        # the scaled chain does fewer events per unit time: double its horizon until it does
+        # as many as the exact one (its events/s includes the stage changes' own work)
+        exact_events = simulate_kmc(model, counts, [t_end], capacity=capacity, seed=0,
+                                    workers=1).stats["events"]  # fmt: skip
+        t_scaled = t_end
+        while True:
+            pilot = simulate_kmc(model, counts, [t_scaled], capacity=capacity, seed=0,
+                                 workers=1, acceleration="bond-scaling")  # fmt: skip
+            if pilot.stats["events"] >= exact_events or t_scaled > 1e12:
+                break
+            t_scaled *= 2.0
+        rates = {"None": [], "bond-scaling": []}
+        cases = (("None", None, t_end), ("bond-scaling", "bond-scaling", t_scaled))
         for r in range(repeats):
-            for label, acceleration in (
-                ("acceleration=None", None),
-                ("scaling that never scales", BondScaling(margin=1e300)),
-            ):
-                run = simulate_kmc(model, counts, [t_end], capacity=capacity, seed=r, workers=1,
-                                   acceleration=acceleration)  # fmt: skip
+            for label, acceleration, t_stop in cases if r % 2 == 0 else cases[::-1]:
+                run = simulate_kmc(model, counts, [t_stop], capacity=capacity, seed=r,
+                                   workers=1, acceleration=acceleration)  # fmt: skip
                 rates[label].append(run.stats["events_per_second"])
-        none, never = (float(np.median(v)) for v in rates.values())
+        none, scaled = (float(np.median(v)) for v in rates.values())
+        ratio = float(np.median(np.array(rates["bond-scaling"]) / np.array(rates["None"])))
         print(
-            f"  x = {x}, L = {capacity}: None {none:.3e}/s, never-scaling {never:.3e}/s "
-            f"(bookkeeping costs {1 - never / none:.0%} per event)"
+            f"  x = {x}, L = {capacity}: None {none:.3e}/s, bond-scaling {scaled:.3e}/s to "
+            f"t = {t_scaled:.3g} ({pilot.stats['scaled_bonds'][-1]:.0f} of {K - 1} bonds "
+            f"scaled at its end); scaled/exact {ratio:.2f} (median of the per-repeat ratios)"
         )
 
 

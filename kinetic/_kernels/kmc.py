@@ -13,9 +13,10 @@ Three algorithms simulate the same chain:
 
 * :func:`advance_tree` - rejection-free direct method (Bortz-Kalos-Lebowitz 1975; Gillespie
   1977).  A binary sum tree over planes holds each plane's total exit rate; selection descends
-  the tree (O(log K)), then scans the plane's 2S channels.  After a move only the planes
-  within one bond of source and target change; their leaves are recomputed from the integer
-  state and their root paths re-summed from the children.  The tree therefore never
+  the tree (O(log K)), then scans the plane's 2S channels, whose rates are cached per call
+  (:func:`_channel_rates`).  After a move only the planes within one bond of source and
+  target change; their channels and leaves are recomputed from the integer state and their
+  root paths re-summed from the children.  The tree therefore never
   accumulates floating-point drift: every node is always the float sum of its children, every
   leaf an exact function of the integer state; a full rebuild at the start of every call
   (every observation chunk) also recomputes every node from scratch.
