@@ -362,9 +362,11 @@ def advance_tree(state, rates, tree, t, t_stop, max_events, rng, track, members,
     # reference counting; ``scaling is None`` is resolved when Numba compiles
     if scaling is None:
         bond = sigma = fires = guard = allow = None
+        imbalance = firings = 0.0
     else:
         bond, sigma, fires = scaling.bond, scaling.sigma, scaling.fires
         guard, allow = scaling.guard, scaling.allow
+        imbalance, firings = guard[0], guard[1]
     counts, occ = state.counts, state.occ
     act, mob, sizes, p_up, p_down = rates.act, rates.mob, rates.sizes, rates.p_up, rates.p_down
     n_planes, n_species = counts.shape
@@ -415,18 +417,22 @@ def advance_tree(state, rates, tree, t, t_stop, max_events, rng, track, members,
                     if scale != np.inf:  # bond_factor(k, counts, occ, sigma, allow)
                         u = occ[k] + occ[k + 1]
                         best = 0.0
-                        for i in range(n_species):
-                            if counts[k, i] + counts[k + 1, i] > 0:
-                                s = sigma[i, u]
-                                if s > best:
-                                    best = s
+                        if n_species == 1:  # one species: on the bond if a site is occupied
+                            if u > 0:
+                                best = sigma[0, u]
+                        else:
+                            for i in range(n_species):
+                                if counts[k, i] + counts[k + 1, i] > 0:
+                                    s = sigma[i, u]
+                                    if s > best:
+                                        best = s
                         f = best * scale
                         bond[k] = f if (best > 0.0 and f < 1.0) else 1.0
             if allow[b] != np.inf:
                 fires[0 if target > j else 1, b] += 1
                 if bond[b] < 1.0:
                     n = fires[0, b] + fires[1, b]
-                    if n >= guard[1] and abs(fires[0, b] - fires[1, b]) > guard[0] * n:
+                    if n >= firings and abs(fires[0, b] - fires[1, b]) > imbalance * n:
                         tripped = b
         low = min(j, target) - 1
         high = max(j, target) + 1
