@@ -45,6 +45,7 @@ import argparse
 import importlib.util
 import os
 import platform
+import sys
 import time
 
 import numpy as np
@@ -190,6 +191,7 @@ def main() -> None:
     if args.old:
         spec = importlib.util.spec_from_file_location("old_kmc", args.old)
         old = importlib.util.module_from_spec(spec)
+        sys.modules["old_kmc"] = old  # Numba's cache finds a kernel's module by its name
         spec.loader.exec_module(old)
         runs["old exact"] = lambda t, seed: _package_run(
             counts0, tables, p_up, t, seed, kernels=old
