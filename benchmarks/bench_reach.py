@@ -20,9 +20,10 @@ Four parts, each printing a table (``--quick`` shrinks them):
    ``benchmarks/finite_l_bias.py``) would hide the method's error.
 3. a big column: K = 80, L = 1e4, x = 0.05 to t = 1e14, wall time per replica and the
    deviation from the ODE at t = 1e8, 1e11, 1e14.
-4. the exact chain's events per second with ``acceleration=None`` and with a scaling that
-   never scales (the accelerated specialisation of the kernel, factors exactly 1): the cost
-   of the scaling bookkeeping per event.
+4. events per second of the exact chain (``acceleration=None``) and of the accelerated one
+   (default ``BondScaling``) on the same column, each run for about the same events: the
+   cost of the scaling's bookkeeping per event, in a real run (``benchmarks/bench_yardstick.py``
+   times the kernel's two specialisations on the same events).
 
     python benchmarks/bench_reach.py            # all parts (about 40 minutes on 2 cores)
     python benchmarks/bench_reach.py --quick    # smaller ensembles (a few minutes)
@@ -82,7 +83,12 @@ def one_replica_wall(model, counts, capacity, times, acceleration, repeats):
 
 # ------------------------------------------------------------------ the issue's prototype
 def prototype_run(model, counts0, times, capacity, seed, target, stage_events=20_000):
-    """The prototype rule, on the package's tree kernel with factors held fixed per stage."""
+    """The prototype rule, on the package's tree kernel with factors held fixed per stage.
+
+    The kernel's factor of bond k is ``min(1, allow[k] max_i sigma[i, U])``; with ``sigma = 1``
+    it is ``allow[k]`` (at most 1) for every bond holding a grain, whatever its state: the
+    rule's own factors, passed as ``allow``, stay fixed through a kernel call.
+    """
     tables = rate_tables(model, capacity)
     counts = np.ascontiguousarray(counts0.T).astype(np.int64)
     occ = counts @ tables.sizes
@@ -90,12 +96,12 @@ def prototype_run(model, counts0, times, capacity, seed, target, stage_events=20
     p_up, p_down = model.x / (1 + model.x), 1 / (1 + model.x)
     tree = np.zeros(2 * (1 << max(1, int(np.ceil(np.log2(n_planes))))))
     members = np.zeros((1, 1, 1), dtype=np.int32)
-    bond = np.ones(n_planes - 1)
+    factor = np.ones(n_planes - 1)  # the rule's factors
+    bond = np.ones(n_planes - 1)  # the kernel's: factor, and 1 on an empty bond (no hop)
+    sigma = np.ones((1, 2 * capacity + 1))
     fires = np.zeros((2, n_planes - 1), dtype=np.int64)
-    # guard[0] = 2 never trips; guard[2] = 1 holds the factors fixed during a kernel call
-    scaling = kmc_kernels.Scaling(
-        bond, np.ones((1, 2 * capacity + 1)), fires, np.array([2.0, 1.0, 1.0])
-    )
+    # guard[0] = 2 never trips
+    scaling = kmc_kernels.Scaling(bond, sigma, fires, np.array([2.0, 1.0]), factor)
     state = kmc_kernels.State(counts, occ)
     rates = kmc_kernels.Rates(tables.act, tables.mob, tables.sizes, p_up, p_down)
     rng = np.random.Generator(np.random.PCG64(seed))
@@ -103,6 +109,7 @@ def prototype_run(model, counts0, times, capacity, seed, target, stage_events=20
     out = np.zeros((len(times), model.n_species, n_planes))
     for i, t_obs in enumerate(times):
         while t < t_obs:
+            kmc_kernels.set_bond_factors(bond, counts, occ, sigma, factor)
             t, moved, _ = kmc_kernels.advance_tree(
                 state, rates, tree, t, t_obs, stage_events - in_stage, rng, False, members, scaling
             )
@@ -112,15 +119,15 @@ def prototype_run(model, counts0, times, capacity, seed, target, stage_events=20
                 n = fires[0] + fires[1]
                 rare = n < target / 2
                 balanced = np.abs(fires[0] - fires[1]) <= 0.2 * n
-                scaled = bond < 1.0
-                new = bond.copy()
+                scaled = factor < 1.0
+                new = factor.copy()
                 down = balanced & ~rare & (n > target)
-                new[down] = bond[down] * target / n[down]
+                new[down] = factor[down] * target / n[down]
                 up = scaled & ~balanced & ~rare
-                new[up] = np.minimum(1.0, 10 * bond[up])
+                new[up] = np.minimum(1.0, 10 * factor[up])
                 raise2 = scaled & rare
-                new[raise2] = np.minimum(1.0, 2 * bond[raise2])
-                bond[:] = new
+                new[raise2] = np.minimum(1.0, 2 * factor[raise2])
+                factor[:] = new
                 fires[:] = 0
                 in_stage = 0
         out[i] = counts.T / capacity
@@ -229,23 +236,35 @@ def big_column(quick: bool) -> None:
 
 def exact_cost(quick: bool) -> None:
     repeats = 3 if quick else 7
-    print(f"\n## 4. events per second of the exact chain (one replica, median of {repeats})")
+    print(f"\n## 4. events per second, exact against scaled (one replica, median of {repeats}, "
+          "alternating; the scaled run to the time where it has done as many events)")  # fmt: skip
     for x, capacity in ((0.1, 1000), (0.5, 1000)):
         model, counts = column(x, capacity)
         t_end = 3e6 / (100.0 * capacity / 1000)
-        rates = {"acceleration=None": [], "scaling that never scales": []}
+        # the scaled chain does fewer events per unit time: double its horizon until it does
+        # as many as the exact one (its events/s includes the stage changes' own work)
+        exact_events = simulate_kmc(model, counts, [t_end], capacity=capacity, seed=0,
+                                    workers=1).stats["events"]  # fmt: skip
+        t_scaled = t_end
+        while True:
+            pilot = simulate_kmc(model, counts, [t_scaled], capacity=capacity, seed=0,
+                                 workers=1, acceleration="bond-scaling")  # fmt: skip
+            if pilot.stats["events"] >= exact_events or t_scaled > 1e12:
+                break
+            t_scaled *= 2.0
+        rates = {"None": [], "bond-scaling": []}
+        cases = (("None", None, t_end), ("bond-scaling", "bond-scaling", t_scaled))
         for r in range(repeats):
-            for label, acceleration in (
-                ("acceleration=None", None),
-                ("scaling that never scales", BondScaling(margin=1e300)),
-            ):
-                run = simulate_kmc(model, counts, [t_end], capacity=capacity, seed=r, workers=1,
-                                   acceleration=acceleration)  # fmt: skip
+            for label, acceleration, t_stop in cases if r % 2 == 0 else cases[::-1]:
+                run = simulate_kmc(model, counts, [t_stop], capacity=capacity, seed=r,
+                                   workers=1, acceleration=acceleration)  # fmt: skip
                 rates[label].append(run.stats["events_per_second"])
-        none, never = (float(np.median(v)) for v in rates.values())
+        none, scaled = (float(np.median(v)) for v in rates.values())
+        ratio = float(np.median(np.array(rates["bond-scaling"]) / np.array(rates["None"])))
         print(
-            f"  x = {x}, L = {capacity}: None {none:.3e}/s, never-scaling {never:.3e}/s "
-            f"(bookkeeping costs {1 - never / none:.0%} per event)"
+            f"  x = {x}, L = {capacity}: None {none:.3e}/s, bond-scaling {scaled:.3e}/s to "
+            f"t = {t_scaled:.3g} ({pilot.stats['scaled_bonds'][-1]:.0f} of {K - 1} bonds "
+            f"scaled at its end); scaled/exact {ratio:.2f} (median of the per-repeat ratios)"
         )
 
 
