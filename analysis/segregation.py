@@ -1,4 +1,6 @@
-"""Figure of the segregation study: the paper's Fig. 1, the index in time, the gravity map."""
+"""Figure of the segregation study: profiles as in the paper's Fig. 1, the index in time, the
+gravity map, and the small-x protocol over all decades (index, centres of mass, accelerated -
+exact KMC)."""
 
 from __future__ import annotations
 
@@ -62,7 +64,8 @@ def profile_axes(ax, profiles: pd.DataFrame):
         )
     ax.set_xlabel(r"total density $\rho_k = \rho^s_k + \alpha\,\rho^b_k$ " + DENSITY)
     ax.set_ylabel(f"species density {DENSITY}")
-    ax.set_title("(a) the paper's Fig. 1: big grains fill the dilute (upper) planes", fontsize=10)
+    ax.set_title("(a) as in the paper's Fig. 1: big grains fill the dilute (upper) planes",
+                 fontsize=10)  # fmt: skip
     ax.set_xlim(0, None)
     ax.set_ylim(0, None)
     ax.annotate(
@@ -139,14 +142,115 @@ def gravity_grid_axes(ax, grid: pd.DataFrame):
     return ax
 
 
+_LONG_SOLVERS = (  # source, label, colour, marker, filled
+    ("kmc", "exact KMC", PALETTE[2], "o", False),
+    ("kmc_accelerated", "accelerated KMC", PALETTE[4], "s", True),
+)
+
+
+def _long_label(name: str, reach: pd.DataFrame, source: str) -> str:
+    row = reach[reach["solver"] == source].iloc[0]
+    return f"{name}, L = {int(row['capacity'])}, {int(row['replicas'])} replicas (1 sem)"
+
+
+def _budget_line(ax, reach: pd.DataFrame) -> None:
+    """A dotted vertical line where the exact run stopped (its wall budget spent)."""
+    exact = reach[reach["solver"] == "kmc"].iloc[0]
+    if exact["time_reached"] < exact["time_requested"]:
+        ax.axvline(exact["time_reached"], color=PALETTE[2], ls=":", lw=1.2,
+                   label="exact KMC stopped (wall budget)")  # fmt: skip
+
+
+def long_index_axes(ax, long: pd.DataFrame, reach: pd.DataFrame, summary: pd.DataFrame):
+    """The small-x protocol's segregation index over all decades: ODE line, both KMC runs."""
+    ode = long[long["source"] == "ode"]
+    ax.semilogx(ode["time"], ode["segregation_index"], color="k", lw=1.4, label="master equation")
+    for source, name, colour, marker, filled in _LONG_SOLVERS:
+        run = long[long["source"] == source]
+        ax.errorbar(run["time"], run["segregation_index"], yerr=run["segregation_index_sem"],
+                    fmt=marker, ms=3.5, color=colour, mfc=colour if filled else "white",
+                    capsize=2, label=_long_label(name, reach, source))  # fmt: skip
+    value = float(summary["long_stationary_index"].iloc[0])
+    ax.axhline(value, color="grey", ls="--", lw=1, label=f"stationary: {value:.3f}")
+    finite = float(summary["long_linear_noise_segregation_index"].iloc[0])
+    capacity = int(summary["long_capacity"].iloc[0])
+    ax.axhline(finite, color="grey", ls=":", lw=1.2,
+               label=f"stationary at L = {capacity} (linear noise): {finite:.3f}")  # fmt: skip
+    _budget_line(ax, reach)
+    x = float(summary["long_x"].iloc[0])
+    ax.set_xlabel(TIME)
+    ax.set_ylabel("segregation index")
+    ax.set_title(f"(d) small x = {x:g}: the segregation index over all decades", fontsize=10)
+    ax.legend(fontsize=7, loc="upper left")
+    return ax
+
+
+def long_centre_axes(ax, long: pd.DataFrame, reach: pd.DataFrame, summary: pd.DataFrame):
+    """Both species' centres of mass over all decades: ODE lines, both KMC runs, and the
+    stationary value at the KMC's L (linear noise) dotted."""
+    ode = long[long["source"] == "ode"]
+    for column, colour in (("centre_big", PALETTE[1]), ("centre_small", PALETTE[0])):
+        ax.axhline(float(summary[f"long_linear_noise_{column}"].iloc[0]), color=colour,
+                   ls=":", lw=1.2)  # fmt: skip
+    for column, species, colour in (("centre_big", "big", PALETTE[1]),
+                                    ("centre_small", "small", PALETTE[0])):  # fmt: skip
+        ax.semilogx(ode["time"], ode[column], color=colour, lw=1.4,
+                    label=f"{species} grains, master equation")  # fmt: skip
+        for source, name, _, marker, filled in _LONG_SOLVERS:
+            run = long[long["source"] == source]
+            ax.errorbar(run["time"], run[column], yerr=run[f"{column}_sem"], fmt=marker, ms=3.5,
+                        color=colour, mfc=colour if filled else "white", capsize=2,
+                        label=f"{species} grains, {name} (1 sem)")  # fmt: skip
+    _budget_line(ax, reach)
+    ax.set_xlabel(TIME)
+    ax.set_ylabel(r"centre of mass $\langle k\rangle_i = \sum_k k\,\rho^i_k / M_i$ (planes)")
+    ax.set_title("(e) big grains rise, small grains sink (dotted: stationary at the KMC's L)",
+                 fontsize=10)  # fmt: skip
+    ax.legend(fontsize=7, loc="center left")
+    return ax
+
+
+def scaling_error_axes(ax, error: pd.DataFrame, capacity: int):
+    """Accelerated - exact KMC where both reached, per observable, with 1/L for scale."""
+    styles = {"segregation_index": ("segregation index", "k", "o"),
+              "centre_small": ("centre of mass, small", PALETTE[0], "s"),
+              "centre_big": ("centre of mass, big", PALETTE[1], "^")}  # fmt: skip
+    for i, (key, (name, colour, marker)) in enumerate(styles.items()):
+        rows = error[error["observable"] == key]
+        shift = 1.0 + 0.06 * (i - 1)  # side by side, not on top of each other
+        ax.errorbar(rows["time"] * shift, rows["difference"], yerr=rows["sem"], fmt=marker,
+                    ms=3.5, color=colour, capsize=2, label=name)  # fmt: skip
+    ax.axhline(0.0, color="grey", lw=1)
+    for sign in (1, -1):
+        ax.axhline(
+            sign / capacity,
+            color="grey",
+            ls="--",
+            lw=1,
+            label=f"$\\pm 1/L$ = $\\pm${1 / capacity:.3g}" if sign > 0 else None,
+        )
+    ax.set_xscale("log")
+    ax.set_xlabel(TIME)
+    ax.set_ylabel("accelerated - exact KMC (index; planes)")
+    ax.set_title("(f) error of bond scaling where both KMC runs reach (1 sem)", fontsize=10)
+    ax.legend(fontsize=7, loc="best")
+    return ax
+
+
 def plot(outdir: Path) -> list[Path]:
     outdir = Path(outdir)
     profiles = pd.read_csv(outdir / "profiles.csv")
     series = pd.read_csv(outdir / "segregation_time.csv")
     grid = pd.read_csv(outdir / "gravity_grid.csv")
     summary = pd.read_csv(outdir / "summary.csv")
-    fig, (left, middle, right) = plt.subplots(1, 3, figsize=(17, 5.0))
-    profile_axes(left, profiles)
-    index_time_axes(middle, series, summary)
-    gravity_grid_axes(right, grid)
+    long = pd.read_csv(outdir / "long_time.csv")
+    reach = pd.read_csv(outdir / "kmc_reach.csv")
+    error = pd.read_csv(outdir / "scaling_error.csv")
+    fig, axes = plt.subplots(2, 3, figsize=(17, 10.0))
+    profile_axes(axes[0, 0], profiles)
+    index_time_axes(axes[0, 1], series, summary)
+    gravity_grid_axes(axes[0, 2], grid)
+    long_index_axes(axes[1, 0], long, reach, summary)
+    long_centre_axes(axes[1, 1], long, reach, summary)
+    scaling_error_axes(axes[1, 2], error, int(summary["long_capacity"].iloc[0]))
     return save(fig, outdir / "segregation")

@@ -1,4 +1,4 @@
-"""Segregation of big grains on top of small ones in the bidisperse model (paper Fig. 1).
+"""Segregation of big grains on top of small ones in the bidisperse model.
 
 Big grains occupy ``alpha = 2`` sites and are more frustrated, ``D^b = (D^s)^alpha``
 (paper Eq. (9)).  The unique stationary state (paper Eq. (12)) is
@@ -6,13 +6,21 @@ Big grains occupy ``alpha = 2`` sites and are more frustrated, ``D^b = (D^s)^alp
     rho^b_k / rho^s_k = h0 h(rho_k),   h = D^b / D^s = (1-rho)^(alpha-1) exp(-(alpha-1)/(1-rho)),
 
 with ``rho_k = rho^s_k + alpha rho^b_k``: dense (low) planes hold small grains, dilute (high)
-planes big ones.  The study draws the paper's figure, rho^b_k and rho^s_k against rho_k, from
-three independent sources: the exact stationary profile (:func:`kinetic.stationary_profile`),
-the long-time state of the master equation (:func:`kinetic.solve_master`, paper Eq. (9)) and a late
-KMC ensemble; follows the segregation index ``(<k>_b - <k>_s) / (<k>_b + <k>_s + 1)`` in time
-from a mixed start; and maps its stationary sign over separate gravity ratios
-(x_small, x_big) for the two species (the "rich phase space" the paper mentions after
-paper Eq. (12)): big grains end on top (index > 0) unless they feel a much stronger gravity.
+planes big ones.  The study draws rho^b_k and rho^s_k against rho_k (the same kind of plot as
+the paper's Fig. 1, at other parameters) from three independent sources: the exact stationary
+profile (:func:`kinetic.stationary_profile`), the long-time state of the master equation
+(:func:`kinetic.solve_master`, paper Eq. (9)) and a late KMC ensemble; follows the segregation
+index ``(<k>_b - <k>_s) / (<k>_b + <k>_s + 1)`` in time from a mixed start; and maps its
+stationary sign over separate gravity ratios (x_small, x_big) for the two species (the "rich
+phase space" the paper mentions after paper Eq. (12)): big grains end on top (index > 0)
+unless they feel a much stronger gravity.
+
+The long-time protocol (``[long]``) repeats the mixed start at a small x for both species,
+where the master equation is still segregating at t = 1e10: the ODE, the exact KMC until its
+wall budget is spent and the KMC with bond-symmetric rate scaling
+(:class:`kinetic.BondScaling`) to t = 1e12, and the error of the scaled chain against the
+exact one wherever both reached (the bidisperse chain is reversible only up to O(1/L), so the
+scaling keeps its stationary law only to that order).
 
 Outputs
 -------
@@ -25,9 +33,17 @@ Outputs
 ``gravity_grid.csv``
     x_small, x_big, segregation_index, big_on_top, centre_small, centre_big, top_volume
     (occupied fraction of the top plane: small means the lid is irrelevant).
+``long_time.csv``
+    The long-time protocol: source (ode, kmc, kmc_accelerated), time, segregation_index,
+    centre_small, centre_big and, for the KMC, their sems and z against the ODE.
+``kmc_reach.csv``
+    How far each KMC run of the long-time protocol got, its events, wall time and settings.
+``scaling_error.csv``
+    Accelerated - exact KMC per observable at every time both reached, its sem and z.
 ``summary.csv``
     One row: stationary, ODE and KMC indices, h0 and its spread over planes, the largest
-    deviation of the ODE's last state from the stationary profile, KMC settings.
+    deviation of the ODE's last state from the stationary profile, KMC settings, and the
+    long-time protocol's ``long_*`` figures.
 """
 
 from __future__ import annotations
@@ -41,6 +57,7 @@ from kinetic import (
     Model,
     centre_of_mass,
     counts_from_density,
+    linear_noise_stationary,
     segregation_index,
     solve_master,
     standard_error,
@@ -49,16 +66,17 @@ from kinetic import (
 )
 from kinetic.workflow.config import (
     Algorithm,
+    BondScalingTable,
     EnsembleConfig,
     OdeTable,
     TimesTable,
 )
-from kinetic.workflow.runs import RunContext
+from kinetic.workflow.runs import RunContext, kmc_record
 from kinetic.workflow.schema import setting
 
 DESCRIPTION = (
-    "Bidisperse segregation (paper Fig. 1): rho^b, rho^s vs rho from stationary, ODE and KMC; "
-    "index in time; sign over (x_small, x_big)"
+    "Bidisperse segregation: rho^b, rho^s vs rho (as in paper Fig. 1) from stationary, ODE and "
+    "KMC; index in time; sign over (x_small, x_big); small x to t = 1e12 (accelerated KMC)"
 )
 
 
@@ -92,6 +110,39 @@ class GravityGridTable:
 
 
 @dataclass(frozen=True, kw_only=True)
+class LongExactTable:
+    """``[long.exact]``: the exact chain of the small-x protocol, until its budget runs out."""
+
+    replicas: int = setting(8, "replicas (z needs >= 8)", ge=2)
+    budget: float = setting(60.0, "wall-clock seconds for the whole ensemble", gt=0.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class LongAcceleratedTable(BondScalingTable):
+    """``[long.accelerated]``: the small-x protocol with bond-scaling acceleration."""
+
+    replicas: int = setting(16, "replicas of the accelerated KMC", ge=2)
+    budget: float | None = setting(None, "wall-clock seconds (default: no limit)", gt=0.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class LongTable:
+    """``[long]``: the small-x protocol, segregation over many decades of time."""
+
+    x: float = setting(0.15, "gravity ratio of both species", gt=0.0, le=1.0)
+    capacity: int = setting(20, "plane capacity L of both KMC runs", ge=1)
+    algorithm: Algorithm = setting("tree", "KMC event selection (same law, different speed)")
+    times: TimesTable = setting(
+        factory=lambda: TimesTable(start=0.1, stop=1e12, count=27),
+        doc="observation times of the ODE and both KMC runs",
+    )
+    exact: LongExactTable = setting(factory=LongExactTable, doc="the exact KMC")
+    accelerated: LongAcceleratedTable = setting(
+        factory=LongAcceleratedTable, doc="the accelerated KMC (kinetic.BondScaling settings)"
+    )
+
+
+@dataclass(frozen=True, kw_only=True)
 class Config(EnsembleConfig):
     """The segregation study's config."""
 
@@ -100,6 +151,7 @@ class Config(EnsembleConfig):
     gravity_grid: GravityGridTable = setting(
         factory=GravityGridTable, doc="stationary segregation over separate gravities"
     )
+    long: LongTable = setting(factory=LongTable, doc="the small-x protocol to long times")
 
     def validate(self) -> None:
         if self.model.kind != "bidisperse":
@@ -121,7 +173,9 @@ def run(ctx: RunContext) -> None:
     kmc_times = kmc_cfg.times.build()
     times = np.union1d(times, kmc_times)  # the ODE is observed at the KMC times too
     batches = [f"kmc_batch{b}" for b in range(kmc_cfg.batches)]
-    ctx.plan(batches + [f"grid_{i}" for i in range(len(cfg.gravity_grid.x_small))])
+    ctx.plan(
+        batches + [f"grid_{i}" for i in range(len(cfg.gravity_grid.x_small))] + list(LONG_RUNS)
+    )
     ctx.begin()
 
     stationary = stationary_profile(model, (float(masses[0]), float(masses[1])))
@@ -154,6 +208,7 @@ def run(ctx: RunContext) -> None:
     ctx.write_csv("segregation_time.csv", time_frame)
 
     ctx.write_csv("gravity_grid.csv", _gravity_grid(ctx, cfg, masses))
+    long_summary = _long_protocol(ctx, cfg)
 
     centre = centre_of_mass(model, stationary)
     summary = {
@@ -174,6 +229,7 @@ def run(ctx: RunContext) -> None:
         "kmc_final_time": float(kmc_times[-1]),
         "kmc_capacity": kmc_cfg.capacity,
         "kmc_replicas": n_rep,
+        **long_summary,
     }
     ctx.write_csv("summary.csv", pd.DataFrame([summary]))
 
@@ -240,6 +296,154 @@ def _kmc_ensemble(ctx: RunContext, model: Model, counts: np.ndarray, times: np.n
     if index.shape[1] != times.size:
         raise ValueError("the KMC parts do not match [kmc.times]; rerun without --resume")
     return times, index.to_numpy(float), final_density
+
+
+# ---------------------------------------------------------------------------- long times
+LONG_RUNS = {"long_kmc": "kmc", "long_kmc_accelerated": "kmc_accelerated"}  # task -> solver
+LONG_OBSERVABLES = ("segregation_index", "centre_small", "centre_big")
+
+
+def _long_observables(model: Model, density: np.ndarray) -> dict[str, np.ndarray]:
+    """Segregation index and both centres of mass (planes) of densities (..., S, K)."""
+    centre = centre_of_mass(model, density)
+    return {
+        "segregation_index": segregation_index(model, density),
+        "centre_small": centre[..., 0],
+        "centre_big": centre[..., 1],
+    }
+
+
+def _long_protocol(ctx: RunContext, cfg: Config) -> dict:
+    """The small-x protocol: ODE, exact KMC (until its wall budget is spent) and accelerated
+    KMC (to the last time) from the mixed start, at ``[long] x`` for both species.
+
+    Writes ``long_time.csv`` (every source over all times), ``kmc_reach.csv`` (how far each
+    KMC run got) and ``scaling_error.csv`` (accelerated - exact where both reached); returns
+    the summary's ``long_*`` entries.
+    """
+    table: LongTable = cfg.long
+    model = cfg.model.build(x=table.x, x_big=None)
+    capacity = table.capacity
+    counts = counts_from_density(model, cfg.initial.build(model), capacity)
+    masses = (counts / capacity).sum(axis=-1)
+    times = table.times.build()
+    ode = solve_master(model, counts / capacity, times, rtol=cfg.ode.rtol, atol=cfg.ode.atol)
+    stationary = stationary_profile(model, (float(masses[0]), float(masses[1])))
+    frames = [pd.DataFrame({"source": "ode", "time": times,
+                            **_long_observables(model, ode.density)})]  # fmt: skip
+    settings = {
+        "long_kmc": {"replicas": table.exact.replicas, "max_wall_time": table.exact.budget},
+        "long_kmc_accelerated": {
+            "replicas": table.accelerated.replicas, "max_wall_time": table.accelerated.budget,
+            "acceleration": table.accelerated.build(),
+        },
+    }  # fmt: skip
+    reach, kmc = [], {}
+    for task, solver in LONG_RUNS.items():
+        part = f"parts/{task}.csv"
+
+        def ensemble(task=task, part=part, solver=solver):
+            run = ctx.kmc(task, model, counts, times, capacity=capacity,
+                          algorithm=table.algorithm, **settings[task])  # fmt: skip
+            return {part: _long_kmc_frame(solver, model, run)}, kmc_record(run)
+
+        frame = ctx.task(task, ensemble)[part]
+        kmc[solver] = frame
+        record = ctx.info["tasks"][task]
+        accel = record.get("acceleration") or {}
+        reach.append({
+            "solver": solver, "x": table.x, "capacity": capacity,
+            "replicas": settings[task]["replicas"], "time_requested": float(times[-1]),
+            "time_reached": record["time_reached"], "events": record["events"],
+            "wall_time": record["wall_time"], "status": record["status"],
+            "acceleration": accel.get("method", "none"),
+            **{f"bond_scaling_{k}": v for k, v in accel.items() if k != "method"},
+            "guard_trips": record.get("guard_trips", 0),
+        })  # fmt: skip
+    frames += [kmc["kmc"], kmc["kmc_accelerated"]]
+    data = _long_with_z(pd.concat(frames, ignore_index=True), capacity, {
+        solver: settings[task]["replicas"] for task, solver in LONG_RUNS.items()})  # fmt: skip
+    ctx.write_csv("long_time.csv", data)
+    ctx.write_csv("kmc_reach.csv", pd.DataFrame(reach))
+    error = _scaling_error(kmc["kmc_accelerated"], kmc["kmc"], capacity)
+    ctx.write_csv("scaling_error.csv", error)
+
+    # the chain's stationary mean at capacity L, ODE + its 1/L correction (to O(1/L^2))
+    theory = linear_noise_stationary(model, (float(masses[0]), float(masses[1])),
+                                     capacity=capacity)  # fmt: skip
+    finite_l = _long_observables(model, np.asarray(theory.mean).reshape(stationary.shape))
+    index_ode = data.loc[data["source"] == "ode", "segregation_index"].to_numpy()
+    at_1e10 = int(np.argmin(np.abs(np.log10(times) - 10.0)))
+    fast = kmc["kmc_accelerated"]
+    both = error["z"].to_numpy(float)
+    both = both[np.isfinite(both)]
+    return {
+        "long_x": table.x,
+        "long_capacity": capacity,
+        "long_stationary_index": float(segregation_index(model, stationary)),
+        **{
+            f"long_stationary_{k}": float(v)
+            for k, v in _long_observables(model, stationary).items()
+            if k != "segregation_index"
+        },
+        **{f"long_linear_noise_{k}": float(v) for k, v in finite_l.items()},
+        "long_ode_index_1e10": float(index_ode[at_1e10]),
+        "long_ode_final_index": float(index_ode[-1]),
+        "long_ode_final_time": float(times[-1]),
+        "long_kmc_time_reached": float(reach[0]["time_reached"]),
+        "long_accelerated_time_reached": float(reach[1]["time_reached"]),
+        "long_accelerated_final_index": float(fast["segregation_index"].iloc[-1]),
+        "long_accelerated_final_index_sem": float(fast["segregation_index_sem"].iloc[-1]),
+        "long_scaling_error_max_abs_z": float(np.max(np.abs(both))) if both.size else np.nan,
+        "long_scaling_error_rms_z": float(np.sqrt(np.mean(both**2))) if both.size else np.nan,
+    }
+
+
+def _long_kmc_frame(solver: str, model: Model, run) -> pd.DataFrame:
+    """Replica means and sems of the long observables at the times the run reached."""
+    reached = run.observed  # a budget-stopped run's later rows are NaN: not written
+    frame = pd.DataFrame({"source": solver, "time": run.times[:reached]})
+    for key, value in _long_observables(model, run.replicas[:, :reached]).items():
+        frame[key] = value.mean(axis=0)
+        frame[f"{key}_sem"] = standard_error(value)
+    return frame
+
+
+def _long_with_z(data: pd.DataFrame, capacity: int, replicas: dict[str, int]) -> pd.DataFrame:
+    """``<name>_z`` on the KMC rows: (KMC - ODE at the same time) / sem (``kinetic.z_score``;
+    sem = 0 - nobody moved yet - uses one grain's change of a centre in R replicas, 1 / (L R)
+    of a plane per unit mass, as the resolution); NaN on the ODE rows."""
+    ode = data[data["source"] == "ode"].set_index("time")
+    kmc = (data["source"] != "ode").to_numpy()
+    counts = data.loc[kmc, "source"].map(replicas).to_numpy()
+    out = data.copy()
+    for key in LONG_OBSERVABLES:
+        z = np.full(len(out), np.nan)
+        mean, sem = out.loc[kmc, key].to_numpy(), out.loc[kmc, f"{key}_sem"].to_numpy()
+        reference = ode[key].reindex(out.loc[kmc, "time"]).to_numpy()
+        z[kmc] = z_score(mean, reference, sem, resolution=1.0 / (capacity * counts),
+                         replicas=counts)  # fmt: skip
+        out[f"{key}_z"] = z
+    return out
+
+
+def _scaling_error(fast: pd.DataFrame, exact: pd.DataFrame, capacity: int) -> pd.DataFrame:
+    """Accelerated - exact KMC at every time both reached, per observable: the difference,
+    its sem (the two ensembles are independent), z = difference / sem and L * difference (the
+    coefficient of an O(1/L) error)."""
+    both = fast.merge(exact, on="time", suffixes=("_accelerated", "_exact"))
+    rows = []
+    for key in LONG_OBSERVABLES:
+        difference = both[f"{key}_accelerated"] - both[f"{key}_exact"]
+        sem = np.hypot(both[f"{key}_sem_accelerated"], both[f"{key}_sem_exact"])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z = np.where(sem > 0, difference / sem, np.nan)
+        rows.append(pd.DataFrame({
+            "observable": key, "time": both["time"], "accelerated": both[f"{key}_accelerated"],
+            "exact": both[f"{key}_exact"], "difference": difference, "sem": sem, "z": z,
+            "capacity_times_difference": capacity * difference,
+        }))  # fmt: skip
+    return pd.concat(rows, ignore_index=True)
 
 
 # ---------------------------------------------------------------------------- profiles

@@ -121,3 +121,113 @@ def test_kmc_z_is_the_discrepancy_from_the_ode_in_standard_errors(outdir, summar
     assert summary["kmc_final_index_z"] == pytest.approx(kmc["z"].iloc[-1], rel=1e-12)
     bias = 1.0 / (summary["kmc_capacity"] * kmc["sem"][moved])  # 1/L in standard errors
     assert np.all(kmc.loc[moved, "z"].abs() <= 4.0 + bias)
+
+
+# ---------------------------------------------------------------- the small-x protocol
+# Smoke: x = 0.15 for both species, L = 20, the exact chain for 1 s of wall clock (8
+# replicas), the accelerated chain (8 replicas, margin 100) to t = 1e12.
+LONG_OBSERVABLES = ("segregation_index", "centre_small", "centre_big")
+# The chain's mean at capacity L differs from the ODE (L -> infinity) by eps / L: at the
+# smoke parameters kinetic.linear_noise gives |eps| <= 6 planes for the centres of mass
+# (centre_big, t >= 1e8) and <= 0.8 for the index, independently of the KMC.
+LONG_BIAS = {"segregation_index": 0.8, "centre_small": 2.0, "centre_big": 6.0}
+
+
+@pytest.fixture(scope="module")
+def long_time(outdir):
+    return pd.read_csv(outdir / "long_time.csv")
+
+
+@pytest.fixture(scope="module")
+def reach(outdir):
+    return pd.read_csv(outdir / "kmc_reach.csv").set_index("solver")
+
+
+def test_long_protocol_columns_and_reach(long_time, reach, summary):
+    assert set(long_time["source"]) == {"ode", "kmc", "kmc_accelerated"}
+    ode = long_time[long_time["source"] == "ode"]
+    assert ode["time"].iloc[-1] == pytest.approx(1e12)
+    for source in ("kmc", "kmc_accelerated"):
+        rows = long_time[long_time["source"] == source]
+        columns = [*LONG_OBSERVABLES, *(f"{k}_sem" for k in LONG_OBSERVABLES)]
+        assert np.isfinite(rows[columns].to_numpy(float)).all(), source
+        assert (rows[[f"{k}_z" for k in LONG_OBSERVABLES]].notna().all()).all(), source
+    fast, exact = reach.loc["kmc_accelerated"], reach.loc["kmc"]
+    # The accelerated chain reaches t = 1e12 within the smoke budget, every time observed ...
+    assert fast["status"] == "success" and fast["time_reached"] == pytest.approx(1e12)
+    assert fast["acceleration"] == "bond-scaling" and fast["guard_trips"] == 0
+    accelerated = long_time[long_time["source"] == "kmc_accelerated"]
+    np.testing.assert_array_equal(accelerated["time"].to_numpy(), ode["time"].to_numpy())
+    # ... the exact one stops where its 1 s budget runs out, decades earlier.
+    assert exact["status"].startswith("budget") and exact["time_reached"] < 1e-4 * 1e12
+    assert summary["long_accelerated_time_reached"] == fast["time_reached"]
+    assert summary["long_kmc_time_reached"] == exact["time_reached"]
+    assert exact["events"] > 0 and fast["events"] > 0
+
+
+def test_long_kmc_follows_the_ode_over_all_decades(long_time, summary):
+    """Both chains sit on the ODE within 4 sem plus their O(1/L) bias, at every time reached;
+    the accelerated one ends where the stationary state says."""
+    capacity = summary["long_capacity"]
+    ode = long_time[long_time["source"] == "ode"].set_index("time")
+    for source in ("kmc", "kmc_accelerated"):
+        rows = long_time[long_time["source"] == source].set_index("time")
+        for key in LONG_OBSERVABLES:
+            diff = (rows[key] - ode.loc[rows.index, key]).abs()
+            tolerance = 4.0 * rows[f"{key}_sem"] + LONG_BIAS[key] / capacity
+            assert np.all(diff <= tolerance), (source, key, (diff - tolerance).max())
+    # Mixed start, segregated end: big grains rise and small ones sink, in the KMC too.
+    fast = long_time[long_time["source"] == "kmc_accelerated"]
+    assert abs(fast["segregation_index"].iloc[0]) < 0.02
+    assert fast["segregation_index"].iloc[-1] > 0.3
+    assert fast["centre_big"].iloc[-1] > fast["centre_big"].iloc[0] - 0.5
+    assert fast["centre_small"].iloc[-1] < fast["centre_small"].iloc[0] - 1.0
+
+
+def test_accelerated_kmc_ends_at_the_finite_l_stationary_state(long_time, summary):
+    """Where the ODE has stopped changing (t >= 1e8 at the smoke size), the accelerated chain
+    sits on the stationary mean at its L, ODE + correction / L of kinetic.linear_noise_stationary
+    (for the centres, linear in the densities, exact to O(1/L^2)), not on the ODE: the late
+    rows' average against it, with the average of their sems (an upper bound of the average's
+    sem, the rows of one replica being correlated)."""
+    ode = long_time[long_time["source"] == "ode"].set_index("time")
+    fast = long_time[long_time["source"] == "kmc_accelerated"].set_index("time")
+    settled = (ode["segregation_index"] - ode["segregation_index"].iloc[-1]).abs() < 1e-6
+    late = fast.loc[settled[settled].index]
+    assert len(late) >= 5
+    capacity = summary["long_capacity"]
+    for key in ("centre_small", "centre_big"):
+        mean, sem = late[key].mean(), late[f"{key}_sem"].mean()
+        theory = summary[f"long_linear_noise_{key}"]
+        assert abs(mean - theory) <= 4.0 * sem, key
+        # ... and the O(1/L) shift from the ODE is resolved where it is large (centre_big)
+        if key == "centre_big":
+            assert abs(mean - ode[key].iloc[-1]) > 3.0 * sem
+            assert abs(theory - ode[key].iloc[-1]) * capacity > 3.0
+    # the index is not linear in the densities: its mean differs from the index of the mean
+    # by O(Var) ~ 1/L, so one more 1/L of slack
+    index, sem = late["segregation_index"].mean(), late["segregation_index_sem"].mean()
+    theory = summary["long_linear_noise_segregation_index"]
+    assert abs(index - theory) <= 4.0 * sem + 1.0 / capacity
+
+
+def test_scaling_error_is_accelerated_minus_exact_where_both_reach(outdir, long_time, summary):
+    """scaling_error.csv is (accelerated - exact) at every time the exact chain reached, with
+    the sem of two independent ensembles; the two agree within 4 of it at the smoke size."""
+    error = pd.read_csv(outdir / "scaling_error.csv")
+    exact = long_time[long_time["source"] == "kmc"].set_index("time")
+    fast = long_time[long_time["source"] == "kmc_accelerated"].set_index("time")
+    capacity = summary["long_capacity"]
+    for key in LONG_OBSERVABLES:
+        rows = error[error["observable"] == key].set_index("time")
+        np.testing.assert_array_equal(rows.index.to_numpy(), exact.index.to_numpy())
+        expected = fast.loc[rows.index, key] - exact[key]
+        np.testing.assert_allclose(rows["difference"], expected, rtol=1e-12, atol=1e-15)
+        sem = np.sqrt(fast.loc[rows.index, f"{key}_sem"] ** 2 + exact[f"{key}_sem"] ** 2)
+        np.testing.assert_allclose(rows["sem"], sem, rtol=1e-12)
+        np.testing.assert_allclose(rows["capacity_times_difference"], capacity * expected,
+                                   rtol=1e-12, atol=1e-12)  # fmt: skip
+        moved = rows["sem"] > 0
+        assert np.all(rows.loc[moved, "z"].abs() <= 4.0), key
+    z = error["z"].dropna()
+    assert summary["long_scaling_error_max_abs_z"] == pytest.approx(z.abs().max())
