@@ -7,6 +7,11 @@ index 0.302 (centres of mass 2.52 small, 5.13 big; rho_0 = 0.697, h0 = 5.90, con
 planes to 2e-14), the ODE at t = 1e8 equal to it to 2e-15, KMC 0.298 +- 0.009 (its mean sits
 ~0.7/L below the ODE over seeds: the O(1/L) bias); grid indices from -0.63 (x_s = 0.8,
 x_b = 0.2) to +0.68 (x_s = 0.2, x_b = 0.8).
+
+Long-time protocol (smoke): x = 0.15, L = 20; ODE stationary from t ~ 1e8 (index 0.425,
+centres 1.38 small, 4.17 big); the chain's stationary mean at L = 20 (linear_noise_stationary)
+index 0.389, centres 1.42 and 3.87; the exact chain reached t = 3e5 in its 1 s budget, the
+accelerated one 1e12 (1.4e8 events, 8 replicas); accelerated - exact there |z| <= 1.9.
 """
 
 from __future__ import annotations
