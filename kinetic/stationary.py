@@ -3,17 +3,6 @@
 Importing a name from here still works for one release, with a ``DeprecationWarning``.
 """
 
-import importlib as _importlib
-import warnings as _warnings
+from ._moved import redirect
 
-_NEW = "kinetic.theory.mean_field"
-
-
-def __getattr__(name: str):
-    value = getattr(_importlib.import_module(_NEW), name)  # AttributeError for unknown names
-    _warnings.warn(
-        f"kinetic.stationary moved to {_NEW}: import {name} from {_NEW} (or from kinetic)",
-        DeprecationWarning,
-        stacklevel=2,
-    )
-    return value
+__getattr__ = redirect("kinetic.stationary", "kinetic.theory.mean_field")

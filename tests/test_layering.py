@@ -151,3 +151,24 @@ def test_the_checker_sees_a_cycle_and_a_function_level_import(tmp_path):
     path.write_text(source)
     modules = {"kinetic.probe": path, "kinetic.model": path, "kinetic.trajectory": path}
     assert _imports("kinetic.probe", path, modules) == {"kinetic.model"}
+
+
+def test_moved_modules_still_resolve_with_a_deprecation_warning():
+    import importlib
+
+    import pytest
+
+    import kinetic
+
+    moved = {
+        "kinetic.functions": ("FrustratedMobility", kinetic.FrustratedMobility),
+        "kinetic.stationary": ("stationary_profile", kinetic.stationary_profile),
+        "kinetic.product_measure": ("stationary_law", kinetic.stationary_law),
+        "kinetic.system_size": ("linear_noise", kinetic.linear_noise),
+    }
+    for old, (name, value) in moved.items():
+        module = importlib.import_module(old)
+        with pytest.warns(DeprecationWarning, match=rf"{old} moved to kinetic\."):
+            assert getattr(module, name) is value
+        with pytest.raises(AttributeError):
+            module.no_such_name  # noqa: B018
