@@ -22,6 +22,7 @@ import hashlib
 import itertools
 import math
 import pickle
+import warnings
 
 import numba
 import numpy as np
@@ -527,10 +528,13 @@ def test_error_falls_as_the_margin_grows():
     kwargs = dict(capacity=100, replicas=64)
     exact = lowest_planes(simulate_kmc(model, rho, times, seed=71, **kwargs).replicas)
     margins = np.array([10.0, 20.0, 40.0, 80.0])
-    errors, worst_z = [], []
+    errors, worst_z, warned = [], [], []
     for margin in margins:
         settings = BondScaling(margin=margin, collective=False)
-        run = simulate_kmc(model, rho, times, seed=72, acceleration=settings, **kwargs)
+        with warnings.catch_warnings(record=True) as caught:  # the run's own error estimate
+            warnings.simplefilter("always", kinetic.ScalingErrorWarning)
+            run = simulate_kmc(model, rho, times, seed=72, acceleration=settings, **kwargs)
+        warned.append(any(w.category is kinetic.ScalingErrorWarning for w in caught))
         fast = lowest_planes(run.replicas)
         errors.append(np.abs(fast.mean(axis=0) / exact.mean(axis=0) - 1.0).max())
         worst_z.append(np.abs(two_sample_z(fast, exact)).max())
@@ -538,6 +542,7 @@ def test_error_falls_as_the_margin_grows():
     assert np.all(np.diff(errors) < 0), errors
     assert slope < -1.0, (slope, errors)
     assert worst_z[0] > 8 and worst_z[-1] < z_threshold(times.size), worst_z
+    assert warned[0], "the run that is 8+ standard errors off did not warn"
 
 
 @pytest.mark.slow
