@@ -96,3 +96,51 @@ def sigint_main_thread_when(event, timeout: float = 120.0):
     thread.sent_at = None
     thread.start()
     return thread
+
+
+def when_all_replicas_observed(monkeypatch, index: int, replicas: int, action) -> None:
+    """Call ``action()`` (in the worker thread) once each of ``replicas`` replicas has
+    observed row ``index``: a progress marker independent of wall time."""
+    import threading
+
+    from kinetic import kmc as kmc_module
+
+    seen: set[int] = set()
+    lock = threading.Lock()
+    real = kmc_module._Replica._observe
+
+    def observe(self, i):
+        real(self, i)
+        if i == index:
+            with lock:
+                seen.add(id(self))
+                if len(seen) == replicas:
+                    action()
+
+    monkeypatch.setattr(kmc_module._Replica, "_observe", observe)
+
+
+# A run long enough (a few seconds) that a SIGINT sent once its first kernel call has started
+# lands while it computes.
+INTERRUPTIBLE = (
+    'study = "kmc_vs_ode"\nseed = 3\n[model]\nn_planes = 24\nx = 0.5\n'
+    "[initial]\ndensity = 0.5\nfill = 0.5\n[times]\nvalues = [1.0, 30.0, 300.0]\n"
+    "[kmc]\ncapacities = [2000, 50]\nreplicas = 2\n"
+)
+
+
+def interrupted_run(tmp_path, monkeypatch, capsys):
+    """An in-process ``kinetic run`` of :data:`INTERRUPTIBLE` stopped by SIGINT in its first
+    task; (config path, output folder, its command-line options)."""
+    from kinetic.cli import main
+
+    config = tmp_path / "run.toml"
+    config.write_text(INTERRUPTIBLE)
+    out = tmp_path / "out"
+    quick = ["-o", str(out), "--no-progress", "--no-plot", "--workers", "2"]
+    sender = sigint_main_thread_when(kernel_started(monkeypatch))
+    assert main(["run", str(config), *quick]) == 130
+    assert sender.sent_at is not None
+    monkeypatch.undo()
+    capsys.readouterr()
+    return config, out, quick

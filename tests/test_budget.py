@@ -11,6 +11,7 @@ from __future__ import annotations
 import signal
 import threading
 
+import helpers
 import numpy as np
 import pytest
 
@@ -21,6 +22,7 @@ MODEL = Model.monodisperse(10, 0.5)
 RHO = np.full(10, 0.5)
 CHEAP = [0.5, 1.0]  # ~1e3 events per replica
 KWARGS = dict(capacity=200, replicas=5, seed=7)
+R = KWARGS["replicas"]
 BACKSTOP = 60.0  # a budget that ends a run whose stop on request never came (a failure)
 
 
@@ -36,24 +38,6 @@ def full():
     run = simulate_kmc(MODEL, RHO, CHEAP, workers=1, **KWARGS)
     assert run.success
     return run
-
-
-def when_all_replicas_observed(monkeypatch, index: int, action) -> None:
-    """Call ``action()`` (in the worker thread) once every replica has observed row
-    ``index``: a progress marker independent of wall time."""
-    seen: set[int] = set()
-    lock = threading.Lock()
-    real = kmc_module._Replica._observe
-
-    def observe(self, i):
-        real(self, i)
-        if i == index:
-            with lock:
-                seen.add(id(self))
-                if len(seen) == KWARGS["replicas"]:
-                    action()
-
-    monkeypatch.setattr(kmc_module._Replica, "_observe", observe)
 
 
 @pytest.mark.parametrize("workers", [1, 2])
@@ -93,7 +77,7 @@ def test_replicas_advanced_together_give_the_same_numbers_for_any_workers():
 @pytest.mark.parametrize("workers", [1, 2])
 def test_cancel_carries_the_rows_every_replica_reached(dense_pauses, full, monkeypatch, workers):
     cancel = threading.Event()
-    when_all_replicas_observed(monkeypatch, 1, cancel.set)
+    helpers.when_all_replicas_observed(monkeypatch, 1, R, cancel.set)
     with pytest.raises(Cancelled) as caught:
         simulate_kmc(MODEL, RHO, [*CHEAP, 1e9], workers=workers, cancel=cancel,
                      max_wall_time=BACKSTOP, **KWARGS)  # fmt: skip
@@ -109,7 +93,9 @@ def test_an_interrupt_carries_the_rows_every_replica_reached(dense_pauses, full,
                                                              tmp_path):  # fmt: skip
     """SIGINT on a checkpointed run: Interrupted, after the save, with the result reached."""
     main = threading.main_thread().ident
-    when_all_replicas_observed(monkeypatch, 1, lambda: signal.pthread_kill(main, signal.SIGINT))
+    helpers.when_all_replicas_observed(
+        monkeypatch, 1, R, lambda: signal.pthread_kill(main, signal.SIGINT)
+    )
     path = tmp_path / "run.pkl"
     with pytest.raises(Interrupted) as caught:
         simulate_kmc(MODEL, RHO, [*CHEAP, 1e9], workers=2, checkpoint=path,
@@ -130,7 +116,7 @@ def test_events_per_second_counts_this_sessions_events_only(dense_pauses, monkey
     whole = simulate_kmc(MODEL, RHO, times, workers=2, **KWARGS)
     cancel = threading.Event()
     with monkeypatch.context() as patch:
-        when_all_replicas_observed(patch, 1, cancel.set)
+        helpers.when_all_replicas_observed(patch, 1, R, cancel.set)
         path = tmp_path / "run.pkl"
         with pytest.raises(Cancelled) as caught:
             simulate_kmc(MODEL, RHO, times, workers=2, cancel=cancel, checkpoint=path,

@@ -8,6 +8,7 @@ import sys
 import numpy as np
 import pandas as pd
 import pytest
+from helpers import interrupted_run
 
 from kinetic import experiments
 from kinetic.cli import main
@@ -339,36 +340,10 @@ def test_the_package_never_imports_pyplot():
     assert result.stdout.strip() == "False"
 
 
-# A run long enough (a few seconds) that a SIGINT sent once its first kernel call has started
-# lands while it computes.
-INTERRUPTIBLE = (
-    'study = "kmc_vs_ode"\nseed = 3\n[model]\nn_planes = 24\nx = 0.5\n'
-    "[initial]\ndensity = 0.5\nfill = 0.5\n[times]\nvalues = [1.0, 30.0, 300.0]\n"
-    "[kmc]\ncapacities = [2000, 50]\nreplicas = 2\n"
-)
-
-
-def _interrupted_run(tmp_path, monkeypatch, capsys):
-    """An in-process run of INTERRUPTIBLE stopped by SIGINT in its first task; (config, out,
-    its command-line options)."""
-    from helpers import kernel_started, sigint_main_thread_when
-
-    config = tmp_path / "run.toml"
-    config.write_text(INTERRUPTIBLE)
-    out = tmp_path / "out"
-    quick = ["-o", str(out), "--no-progress", "--no-plot", "--workers", "2"]
-    sender = sigint_main_thread_when(kernel_started(monkeypatch))
-    assert main(["run", str(config), *quick]) == 130
-    assert sender.sent_at is not None
-    monkeypatch.undo()
-    capsys.readouterr()
-    return config, out, quick
-
-
 def test_a_plain_rerun_refuses_an_interrupted_run_and_resume_finishes_it_once(
     tmp_path, monkeypatch, capsys
 ):
-    config, out, quick = _interrupted_run(tmp_path, monkeypatch, capsys)
+    config, out, quick = interrupted_run(tmp_path, monkeypatch, capsys)
     meta = json.loads((out / "meta.json").read_text())
     assert [s["outcome"] for s in meta["sessions"]] == ["interrupted"]
     before = _snapshot(out)
@@ -398,7 +373,7 @@ def test_a_plain_rerun_refuses_an_interrupted_run_and_resume_finishes_it_once(
 
 
 def test_status_says_where_a_run_stands(tmp_path, monkeypatch, capsys):
-    config, out, quick = _interrupted_run(tmp_path, monkeypatch, capsys)
+    config, out, quick = interrupted_run(tmp_path, monkeypatch, capsys)
     fingerprint = json.loads((out / "meta.json").read_text())["fingerprint"]
     assert main(["status", str(out)]) == 0
     text = capsys.readouterr().out

@@ -10,6 +10,7 @@ import shutil
 
 import numpy as np
 import pytest
+from helpers import interrupted_run, when_all_replicas_observed
 
 import kinetic
 from kinetic import Trajectory
@@ -82,26 +83,8 @@ def test_open_run_refuses_a_missing_directory(tmp_path):
         kinetic.open_run(tmp_path / "nothing")
 
 
-# the interrupted run of test_cli: SIGINT once the first kernel call has started
-INTERRUPTIBLE = (
-    'study = "kmc_vs_ode"\nseed = 3\n[model]\nn_planes = 24\nx = 0.5\n'
-    "[initial]\ndensity = 0.5\nfill = 0.5\n[times]\nvalues = [1.0, 30.0, 300.0]\n"
-    "[kmc]\ncapacities = [2000, 50]\nreplicas = 2\n"
-)
-
-
 def test_an_interrupted_run_keeps_what_its_ensemble_computed(tmp_path, monkeypatch, capsys):
-    from helpers import kernel_started, sigint_main_thread_when
-
-    config = tmp_path / "run.toml"
-    config.write_text(INTERRUPTIBLE)
-    out = tmp_path / "out"
-    quick = ["-o", str(out), "--no-progress", "--no-plot", "--workers", "2"]
-    sender = sigint_main_thread_when(kernel_started(monkeypatch))
-    assert main(["run", str(config), *quick]) == 130
-    assert sender.sent_at is not None
-    monkeypatch.undo()
-    capsys.readouterr()
+    config, out, quick = interrupted_run(tmp_path, monkeypatch, capsys)
 
     run = kinetic.open_run(out)
     assert not run.complete and run.meta["sessions"][-1]["outcome"] == "interrupted"
@@ -160,27 +143,6 @@ def test_the_study_page_names_its_netcdf_files(smoke_run, study):
         assert any(p.fullmatch(f"{name}.nc") for p in patterns), f"{study}.md: {name}.nc"
 
 
-def _cancel_when_all_replicas_observed(monkeypatch, index: int, replicas: int, cancel) -> None:
-    """Set ``cancel`` once every replica has observed row ``index`` (no wall-clock race)."""
-    import threading
-
-    from kinetic import kmc as kmc_module
-
-    seen: set[int] = set()
-    lock = threading.Lock()
-    real = kmc_module._Replica._observe
-
-    def observe(self, i):
-        real(self, i)
-        if i == index:
-            with lock:
-                seen.add(id(self))
-                if len(seen) == replicas:
-                    cancel.set()
-
-    monkeypatch.setattr(kmc_module._Replica, "_observe", observe)
-
-
 def test_run_context_keeps_what_a_stopped_ensemble_computed(tmp_path, monkeypatch):
     """``RunContext.kmc`` writes the result a cancelled ensemble carries before the exception
     goes on: rows up to the last time every replica reached, NaN after, code CANCELLED."""
@@ -191,7 +153,7 @@ def test_run_context_keeps_what_a_stopped_ensemble_computed(tmp_path, monkeypatc
 
     model = Model.monodisperse(10, 0.5)
     cancel = threading.Event()
-    _cancel_when_all_replicas_observed(monkeypatch, 1, 2, cancel)
+    when_all_replicas_observed(monkeypatch, 1, 2, cancel.set)
     ctx = RunContext("kmc_vs_ode", {}, tmp_path, seed=4)
     with pytest.raises(Cancelled) as stop:
         ctx.kmc("kmc_L50", model, np.full(10, 0.5), [0.5, 1.0, 1e9], capacity=50, replicas=2,
@@ -217,7 +179,7 @@ def test_a_stopped_ensemble_that_cannot_be_written_still_stops(tmp_path, monkeyp
 
     monkeypatch.setattr(RunContext, "write_dataset", broken)
     cancel = threading.Event()
-    _cancel_when_all_replicas_observed(monkeypatch, 0, 2, cancel)
+    when_all_replicas_observed(monkeypatch, 0, 2, cancel.set)
     ctx = RunContext("kmc_vs_ode", {}, tmp_path, seed=4)
     with pytest.warns(RuntimeWarning, match="not written .*disk full"), pytest.raises(Cancelled):
         ctx.kmc("kmc_L50", Model.monodisperse(10, 0.5), np.full(10, 0.5), [0.5, 1e9],
