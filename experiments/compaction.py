@@ -4,7 +4,8 @@ Three protocols from the same loose start: fixed x, x = 0 (the relaxation phase 
 taps (x = x0 for tau0, then x = 0 for ``rest``, observed at the end of each rest).  The ODE
 (master equation) runs over the whole configured window (15 decades).  At fixed x the KMC runs
 twice: the exact chain until its wall-clock budget is spent, and the chain with bond-symmetric
-rate scaling (:class:`kinetic.BondScaling`, ``[accelerated]``) to the last time, both
+rate scaling (:class:`kinetic.BondScaling`, ``[accelerated]`` and its ``bond_scaling``
+sub-table) to the last time, both
 following every grain (tracer mean-square displacement and mean height).  The x = 0 and taps
 protocols run the exact chain only: at x = 0 no bond is in equilibrium and a tap is too short
 for any to be scaled, so acceleration would change nothing.  The KMC starts from whole grains
@@ -54,11 +55,7 @@ from kinetic import (
     z_score,
 )
 from kinetic.fits import fit_compaction_laws
-from kinetic.workflow.config import (
-    Algorithm,
-    BondScalingTable,
-    EnsembleConfig,
-)
+from kinetic.workflow.config import AcceleratedTable, Algorithm, EnsembleConfig
 from kinetic.workflow.runs import RunContext, kmc_record
 from kinetic.workflow.schema import setting
 
@@ -107,14 +104,6 @@ class KmcTable:
 
 
 @dataclass(frozen=True, kw_only=True)
-class AcceleratedTable(BondScalingTable):
-    """``[accelerated]``: fixed x again with bond-scaling acceleration, to the last time."""
-
-    replicas: int = setting(16, "replicas of the accelerated KMC", ge=1)
-    budget: float | None = setting(None, "wall-clock seconds (default: no limit)", gt=0.0)
-
-
-@dataclass(frozen=True, kw_only=True)
 class FitsTable:
     """``[fits]``: the compaction-law fits."""
 
@@ -129,7 +118,9 @@ class Config(EnsembleConfig):
     taps: TapsTable = setting(factory=TapsTable, doc="the tapping protocol")
     kmc: KmcTable = setting(factory=KmcTable, doc="the exact KMC")
     accelerated: AcceleratedTable = setting(
-        factory=AcceleratedTable, doc="the accelerated KMC (kinetic.BondScaling settings)"
+        factory=AcceleratedTable,
+        doc="fixed x again with bond-scaling acceleration, to the last time "
+        "(acceleration = 'bond-scaling'; its settings in [accelerated.bond_scaling])",
     )
     fits: FitsTable = setting(factory=FitsTable, doc="fits of the compaction laws")
 
@@ -167,7 +158,7 @@ def run(ctx: RunContext) -> None:
         "kmc": {"replicas": cfg.kmc.replicas, "max_wall_time": cfg.kmc.budget},
         "kmc_accelerated": {
             "replicas": fast.replicas, "max_wall_time": fast.budget,
-            "acceleration": fast.build(),
+            "acceleration": fast.acceleration_settings(),
         },
     }  # fmt: skip
     protocols = _protocols(cfg, model, times)

@@ -65,8 +65,8 @@ from kinetic import (
     z_score,
 )
 from kinetic.workflow.config import (
+    AcceleratedTable,
     Algorithm,
-    BondScalingTable,
     EnsembleConfig,
     OdeTable,
     TimesTable,
@@ -118,11 +118,11 @@ class LongExactTable:
 
 
 @dataclass(frozen=True, kw_only=True)
-class LongAcceleratedTable(BondScalingTable):
-    """``[long.accelerated]``: the small-x protocol with bond-scaling acceleration."""
+class LongAcceleratedTable(AcceleratedTable):
+    """``[long.accelerated]``: the small-x protocol with bond-scaling acceleration (its
+    settings in ``[long.accelerated.bond_scaling]``)."""
 
     replicas: int = setting(16, "replicas of the accelerated KMC", ge=2)
-    budget: float | None = setting(None, "wall-clock seconds (default: no limit)", gt=0.0)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -138,7 +138,9 @@ class LongTable:
     )
     exact: LongExactTable = setting(factory=LongExactTable, doc="the exact KMC")
     accelerated: LongAcceleratedTable = setting(
-        factory=LongAcceleratedTable, doc="the accelerated KMC (kinetic.BondScaling settings)"
+        factory=LongAcceleratedTable,
+        doc="the accelerated KMC (acceleration = 'bond-scaling'; its settings in "
+        "[long.accelerated.bond_scaling])",
     )
 
 
@@ -335,7 +337,7 @@ def _long_protocol(ctx: RunContext, cfg: Config) -> dict:
         "long_kmc": {"replicas": table.exact.replicas, "max_wall_time": table.exact.budget},
         "long_kmc_accelerated": {
             "replicas": table.accelerated.replicas, "max_wall_time": table.accelerated.budget,
-            "acceleration": table.accelerated.build(),
+            "acceleration": table.accelerated.acceleration_settings(),
         },
     }  # fmt: skip
     reach, kmc = [], {}

@@ -31,6 +31,16 @@ rest = 10.0
 n_taps = 20
 ```
 
+A table that runs a KMC ensemble (a sweep's ``[kmc]``, a study's accelerated ensemble) spells
+acceleration one way, :class:`AccelerationKeys`:
+
+```toml
+[kmc]
+acceleration = "bond-scaling"   # or "none": the exact chain
+[kmc.bond_scaling]              # optional: kinetic.BondScaling fields (unset: its defaults)
+margin = 100.0
+```
+
 ``kinetic show STUDY`` prints a study's full config with every key documented.
 """
 
@@ -44,7 +54,7 @@ import typing
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 
@@ -54,6 +64,8 @@ from ..protocol import Protocol
 from .schema import ConfigError, parse, setting
 
 __all__ = [
+    "AcceleratedTable",
+    "AccelerationKeys",
     "Algorithm",
     "BondScalingTable",
     "ConfigError",
@@ -286,6 +298,67 @@ BondScalingTable = _table_of(
     "Settings of :class:`kinetic.BondScaling` (bond-symmetric rate scaling), made from its fields.",
     leave_out=("collective",),
 )
+
+_ACCELERATION_DOC = "'none': the exact chain; 'bond-scaling': bond-symmetric rate scaling"
+
+
+@dataclass(frozen=True, kw_only=True)
+class AccelerationKeys:
+    """The one spelling of acceleration, in every table that runs a KMC ensemble.
+
+    ``acceleration = "bond-scaling"`` plus an optional ``[<table>.bond_scaling]`` sub-table
+    of :class:`kinetic.BondScaling` fields (unset fields take its defaults)::
+
+        [kmc]                    # the sweep; compaction's [accelerated], segregation's
+        acceleration = "bond-scaling"      # [long.accelerated] spell it alike
+        [kmc.bond_scaling]
+        margin = 100.0
+
+    A table that runs a KMC ensemble inherits these two keys; :meth:`acceleration_settings`
+    is the one place they become the ``acceleration`` argument of
+    :func:`kinetic.simulate_kmc`.  A :class:`kinetic.BondScaling` field written directly in
+    the table (the earlier spelling of compaction's ``[accelerated]`` and segregation's
+    ``[long.accelerated]``) is refused, naming the sub-table it belongs in.
+    """
+
+    acceleration: Literal["none", "bond-scaling"] = setting("none", _ACCELERATION_DOC)
+    bond_scaling: BondScalingTable | None = setting(  # type: ignore[valid-type]
+        None, "kinetic.BondScaling settings (with acceleration = 'bond-scaling')"
+    )
+
+    #: keys that moved out of this table: parse refuses them with where they went
+    MOVED: ClassVar[Mapping[str, str]] = {
+        f.name: "bond_scaling" for f in dataclasses.fields(BondScalingTable)
+    }
+
+    def validate(self) -> None:
+        if self.acceleration == "none" and self.bond_scaling is not None:
+            raise ValueError("bond_scaling is given but acceleration = 'none'")
+        algorithm = getattr(self, "algorithm", None)
+        if self.acceleration != "none" and algorithm == "rejection":
+            raise ValueError(
+                f"acceleration {self.acceleration!r} needs algorithm 'tree' or 'composition', "
+                "not 'rejection'"
+            )
+
+    def acceleration_settings(self) -> BondScaling | None:
+        """The ``acceleration`` argument of :func:`kinetic.simulate_kmc`: None (the exact
+        chain) or the :class:`kinetic.BondScaling` of ``[<table>.bond_scaling]``."""
+        if self.acceleration == "none":
+            return None
+        return (self.bond_scaling or BondScalingTable()).build()
+
+
+@dataclass(frozen=True, kw_only=True)
+class AcceleratedTable(AccelerationKeys):
+    """A table of an accelerated KMC ensemble: ``acceleration`` is ``"bond-scaling"`` (the
+    default; the table exists for it), plus the ensemble's ``replicas`` and ``budget``."""
+
+    acceleration: Literal["bond-scaling"] = setting(
+        "bond-scaling", "bond-symmetric rate scaling (the exact chain has its own table)"
+    )
+    replicas: int = setting(16, "replicas of the accelerated KMC", ge=1)
+    budget: float | None = setting(None, "wall-clock seconds (default: no limit)", gt=0.0)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -7,7 +7,9 @@ one-line documentation and its range) and each dataclass-typed field is a sub-ta
 table and the nearest valid key:
 
 * a key or table the schema does not declare (``"unknown key 'aplha' in [model]; did you
-  mean 'alpha'?"``);
+  mean 'alpha'?"``), or one it lists in its ``MOVED`` class attribute (key -> the sub-table
+  it belongs in: ``"key 'margin' belongs in the sub-table [accelerated.bond_scaling], not in
+  [accelerated]"``);
 * a value of the wrong type (a string where an integer is expected, 64.0 for an integer, a
   table for a number, ...) or outside its range;
 * a missing required key;
@@ -92,7 +94,13 @@ def parse(
         raise ConfigError(f"{_table(where)} must be a table, got {_shown(raw)}")
     fields = {f.name: f for f in dataclasses.fields(schema)}
     hints = typing.get_type_hints(schema)
+    moved = getattr(schema, "MOVED", {})
     for key, value in raw.items():
+        if key in moved and key not in fields:
+            new = _join(where, moved[key])
+            raise ConfigError(
+                f"key '{key}' belongs in the sub-table [{new}], not in {_table(where)}"
+            )
         if key not in fields:
             raise ConfigError(_unknown(key, value, where, [*fields, *also]))
     values: dict[str, Any] = {}

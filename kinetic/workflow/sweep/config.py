@@ -10,12 +10,11 @@ import itertools
 import json
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any
 
-from ...acceleration import BondScaling
 from ..config import (
+    AccelerationKeys,
     Algorithm,
-    BondScalingTable,
     ConfigError,
     EnsembleConfig,
     ProtocolTable,
@@ -30,32 +29,18 @@ __all__ = [
 
 
 @dataclass(frozen=True, kw_only=True)
-class SweepKmcTable:
-    """``[kmc]`` of a sweep: one KMC ensemble per point."""
-
+class _KmcKeys:
     capacity: int = setting(doc="plane capacity L (sites per plane)", ge=1)
     algorithm: Algorithm = setting("tree", "KMC event selection (same law, different speed)")
-    acceleration: Literal["none", "bond-scaling"] = setting(
-        "none", "'none': the exact chain; 'bond-scaling': bond-symmetric rate scaling"
-    )
-    bond_scaling: BondScalingTable | None = setting(
-        None, "settings of the bond scaling (with acceleration = 'bond-scaling')"
-    )
 
-    def validate(self) -> None:
-        if self.acceleration == "none" and self.bond_scaling is not None:
-            raise ValueError("[kmc.bond_scaling] is given but acceleration = 'none'")
-        if self.acceleration != "none" and self.algorithm == "rejection":
-            raise ValueError(
-                "acceleration 'bond-scaling' needs algorithm 'tree' or 'composition', "
-                "not 'rejection'"
-            )
 
-    def acceleration_settings(self) -> BondScaling | None:
-        """The ``acceleration`` argument of :func:`kinetic.simulate_kmc`."""
-        if self.acceleration == "none":
-            return None
-        return (self.bond_scaling or BondScalingTable()).build()
+@dataclass(frozen=True, kw_only=True)
+class SweepKmcTable(AccelerationKeys, _KmcKeys):
+    """``[kmc]`` of a sweep: one KMC ensemble per point (``acceleration`` and
+    ``[kmc.bond_scaling]``: :class:`~kinetic.workflow.config.AccelerationKeys`).
+
+    The keys run capacity, algorithm, acceleration (the base listed last comes first): the
+    order of the point's plain data, and so of its tasks' fingerprints, as before."""
 
 
 @dataclass(frozen=True, kw_only=True)
