@@ -46,10 +46,11 @@ def point_reducer(ctx: RunContext, sweep: Sweep):
     :class:`kinetic.Trajectory`: it solves the master equation at the point and writes the
     point's two CSV files."""
     keys = list(sweep.grid)
+    settings = {p.slug: p.settings for p in sweep.points}  # parsed once, with the config
 
     def reduce_point(kmc: Trajectory) -> None:
         point = kmc.metadata["sweep"]
-        model, rho0, times, protocol, _ = kmc_inputs(point["config"])
+        model, rho0, times, protocol, _ = kmc_inputs(settings[point["slug"]])
         ode = solve_master(
             model, rho0, times, protocol=protocol, rtol=1e-10, atol=1e-14, top_tolerance=1.0
         )

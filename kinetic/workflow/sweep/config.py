@@ -147,8 +147,11 @@ def _format_value(value) -> str:
 
 
 def kmc_inputs(config: PointConfig | Mapping):
-    """(model, initial densities, times, protocol, KMC keyword arguments) of a point's config
-    (a mapping is checked against :class:`PointConfig`).
+    """(model, initial densities, times, protocol, KMC keyword arguments) of a point's config.
+
+    The sweep passes the point's :class:`PointConfig`, parsed once with the sweep's config;
+    a mapping (plain TOML data, e.g. a point's config read back from a file) is checked
+    against :class:`PointConfig` first.
 
     The initial densities are the KMC's whole-grain state, ``counts_from_density(model,
     [initial], capacity) / capacity``, so the KMC and its master equation start alike.

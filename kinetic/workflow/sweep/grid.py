@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 from collections.abc import Mapping
@@ -12,17 +13,28 @@ import numpy as np
 
 from ..runs import jsonable as _plain
 from ..schema import parse, to_dict
-from .config import SweepConfig, point_slug
+from .config import PointConfig, SweepConfig, point_slug
 
 __all__ = ["Sweep", "SweepPoint", "SweepTask"]
 
 
 @dataclass(frozen=True)
 class SweepPoint:
-    """One parameter point: its swept values (dotted key -> value) and its full config."""
+    """One parameter point: its swept values (dotted key -> value) and its full config,
+    checked once (when the sweep's config was parsed) and kept typed."""
 
     values: Mapping[str, Any]
-    config: Mapping[str, Any]
+    settings: PointConfig
+
+    @property
+    def config(self) -> dict[str, Any]:
+        """The point's config as plain TOML data (for files and fingerprints)."""
+        return to_dict(self.settings)
+
+    @functools.cached_property
+    def times(self) -> np.ndarray:
+        """The point's observation times (``[times]``)."""
+        return self.settings.times.build()
 
     @property
     def slug(self) -> str:
@@ -38,14 +50,20 @@ class SweepPoint:
 
 @dataclass(frozen=True)
 class SweepTask:
-    """One block of replicas of one point: everything a worker needs, as plain data."""
+    """One block of replicas of one point: everything a worker needs (it pickles: the
+    point's typed config, plain numbers)."""
 
     key: str  # "<slug>/b<block>"
-    config: Mapping[str, Any]
+    settings: PointConfig
     block: int
     replicas: int
     entropy: int
     spawn_key: tuple[int, ...]
+
+    @property
+    def config(self) -> dict[str, Any]:
+        """The point's config as plain TOML data."""
+        return to_dict(self.settings)
 
     @property
     def seed(self) -> np.random.SeedSequence:
@@ -76,7 +94,7 @@ class Sweep:
         self.grid: dict[str, list] = {key: list(v) for key, v in table.grid.items()}
         points, self._variants = [], set()
         for values, settings in config.grid_points:  # each point parsed once, by the config
-            points.append(SweepPoint(values, to_dict(settings)))
+            points.append(SweepPoint(values, settings))
             accelerated = settings.kmc.acceleration == "bond-scaling"
             self._variants.add(settings.kmc.algorithm + ("+bond-scaling" if accelerated else ""))
         self.points: tuple[SweepPoint, ...] = tuple(points)
@@ -90,7 +108,7 @@ class Sweep:
         """The tasks of ``point`` under study seed ``seed``."""
         words = point.seed_words()
         return [
-            SweepTask(f"{point.slug}/b{b}", point.config, b, n, int(seed), (*words, b))
+            SweepTask(f"{point.slug}/b{b}", point.settings, b, n, int(seed), (*words, b))
             for b, n in enumerate(self.block_sizes())
         ]
 

@@ -9,9 +9,6 @@ import numpy as np
 
 from ...comparison import standard_error_of_moments
 from ...trajectory import Trajectory
-from ..config import TimesTable
-from ..schema import parse
-from .config import PointConfig
 from .grid import SweepPoint
 
 __all__ = ["BlockResult", "Moments", "PointResult", "replica_observables"]
@@ -129,7 +126,7 @@ class PointResult:
         """
         from ...protocol import Protocol
 
-        settings = parse(PointConfig, self.point.config)
+        settings = self.point.settings
         model = settings.model.build()
         protocol = None if settings.protocol is None else settings.protocol.build()
         acceleration = settings.kmc.acceleration_settings()
@@ -167,7 +164,7 @@ class PointResult:
         names = blocks[0].observables
         return cls(
             point,
-            parse(TimesTable, point.config["times"], "times").build(),
+            point.times,
             density,
             {name: np.concatenate([b.observables[name] for b in blocks]) for name in names},
             sum(b.events for b in blocks),

@@ -76,7 +76,7 @@ def run_block(task: SweepTask, cancel: threading.Event | None = None) -> BlockRe
     from ...kmc import simulate_kmc
 
     before = compiled_kernel_count()
-    model, rho0, times, protocol, kwargs = kmc_inputs(task.config)
+    model, rho0, times, protocol, kwargs = kmc_inputs(task.settings)
     run = simulate_kmc(
         model, rho0, times, replicas=task.replicas, seed=task.seed, workers=1,
         protocol=protocol, cancel=cancel, **kwargs,
