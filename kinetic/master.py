@@ -15,7 +15,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.integrate import BDF, LSODA, Radau
 
-from . import _validate
+from . import _packing, _validate
 from ._column import ColumnTooShortWarning, check_column
 from ._kernels import master_rodas
 from .activity_mobility import FrustratedMobility, Function, Identity, UserFunction
@@ -52,11 +52,11 @@ class _MasterSystem:
         self._pattern()
 
     def unpack(self, y: np.ndarray) -> np.ndarray:
-        return y.reshape(self.n_planes, self.n_species).T
+        return _packing.unpack(y, self.n_species)
 
     @staticmethod
     def pack(density: np.ndarray) -> np.ndarray:
-        return np.ascontiguousarray(density.T).ravel()
+        return _packing.pack(density)
 
     def rhs(self, t: float, y: np.ndarray) -> np.ndarray:
         return self.pack(self.model.rate_of_change(self.unpack(y), self.x))
@@ -68,8 +68,8 @@ class _MasterSystem:
         rows, cols = [], []
         for offset in (-1, 0, 1):
             m = np.arange(max(0, -offset), min(k, k - offset))
-            rows.append((m[:, None, None] * s + ii[None]).ravel())
-            cols.append(((m + offset)[:, None, None] * s + jj[None]).ravel())
+            rows.append(_packing.index(ii[None], m[:, None, None], s).ravel())
+            cols.append(_packing.index(jj[None], (m + offset)[:, None, None], s).ravel())
         rows, cols = np.concatenate(rows), np.concatenate(cols)
         shape = (s * k, s * k)
         # Fix the CSC layout once; each Jacobian then only permutes a data vector.
@@ -305,7 +305,7 @@ class _RodasStepper:
 
     def __call__(self, y, t_start, t_stop, x, inside, out, counts):
         xs = np.broadcast_to(np.asarray(x, dtype=float), (self.n_species,))
-        state = np.ascontiguousarray(y.reshape(self.n_planes, self.n_species))
+        state = np.ascontiguousarray(_packing.by_plane(y, self.n_species))
         buffer = np.empty((inside.size, self.n_planes, self.n_species))
         counters = np.zeros(3, dtype=np.int64)
         self.h = min(self.h, max(t_stop - t_start, 1e-300))
@@ -330,7 +330,7 @@ class _RodasStepper:
             self.max_steps,
             counters,
         )
-        out[:n_done] = np.transpose(buffer[:n_done], (0, 2, 1))
+        out[:n_done] = _packing.vectors_species_major(buffer[:n_done], self.n_species)
         counts["steps"] += int(counters[0])
         counts["rejected"] += int(counters[1])
         counts["nfev"] += int(counters[2])

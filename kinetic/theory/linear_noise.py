@@ -88,7 +88,7 @@ import scipy.linalg
 import scipy.sparse as sp
 import scipy.sparse.linalg
 
-from .. import _validate
+from .. import _packing, _validate
 from .._kernels import linear_noise as _taylor
 from ..activity_mobility import Function
 from ..master import _MasterSystem, solve_master
@@ -510,14 +510,14 @@ class _Expansion:
         self.master = _MasterSystem(self.sub, self.model.x)
         cons = np.zeros((self.size, self.n_species))
         for i in range(self.n_species):
-            cons[i :: self.n_species, i] = 1.0
+            cons[_packing.index(i, np.arange(self.planes), self.n_species), i] = 1.0
         self.constraints = cons
 
     def pack(self, density: np.ndarray) -> np.ndarray:
-        return np.ascontiguousarray(density[:, : self.planes].T).ravel()
+        return _packing.pack(density, self.planes)
 
     def unpack(self, y: np.ndarray) -> np.ndarray:
-        return y.reshape(self.planes, self.n_species).T
+        return _packing.unpack(y, self.n_species)
 
     def jacobian(self, y: np.ndarray) -> sp.csc_matrix:
         return self.master.jacobian(0.0, y)
@@ -527,7 +527,8 @@ class _Expansion:
         up, down = self.sub.currents(self.unpack(y))  # (S, K-1)
         rate = np.clip(up + down, 0.0, None)
         s = self.n_species
-        lower = (np.arange(self.planes - 1)[None, :] * s + np.arange(s)[:, None]).ravel()
+        lower = _packing.index(np.arange(s)[:, None], np.arange(self.planes - 1)[None, :], s)
+        lower = lower.ravel()
         return lower, lower + s, rate.ravel()
 
     def noise(self, y: np.ndarray) -> np.ndarray:
@@ -547,7 +548,7 @@ class _Expansion:
         rho = self.unpack(y)
         u = self.sub.volume_fraction(rho)
         sizes = self.sizes
-        cov = sigma.reshape(k, s, k, s)
+        cov = _packing.matrix_by_plane(sigma, s)
         planes = np.arange(k)
         same = cov[planes, :, planes, :]  # (K, S, S): Sigma within plane k
         cross = cov[planes[:-1], :, planes[1:], :]  # (K-1, S, S): Sigma[(k, i), (k+1, j)]
@@ -621,10 +622,9 @@ class _Expansion:
         n_times = eps.shape[0]
         s, k, full = self.n_species, self.planes, self.model.n_planes
         correction = np.zeros((n_times, s, full))
-        correction[:, :, :k] = np.transpose(eps.reshape(n_times, k, s), (0, 2, 1)) / capacity
+        correction[:, :, :k] = _packing.vectors_species_major(eps, s) / capacity
         cov = np.zeros((n_times, s, full, s, full))
-        block = np.transpose(sigma.reshape(n_times, k, s, k, s), (0, 2, 1, 4, 3))
-        cov[:, :, :k, :, :k] = block / capacity
+        cov[:, :, :k, :, :k] = _packing.matrices_species_major(sigma, s) / capacity
         return correction, cov.reshape(n_times, s * full, s * full)
 
 
