@@ -227,7 +227,7 @@ def _fluctuations(ctx: RunContext, model, rho0, table: FluctuationsTable, algori
         for column, var, cov in (
             ("exact", exact.var[0], exact.neighbour_cov[0]),
             ("grand", grand.var[0], grand.neighbour_cov[0]),
-            ("linear_noise", gauss.var[0, 0], gauss.neighbour_cov[0, 0]),
+            ("linear_noise", gauss.var[0], gauss.neighbour_cov[0]),
         ):
             frame[column] = capacity * np.where(is_var, var[planes], np.append(cov, np.nan)[planes])
         parts.append(frame)

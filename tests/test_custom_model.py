@@ -160,8 +160,8 @@ def test_kmc_and_linear_noise_run_the_hand_built_model():
     totals = np.rint(traj.replicas.sum(axis=-1) * 10)
     assert np.all(totals == counts.sum(axis=-1))
     noise = kinetic.linear_noise_stationary(model, (1.5, 0.6), capacity=50)
-    np.testing.assert_allclose(noise.mean_field[0], kinetic.stationary_profile(model, (1.5, 0.6)))
-    cov = noise.covariance[0]
+    np.testing.assert_allclose(noise.mean_field, kinetic.stationary_profile(model, (1.5, 0.6)))
+    cov = noise.covariance
     assert np.all(np.linalg.eigvalsh(0.5 * (cov + cov.T)) > -1e-12)
 
 

@@ -68,9 +68,9 @@ def test_exact_law_approaches_the_gaussian_limit_like_one_over_l():
     model = Model.monodisperse(10, 0.5, 1.0)
     mass = 3.0
     limit = linear_noise_stationary(model, mass, capacity=1)
-    sigma = limit.var[0, 0]
-    eps = limit.correction[0, 0]
-    phi = limit.mean_field[0, 0]
+    sigma = limit.var[0]
+    eps = limit.correction[0]
+    phi = limit.mean_field[0]
     capacities = np.array([20, 40, 80, 160, 320, 640])
     var_gap, mean_gap = [], []
     for capacity in capacities:

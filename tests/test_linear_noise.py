@@ -14,12 +14,14 @@ from reference_chain import exact_transient
 
 import kinetic.theory.linear_noise as ln_module
 from kinetic import (
+    LinearNoise,
     Model,
     counts_from_density,
     linear_noise,
     linear_noise_stationary,
     simulate_kmc,
     solve_master,
+    stationary_law,
 )
 from kinetic.fits import loglog_slope
 
@@ -90,13 +92,36 @@ def test_trajectory_relaxes_to_the_closed_form_stationary_state(model, initial, 
     capacity = 20
     traj = linear_noise(model, initial, [1.0, 1e7], capacity=capacity)
     stat = linear_noise_stationary(model, mass, capacity=capacity)
-    np.testing.assert_allclose(traj.mean_field[-1], stat.mean_field[0], atol=1e-9)
+    np.testing.assert_allclose(traj.mean_field[-1], stat.mean_field, atol=1e-9)
     scale = np.max(np.abs(stat.covariance))
-    np.testing.assert_allclose(traj.covariance[-1], stat.covariance[0], atol=1e-7 * scale)
+    np.testing.assert_allclose(traj.covariance[-1], stat.covariance, atol=1e-7 * scale)
     scale = np.max(np.abs(stat.correction))
-    np.testing.assert_allclose(traj.correction[-1], stat.correction[0], atol=1e-6 * scale)
+    np.testing.assert_allclose(traj.correction[-1], stat.correction, atol=1e-6 * scale)
     # and the transient is not already there at t = 1
-    assert np.max(np.abs(traj.covariance[0] - stat.covariance[0])) > 0.01 * scale
+    assert np.max(np.abs(traj.covariance[0] - stat.covariance)) > 0.01 * scale
+
+
+def test_stationary_result_has_no_time_axis_like_the_exact_law():
+    """linear_noise_stationary's arrays are (S, K) as StationaryLaw's; the file round trip and
+    the tidy frame keep that (one row at time inf); a trajectory keeps its time axis."""
+    model = Model.monodisperse(10, 0.5, 1.0)
+    gauss = linear_noise_stationary(model, 3.0, capacity=20)
+    law = stationary_law(model, 60, 20)
+    assert gauss.stationary
+    for name in ("mean", "var", "std", "neighbour_cov"):
+        assert getattr(gauss, name).shape == getattr(law, name).shape, name
+    assert gauss.mean_field.shape == gauss.correction.shape == (1, 10)
+    assert gauss.covariance.shape == (10, 10)
+    np.testing.assert_allclose(gauss.var, np.diagonal(gauss.covariance)[None])
+    back = LinearNoise.from_xarray(gauss.to_xarray())
+    assert back.stationary
+    for name in ("mean_field", "correction", "covariance"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(gauss, name))
+    frame = gauss.to_frame()
+    assert len(frame) == 10 and np.all(np.isinf(frame["time"]))
+    np.testing.assert_array_equal(frame["mean"], gauss.mean[0])
+    traj = linear_noise(model, np.full(10, 0.3), [1.0], capacity=20)
+    assert not traj.stationary and traj.mean.shape == (1, 1, 10)
 
 
 def test_covariance_keeps_the_masses_and_is_positive():

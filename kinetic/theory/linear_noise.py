@@ -81,6 +81,7 @@ from __future__ import annotations
 
 import time as _time
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 
 import numpy as np
 import pandas as pd
@@ -103,7 +104,12 @@ _ACTIVE = 1e-12  # planes below this volume fraction at every step are left out
 
 @dataclass(frozen=True, eq=False)
 class LinearNoise:
-    """The system-size expansion of the chain at plane capacity L, along a trajectory.
+    """The system-size expansion of the chain at plane capacity L, along a trajectory or at
+    the stationary state.
+
+    A stationary result (:func:`linear_noise_stationary`; ``times == [inf]``, ``stationary``
+    True) has no time axis, like :class:`kinetic.StationaryLaw`: its arrays are those below
+    without their first dimension (``mean_field`` of shape (n_species, n_planes)).
 
     Attributes
     ----------
@@ -132,6 +138,18 @@ class LinearNoise:
     species: tuple[str, ...]
     stats: dict = field(default_factory=dict)
 
+    def __post_init__(self):
+        # a stationary result read back from its one-row Dataset (:meth:`from_xarray`)
+        if self.stationary and np.ndim(self.mean_field) == 3:
+            for name in ("mean_field", "correction", "covariance"):
+                object.__setattr__(self, name, np.asarray(getattr(self, name))[0])
+
+    @property
+    def stationary(self) -> bool:
+        """True for the stationary state of :func:`linear_noise_stationary` (no time axis)."""
+        times = np.asarray(self.times)
+        return times.shape == (1,) and bool(np.isposinf(times[0]))
+
     @property
     def mean(self) -> np.ndarray:
         """``mean_field + correction``, shape (n_times, n_species, n_planes)."""
@@ -140,21 +158,35 @@ class LinearNoise:
     @property
     def var(self) -> np.ndarray:
         """Variances of the densities, shape (n_times, n_species, n_planes)."""
-        n_times, s, k = self.mean_field.shape
-        return np.diagonal(self.covariance, axis1=1, axis2=2).reshape(n_times, s, k).copy()
+        shape = np.shape(self.mean_field)
+        return np.diagonal(self.covariance, axis1=-2, axis2=-1).reshape(shape).copy()
 
     @property
     def std(self) -> np.ndarray:
         """Standard deviations of the densities, shape (n_times, n_species, n_planes)."""
         return np.sqrt(np.clip(self.var, 0.0, None))
 
+    def _series(self) -> SimpleNamespace:
+        """The fields with a time axis (one row for a stationary result)."""
+        lift = (lambda a: np.asarray(a)[None]) if self.stationary else np.asarray
+        return SimpleNamespace(
+            times=np.asarray(self.times),
+            mean_field=lift(self.mean_field),
+            correction=lift(self.correction),
+            covariance=lift(self.covariance),
+            capacity=self.capacity,
+            species=self.species,
+            stats=self.stats,
+        )
+
     def to_xarray(self):
         """An :class:`xarray.Dataset`: ``mean_field``, ``correction`` (time, species, plane),
-        ``covariance`` (time, species, plane, species_2, plane_2); :func:`kinetic.save` writes
-        it, :meth:`from_xarray` inverts it (:mod:`kinetic.labelled`)."""
+        ``covariance`` (time, species, plane, species_2, plane_2), a stationary result on the
+        one time ``inf``; :func:`kinetic.save` writes it, :meth:`from_xarray` inverts it
+        (:mod:`kinetic.labelled`)."""
         from .._labelled_codec import linear_noise_to_xarray
 
-        return linear_noise_to_xarray(self)
+        return linear_noise_to_xarray(self._series())
 
     @classmethod
     def from_xarray(cls, dataset) -> LinearNoise:
@@ -165,17 +197,20 @@ class LinearNoise:
         return linear_noise_from_xarray(dataset, cls)
 
     def to_frame(self) -> pd.DataFrame:
-        """Tidy long frame: ``time, plane, species, mean_field, correction, mean, std``."""
-        n_times, _, k = self.mean_field.shape
-        mean, std = self.mean, self.std
+        """Tidy long frame: ``time, plane, species, mean_field, correction, mean, std``
+        (``time`` is inf for a stationary result)."""
+        series = self._series()
+        n_times, _, k = series.mean_field.shape
+        mean = series.mean_field + series.correction
+        std = self.std.reshape(series.mean_field.shape)
         blocks = [
             pd.DataFrame(
                 {
-                    "time": np.repeat(self.times, k),
+                    "time": np.repeat(series.times, k),
                     "plane": np.tile(np.arange(k), n_times),
                     "species": name,
-                    "mean_field": self.mean_field[:, i].ravel(),
-                    "correction": self.correction[:, i].ravel(),
+                    "mean_field": series.mean_field[:, i].ravel(),
+                    "correction": series.correction[:, i].ravel(),
                     "mean": mean[:, i].ravel(),
                     "std": std[:, i].ravel(),
                 }
@@ -187,11 +222,11 @@ class LinearNoise:
     @property
     def neighbour_cov(self) -> np.ndarray:
         """``Cov(rho^i_k, rho^i_{k+1})``, shape (n_times, n_species, n_planes - 1)."""
-        n_times, s, k = self.mean_field.shape
-        cov = self.covariance.reshape(n_times, s, k, s, k)
-        out = np.empty((n_times, s, k - 1))
+        *lead, s, k = np.shape(self.mean_field)
+        cov = np.asarray(self.covariance).reshape(*lead, s, k, s, k)
+        out = np.empty((*lead, s, k - 1))
         for i in range(s):
-            out[:, i] = np.diagonal(cov[:, i, :, i, :], offset=1, axis1=1, axis2=2)
+            out[..., i, :] = np.diagonal(cov[..., i, :, i, :], offset=1, axis1=-2, axis2=-1)
         return out
 
 
@@ -307,7 +342,9 @@ def linear_noise(
 
 
 def linear_noise_stationary(model: Model, mass, *, capacity: int) -> LinearNoise:
-    """The stationary state of the expansion in closed form (one time, ``times = [inf]``).
+    """The stationary state of the expansion in closed form (``times = [inf]``, no time axis:
+    ``mean_field``, ``correction``, ``mean``, ``var`` of shape (n_species, n_planes), as
+    :class:`kinetic.StationaryLaw`).
 
     ``mean_field`` is :func:`kinetic.stationary_profile` at ``mass``; the covariance is
     ``(H^-1 - H^-1 C (C^T H^-1 C)^-1 C^T H^-1) / L`` with ``H`` the Hessian of the Lyapunov
@@ -343,9 +380,9 @@ def linear_noise_stationary(model: Model, mass, *, capacity: int) -> LinearNoise
     correction, covariance = system.expand(eps[None], sigma[None], capacity)
     return LinearNoise(
         np.array([np.inf]),
-        phi[None],
-        correction,
-        covariance,
+        phi,
+        correction[0],
+        covariance[0],
         capacity,
         model.species_names,
         {"planes_kept": system.planes},
