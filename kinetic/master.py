@@ -101,6 +101,12 @@ class _MasterSystem:
 
     def assemble(self, lower: np.ndarray, upper: np.ndarray) -> sp.csc_matrix:
         """The sparse Jacobian from the bonds' current derivatives (:meth:`bond_derivatives`)."""
+        data = self.jacobian_data(lower, upper)
+        return sp.csc_matrix((data, self._indices, self._indptr), self._shape)
+
+    def jacobian_data(self, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+        """The Jacobian's entries in the CSC order of :meth:`assemble` (rows ``csc_rows``,
+        columns ``csc_columns``)."""
         s = self.n_species
         # rho_m' = J_{m-1} - J_m.
         below = np.moveaxis(lower, -1, 0)  # block (m, m-1) for m = 1..K-1
@@ -109,7 +115,15 @@ class _MasterSystem:
         diag[:-1] -= np.moveaxis(lower, -1, 0)
         above = -np.moveaxis(upper, -1, 0)  # block (m, m+1) for m = 0..K-2
         data = np.concatenate([below.ravel(), diag.ravel(), above.ravel()])
-        return sp.csc_matrix((data[self._order], self._indices, self._indptr), self._shape)
+        return data[self._order]
+
+    @property
+    def csc_rows(self) -> np.ndarray:
+        return self._indices
+
+    @property
+    def csc_columns(self) -> np.ndarray:
+        return np.repeat(np.arange(self._shape[1]), np.diff(self._indptr))
 
     def _slope(self, fun: Function, u: np.ndarray) -> np.ndarray:
         """``fun'(u)`` for the Jacobian; user functions without an exact derivative are

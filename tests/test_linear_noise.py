@@ -322,6 +322,34 @@ def test_propagators_match_matrix_exponentials(theta):
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-11 * np.max(np.abs(want)))
 
 
+@pytest.mark.parametrize(
+    "model",
+    [Model.monodisperse(9, 0.3, 1.0), Model.bidisperse(7, 0.5, 2.0), general_model(8, 0.5)],
+    ids=["mono", "bidisperse", "general"],
+)
+def test_banded_jacobian_is_the_sparse_one_entry_for_entry(model):
+    """The steps read J's diagonals straight from the bond derivatives: the same entries as
+    the sparse Jacobian of the master equation, and the same column-sum bound, bit for bit
+    (the sums in the same order), so the steps are unchanged by skipping the sparse matrix."""
+    system = ln_module._Expansion(model)
+    rng = np.random.default_rng(3)
+    rho = rng.uniform(0.0, 0.9 / model.n_species, size=(model.n_species, model.n_planes))
+    rho[..., -2:] = [1e-13, 0.0]
+    y = system.pack(rho / np.maximum(model.sizes[:, None], 1.0))
+    band = system.banded(y)
+    jac = system.jacobian(y)
+    want = ln_module._Banded.from_sparse(jac)
+    assert band.width == want.width == 2 * model.n_species - 1
+    np.testing.assert_array_equal(band.band, want.band)
+    np.testing.assert_array_equal(
+        jac.toarray()[np.arange(jac.shape[0] - 1), 1 + np.arange(jac.shape[0] - 1)],
+        band.band[band.width + 1, :-1],
+    )
+    columns = np.repeat(np.arange(jac.shape[1]), np.diff(jac.indptr))
+    bound = np.max(np.bincount(columns, weights=np.abs(jac.data), minlength=jac.shape[1]))
+    assert band.column_norm() == bound > 0
+
+
 def test_refined_grid_and_mean_field_match_the_full_re_solves():
     """The refinement with short solves across the halved steps gives the grid of the loop
     that re-solved everything each round, and the same mean field there to the solve's

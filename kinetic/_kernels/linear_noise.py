@@ -158,3 +158,13 @@ def phi_base(band, width, s, v, order, p0, p1):
             for c in range(cols):
                 p0[i, c] += c0 * term[i, c]
                 p1[i, c] += c1 * term[i, c]
+
+
+@njit(cache=True)
+def flush(a):
+    """Set the entries of the 2-D array a below ``TINY`` in magnitude to 0, in place."""
+    n, m = a.shape
+    for i in range(n):
+        for c in range(m):
+            if abs(a[i, c]) < TINY:
+                a[i, c] = 0.0

@@ -424,12 +424,12 @@ def _advance(system, state, rho0, rho_mid, rho1, h, rtol, atol) -> str:
     y1 = system.pack(rho1)
     ym = system.pack(rho_mid)
     b_next = system.noise(y1)
-    jac = system.jacobian(ym)
+    band = system.banded(ym)
     large = system.size > _DENSE_LIMIT
-    substeps = _rk4_count(system, jac, rho0, h) if large else 0
+    substeps = _rk4_count(system, band, rho0, h) if large else 0
     cheap = large and substeps <= _CHEAP_SUBSTEPS
     eigen_off = cheap or system.n_species != 1 or _PRECISION <= 0.0
-    sym = None if eigen_off else _symmetriser(jac)
+    sym = None if eigen_off else _symmetriser(system.jacobian(ym))
     if sym is not None and _precise(sym[2], state.sigma, state.noise, b_next, h):
         lam, vec, inv = _eigen(*sym)
         sigma = system.project_matrix(
@@ -438,8 +438,8 @@ def _advance(system, state, rho0, rho_mid, rho1, h, rtol, atol) -> str:
         c_next = system.source(y1, sigma)
         eps = _linear_step(state.eps, state.source, c_next, lam, vec, inv, h)
         kind = "eigen"
-    elif not cheap and (not large or _propagator_cheaper(system.size, jac, h, substeps)):
-        decay, noise, phi_times = _propagators(jac, h, state.noise, b_next)
+    elif not cheap and (not large or _propagator_cheaper(system.size, band, h, substeps)):
+        decay, noise, phi_times = _propagators(band, h, state.noise, b_next)
         sigma = system.project_matrix(decay @ state.sigma @ decay.T + noise)
         c_next = system.source(y1, sigma)
         p0, p1 = phi_times(np.column_stack([c_next, (c_next - state.source) / h]))
@@ -455,10 +455,10 @@ def _advance(system, state, rho0, rho_mid, rho1, h, rtol, atol) -> str:
     return kind
 
 
-def _propagator_cheaper(n: int, jac: sp.spmatrix, h: float, substeps: int) -> bool:
+def _propagator_cheaper(n: int, band: _Banded, h: float, substeps: int) -> bool:
     """Above ``_DENSE_LIMIT`` variables: do the doublings of :func:`_propagators` (five
     ``2 n^3`` products each) cost less than ``substeps`` RK4 substeps (about ``40 n^2`` each)?"""
-    norm = _gershgorin(jac) * h
+    norm = band.column_norm() * h
     doublings = int(np.ceil(np.log2(norm / _TAYLOR_NORM))) if norm > _TAYLOR_NORM else 0
     return 10.0 * max(doublings, 1) * n**3 < 40.0 * substeps * n**2
 
@@ -479,10 +479,10 @@ def _precise(log_d, sigma, b0, b1, h) -> bool:
     return np.finfo(float).eps * np.exp(min(worst, 700.0)) <= _PRECISION
 
 
-def _rk4_count(system, jac_mid, rho0, h) -> int:
+def _rk4_count(system, band_mid, rho0, h) -> int:
     """Substeps for RK4 over h: ``dt |L| <= 1.4`` with ``|L| <= 2 |J|`` the Lyapunov
     operator's bound (RK4's amplification is then <= 0.3 on the fastest modes)."""
-    norm = max(_gershgorin(jac_mid), _gershgorin(system.jacobian(system.pack(rho0))))
+    norm = max(band_mid.column_norm(), system.banded(system.pack(rho0)).column_norm())
     return max(1, int(np.ceil(h * 2.0 * norm / 1.4)))
 
 
@@ -517,13 +517,9 @@ def _rk4_substeps(system, state, rho0, h, m, rtol, atol):
     return sigma, eps, system.source(ys[-1], sigma), m
 
 
-def _gershgorin(jac: sp.csc_matrix) -> float:
+def _gershgorin(jac: sp.spmatrix) -> float:
     """``max_j sum_i |J_ij|``, a bound on the spectral radius of J."""
-    if not jac.nnz:
-        return 0.0
-    jac = sp.csc_matrix(jac)
-    columns = np.repeat(np.arange(jac.shape[1]), np.diff(jac.indptr))
-    return float(np.max(np.bincount(columns, weights=np.abs(jac.data), minlength=jac.shape[1])))
+    return _Banded.from_sparse(jac).column_norm()
 
 
 # ---------------------------------------------------------------------------- the expansion
@@ -545,6 +541,11 @@ class _Expansion:
         self.size = self.planes * self.n_species
         self.sub = Model(self.planes, self.model.species, self.model.kind, self.model.parameters)
         self.master = _MasterSystem(self.sub, self.model.x)
+        rows = self.master.csc_rows
+        offsets = self.master.csc_columns - rows
+        self._width = int(np.max(np.abs(offsets))) if rows.size else 0
+        self._band_at = (self._width + offsets, rows)
+        self._local_at = None
         cons = np.zeros((self.size, self.n_species))
         for i in range(self.n_species):
             cons[_packing.index(i, np.arange(self.planes), self.n_species), i] = 1.0
@@ -559,9 +560,35 @@ class _Expansion:
     def jacobian(self, y: np.ndarray) -> sp.csc_matrix:
         return self.master.jacobian(0.0, y)
 
+    def banded(self, y: np.ndarray) -> _Banded:
+        """The Jacobian at y as its diagonals (the entries of :meth:`jacobian`, no sparse
+        matrix built)."""
+        data = self.master.jacobian_data(*self.master.bond_derivatives(self.unpack(y)))
+        band = np.zeros((2 * self._width + 1, self.size))
+        band[self._band_at] = data
+        return _Banded(band, self._width)
+
+    def _local(self, y: np.ndarray):
+        """``(rho, u, [((f, f', f''), (g, g', g'')) per species])`` at y, kept for the last y
+        asked (the noise and the source of a step are evaluated at the same point)."""
+        if self._local_at is not None and self._local_at[0] is y:
+            return self._local_at[1]
+        rho = self.unpack(y)
+        u = self.sub.volume_fraction(rho)
+        funs = [
+            (_derivatives(species.activity, rho[i]), _derivatives(species.mobility, u))
+            for i, species in enumerate(self.sub.species)
+        ]
+        self._local_at = (y, (rho, u, funs))
+        return rho, u, funs
+
     # -- noise ------------------------------------------------------------------
     def _bond_vectors(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        up, down = self.sub.currents(self.unpack(y))  # (S, K-1)
+        _, _, funs = self._local(y)
+        # the currents of Model.currents, (S, K-1)
+        values = [(f, g) for (f, _, _), (g, _, _) in funs]
+        up = np.stack([self.p_up[i] * f[:-1] * g[1:] for i, (f, g) in enumerate(values)])
+        down = np.stack([self.p_down[i] * f[1:] * g[:-1] for i, (f, g) in enumerate(values)])
         rate = np.clip(up + down, 0.0, None)
         s = self.n_species
         lower = _packing.index(np.arange(s)[:, None], np.arange(self.planes - 1)[None, :], s)
@@ -582,8 +609,7 @@ class _Expansion:
     def source(self, y: np.ndarray, sigma: np.ndarray) -> np.ndarray:
         """``(1/2) sum_{m,n} d^2 a / d rho_m d rho_n Sigma_mn`` (plane-major)."""
         s, k = self.n_species, self.planes
-        rho = self.unpack(y)
-        u = self.sub.volume_fraction(rho)
+        _, _, funs = self._local(y)
         sizes = self.sizes
         cov = _packing.matrix_by_plane(sigma, s)
         planes = np.arange(k)
@@ -593,9 +619,7 @@ class _Expansion:
         rho_up_u = np.einsum("kij,j->ki", cross, sizes)  # Cov(rho^i_k, u_{k+1})
         rho_dn_u = np.einsum("kji,j->ki", cross, sizes)  # Cov(rho^i_{k+1}, u_k)
         half = np.zeros((s, k - 1))
-        for i, species in enumerate(self.sub.species):
-            f, df, ddf = _derivatives(species.activity, rho[i])
-            g, dg, ddg = _derivatives(species.mobility, u)
+        for i, ((f, df, ddf), (g, dg, ddg)) in enumerate(funs):
             var_i = same[:, i, i]
             up = (
                 0.5 * ddf[:-1] * g[1:] * var_i[:-1]
@@ -721,9 +745,9 @@ def _propagators(jac: sp.spmatrix, h: float, b0: np.ndarray, b1: np.ndarray):
     ``Phi0 v`` and ``Phi1 v`` double by matrix-vector products through the stored ``E(s)``.
     Every term decays, so long stiff steps are as stable as the exponential itself.
     """
-    band = _Banded(jac)
+    band = jac if isinstance(jac, _Banded) else _Banded.from_sparse(jac)
     n = band.n
-    norm = _gershgorin(jac) * h
+    norm = band.column_norm() * h
     m = int(np.ceil(np.log2(norm / _TAYLOR_NORM))) if norm > _TAYLOR_NORM else 0
     s = h / 2.0**m
     order = _taylor_order(norm / 2.0**m)
@@ -761,21 +785,38 @@ class _Banded:
     """A banded matrix as its diagonals: ``band[width + o, i] = A[i, i + o]`` (0 outside the
     matrix), for the ``O(width n^2)`` products of :mod:`kinetic._kernels.linear_noise`."""
 
-    def __init__(self, mat: sp.spmatrix):
+    def __init__(self, band: np.ndarray, width: int):
+        self.band, self.width, self.n = band, int(width), band.shape[1]
+
+    @classmethod
+    def from_sparse(cls, mat: sp.spmatrix) -> _Banded:
         mat = sp.csc_matrix(mat)
-        self.n = mat.shape[0]
         rows = mat.indices
         cols = np.repeat(np.arange(mat.shape[1]), np.diff(mat.indptr))
         offsets = cols - rows
-        self.width = int(np.max(np.abs(offsets))) if rows.size else 0
-        self.band = np.zeros((2 * self.width + 1, self.n))
-        np.add.at(self.band, (self.width + offsets, rows), mat.data)
+        width = int(np.max(np.abs(offsets))) if rows.size else 0
+        band = np.zeros((2 * width + 1, mat.shape[0]))
+        np.add.at(band, (width + offsets, rows), mat.data)
+        return cls(band, width)
+
+    def column_norm(self) -> float:
+        """``max_j sum_i |A_ij|``, a bound on the spectral radius (each column summed with
+        its rows in increasing order)."""
+        w, n = self.width, self.n
+        sums = np.zeros(n)
+        for o in range(w, -w - 1, -1):  # row j - o of column j: rows increasing
+            row = np.abs(self.band[w + o])
+            if o >= 0:
+                sums[o:] += row[: n - o]
+            else:
+                sums[: n + o] += row[-o:]
+        return float(np.max(sums)) if n else 0.0
 
 
 def _flush(a: np.ndarray) -> np.ndarray:
-    """Zero the entries below 1e-250 in magnitude: subnormal numbers make matrix products
-    orders of magnitude slower, and entries this small carry nothing here."""
-    a[np.abs(a) < 1e-250] = 0.0
+    """Zero the entries below 1e-250 in magnitude (in place): subnormal numbers make matrix
+    products orders of magnitude slower, and entries this small carry nothing here."""
+    _taylor.flush(a)
     return a
 
 
