@@ -160,6 +160,9 @@ def solve_master(
         separately, so switches are exact.
     rtol, atol : float
         Tolerances of the stiff integrator; ``atol`` applies to densities (fractions of a plane).
+        :func:`kinetic.linear_noise` solves for its mean field with the same defaults (tighter
+        ones move its covariance and correction by less than 1e-8 of their size on the
+        compaction study's start; its docstring gives the measurement).
     method : {"auto", "rodas4", "BDF", "Radau", "LSODA"}
         ``"rodas4"``: the compiled L-stable Rosenbrock integrator of
         :mod:`kinetic._kernels.master_rodas` (built-in functions only).  The scipy integrators

@@ -6,6 +6,8 @@ expansion's correction and covariance like 1/L; the closed-form stationary covar
 ensembles, compared with tolerances from the replicas' own standard errors.
 """
 
+import inspect
+
 import numpy as np
 import pytest
 import scipy.linalg
@@ -183,8 +185,12 @@ def test_the_three_steppers_agree_and_converge_at_second_order(monkeypatch):
 
 
 # ---------------------------------------------------------------------------- the stepping
-def _old_refinement_loop(model, rho0, grid, max_change=0.01, rtol=1e-10, atol=1e-14):
-    """The grid refinement as first written: every round re-solves the whole trajectory."""
+def _old_refinement_loop(model, rho0, grid, max_change=0.01, rtol=None, atol=None):
+    """The grid refinement as first written: every round re-solves the whole trajectory (by
+    default at linear_noise's default tolerances)."""
+    defaults = inspect.signature(linear_noise).parameters
+    rtol = defaults["rtol"].default if rtol is None else rtol
+    atol = defaults["atol"].default if atol is None else atol
     for _ in range(8):
         mids = 0.5 * (grid[1:] + grid[:-1])
         every = np.union1d(grid, mids)
@@ -358,7 +364,7 @@ def test_refined_grid_and_mean_field_match_the_full_re_solves():
     rho0 = counts_from_density(model, np.r_[np.full(8, 0.5), np.zeros(4)], 100) / 100
     grid0 = ln_module._time_grid(np.array([0.5, 10.0, 1e4]), 24)
     grid, phi, phi_mid = ln_module._refined_mean_field(model, rho0, grid0, 0.01, 1e-10, 1e-14)
-    want_grid, want_phi, want_mid = _old_refinement_loop(model, rho0, grid0)
+    want_grid, want_phi, want_mid = _old_refinement_loop(model, rho0, grid0, rtol=1e-10, atol=1e-14)
     assert grid.size > grid0.size + 10  # some steps were halved
     np.testing.assert_array_equal(grid, want_grid)
     np.testing.assert_allclose(phi, want_phi, rtol=0, atol=1e-9)
@@ -458,16 +464,18 @@ def test_stationary_bad_input():
 def test_general_model_without_derivatives_matches_the_identical_monodisperse_model():
     """Paper Eq. (16) with the monodisperse f and g written out by hand, no derivatives given:
     the same 1/L correction and covariance as the closed-form model to 1e-7 (measured 1.3e-9
-    with Function.second_derivative, the same as with exact df, dg: the mean-field solve's
-    rtol is the limit; 2.9e-4 with the old in-place difference), on a column with full planes."""
+    with Function.second_derivative, the same as with exact df, dg: the mean-field solves at
+    rtol 1e-10 are the limit; 2.9e-4 with the old in-place difference), on a column with full
+    planes."""
     alpha = 1.0
     mono = Model.monodisperse(10, 0.5, alpha)
     general = Model.general(
         10, 0.5, lambda r: r, lambda r: (1 - r) * np.exp(-alpha / np.maximum(1 - r, 1e-300))
     )
     rho = np.r_[np.full(4, 1.0), np.full(3, 0.5), np.zeros(3)]
-    expected = linear_noise(mono, rho, [1.0, 10.0, 100.0], capacity=20)
-    got = linear_noise(general, rho, [1.0, 10.0, 100.0], capacity=20)
+    tight = {"rtol": 1e-10, "atol": 1e-14}  # at the defaults (1e-8) the solves differ by 1e-7
+    expected = linear_noise(mono, rho, [1.0, 10.0, 100.0], capacity=20, **tight)
+    got = linear_noise(general, rho, [1.0, 10.0, 100.0], capacity=20, **tight)
     scale = np.abs(expected.correction).max()
     np.testing.assert_allclose(got.correction, expected.correction, rtol=0, atol=1e-7 * scale)
     cov_scale = np.abs(expected.covariance).max()

@@ -239,8 +239,8 @@ def linear_noise(
     capacity: int,
     steps_per_decade: int = 24,
     max_change: float = 0.01,
-    rtol: float = 1e-10,
-    atol: float = 1e-14,
+    rtol: float = 1e-8,
+    atol: float = 1e-12,
 ) -> LinearNoise:
     """Mean, 1/L correction and covariance of the chain at capacity L along a trajectory.
 
@@ -265,7 +265,12 @@ def linear_noise(
         correction is second order in the step, about 1e-3 of their size at the defaults
         (the test suite measures the order).
     rtol, atol : float
-        Tolerances of the master-equation solve for the mean field.
+        Tolerances of the master-equation solve for the mean field, by default those of
+        :func:`kinetic.solve_master`: on the compaction study's start (x = 0.1, K = 40 and
+        200, to t = 1e12) tightening them to 1e-10 and 1e-14 moves the covariance and the
+        correction by at most 8e-9 of their size up to t = 8e6, and later by no more than the
+        round-off of the late steps does (~1e-6, the same for rtol 1e-9 and 1e-11), far below
+        the second-order error of the steps themselves.
 
     Returns
     -------
