@@ -4,40 +4,47 @@ code of an earlier revision, and how far apart are their answers?
 Problem: ``Model.monodisperse(K, x=0.1, alpha=1)``, density 0.5 on the lowest 60 % of the
 planes (``experiments/compaction.toml``), 151 outputs log-spaced from 1e-3 to 1e12, L = 1000.
 
-The earlier code (``--old``, a git revision; default the commit before the speed-up) is
-loaded from ``git show <rev>:kinetic/theory/linear_noise.py`` (``kinetic/system_size.py`` before
-the module moved) as a module of the installed package, with that revision's Numba kernels
-(``kinetic/_kernels/linear_noise.py``) where it has them,
-so both run in the same process on the same machine.  Each K runs old, new, old, new, ...
-(``--repeats`` times each, interleaved, so drifts of a shared machine hit both alike); the
-table shows the median wall seconds, the steps and which stepper took them, and the largest
-difference of the answers, per quantity ``max_t max|new - old| / max|old|`` at time t
-(normwise per output time).  The old code is run only up to ``--old-max-k`` planes (above 320
-variables it falls back to RK4 substeps of size ~1 that cannot reach t = 1e12).
+The earlier code (``--old``, a git revision; default e099a3a, the code before issue 19's
+part 4) is loaded from ``git show <rev>:kinetic/theory/linear_noise.py``
+(``kinetic/system_size.py`` before the module moved) as a module of the installed package,
+with that revision's Numba kernels (``kinetic/_kernels/linear_noise.py``) where it has them, so
+both run in the same process on the same machine, each at its own default tolerances, after
+one small warm-up run each (Numba compilation).  Each K runs old, new, old, new, ...
+(``--repeats`` times each, interleaved, so drifts of a shared machine hit both alike).  The
+table gives the median wall seconds, the planes the steps worked on, the steps, and the
+largest difference of the answers per quantity, ``max_t max|new - old| / max|old|`` at time t
+(normwise per output time), with the first output time at which some quantity differs by more
+than 1e-8.  The old code is run only up to ``--old-max-k`` planes.
 
-What the differences mean: the answers are fixed only to the accuracy of the mean field they
-are built on.  Near jammed planes the mobility ``exp(-alpha / (1 - u))`` turns a relative
-error of the mean field into a much larger one of the rates, so that the old code itself
-moves by ~1e-6 at t = 1e12 when only the master equation's rtol changes from 1e-10 to 1e-11
-(``--conditioning`` prints that, for the smallest K).  The old code's eigenbasis steps also
-accepted up to 1e-4 (worst case) of round-off.  The exact same scheme, done independently
-with matrix exponentials of the vectorised system, is checked to 1e-8 in
-tests/test_linear_noise.py.
+What the differences mean.  Both codes take the same steps (the same grid, the same exact
+frozen-Jacobian step by scaling and squaring; the new one builds the banded Jacobian without a
+sparse matrix, bit for bit the same), so their answers differ by the mean field they are built
+on (the master equation at rtol 1e-8 now, 1e-10 before) and by round-off.  Two floors bound
+what "the same" can mean late in the run, both printed for the smallest K:
+
+* ``--floor``: the round-off of the late steps, measured as the same scheme with one doubling
+  more per long step (``_TAYLOR_NORM`` 1 instead of 2): the doublings of a step at t ~ 1e11
+  (m ~ 35) grow the rounding of the slow modes like ``2^m eps``, ~1e-6 of the covariance;
+* ``--conditioning``: the new code with the master equation at rtol 1e-10, atol 1e-14 against
+  its defaults: near jammed planes ``exp(-alpha / (1 - u))`` amplifies the mean field's error.
+
+The scheme itself is checked against an independent solution of the same discretisation (the
+matrix exponential of the vectorised Lyapunov system on every step) to 1e-8 at every output
+time in tests/test_linear_noise.py.
 
 Usage::
 
     nice env OPENBLAS_NUM_THREADS=1 python benchmarks/bench_linear_noise.py
-    ... --sizes 40 80 --repeats 3          # quicker
-    ... --sizes 1000 --old-max-k 0         # the new code alone
-    ... --sizes 1000 --old-max-k 0 --t-end 1e4   # a shorter run
-    ... --old c3995db --sizes 40 200       # against the code before the per-step planes,
-                                           # the banded Taylor base and its adaptive order
+    ... --sizes 40 200 --repeats 3 --floor --conditioning
+    ... --markdown                          # tables for docs/performance.md (notes: '# ')
+    ... --sizes 1000 --old-max-k 0 --t-end 1e3   # the new code alone, a shorter run
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib.util
+import os
 import statistics
 import subprocess
 import sys
@@ -103,15 +110,28 @@ def problem(k: int, capacity: int, t_end: float = 1e12):
     return model, counts, np.geomspace(1e-3, t_end, count)
 
 
-def difference(new, old) -> dict[str, float]:
+def gaps(new, old) -> dict[str, np.ndarray]:
+    """Per quantity, ``max|new - old| / max|old|`` at each output time (normwise per time)."""
     out = {}
     for name in QUANTITIES:
         a, b = getattr(new, name), getattr(old, name)
         n = a.shape[0]
         scale = np.max(np.abs(b).reshape(n, -1), axis=1)
         gap = np.max(np.abs(a - b).reshape(n, -1), axis=1)
-        out[name] = float(np.max(gap / np.where(scale > 0, scale, 1.0)))
+        out[name] = gap / np.where(scale > 0, scale, 1.0)
     return out
+
+
+def difference(new, old) -> dict[str, float]:
+    """Per quantity, the largest of :func:`gaps` over the output times."""
+    return {name: float(np.max(gap)) for name, gap in gaps(new, old).items()}
+
+
+def first_above(new, old, times, level=1e-8) -> str:
+    """The first output time at which some quantity differs by more than ``level``."""
+    worst = np.max(np.stack(list(gaps(new, old).values())), axis=0)
+    above = np.flatnonzero(worst > level)
+    return f"{times[above[0]]:.2g}" if above.size else "never"
 
 
 def run(module, model, counts, times, capacity, **kwargs):
@@ -127,22 +147,56 @@ def steppers(stats: dict) -> str:
     )
 
 
+def table(header, rows, markdown: bool) -> str:
+    """Markdown (``| a | b |``) or aligned columns."""
+    cells = [[str(c) for c in row] for row in rows]
+    if markdown:
+        lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
+        return "\n".join(lines + ["| " + " | ".join(row) + " |" for row in cells])
+    widths = [max(len(h), *(len(row[i]) for row in cells)) for i, h in enumerate(header)]
+    return "\n".join(
+        "  ".join(c.rjust(w) for c, w in zip(row, widths, strict=True))
+        for row in [list(header), *cells]
+    )
+
+
+def floor(model, counts, times, capacity):
+    """The round-off floor: the default run and the same scheme with one doubling more per
+    long step (the base series on ``||s J|| <= 1`` instead of 2)."""
+    _, base = run(new_module, model, counts, times, capacity)
+    saved = new_module._TAYLOR_NORM
+    new_module._TAYLOR_NORM = 1.0
+    try:
+        _, other = run(new_module, model, counts, times, capacity)
+    finally:
+        new_module._TAYLOR_NORM = saved
+    return base, other
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sizes", type=int, nargs="+", default=[40, 80, 200, 1000])
+    parser.add_argument("--sizes", type=int, nargs="+", default=[40, 200])
     parser.add_argument("--capacity", type=int, default=1000)
     parser.add_argument("--repeats", type=int, default=1)
-    parser.add_argument("--old", default="804c6a5", help="git revision of the old code")
+    parser.add_argument("--old", default="e099a3a", help="git revision of the old code")
     parser.add_argument("--old-max-k", type=int, default=200)
     parser.add_argument("--t-end", type=float, default=1e12, help="last output time")
     parser.add_argument("--conditioning", action="store_true")
+    parser.add_argument("--floor", action="store_true", help="measure the round-off floor")
+    parser.add_argument("--markdown", action="store_true", help="print markdown tables")
     args = parser.parse_args()
     warnings.simplefilter("ignore")
     old = old_module(args.old) if args.old_max_k > 0 else None
-    print(
-        f"linear_noise, x = 0.1, 0.5 on 60 % of the planes, t to {args.t_end:g}, "
-        f"L = {args.capacity}"
+    say = print if not args.markdown else (lambda text, **kw: print("# " + text, **kw))
+    say(
+        f"linear_noise, x = 0.1, 0.5 on 60 % of the planes, {problem(2, 1, args.t_end)[2].size} "
+        f"outputs to t = {args.t_end:g}, L = {args.capacity}; old = {args.old}; each at its "
+        f"default tolerances; load average {os.getloadavg()[0]:.1f} at the start"
     )
+    for module in (old, new_module):  # compile the Numba kernels before any timing
+        if module is not None:
+            run(module, *problem(6, args.capacity, 1.0), args.capacity)
+    rows = []
     for k in args.sizes:
         model, counts, times = problem(k, args.capacity, args.t_end)
         walls = {"new": [], "old": []}
@@ -154,26 +208,49 @@ def main() -> None:
                     continue
                 wall, results[label] = run(module, model, counts, times, args.capacity)
                 walls[label].append(wall)
-                print(f"  K = {k} {label}: {wall:.1f} s", flush=True)
-        new_wall = statistics.median(walls["new"])
-        line = f"K = {k:5d} ({results['new'].stats['planes_kept']} planes kept): new "
-        line += f"{new_wall:8.1f} s [{steppers(results['new'].stats)}]"
+                if not args.markdown:
+                    print(f"  K = {k} {label}: {wall:.1f} s", flush=True)
+        stats = results["new"].stats
+        lo, hi = stats["planes_stepped"]
+        row = [k, f"{lo}-{hi}", stats["steps"], f"{statistics.median(walls['new']):.1f}"]
         if with_old:
+            gap = difference(results["new"], results["old"])
             old_wall = statistics.median(walls["old"])
-            gaps = difference(results["new"], results["old"])
-            line += f"; old {old_wall:8.1f} s [{steppers(results['old'].stats)}]"
-            line += f"; speed-up {old_wall / new_wall:.1f}x; max relative difference "
-            line += ", ".join(f"{name} {gap:.1e}" for name, gap in gaps.items())
-        print(line, flush=True)
-    if args.conditioning and old is not None:
-        k = min(args.sizes)
-        model, counts, times = problem(k, args.capacity, args.t_end)
-        _, base = run(old, model, counts, times, args.capacity)
-        _, tight = run(old, model, counts, times, args.capacity, rtol=1e-11)
-        gaps = difference(tight, base)
-        print(
-            f"conditioning, K = {k}: the old code at rtol 1e-11 against rtol 1e-10: "
-            + ", ".join(f"{name} {gap:.1e}" for name, gap in gaps.items())
+            row += [f"{old_wall:.1f}", f"{old_wall / statistics.median(walls['new']):.1f}x"]
+            row += [f"{gap[name]:.1e}" for name in QUANTITIES]
+            row += [first_above(results["new"], results["old"], times)]
+        else:
+            row += ["-"] * 6
+        rows.append(row)
+        if not args.markdown:
+            print(f"    [{steppers(stats)}]", flush=True)
+    header = ["K", "planes stepped", "steps", "new s", "old s", "speed-up"]
+    header += [f"diff {name}" for name in QUANTITIES] + ["first t > 1e-8"]
+    print(table(header, rows, args.markdown), flush=True)
+    say(
+        f"medians of {args.repeats} interleaved runs; diff: max over the output times of "
+        "max|new - old| / max|old| at that time; load average "
+        f"{os.getloadavg()[0]:.1f} at the end"
+    )
+    k = min(args.sizes)
+    model, counts, times = problem(k, args.capacity, args.t_end)
+    if args.floor:
+        base, other = floor(model, counts, times, args.capacity)
+        gap = difference(other, base)
+        say(
+            f"round-off floor, K = {k}: the same scheme with one doubling more per long step: "
+            + ", ".join(f"{name} {value:.1e}" for name, value in gap.items())
+            + f"; first t above 1e-8: {first_above(other, base, times)}"
+        )
+    if args.conditioning:
+        _, base = run(new_module, model, counts, times, args.capacity)
+        _, tight = run(new_module, model, counts, times, args.capacity, rtol=1e-10, atol=1e-14)
+        gap = difference(tight, base)
+        say(
+            f"conditioning, K = {k}: the mean field at rtol 1e-10, atol 1e-14 against the "
+            "defaults: "
+            + ", ".join(f"{name} {value:.1e}" for name, value in gap.items())
+            + f"; first t above 1e-8: {first_above(tight, base, times)}"
         )
 
 
