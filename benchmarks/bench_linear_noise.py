@@ -243,14 +243,17 @@ def main() -> None:
             + f"; first t above 1e-8: {first_above(other, base, times)}"
         )
     if args.conditioning:
-        _, base = run(new_module, model, counts, times, args.capacity)
-        _, tight = run(new_module, model, counts, times, args.capacity, rtol=1e-10, atol=1e-14)
+        wall, base = run(new_module, model, counts, times, args.capacity)
+        tight_wall, tight = run(
+            new_module, model, counts, times, args.capacity, rtol=1e-10, atol=1e-14
+        )
         gap = difference(tight, base)
         say(
             f"conditioning, K = {k}: the mean field at rtol 1e-10, atol 1e-14 against the "
             "defaults: "
             + ", ".join(f"{name} {value:.1e}" for name, value in gap.items())
-            + f"; first t above 1e-8: {first_above(tight, base, times)}"
+            + f"; first t above 1e-8: {first_above(tight, base, times)}; wall "
+            f"{tight_wall:.1f} s against {wall:.1f} s"
         )
 
 

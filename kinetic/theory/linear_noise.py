@@ -49,15 +49,17 @@ first whenever at most 8 of them cover the step: they are then the cheapest):
   sum), each ``O(n^2)`` with the banded J (large columns at short steps).
 
 All three give the same answers to round-off (the test suite checks them against the scheme done
-by matrix exponentials of the vectorised system, to 1e-8). The answers themselves are fixed only
-to the accuracy of the mean field: near jammed planes the mobility ``exp(-alpha / (1 - u))``
-amplifies its relative error, so that at x = 0.1 the covariance at t = 1e12 moves by ~1e-6 of
-its size when the master equation's ``rtol`` goes from 1e-10 to 1e-11 (the linear-noise
-benchmark's ``--conditioning``; Performance page), and round-off alone moves it by as much: the
-doublings of a late step (m ~ 35 at t = 1e12) grow the rounding of the slow modes like ``2^m
-eps``, and one more or one fewer of them (``_TAYLOR_NORM`` 1 or 0.5 instead of 2) changes the
-covariance by up to 1.4e-6 and the correction by up to 5e-6 of their sizes (normwise per time)
-at t ~ 3e11-8e11 on the study's K = 40 column, by less than 1e-8 before t ~ 1.6e9.
+by matrix exponentials of the vectorised system, to 1e-8 at every output time).  Late in a long
+run two limits make "the same" coarser than 1e-8, both measured on the compaction study's
+start (x = 0.1, to t = 1e12; the linear-noise benchmark's ``--floor`` and ``--conditioning``,
+Performance page).  Round-off: the doublings of a late step (m ~ 35 at t = 1e12) grow the
+rounding of the slow modes like ``2^m eps``, and one more or one fewer of them (``_TAYLOR_NORM``
+1 or 0.5 instead of 2) changes the covariance by up to 1.4e-6 and the correction by up to 5e-6
+of their sizes (normwise per time) at t ~ 3e11-8e11 on the K = 40 column, by less than 1e-8
+before t ~ 1.6e9.  The mean field: near jammed planes the mobility ``exp(-alpha / (1 - u))``
+amplifies its relative error; tightening the master equation from the default rtol 1e-8, atol
+1e-12 to 1e-10, 1e-14 moves the answers by at most 8e-9 of their size up to t = 8e6 (K = 40
+and 200) and later by about as much as the round-off (1e-6 to 3e-6).
 
 Planes whose volume fraction stays below 1e-12 (the scale of the mean-field solve's absolute
 tolerance) are left out, step by step: each step works on the planes up to one empty plane
