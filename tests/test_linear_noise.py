@@ -6,6 +6,8 @@ expansion's correction and covariance like 1/L; the closed-form stationary covar
 ensembles, compared with tolerances from the replicas' own standard errors.
 """
 
+import inspect
+
 import numpy as np
 import pytest
 import scipy.linalg
@@ -14,12 +16,14 @@ from reference_chain import exact_transient
 
 import kinetic.theory.linear_noise as ln_module
 from kinetic import (
+    LinearNoise,
     Model,
     counts_from_density,
     linear_noise,
     linear_noise_stationary,
     simulate_kmc,
     solve_master,
+    stationary_law,
 )
 from kinetic.fits import loglog_slope
 
@@ -90,13 +94,36 @@ def test_trajectory_relaxes_to_the_closed_form_stationary_state(model, initial, 
     capacity = 20
     traj = linear_noise(model, initial, [1.0, 1e7], capacity=capacity)
     stat = linear_noise_stationary(model, mass, capacity=capacity)
-    np.testing.assert_allclose(traj.mean_field[-1], stat.mean_field[0], atol=1e-9)
+    np.testing.assert_allclose(traj.mean_field[-1], stat.mean_field, atol=1e-9)
     scale = np.max(np.abs(stat.covariance))
-    np.testing.assert_allclose(traj.covariance[-1], stat.covariance[0], atol=1e-7 * scale)
+    np.testing.assert_allclose(traj.covariance[-1], stat.covariance, atol=1e-7 * scale)
     scale = np.max(np.abs(stat.correction))
-    np.testing.assert_allclose(traj.correction[-1], stat.correction[0], atol=1e-6 * scale)
+    np.testing.assert_allclose(traj.correction[-1], stat.correction, atol=1e-6 * scale)
     # and the transient is not already there at t = 1
-    assert np.max(np.abs(traj.covariance[0] - stat.covariance[0])) > 0.01 * scale
+    assert np.max(np.abs(traj.covariance[0] - stat.covariance)) > 0.01 * scale
+
+
+def test_stationary_result_has_no_time_axis_like_the_exact_law():
+    """linear_noise_stationary's arrays are (S, K) as StationaryLaw's; the file round trip and
+    the tidy frame keep that (one row at time inf); a trajectory keeps its time axis."""
+    model = Model.monodisperse(10, 0.5, 1.0)
+    gauss = linear_noise_stationary(model, 3.0, capacity=20)
+    law = stationary_law(model, 60, 20)
+    assert gauss.stationary
+    for name in ("mean", "var", "std", "neighbour_cov"):
+        assert getattr(gauss, name).shape == getattr(law, name).shape, name
+    assert gauss.mean_field.shape == gauss.correction.shape == (1, 10)
+    assert gauss.covariance.shape == (10, 10)
+    np.testing.assert_allclose(gauss.var, np.diagonal(gauss.covariance)[None])
+    back = LinearNoise.from_xarray(gauss.to_xarray())
+    assert back.stationary
+    for name in ("mean_field", "correction", "covariance"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(gauss, name))
+    frame = gauss.to_frame()
+    assert len(frame) == 10 and np.all(np.isinf(frame["time"]))
+    np.testing.assert_array_equal(frame["mean"], gauss.mean[0])
+    traj = linear_noise(model, np.full(10, 0.3), [1.0], capacity=20)
+    assert not traj.stationary and traj.mean.shape == (1, 1, 10)
 
 
 def test_covariance_keeps_the_masses_and_is_positive():
@@ -158,8 +185,12 @@ def test_the_three_steppers_agree_and_converge_at_second_order(monkeypatch):
 
 
 # ---------------------------------------------------------------------------- the stepping
-def _old_refinement_loop(model, rho0, grid, max_change=0.01, rtol=1e-10, atol=1e-14):
-    """The grid refinement as first written: every round re-solves the whole trajectory."""
+def _old_refinement_loop(model, rho0, grid, max_change=0.01, rtol=None, atol=None):
+    """The grid refinement as first written: every round re-solves the whole trajectory (by
+    default at linear_noise's default tolerances)."""
+    defaults = inspect.signature(linear_noise).parameters
+    rtol = defaults["rtol"].default if rtol is None else rtol
+    atol = defaults["atol"].default if atol is None else atol
     for _ in range(8):
         mids = 0.5 * (grid[1:] + grid[:-1])
         every = np.union1d(grid, mids)
@@ -297,6 +328,34 @@ def test_propagators_match_matrix_exponentials(theta):
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-11 * np.max(np.abs(want)))
 
 
+@pytest.mark.parametrize(
+    "model",
+    [Model.monodisperse(9, 0.3, 1.0), Model.bidisperse(7, 0.5, 2.0), general_model(8, 0.5)],
+    ids=["mono", "bidisperse", "general"],
+)
+def test_banded_jacobian_is_the_sparse_one_entry_for_entry(model):
+    """The steps read J's diagonals straight from the bond derivatives: the same entries as
+    the sparse Jacobian of the master equation, and the same column-sum bound, bit for bit
+    (the sums in the same order), so the steps are unchanged by skipping the sparse matrix."""
+    system = ln_module._Expansion(model)
+    rng = np.random.default_rng(3)
+    rho = rng.uniform(0.0, 0.9 / model.n_species, size=(model.n_species, model.n_planes))
+    rho[..., -2:] = [1e-13, 0.0]
+    y = system.pack(rho / np.maximum(model.sizes[:, None], 1.0))
+    band = system.banded(y)
+    jac = system.jacobian(y)
+    want = ln_module._Banded.from_sparse(jac)
+    assert band.width == want.width == 2 * model.n_species - 1
+    np.testing.assert_array_equal(band.band, want.band)
+    np.testing.assert_array_equal(
+        jac.toarray()[np.arange(jac.shape[0] - 1), 1 + np.arange(jac.shape[0] - 1)],
+        band.band[band.width + 1, :-1],
+    )
+    columns = np.repeat(np.arange(jac.shape[1]), np.diff(jac.indptr))
+    bound = np.max(np.bincount(columns, weights=np.abs(jac.data), minlength=jac.shape[1]))
+    assert band.column_norm() == bound > 0
+
+
 def test_refined_grid_and_mean_field_match_the_full_re_solves():
     """The refinement with short solves across the halved steps gives the grid of the loop
     that re-solved everything each round, and the same mean field there to the solve's
@@ -305,7 +364,7 @@ def test_refined_grid_and_mean_field_match_the_full_re_solves():
     rho0 = counts_from_density(model, np.r_[np.full(8, 0.5), np.zeros(4)], 100) / 100
     grid0 = ln_module._time_grid(np.array([0.5, 10.0, 1e4]), 24)
     grid, phi, phi_mid = ln_module._refined_mean_field(model, rho0, grid0, 0.01, 1e-10, 1e-14)
-    want_grid, want_phi, want_mid = _old_refinement_loop(model, rho0, grid0)
+    want_grid, want_phi, want_mid = _old_refinement_loop(model, rho0, grid0, rtol=1e-10, atol=1e-14)
     assert grid.size > grid0.size + 10  # some steps were halved
     np.testing.assert_array_equal(grid, want_grid)
     np.testing.assert_allclose(phi, want_phi, rtol=0, atol=1e-9)
@@ -405,16 +464,18 @@ def test_stationary_bad_input():
 def test_general_model_without_derivatives_matches_the_identical_monodisperse_model():
     """Paper Eq. (16) with the monodisperse f and g written out by hand, no derivatives given:
     the same 1/L correction and covariance as the closed-form model to 1e-7 (measured 1.3e-9
-    with Function.second_derivative, the same as with exact df, dg: the mean-field solve's
-    rtol is the limit; 2.9e-4 with the old in-place difference), on a column with full planes."""
+    with Function.second_derivative, the same as with exact df, dg: the mean-field solves at
+    rtol 1e-10 are the limit; 2.9e-4 with the old in-place difference), on a column with full
+    planes."""
     alpha = 1.0
     mono = Model.monodisperse(10, 0.5, alpha)
     general = Model.general(
         10, 0.5, lambda r: r, lambda r: (1 - r) * np.exp(-alpha / np.maximum(1 - r, 1e-300))
     )
     rho = np.r_[np.full(4, 1.0), np.full(3, 0.5), np.zeros(3)]
-    expected = linear_noise(mono, rho, [1.0, 10.0, 100.0], capacity=20)
-    got = linear_noise(general, rho, [1.0, 10.0, 100.0], capacity=20)
+    tight = {"rtol": 1e-10, "atol": 1e-14}  # at the defaults (1e-8) the solves differ by 1e-7
+    expected = linear_noise(mono, rho, [1.0, 10.0, 100.0], capacity=20, **tight)
+    got = linear_noise(general, rho, [1.0, 10.0, 100.0], capacity=20, **tight)
     scale = np.abs(expected.correction).max()
     np.testing.assert_allclose(got.correction, expected.correction, rtol=0, atol=1e-7 * scale)
     cov_scale = np.abs(expected.covariance).max()

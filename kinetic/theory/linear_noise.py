@@ -49,15 +49,17 @@ first whenever at most 8 of them cover the step: they are then the cheapest):
   sum), each ``O(n^2)`` with the banded J (large columns at short steps).
 
 All three give the same answers to round-off (the test suite checks them against the scheme done
-by matrix exponentials of the vectorised system, to 1e-8). The answers themselves are fixed only
-to the accuracy of the mean field: near jammed planes the mobility ``exp(-alpha / (1 - u))``
-amplifies its relative error, so that at x = 0.1 the covariance at t = 1e12 moves by ~1e-6 of
-its size when the master equation's ``rtol`` goes from 1e-10 to 1e-11 (the linear-noise
-benchmark's ``--conditioning``; Performance page), and round-off alone moves it by as much: the
-doublings of a late step (m ~ 35 at t = 1e12) grow the rounding of the slow modes like ``2^m
-eps``, and one more or one fewer of them (``_TAYLOR_NORM`` 1 or 0.5 instead of 2) changes the
-covariance by up to 1.4e-6 and the correction by up to 5e-6 of their sizes (normwise per time)
-at t ~ 3e11-8e11 on the study's K = 40 column, by less than 1e-8 before t ~ 1.6e9.
+by matrix exponentials of the vectorised system, to 1e-8 at every output time).  Late in a long
+run two limits make "the same" coarser than 1e-8, both measured on the compaction study's
+start (x = 0.1, to t = 1e12; the linear-noise benchmark's ``--floor`` and ``--conditioning``,
+Performance page).  Round-off: the doublings of a late step (m ~ 35 at t = 1e12) grow the
+rounding of the slow modes like ``2^m eps``, and one more or one fewer of them (``_TAYLOR_NORM``
+1 or 0.5 instead of 2) changes the covariance by up to 1.4e-6 and the correction by up to 5e-6
+of their sizes (normwise per time) at t ~ 3e11-8e11 on the K = 40 column, by less than 1e-8
+before t ~ 1.6e9.  The mean field: near jammed planes the mobility ``exp(-alpha / (1 - u))``
+amplifies its relative error; tightening the master equation from the default rtol 1e-8, atol
+1e-12 to 1e-10, 1e-14 moves the answers by at most 8e-9 of their size up to t = 8e6 (K = 40
+and 200) and later by about as much as the round-off (1e-6 to 3e-6).
 
 Planes whose volume fraction stays below 1e-12 (the scale of the mean-field solve's absolute
 tolerance) are left out, step by step: each step works on the planes up to one empty plane
@@ -81,6 +83,7 @@ from __future__ import annotations
 
 import time as _time
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 
 import numpy as np
 import pandas as pd
@@ -88,7 +91,7 @@ import scipy.linalg
 import scipy.sparse as sp
 import scipy.sparse.linalg
 
-from .. import _validate
+from .. import _packing, _validate
 from .._kernels import linear_noise as _taylor
 from ..activity_mobility import Function
 from ..master import _MasterSystem, solve_master
@@ -103,7 +106,12 @@ _ACTIVE = 1e-12  # planes below this volume fraction at every step are left out
 
 @dataclass(frozen=True, eq=False)
 class LinearNoise:
-    """The system-size expansion of the chain at plane capacity L, along a trajectory.
+    """The system-size expansion of the chain at plane capacity L, along a trajectory or at
+    the stationary state.
+
+    A stationary result (:func:`linear_noise_stationary`; ``times == [inf]``, ``stationary``
+    True) has no time axis, like :class:`kinetic.StationaryLaw`: its arrays are those below
+    without their first dimension (``mean_field`` of shape (n_species, n_planes)).
 
     Attributes
     ----------
@@ -132,6 +140,18 @@ class LinearNoise:
     species: tuple[str, ...]
     stats: dict = field(default_factory=dict)
 
+    def __post_init__(self):
+        # a stationary result read back from its one-row Dataset (:meth:`from_xarray`)
+        if self.stationary and np.ndim(self.mean_field) == 3:
+            for name in ("mean_field", "correction", "covariance"):
+                object.__setattr__(self, name, np.asarray(getattr(self, name))[0])
+
+    @property
+    def stationary(self) -> bool:
+        """True for the stationary state of :func:`linear_noise_stationary` (no time axis)."""
+        times = np.asarray(self.times)
+        return times.shape == (1,) and bool(np.isposinf(times[0]))
+
     @property
     def mean(self) -> np.ndarray:
         """``mean_field + correction``, shape (n_times, n_species, n_planes)."""
@@ -140,21 +160,35 @@ class LinearNoise:
     @property
     def var(self) -> np.ndarray:
         """Variances of the densities, shape (n_times, n_species, n_planes)."""
-        n_times, s, k = self.mean_field.shape
-        return np.diagonal(self.covariance, axis1=1, axis2=2).reshape(n_times, s, k).copy()
+        shape = np.shape(self.mean_field)
+        return np.diagonal(self.covariance, axis1=-2, axis2=-1).reshape(shape).copy()
 
     @property
     def std(self) -> np.ndarray:
         """Standard deviations of the densities, shape (n_times, n_species, n_planes)."""
         return np.sqrt(np.clip(self.var, 0.0, None))
 
+    def _series(self) -> SimpleNamespace:
+        """The fields with a time axis (one row for a stationary result)."""
+        lift = (lambda a: np.asarray(a)[None]) if self.stationary else np.asarray
+        return SimpleNamespace(
+            times=np.asarray(self.times),
+            mean_field=lift(self.mean_field),
+            correction=lift(self.correction),
+            covariance=lift(self.covariance),
+            capacity=self.capacity,
+            species=self.species,
+            stats=self.stats,
+        )
+
     def to_xarray(self):
         """An :class:`xarray.Dataset`: ``mean_field``, ``correction`` (time, species, plane),
-        ``covariance`` (time, species, plane, species_2, plane_2); :func:`kinetic.save` writes
-        it, :meth:`from_xarray` inverts it (:mod:`kinetic.labelled`)."""
+        ``covariance`` (time, species, plane, species_2, plane_2), a stationary result on the
+        one time ``inf``; :func:`kinetic.save` writes it, :meth:`from_xarray` inverts it
+        (:mod:`kinetic.labelled`)."""
         from .._labelled_codec import linear_noise_to_xarray
 
-        return linear_noise_to_xarray(self)
+        return linear_noise_to_xarray(self._series())
 
     @classmethod
     def from_xarray(cls, dataset) -> LinearNoise:
@@ -165,17 +199,20 @@ class LinearNoise:
         return linear_noise_from_xarray(dataset, cls)
 
     def to_frame(self) -> pd.DataFrame:
-        """Tidy long frame: ``time, plane, species, mean_field, correction, mean, std``."""
-        n_times, _, k = self.mean_field.shape
-        mean, std = self.mean, self.std
+        """Tidy long frame: ``time, plane, species, mean_field, correction, mean, std``
+        (``time`` is inf for a stationary result)."""
+        series = self._series()
+        n_times, _, k = series.mean_field.shape
+        mean = series.mean_field + series.correction
+        std = self.std.reshape(series.mean_field.shape)
         blocks = [
             pd.DataFrame(
                 {
-                    "time": np.repeat(self.times, k),
+                    "time": np.repeat(series.times, k),
                     "plane": np.tile(np.arange(k), n_times),
                     "species": name,
-                    "mean_field": self.mean_field[:, i].ravel(),
-                    "correction": self.correction[:, i].ravel(),
+                    "mean_field": series.mean_field[:, i].ravel(),
+                    "correction": series.correction[:, i].ravel(),
                     "mean": mean[:, i].ravel(),
                     "std": std[:, i].ravel(),
                 }
@@ -187,11 +224,11 @@ class LinearNoise:
     @property
     def neighbour_cov(self) -> np.ndarray:
         """``Cov(rho^i_k, rho^i_{k+1})``, shape (n_times, n_species, n_planes - 1)."""
-        n_times, s, k = self.mean_field.shape
-        cov = self.covariance.reshape(n_times, s, k, s, k)
-        out = np.empty((n_times, s, k - 1))
+        *lead, s, k = np.shape(self.mean_field)
+        cov = np.asarray(self.covariance).reshape(*lead, s, k, s, k)
+        out = np.empty((*lead, s, k - 1))
         for i in range(s):
-            out[:, i] = np.diagonal(cov[:, i, :, i, :], offset=1, axis1=1, axis2=2)
+            out[..., i, :] = np.diagonal(cov[..., i, :, i, :], offset=1, axis1=-2, axis2=-1)
         return out
 
 
@@ -204,8 +241,8 @@ def linear_noise(
     capacity: int,
     steps_per_decade: int = 24,
     max_change: float = 0.01,
-    rtol: float = 1e-10,
-    atol: float = 1e-14,
+    rtol: float = 1e-8,
+    atol: float = 1e-12,
 ) -> LinearNoise:
     """Mean, 1/L correction and covariance of the chain at capacity L along a trajectory.
 
@@ -230,7 +267,12 @@ def linear_noise(
         correction is second order in the step, about 1e-3 of their size at the defaults
         (the test suite measures the order).
     rtol, atol : float
-        Tolerances of the master-equation solve for the mean field.
+        Tolerances of the master-equation solve for the mean field, by default those of
+        :func:`kinetic.solve_master`: on the compaction study's start (x = 0.1, K = 40 and
+        200, to t = 1e12) tightening them to 1e-10 and 1e-14 moves the covariance and the
+        correction by at most 8e-9 of their size up to t = 8e6, and later by no more than the
+        round-off of the late steps does (~1e-6, the same for rtol 1e-9 and 1e-11), far below
+        the second-order error of the steps themselves.
 
     Returns
     -------
@@ -307,7 +349,9 @@ def linear_noise(
 
 
 def linear_noise_stationary(model: Model, mass, *, capacity: int) -> LinearNoise:
-    """The stationary state of the expansion in closed form (one time, ``times = [inf]``).
+    """The stationary state of the expansion in closed form (``times = [inf]``, no time axis:
+    ``mean_field``, ``correction``, ``mean``, ``var`` of shape (n_species, n_planes), as
+    :class:`kinetic.StationaryLaw`).
 
     ``mean_field`` is :func:`kinetic.stationary_profile` at ``mass``; the covariance is
     ``(H^-1 - H^-1 C (C^T H^-1 C)^-1 C^T H^-1) / L`` with ``H`` the Hessian of the Lyapunov
@@ -343,9 +387,9 @@ def linear_noise_stationary(model: Model, mass, *, capacity: int) -> LinearNoise
     correction, covariance = system.expand(eps[None], sigma[None], capacity)
     return LinearNoise(
         np.array([np.inf]),
-        phi[None],
-        correction,
-        covariance,
+        phi,
+        correction[0],
+        covariance[0],
         capacity,
         model.species_names,
         {"planes_kept": system.planes},
@@ -387,12 +431,12 @@ def _advance(system, state, rho0, rho_mid, rho1, h, rtol, atol) -> str:
     y1 = system.pack(rho1)
     ym = system.pack(rho_mid)
     b_next = system.noise(y1)
-    jac = system.jacobian(ym)
+    band = system.banded(ym)
     large = system.size > _DENSE_LIMIT
-    substeps = _rk4_count(system, jac, rho0, h) if large else 0
+    substeps = _rk4_count(system, band, rho0, h) if large else 0
     cheap = large and substeps <= _CHEAP_SUBSTEPS
     eigen_off = cheap or system.n_species != 1 or _PRECISION <= 0.0
-    sym = None if eigen_off else _symmetriser(jac)
+    sym = None if eigen_off else _symmetriser(system.jacobian(ym))
     if sym is not None and _precise(sym[2], state.sigma, state.noise, b_next, h):
         lam, vec, inv = _eigen(*sym)
         sigma = system.project_matrix(
@@ -401,8 +445,8 @@ def _advance(system, state, rho0, rho_mid, rho1, h, rtol, atol) -> str:
         c_next = system.source(y1, sigma)
         eps = _linear_step(state.eps, state.source, c_next, lam, vec, inv, h)
         kind = "eigen"
-    elif not cheap and (not large or _propagator_cheaper(system.size, jac, h, substeps)):
-        decay, noise, phi_times = _propagators(jac, h, state.noise, b_next)
+    elif not cheap and (not large or _propagator_cheaper(system.size, band, h, substeps)):
+        decay, noise, phi_times = _propagators(band, h, state.noise, b_next)
         sigma = system.project_matrix(decay @ state.sigma @ decay.T + noise)
         c_next = system.source(y1, sigma)
         p0, p1 = phi_times(np.column_stack([c_next, (c_next - state.source) / h]))
@@ -418,10 +462,10 @@ def _advance(system, state, rho0, rho_mid, rho1, h, rtol, atol) -> str:
     return kind
 
 
-def _propagator_cheaper(n: int, jac: sp.spmatrix, h: float, substeps: int) -> bool:
+def _propagator_cheaper(n: int, band: _Banded, h: float, substeps: int) -> bool:
     """Above ``_DENSE_LIMIT`` variables: do the doublings of :func:`_propagators` (five
     ``2 n^3`` products each) cost less than ``substeps`` RK4 substeps (about ``40 n^2`` each)?"""
-    norm = _gershgorin(jac) * h
+    norm = band.column_norm() * h
     doublings = int(np.ceil(np.log2(norm / _TAYLOR_NORM))) if norm > _TAYLOR_NORM else 0
     return 10.0 * max(doublings, 1) * n**3 < 40.0 * substeps * n**2
 
@@ -442,10 +486,10 @@ def _precise(log_d, sigma, b0, b1, h) -> bool:
     return np.finfo(float).eps * np.exp(min(worst, 700.0)) <= _PRECISION
 
 
-def _rk4_count(system, jac_mid, rho0, h) -> int:
+def _rk4_count(system, band_mid, rho0, h) -> int:
     """Substeps for RK4 over h: ``dt |L| <= 1.4`` with ``|L| <= 2 |J|`` the Lyapunov
     operator's bound (RK4's amplification is then <= 0.3 on the fastest modes)."""
-    norm = max(_gershgorin(jac_mid), _gershgorin(system.jacobian(system.pack(rho0))))
+    norm = max(band_mid.column_norm(), system.banded(system.pack(rho0)).column_norm())
     return max(1, int(np.ceil(h * 2.0 * norm / 1.4)))
 
 
@@ -480,13 +524,9 @@ def _rk4_substeps(system, state, rho0, h, m, rtol, atol):
     return sigma, eps, system.source(ys[-1], sigma), m
 
 
-def _gershgorin(jac: sp.csc_matrix) -> float:
+def _gershgorin(jac: sp.spmatrix) -> float:
     """``max_j sum_i |J_ij|``, a bound on the spectral radius of J."""
-    if not jac.nnz:
-        return 0.0
-    jac = sp.csc_matrix(jac)
-    columns = np.repeat(np.arange(jac.shape[1]), np.diff(jac.indptr))
-    return float(np.max(np.bincount(columns, weights=np.abs(jac.data), minlength=jac.shape[1])))
+    return _Banded.from_sparse(jac).column_norm()
 
 
 # ---------------------------------------------------------------------------- the expansion
@@ -508,26 +548,58 @@ class _Expansion:
         self.size = self.planes * self.n_species
         self.sub = Model(self.planes, self.model.species, self.model.kind, self.model.parameters)
         self.master = _MasterSystem(self.sub, self.model.x)
+        rows = self.master.csc_rows
+        offsets = self.master.csc_columns - rows
+        self._width = int(np.max(np.abs(offsets))) if rows.size else 0
+        self._band_at = (self._width + offsets, rows)
+        self._local_at = None
         cons = np.zeros((self.size, self.n_species))
         for i in range(self.n_species):
-            cons[i :: self.n_species, i] = 1.0
+            cons[_packing.index(i, np.arange(self.planes), self.n_species), i] = 1.0
         self.constraints = cons
 
     def pack(self, density: np.ndarray) -> np.ndarray:
-        return np.ascontiguousarray(density[:, : self.planes].T).ravel()
+        return _packing.pack(density, self.planes)
 
     def unpack(self, y: np.ndarray) -> np.ndarray:
-        return y.reshape(self.planes, self.n_species).T
+        return _packing.unpack(y, self.n_species)
 
     def jacobian(self, y: np.ndarray) -> sp.csc_matrix:
         return self.master.jacobian(0.0, y)
 
+    def banded(self, y: np.ndarray) -> _Banded:
+        """The Jacobian at y as its diagonals (the entries of :meth:`jacobian`, no sparse
+        matrix built)."""
+        data = self.master.jacobian_data(*self.master.bond_derivatives(self.unpack(y)))
+        band = np.zeros((2 * self._width + 1, self.size))
+        band[self._band_at] = data
+        return _Banded(band, self._width)
+
+    def _local(self, y: np.ndarray):
+        """``(rho, u, [((f, f', f''), (g, g', g'')) per species])`` at y, kept for the last y
+        asked (the noise and the source of a step are evaluated at the same point)."""
+        if self._local_at is not None and self._local_at[0] is y:
+            return self._local_at[1]
+        rho = self.unpack(y)
+        u = self.sub.volume_fraction(rho)
+        funs = [
+            (_derivatives(species.activity, rho[i]), _derivatives(species.mobility, u))
+            for i, species in enumerate(self.sub.species)
+        ]
+        self._local_at = (y, (rho, u, funs))
+        return rho, u, funs
+
     # -- noise ------------------------------------------------------------------
     def _bond_vectors(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        up, down = self.sub.currents(self.unpack(y))  # (S, K-1)
+        _, _, funs = self._local(y)
+        # the currents of Model.currents, (S, K-1)
+        values = [(f, g) for (f, _, _), (g, _, _) in funs]
+        up = np.stack([self.p_up[i] * f[:-1] * g[1:] for i, (f, g) in enumerate(values)])
+        down = np.stack([self.p_down[i] * f[1:] * g[:-1] for i, (f, g) in enumerate(values)])
         rate = np.clip(up + down, 0.0, None)
         s = self.n_species
-        lower = (np.arange(self.planes - 1)[None, :] * s + np.arange(s)[:, None]).ravel()
+        lower = _packing.index(np.arange(s)[:, None], np.arange(self.planes - 1)[None, :], s)
+        lower = lower.ravel()
         return lower, lower + s, rate.ravel()
 
     def noise(self, y: np.ndarray) -> np.ndarray:
@@ -544,10 +616,9 @@ class _Expansion:
     def source(self, y: np.ndarray, sigma: np.ndarray) -> np.ndarray:
         """``(1/2) sum_{m,n} d^2 a / d rho_m d rho_n Sigma_mn`` (plane-major)."""
         s, k = self.n_species, self.planes
-        rho = self.unpack(y)
-        u = self.sub.volume_fraction(rho)
+        _, _, funs = self._local(y)
         sizes = self.sizes
-        cov = sigma.reshape(k, s, k, s)
+        cov = _packing.matrix_by_plane(sigma, s)
         planes = np.arange(k)
         same = cov[planes, :, planes, :]  # (K, S, S): Sigma within plane k
         cross = cov[planes[:-1], :, planes[1:], :]  # (K-1, S, S): Sigma[(k, i), (k+1, j)]
@@ -555,9 +626,7 @@ class _Expansion:
         rho_up_u = np.einsum("kij,j->ki", cross, sizes)  # Cov(rho^i_k, u_{k+1})
         rho_dn_u = np.einsum("kji,j->ki", cross, sizes)  # Cov(rho^i_{k+1}, u_k)
         half = np.zeros((s, k - 1))
-        for i, species in enumerate(self.sub.species):
-            f, df, ddf = _derivatives(species.activity, rho[i])
-            g, dg, ddg = _derivatives(species.mobility, u)
+        for i, ((f, df, ddf), (g, dg, ddg)) in enumerate(funs):
             var_i = same[:, i, i]
             up = (
                 0.5 * ddf[:-1] * g[1:] * var_i[:-1]
@@ -621,10 +690,9 @@ class _Expansion:
         n_times = eps.shape[0]
         s, k, full = self.n_species, self.planes, self.model.n_planes
         correction = np.zeros((n_times, s, full))
-        correction[:, :, :k] = np.transpose(eps.reshape(n_times, k, s), (0, 2, 1)) / capacity
+        correction[:, :, :k] = _packing.vectors_species_major(eps, s) / capacity
         cov = np.zeros((n_times, s, full, s, full))
-        block = np.transpose(sigma.reshape(n_times, k, s, k, s), (0, 2, 1, 4, 3))
-        cov[:, :, :k, :, :k] = block / capacity
+        cov[:, :, :k, :, :k] = _packing.matrices_species_major(sigma, s) / capacity
         return correction, cov.reshape(n_times, s * full, s * full)
 
 
@@ -684,9 +752,9 @@ def _propagators(jac: sp.spmatrix, h: float, b0: np.ndarray, b1: np.ndarray):
     ``Phi0 v`` and ``Phi1 v`` double by matrix-vector products through the stored ``E(s)``.
     Every term decays, so long stiff steps are as stable as the exponential itself.
     """
-    band = _Banded(jac)
+    band = jac if isinstance(jac, _Banded) else _Banded.from_sparse(jac)
     n = band.n
-    norm = _gershgorin(jac) * h
+    norm = band.column_norm() * h
     m = int(np.ceil(np.log2(norm / _TAYLOR_NORM))) if norm > _TAYLOR_NORM else 0
     s = h / 2.0**m
     order = _taylor_order(norm / 2.0**m)
@@ -724,21 +792,38 @@ class _Banded:
     """A banded matrix as its diagonals: ``band[width + o, i] = A[i, i + o]`` (0 outside the
     matrix), for the ``O(width n^2)`` products of :mod:`kinetic._kernels.linear_noise`."""
 
-    def __init__(self, mat: sp.spmatrix):
+    def __init__(self, band: np.ndarray, width: int):
+        self.band, self.width, self.n = band, int(width), band.shape[1]
+
+    @classmethod
+    def from_sparse(cls, mat: sp.spmatrix) -> _Banded:
         mat = sp.csc_matrix(mat)
-        self.n = mat.shape[0]
         rows = mat.indices
         cols = np.repeat(np.arange(mat.shape[1]), np.diff(mat.indptr))
         offsets = cols - rows
-        self.width = int(np.max(np.abs(offsets))) if rows.size else 0
-        self.band = np.zeros((2 * self.width + 1, self.n))
-        np.add.at(self.band, (self.width + offsets, rows), mat.data)
+        width = int(np.max(np.abs(offsets))) if rows.size else 0
+        band = np.zeros((2 * width + 1, mat.shape[0]))
+        np.add.at(band, (width + offsets, rows), mat.data)
+        return cls(band, width)
+
+    def column_norm(self) -> float:
+        """``max_j sum_i |A_ij|``, a bound on the spectral radius (each column summed with
+        its rows in increasing order)."""
+        w, n = self.width, self.n
+        sums = np.zeros(n)
+        for o in range(w, -w - 1, -1):  # row j - o of column j: rows increasing
+            row = np.abs(self.band[w + o])
+            if o >= 0:
+                sums[o:] += row[: n - o]
+            else:
+                sums[: n + o] += row[-o:]
+        return float(np.max(sums)) if n else 0.0
 
 
 def _flush(a: np.ndarray) -> np.ndarray:
-    """Zero the entries below 1e-250 in magnitude: subnormal numbers make matrix products
-    orders of magnitude slower, and entries this small carry nothing here."""
-    a[np.abs(a) < 1e-250] = 0.0
+    """Zero the entries below 1e-250 in magnitude (in place): subnormal numbers make matrix
+    products orders of magnitude slower, and entries this small carry nothing here."""
+    _taylor.flush(a)
     return a
 
 
