@@ -95,7 +95,7 @@ class Model:
     species: tuple[Species, ...]
     kind: str
     parameters: Mapping = field(default_factory=dict)
-    _entropy: Callable | None = field(default=None, repr=False)
+    _entropy: Callable | None = field(default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         _validate.integer("n_planes", self.n_planes, minimum=2)
@@ -115,6 +115,21 @@ class Model:
             _check_species(sp_, label="" if len(species) == 1 else f" of species {sp_.name!r}")
         if len(species) > 1:
             _check_several_species(species)
+
+    def __getstate__(self) -> dict:
+        """Pickle (Dask, checkpoints, a Trajectory's ``model``): ``parameters`` as a plain
+        dict and without the cached entropy, rebuilt on first use.  A general model pickles
+        when its user functions do (module-level functions do; lambdas and closures need a
+        pickler such as cloudpickle)."""
+        state = dict(self.__dict__)
+        state["parameters"] = dict(self.parameters)
+        state["_entropy"] = None
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        state = dict(state)
+        state["parameters"] = MappingProxyType(dict(state.get("parameters", {})))
+        self.__dict__.update(state)
 
     # ---------------------------------------------------------------- constructors
     @classmethod
