@@ -186,7 +186,7 @@ def run(ctx: RunContext) -> None:
                 "time": np.tile(times, per_batch),
                 "bulk_density": bulk.ravel(),
             })  # fmt: skip
-            record = {"events": kmc.stats["events"], "wall_time": kmc.stats["wall_time"],
+            record = {"events": kmc.stats.events, "wall_time": kmc.stats.wall_time,
                       "capacity": kmc_cfg.capacity, "replicas": per_batch}  # fmt: skip
             return {part: frame}, record
 

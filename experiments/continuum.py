@@ -219,4 +219,4 @@ def run(ctx: RunContext) -> None:
     ctx.write_csv("profiles.csv", pd.concat(profiles, ignore_index=True))
     ctx.write_csv("free_energy.csv", pd.concat(energies, ignore_index=True))
     ctx.write_csv("convergence.csv", convergence)
-    ctx.info["pde_mass_error"] = float(pde.stats["mass_error"])
+    ctx.info["pde_mass_error"] = float(pde.stats.mass_error)

@@ -120,7 +120,7 @@ def run(ctx: RunContext) -> None:
             frame = kmc.to_frame().rename(columns={"density": "mean"})
             frame.insert(3, "capacity", capacity)
             frame["std"] = _tidy(kmc.replicas.std(axis=0, ddof=1))
-            record = {"events": kmc.stats["events"], "wall_time": kmc.stats["wall_time"],
+            record = {"events": kmc.stats.events, "wall_time": kmc.stats.wall_time,
                       "capacity": capacity, "replicas": replicas}  # fmt: skip
             return {part: frame}, record
 
@@ -215,7 +215,7 @@ def _fluctuations(ctx: RunContext, model, rho0, table: FluctuationsTable, algori
                     "kmc": capacity * values.sum(axis=0) / (len(values) - 1),
                     "kmc_se": capacity * standard_error(values),
                 }))  # fmt: skip
-            record = {"events": kmc.stats["events"], "wall_time": kmc.stats["wall_time"]}
+            record = {"events": kmc.stats.events, "wall_time": kmc.stats.wall_time}
             return {part: pd.concat(frames, ignore_index=True)}, record
 
         frame = ctx.task(task, sample)[part]

@@ -162,7 +162,7 @@ def run(ctx: RunContext) -> None:
                 task, model, counts, kmc_times, capacity=capacity, replicas=replicas,
                 algorithm=kmc_cfg.algorithm,
             )  # fmt: skip
-            record = {"events": kmc.stats["events"], "wall_time": kmc.stats["wall_time"],
+            record = {"events": kmc.stats.events, "wall_time": kmc.stats.wall_time,
                       "capacity": capacity, "replicas": replicas, "status": kmc.status}  # fmt: skip
             return {part: _kmc_free_energy(model, kmc.times, kmc.replicas, capacity)}, record
 

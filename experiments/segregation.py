@@ -276,7 +276,7 @@ def _kmc_ensemble(ctx: RunContext, model: Model, counts: np.ndarray, times: np.n
                     "rho_big": final[:, 1].ravel(),
                 }),
             }  # fmt: skip
-            record = {"events": kmc.stats["events"], "wall_time": kmc.stats["wall_time"],
+            record = {"events": kmc.stats.events, "wall_time": kmc.stats.wall_time,
                       "capacity": capacity, "replicas": int(size),
                       "status": kmc.status}  # fmt: skip
             return frames, record

@@ -38,6 +38,7 @@ from .observables import (
 )
 from .protocol import Protocol
 from .scaling_error import ScalingErrorWarning, estimate_scaling_error
+from .solver_stats import ContinuumStats, KMCStats, MasterStats, SolverStats
 from .storage import Run, load, load_model, open_run, save
 from .theory.exact_law import StationaryLaw, stationary_law
 from .theory.linear_noise import LinearNoise, linear_noise, linear_noise_stationary
@@ -49,16 +50,20 @@ __all__ = [
     "BondScaling",
     "Cancelled",
     "ColumnTooShortWarning",
+    "ContinuumStats",
     "FractionalGrainsWarning",
     "FrustratedMobility",
     "Identity",
     "Interrupted",
+    "KMCStats",
     "LinearNoise",
+    "MasterStats",
     "Model",
     "NegativeDensityWarning",
     "Protocol",
     "Run",
     "ScalingErrorWarning",
+    "SolverStats",
     "Species",
     "StationaryLaw",
     "Status",

@@ -72,6 +72,7 @@ from scipy.special import expit
 
 from . import _validate
 from .model import Model
+from .solver_stats import ContinuumStats
 from .trajectory import Trajectory
 
 __all__ = [
@@ -286,16 +287,16 @@ def solve_continuum(
         "scheme": "finite volume, log-mean face mobility (exponentially fitted flux), Phi = 0 "
         "at X = 0 and X = height",
     }
-    stats = {
-        "nfev": nfev,
-        "njev": njev,
-        "nlu": nlu,
-        "wall_time": _time.perf_counter() - start,
-        "mass_error": mass_error,
-        "clipped": max(0.0, below, above),
-        "clipped_below": max(0.0, below),
-        "clipped_above": max(0.0, above),
-    }
+    stats = ContinuumStats(
+        nfev=nfev,
+        njev=njev,
+        nlu=nlu,
+        wall_time=_time.perf_counter() - start,
+        mass_error=mass_error,
+        clipped=max(0.0, below, above),
+        clipped_below=max(0.0, below),
+        clipped_above=max(0.0, above),
+    )
     return Trajectory(
         obs,
         out,
@@ -305,6 +306,7 @@ def solve_continuum(
         stats=stats,
         coordinates=scheme.centres.copy(),
         status_code=code,
+        model=model,
     )
 
 
@@ -354,10 +356,11 @@ def continuum_on_planes(pde: Trajectory, model: Model) -> Trajectory:
     def functions(described: dict) -> dict:
         return {k: v for k, v in described.items() if k not in ("n_planes", "x")}
 
-    if functions(model.describe()) != functions(meta["model"]):
+    solved = pde.model.describe() if pde.model is not None else meta["model"]
+    if functions(model.describe()) != functions(solved):
         raise ValueError(
             f"model must have the PDE's f and g: it is {functions(model.describe())}, the PDE's "
-            f"{functions(meta['model'])}"
+            f"{functions(solved)}"
         )
     if n_planes > pde.n_planes:
         raise ValueError(
@@ -394,10 +397,11 @@ def continuum_on_planes(pde: Trajectory, model: Model) -> Trajectory:
         model.species_names,
         pde.status,
         metadata,
-        stats=dict(pde.stats),
+        stats=pde.stats,
         coordinates=planes,
         status_code=pde.status_code,
         observed=pde.observed,
+        model=model,
     )
 
 

@@ -49,7 +49,8 @@ from .model import Model
 from .protocol import Protocol
 from .rates import rate_tables
 from .scaling_error import scaling_error_stats, warn_if_over
-from .trajectory import Trajectory
+from .solver_stats import KMCStats
+from .trajectory import Status, Trajectory
 from .whole_grains import (
     FractionalGrainsWarning,
     check_whole_grains,
@@ -188,33 +189,81 @@ def simulate_kmc(
     -------
     Trajectory
         ``density`` the ensemble mean, ``sem`` its standard error (NaN for one replica),
-        ``replicas`` per-replica densities (counts / capacity), ``stats`` with ``events``
-        (executed, over every session of a checkpointed run), ``attempts`` (rejection),
-        ``session_events`` (executed in this call), ``wall_time`` (this call),
-        ``wall_time_total`` (every session of a checkpointed run),
-        ``events_per_second`` (this call's: ``session_events / wall_time``) and
-        ``replicas_observed`` (how many leading times each replica reached).  With
-        acceleration ``stats`` also holds, per observation time, ``bond_factors`` (median
-        over replicas of each bond's factor, shape (n_times, n_planes - 1)),
-        ``scaling_min`` (smallest factor of any replica), ``scaling_median`` (median over
-        replicas of each replica's median factor) and ``scaled_bonds`` (mean number of
-        bonds with a factor < 1), and over the run ``stages`` and ``guard_trips`` (summed
-        over replicas); ``metadata["acceleration"]`` holds the settings.  Accelerated runs
-        also carry the estimate of their scaling error (:mod:`kinetic.scaling_error`, the
-        keys of :func:`kinetic.estimate_scaling_error`): ``scaling_error`` per time, the
-        largest occupied-volume difference of any plane between the master equation with
-        the run's bond factors and without, ``scaling_error_density`` and
-        ``scaling_error_<observable>`` the signed differences, ``scaling_error_margin``,
-        ``scaling_error_tolerance`` and ``scaling_error_wall_time``.  Under a budget
+        ``replicas`` per-replica densities (counts / capacity), ``stats`` a
+        :class:`kinetic.KMCStats` (every field documented there): the events executed
+        (``events`` over every session of a checkpointed run, ``session_events`` in this
+        call), ``attempts`` (rejection), ``wall_time`` (this call), ``wall_time_total``,
+        ``events_per_second``, ``workers`` and ``replicas_observed`` (how many leading times
+        each replica reached).  With acceleration it also holds the bond factors per
+        observation time (``bond_factors``, ``scaling_min``, ``scaling_median``,
+        ``scaled_bonds``), ``stages`` and ``guard_trips``, and the estimate of the run's
+        scaling error (:mod:`kinetic.scaling_error`: ``scaling_error`` per time and the
+        ``scaling_error_*`` fields); ``metadata["acceleration"]`` holds the settings.
+        ``model`` is the model simulated.  Under a budget
         every requested time keeps its row: the times not reached by every replica hold NaN
         (in ``density``, ``sem``, ``replicas``, ``tracers`` and the per-time ``stats``),
         ``observed`` counts the rows reached and ``status_code`` is
         ``Trajectory.STATUS_BUDGET``.  A replica that got further than the others holds NaN
-        there too (a common prefix of rows); ``stats["replicas_observed"]`` says how far
+        there too (a common prefix of rows); ``stats.replicas_observed`` says how far
         each got.  The same Trajectory, with ``STATUS_CANCELLED``, is the ``result`` of the
         :class:`kinetic.Cancelled` or :class:`kinetic.Interrupted` a stop on request raises.
         All replicas are in memory at once (and in the checkpoint) while they run.
     """
+    args = _check_arguments(
+        model, times, capacity=capacity, replicas=replicas, seed=seed, workers=workers,
+        algorithm=algorithm, track_grains=track_grains, protocol=protocol, cancel=cancel,
+        acceleration=acceleration,
+    )  # fmt: skip
+    counts0 = initial_counts(model, initial, args.capacity)
+    check_whole_grains(model, initial, counts0, args.capacity, strict_grains)
+    plan = _plan(model, args, counts0)
+    estimate = {}  # the scaling-error estimate, computed once the ensemble has run
+
+    def collect(outcome, stopped=None) -> Trajectory:
+        if plan.scaling is not None and not estimate:
+            estimate.update(plan.scaling_error())
+        return _collect(plan, outcome, _time.perf_counter() - start, stopped, estimate)
+
+    start = _time.perf_counter()
+    try:
+        outcome = run_ensemble(
+            plan.replica, args.replicas, args.workers, progress=progress,
+            checkpoint=None if checkpoint is None else Path(checkpoint),
+            checkpoint_interval=checkpoint_interval, max_wall_time=max_wall_time,
+            fingerprint=None if checkpoint is None else plan.fingerprint(),
+            n_chunks=len(plan.chunks), cancel=cancel,
+        )  # fmt: skip
+    except (_ensemble.Interrupted, _ensemble.Cancelled) as stopped:
+        if stopped.outcome is not None:  # what was computed travels with the exception
+            stopped.result = collect(stopped.outcome, stopped)
+        raise
+    result = collect(outcome)
+    if args.acceleration is not None:
+        warn_if_over(result.stats, args.obs, result.observed, args.acceleration, stacklevel=2)
+    return result
+
+
+@dataclass(frozen=True)
+class _Arguments:
+    """The arguments of :func:`simulate_kmc` that describe the run, checked and resolved."""
+
+    capacity: int
+    replicas: int
+    obs: np.ndarray  # the observation times
+    algorithm: str
+    workers: int  # threads actually used: at most one per replica
+    track: bool  # tracked grains (always with "rejection")
+    protocol: Protocol
+    seed: int | None  # as given (None for a SeedSequence), for the metadata
+    root: np.random.SeedSequence
+    acceleration: BondScaling | None
+
+
+def _check_arguments(
+    model, times, *, capacity, replicas, seed, workers, algorithm, track_grains, protocol,
+    cancel, acceleration,
+) -> _Arguments:  # fmt: skip
+    """Validate :func:`simulate_kmc`'s arguments (``ValueError`` naming the bad one)."""
     if not isinstance(model, Model):
         raise ValueError("model must be a kinetic.Model")
     capacity = _validate.integer("capacity", capacity, minimum=1)
@@ -227,9 +276,6 @@ def simulate_kmc(
     if cancel is not None and not callable(getattr(cancel, "is_set", None)):
         raise ValueError(f"cancel must be a threading.Event or None, got {cancel!r}")
     protocol = Protocol.resolve(protocol, model.x, model.n_species)
-    counts0 = initial_counts(model, initial, capacity)
-    check_whole_grains(model, initial, counts0, capacity, strict_grains)
-    tables = rate_tables(model, capacity)
     identity = all(isinstance(s.activity, Identity) for s in model.species)
     if algorithm == "rejection" and not identity:
         raise ValueError("algorithm 'rejection' needs the identity activity f = rho; use 'tree'")
@@ -245,133 +291,126 @@ def simulate_kmc(
         root = np.random.SeedSequence(seed)
     else:
         raise ValueError(f"seed must be an int, a numpy SeedSequence or None, got {seed!r}")
-    children = root.spawn(replicas)
-    chunks = _chunks(protocol, obs, model.n_species)
-    track = bool(track_grains) or algorithm == "rejection"
+    return _Arguments(
+        capacity=capacity,
+        replicas=replicas,
+        obs=obs,
+        algorithm=algorithm,
+        workers=min(replicas, workers or os.cpu_count() or 1),
+        track=bool(track_grains) or algorithm == "rejection",
+        protocol=protocol,
+        seed=None if isinstance(seed, np.random.SeedSequence) else seed,
+        root=root,
+        acceleration=settings,
+    )
 
-    n_workers = min(replicas, workers or os.cpu_count() or 1)
-    fingerprint = None
-    if checkpoint is not None:  # what a checkpoint must have been written for
-        fingerprint = _fingerprint(
-            model, counts0, capacity, replicas, algorithm, track, obs, protocol, root, settings,
-            tables,
+
+@dataclass(frozen=True)
+class _Plan:
+    """Everything a run needs before its replicas start: the rate tables, the chunks between
+    observation times and switches, one seed per replica, the scaling plan, the metadata."""
+
+    model: Model
+    args: _Arguments
+    counts0: np.ndarray  # (n_species, n_planes) initial counts
+    tables: object  # kinetic.rates.RateTables
+    chunks: list
+    children: list  # one SeedSequence per replica
+    scaling: ScalingPlan | None
+    metadata: dict
+
+    def replica(self, r: int) -> _Replica:
+        """Replica r at time 0 (built afresh unless a checkpoint is resumed)."""
+        a = self.args
+        return _Replica(
+            self.counts0, self.tables, a.capacity, self.chunks, a.obs.size, self.children[r],
+            a.algorithm, a.track, self.scaling,
         )  # fmt: skip
-    plan = None
+
+    def fingerprint(self) -> dict:
+        """What a checkpoint must have been written for (:func:`_fingerprint`)."""
+        a = self.args
+        return _fingerprint(
+            self.model, self.counts0, a.capacity, a.replicas, a.algorithm, a.track, a.obs,
+            a.protocol, a.root, a.acceleration, self.tables,
+        )  # fmt: skip
+
+    def scaling_error(self) -> dict:
+        """The scaling-error estimate of an accelerated run (:mod:`kinetic.scaling_error`)."""
+        a = self.args
+        rho0 = self.counts0 / a.capacity
+        return scaling_error_stats(self.model, rho0, a.obs, a.protocol, self.scaling, a.capacity)
+
+
+def _plan(model: Model, args: _Arguments, counts0: np.ndarray) -> _Plan:
+    """The plan of a run from its checked arguments and initial counts."""
+    tables = rate_tables(model, args.capacity)
+    settings, scaling = args.acceleration, None
     if settings is not None:
         reference = None
         if settings.collective:
-            reference = reference_column(
-                model, counts0 / capacity, protocol, float(obs[-1])
-            )  # fmt: skip
+            rho0 = counts0 / args.capacity
+            reference = reference_column(model, rho0, args.protocol, float(args.obs[-1]))
             if reference is None:
                 warnings.warn(
                     "acceleration: the master equation of the reference column failed, so no "
                     "bond is scaled (the run is the exact chain)",
                     RuntimeWarning,
-                    stacklevel=2,
+                    stacklevel=3,
                 )
-        plan = ScalingPlan(settings, tables, capacity, reference)
-
-    def make(r: int) -> _Replica:
-        return _Replica(
-            counts0, tables, capacity, chunks, obs.size, children[r], algorithm, track, plan
-        )
-
+        scaling = ScalingPlan(settings, tables, args.capacity, reference)
+    root = args.root
     metadata = {
         "solver": "kmc",
         "model": model.describe(),
-        "protocol": protocol.describe(),
-        "capacity": capacity,
-        "replicas": replicas,
-        "algorithm": algorithm,
-        "track_grains": track,
-        "seed": None if isinstance(seed, np.random.SeedSequence) else seed,
+        "protocol": args.protocol.describe(),
+        "capacity": args.capacity,
+        "replicas": args.replicas,
+        "algorithm": args.algorithm,
+        "track_grains": args.track,
+        "seed": args.seed,
         "seed_entropy": str(root.entropy),
         "seed_spawn_key": list(root.spawn_key),
         "initial_counts": counts0.tolist(),
         "acceleration": None if settings is None else settings.describe(),
     }
-
-    estimate = {}  # the scaling-error estimate, computed once the ensemble has run
-
-    def trajectory(outcome, stopped=None) -> Trajectory:
-        wall = _time.perf_counter() - start
-        if plan is not None and not estimate:
-            estimate.update(
-                scaling_error_stats(model, counts0 / capacity, obs, protocol, plan, capacity)
-            )
-        return _ensemble_trajectory(
-            outcome, wall, stopped, model=model, obs=obs, capacity=capacity, track=track,
-            scaled=settings is not None, workers=n_workers, metadata=metadata,
-            estimate=estimate,
-        )  # fmt: skip
-
-    start = _time.perf_counter()
-    try:
-        outcome = run_ensemble(
-            make, replicas, n_workers, progress=progress,
-            checkpoint=None if checkpoint is None else Path(checkpoint),
-            checkpoint_interval=checkpoint_interval, max_wall_time=max_wall_time,
-            fingerprint=fingerprint, n_chunks=len(chunks), cancel=cancel,
-        )  # fmt: skip
-    except (_ensemble.Interrupted, _ensemble.Cancelled) as stopped:
-        if stopped.outcome is not None:  # what was computed travels with the exception
-            stopped.result = trajectory(stopped.outcome, stopped)
-        raise
-    result = trajectory(outcome)
-    if settings is not None:
-        warn_if_over(result.stats, obs, result.observed, settings, stacklevel=2)
-    return result
+    return _Plan(
+        model=model,
+        args=args,
+        counts0=counts0,
+        tables=tables,
+        chunks=_chunks(args.protocol, args.obs, model.n_species),
+        children=root.spawn(args.replicas),
+        scaling=scaling,
+        metadata=metadata,
+    )
 
 
-def _ensemble_trajectory(
+def _collect(
+    plan: _Plan,
     outcome: _ensemble.EnsembleOutcome,
     wall: float,
     stopped: BaseException | None,
-    *,
-    model: Model,
-    obs: np.ndarray,
-    capacity: int,
-    track: bool,
-    scaled: bool,
-    workers: int,
-    metadata: dict,
-    estimate: dict | None = None,
+    estimate: dict,
 ) -> Trajectory:
     """The Trajectory of an ensemble run, finished or stopped (budget, signal, cancel): the
     rows every replica reached, NaN after them, and a status saying why it stopped."""
-    replicas = outcome.replicas
+    model, obs, capacity = plan.model, plan.args.obs, plan.args.capacity
     results = [
         outcome.finished[r]
         if r in outcome.finished
         else _partial_result(outcome.partial.get(r), obs.size, model.n_planes, model.n_species)
-        for r in range(replicas)
+        for r in range(outcome.replicas)
     ]
     reached = min(res.observed for res in results)
-    status, code = "success", Trajectory.STATUS_SUCCESS
-    if reached < obs.size:
-        t_reached = float(obs[reached - 1]) if reached else 0.0
-        if isinstance(stopped, _ensemble.Interrupted):
-            why = f"interrupted by {signal.Signals(stopped.signum).name}"
-            code = Trajectory.STATUS_CANCELLED
-        elif isinstance(stopped, _ensemble.Cancelled):
-            why, code = "cancelled", Trajectory.STATUS_CANCELLED
-        else:
-            why, code = "budget: stopped", Trajectory.STATUS_BUDGET
-        status = f"{why} after {outcome.spent:.3g} s of wall time, observed up to t = {t_reached:g}"
-
+    status, code = _status(outcome, stopped, reached, obs)
     # one row per requested time; rows not reached by every replica are NaN
     density = _unreached_nan(
         np.stack([res.counts for res in results]).astype(float) / capacity, reached
     )
     density = np.moveaxis(density, -1, -2)  # (R, T, K, S) -> (R, T, S, K)
-    mean = density.mean(axis=0)
-    sem = standard_error(density)
-    events = int(sum(res.events for res in results))
-    attempts = int(sum(res.attempts for res in results))
-    session_events = events - outcome.events_before
     tracers = None
-    if track:
+    if plan.args.track:
         msd = _unreached_nan(np.stack([res.msd for res in results]), reached)
         height = _unreached_nan(np.stack([res.height for res in results]), reached)
         tracers = {
@@ -380,31 +419,56 @@ def _ensemble_trajectory(
             "mean_height": height.mean(axis=0),
             "mean_height_sem": standard_error(height),
         }
-    stats = {
-        "events": events,
-        "attempts": attempts,
-        "session_events": session_events,
-        "wall_time": wall,
-        "wall_time_total": outcome.spent,
-        "events_per_second": session_events / wall if wall > 0 else float("nan"),
-        "workers": workers,
-        "replicas_observed": [int(res.observed) for res in results],
-    }
-    if scaled:
-        stats.update(_scaling_stats(results, reached, obs.size, model.n_planes))
-        stats.update(_reached_rows(estimate or {}, reached, obs.size))
     return Trajectory(
         obs,
-        mean,
+        density.mean(axis=0),
         model.species_names,
         status,
-        metadata,
-        sem=sem,
+        plan.metadata,
+        sem=standard_error(density),
         replicas=density,
-        stats=stats,
+        stats=_stats(plan, outcome, results, reached, wall, estimate),
         tracers=tracers,
         status_code=code,
         observed=reached,
+        model=model,
+    )
+
+
+def _status(outcome, stopped, reached: int, obs: np.ndarray) -> tuple[str, Status]:
+    """The status message and code of a run whose replicas all reached ``reached`` rows."""
+    if reached >= obs.size:
+        return "success", Status.SUCCESS
+    t_reached = float(obs[reached - 1]) if reached else 0.0
+    if isinstance(stopped, _ensemble.Interrupted):
+        why, code = f"interrupted by {signal.Signals(stopped.signum).name}", Status.CANCELLED
+    elif isinstance(stopped, _ensemble.Cancelled):
+        why, code = "cancelled", Status.CANCELLED
+    else:
+        why, code = "budget: stopped", Status.BUDGET
+    return f"{why} after {outcome.spent:.3g} s of wall time, observed up to t = {t_reached:g}", code
+
+
+def _stats(plan: _Plan, outcome, results, reached: int, wall: float, estimate: dict) -> KMCStats:
+    """The run's :class:`kinetic.KMCStats` (with acceleration, the per-time scaling summary and
+    the scaling-error estimate, NaN in the rows not reached by every replica)."""
+    events = int(sum(res.events for res in results))
+    session_events = events - outcome.events_before
+    scaling = {}
+    if plan.scaling is not None:
+        n_obs = plan.args.obs.size
+        scaling.update(_scaling_stats(results, reached, n_obs, plan.model.n_planes))
+        scaling.update(_reached_rows(estimate, reached, n_obs))
+    return KMCStats(
+        events=events,
+        attempts=int(sum(res.attempts for res in results)),
+        session_events=session_events,
+        wall_time=wall,
+        wall_time_total=outcome.spent,
+        events_per_second=session_events / wall if wall > 0 else float("nan"),
+        workers=plan.args.workers,
+        replicas_observed=[int(res.observed) for res in results],
+        **scaling,
     )
 
 

@@ -21,6 +21,7 @@ from ._kernels import master_rodas
 from .activity_mobility import FrustratedMobility, Function, Identity, UserFunction
 from .model import Model
 from .protocol import Protocol
+from .solver_stats import MasterStats
 from .trajectory import Trajectory
 
 __all__ = ["ColumnTooShortWarning", "NegativeDensityWarning", "solve_master"]
@@ -248,16 +249,17 @@ def solve_master(
         "atol": atol,
         "method": method,
     }
-    stats = {
+    stats = MasterStats(
         **counts,
-        "wall_time": _time.perf_counter() - start,
-        "mass_error": mass_error,
-        "clipped": clipped,
-        "method": method,
-    }
-    return Trajectory(
-        obs, out, model.species_names, status, metadata, stats=stats, status_code=code
+        wall_time=_time.perf_counter() - start,
+        mass_error=mass_error,
+        clipped=clipped,
+        method=method,
     )
+    return Trajectory(
+        obs, out, model.species_names, status, metadata, stats=stats, status_code=code,
+        model=model,
+    )  # fmt: skip
 
 
 #: "auto": the largest column (planes) for which RODAS4 is chosen, by number of species

@@ -114,7 +114,11 @@ def check_trajectory(model: Model, traj: Trajectory) -> None:
             f"trajectory species {tuple(traj.species)} differ from the model's "
             f"{model.species_names}"
         )
-    recorded = traj.metadata.get("model") if isinstance(traj.metadata, Mapping) else None
+    own = getattr(traj, "model", None)  # the Trajectory's model, else the file's description
+    if own is not None:
+        recorded = own.describe()
+    else:
+        recorded = traj.metadata.get("model") if isinstance(traj.metadata, Mapping) else None
     if isinstance(recorded, Mapping):
         described = model.describe()
         differ = sorted(

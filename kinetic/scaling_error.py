@@ -58,6 +58,7 @@ from .model import Model
 from .observables import bulk_density, centre_of_mass, energy, lowest_planes_density
 from .protocol import Protocol
 from .rates import rate_tables
+from .solver_stats import KMCStats
 
 __all__ = ["ScalingErrorWarning", "estimate_scaling_error"]
 
@@ -327,11 +328,11 @@ def scaling_error_stats(model, rho0, obs, protocol, plan: ScalingPlan, capacity:
     }
 
 
-def warn_if_over(stats: dict, times: np.ndarray, reached: int, settings: BondScaling,
+def warn_if_over(stats: KMCStats, times: np.ndarray, reached: int, settings: BondScaling,
                  stacklevel: int = 2) -> None:  # fmt: skip
     """The :class:`ScalingErrorWarning` of a run whose estimate, at the times every replica
     reached, exceeds the tolerance or could not be computed."""
-    error = np.asarray(stats["scaling_error"][:reached], dtype=float)
+    error = np.asarray(stats.scaling_error[:reached], dtype=float)
     if reached and np.isnan(error).all():
         warnings.warn(
             "acceleration: the scaling error could not be estimated (the master equation "
@@ -345,7 +346,7 @@ def warn_if_over(stats: dict, times: np.ndarray, reached: int, settings: BondSca
         return
     shown = ", ".join(f"{t:.3g}" for t in times[over[:6]]) + (", ..." if over.size > 6 else "")
     worst = int(over[np.argmax(error[over])])
-    margin = stats["scaling_error_margin"]
+    margin = stats.scaling_error_margin
     if np.isfinite(margin):
         advice = f"margin = {margin:g} (BondScaling(margin=...)) meets it"
     else:
@@ -353,7 +354,7 @@ def warn_if_over(stats: dict, times: np.ndarray, reached: int, settings: BondSca
             f"no margin up to {settings.margin * 2.0**MARGIN_DOUBLINGS:g} meets it; raise "
             "collective_margin or run the exact chain"
         )
-    trips = int(stats.get("guard_trips", 0))
+    trips = int(stats.guard_trips or 0)
     if trips:
         advice += (
             f"; the guard restarted the clock {trips} time(s), which the estimate does not follow"

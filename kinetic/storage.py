@@ -109,7 +109,8 @@ def load_model(
     Parameters
     ----------
     source : path, Trajectory or mapping
-        A file of :func:`save` holding a Trajectory, a Trajectory, or ``metadata["model"]``.
+        A file of :func:`save` holding a Trajectory, a Trajectory (its
+        :attr:`~kinetic.Trajectory.model` when it holds one), or ``metadata["model"]``.
     functions : mapping, optional
         A general model's user functions, which files record by name and digest only:
         ``{"f": f, "g": g}`` (with ``"df"``, ``"dg"``, ``"log_f"``, ``"log_g"`` where the
@@ -121,6 +122,8 @@ def load_model(
     if isinstance(source, str | Path):
         source = load(source)
     if isinstance(source, Trajectory):
+        if source.model is not None and functions is None:
+            return source.model  # the model it holds (built in, or computed in this process)
         described = source.metadata.get("model") if isinstance(source.metadata, Mapping) else None
         if described is None:
             raise ValueError("source: the result records no model (metadata['model'])")

@@ -12,6 +12,7 @@ import pandas as pd
 
 from . import lyapunov, observables
 from .model import Model
+from .solver_stats import from_record
 
 if TYPE_CHECKING:
     import xarray as xr
@@ -79,7 +80,10 @@ class Trajectory:
     replicas : ndarray or None
         Per-replica densities, shape (n_replicas, n_times, n_species, n_planes).
     stats : mapping
-        Solver statistics (function evaluations, events, wall time, ...).
+        Solver statistics: a :class:`kinetic.KMCStats`, :class:`kinetic.MasterStats` or
+        :class:`kinetic.ContinuumStats` (fields documented there, read as attributes or as
+        keys, ``stats.events`` or ``stats["events"]``); any mapping for a hand-made
+        trajectory (a plain mapping of a solver's keys becomes its type).
     tracers : mapping or None
         Tracer observables of tracked grains (KMC with ``track_grains``): arrays of shape
         (n_times, n_species) named ``msd``, ``mean_height`` and their ``*_sem``.
@@ -99,6 +103,12 @@ class Trajectory:
         stop (the rows after them hold NaN).  Stored: the KMC records the rows every replica
         reached; left out (the deterministic solvers, a hand-made trajectory) it is counted
         once from the leading rows that hold no NaN.
+    model : Model or None
+        The model the trajectory was computed with (every solver sets it; it pickles with the
+        trajectory).  Left out, it is rebuilt from ``metadata["model"]`` when that describes
+        a monodisperse or bidisperse model (a loaded file, a hand-made trajectory); a general
+        model's user functions are recorded by name only, so such a trajectory loaded from a
+        file has ``model = None`` (:func:`kinetic.load_model` rebuilds it with the functions).
     """
 
     STATUS_SUCCESS = Status.SUCCESS
@@ -118,8 +128,14 @@ class Trajectory:
     coordinates: np.ndarray | None = None
     status_code: Status | int | None = None
     observed: int | None = None
+    model: Model | None = None
 
     def __post_init__(self) -> None:
+        if self.model is None:
+            object.__setattr__(self, "model", _model_from_metadata(self.metadata))
+        elif not isinstance(self.model, Model):
+            raise ValueError(f"model must be a kinetic.Model or None, got {self.model!r}")
+        object.__setattr__(self, "stats", from_record(self._solver(), self.stats))
         if self.status_code is None:  # a hand-made trajectory: inferred from the message
             ok = self.status in (None, "success")
             object.__setattr__(self, "status_code", Status.SUCCESS if ok else Status.FAILED)
@@ -189,6 +205,12 @@ class Trajectory:
             self.__dict__["status_code"] = Status(state["status_code"])
         if "observed" not in state:
             self.__dict__["observed"] = self._leading_finite_rows()
+        if "model" not in state:  # pickled before the trajectory held its model
+            self.__dict__["model"] = _model_from_metadata(self.metadata)
+        self.__dict__["stats"] = from_record(self._solver(), self.stats)
+
+    def _solver(self) -> object:
+        return self.metadata.get("solver") if isinstance(self.metadata, Mapping) else None
 
     def _leading_finite_rows(self) -> int:
         """The leading rows of ``density`` that hold no NaN (all of them on success)."""
@@ -277,9 +299,9 @@ class Trajectory:
         ----------
         model : Model, optional
             The model the trajectory was computed with (x may differ: the free energy is that
-            of ``model``'s x).  Default: rebuilt from ``metadata["model"]`` (monodisperse and
-            bidisperse models; a general model's f and g are not stored, so pass it).  A model
-            whose species, number of planes or parameters other than x differ raises
+            of ``model``'s x).  Default: :attr:`model` (``None`` only for a general model
+            loaded from a file, whose f and g are not stored: pass it).  A model whose
+            species, number of planes or parameters other than x differ raises
             ``ValueError``.
         lowest : int
             Number of planes averaged by ``lowest_planes_density`` (1 <= lowest <= n_planes).
@@ -310,7 +332,12 @@ class Trajectory:
             Rows after an early stop (``status`` not ``"success"``) hold NaN.
         """
         if model is None:
-            model = _model_from_metadata(self.metadata)
+            model = self.model
+        if model is None:
+            raise ValueError(
+                "model: pass the model the trajectory was computed with (it holds none: "
+                f"{_described(self.metadata)})"
+            )
         observables.check_trajectory(model, self)
         per_replica = replicas and self.replicas is not None
         density = np.asarray(self.replicas if per_replica else self.density, dtype=float)
@@ -342,13 +369,22 @@ class Trajectory:
         return pd.DataFrame(frame)
 
 
-def _model_from_metadata(metadata: Mapping) -> Model:
-    """The monodisperse or bidisperse model that ``metadata["model"]`` describes."""
+def _model_from_metadata(metadata: Mapping) -> Model | None:
+    """The monodisperse or bidisperse model that ``metadata["model"]`` describes, or None
+    (no description, or one of a model whose functions it does not hold)."""
     described = metadata.get("model") if isinstance(metadata, Mapping) else None
     kind = described.get("kind") if isinstance(described, Mapping) else None
     if kind in ("monodisperse", "bidisperse"):
-        return Model.from_description(described)
-    raise ValueError(
-        "model: pass the model the trajectory was computed with (its metadata describes "
-        f"{'no model' if kind is None else f'a {kind} model, which it cannot rebuild'})"
-    )
+        try:
+            return Model.from_description(described)
+        except ValueError:  # a hand-made description that is not a model's
+            return None
+    return None
+
+
+def _described(metadata: Mapping) -> str:
+    described = metadata.get("model") if isinstance(metadata, Mapping) else None
+    kind = described.get("kind") if isinstance(described, Mapping) else None
+    if kind is None:
+        return "its metadata describes no model"
+    return f"its metadata describes a {kind} model, which it cannot rebuild"

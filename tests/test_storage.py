@@ -67,7 +67,21 @@ def assert_identical(a, b, where="result"):
 def assert_same_result(a, b):
     assert type(a) is type(b)
     for name in a.__dataclass_fields__:
-        assert_identical(getattr(a, name), getattr(b, name), name)
+        if name == "model":
+            assert_same_model(a.model, b.model)
+        else:
+            if name == "stats":  # a solver's typed statistics come back as that type
+                assert type(b.stats) is type(a.stats), (type(a.stats), type(b.stats))
+            assert_identical(getattr(a, name), getattr(b, name), name)
+
+
+def assert_same_model(a, b):
+    """A Model compares by identity: the same description, or None for a general model read
+    back from a file (its user functions are recorded by name; load_model rebuilds it)."""
+    if a is None or a.kind == "general":
+        assert b is None, b
+    else:
+        assert type(b) is Model and b.describe() == a.describe(), b
 
 
 @pytest.fixture(scope="module")

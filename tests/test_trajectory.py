@@ -117,7 +117,13 @@ def test_free_energy_is_nan_where_x_is_zero():
 
 def test_a_general_model_must_be_passed():
     model = general_model(12)
-    traj = _master(model, loose(12, 4, 0.4), [1.0, 1e4])
+    computed = _master(model, loose(12, 4, 0.4), [1.0, 1e4])
+    assert computed.model is model  # the solver's trajectory holds its model: nothing to pass
+    np.testing.assert_array_equal(
+        computed.observables()["free_energy"], kinetic.free_energy(model, computed.density)
+    )
+    traj = Trajectory.from_xarray(computed.to_xarray())  # a file records f and g by name only
+    assert traj.model is None
     with pytest.raises(ValueError, match=r"^model: pass the model .* a general model"):
         traj.observables()
     frame = traj.observables(model)

@@ -35,6 +35,7 @@ from .._atomic import atomic_write_bytes, atomic_write_text
 from .._identity import changes
 from .._kernels import SOURCE_DIGEST
 from .._version import __version__
+from ..solver_stats import KMCStats
 
 __all__ = [
     "RunContext",
@@ -121,43 +122,41 @@ def _cpu_model() -> str:
 def kmc_record(run) -> dict:
     """What ``meta.json`` keeps of a KMC run: how far it got, the events it executed, its
     status and, with acceleration, the settings and the scaling it used at its last time."""
-    stats = run.stats
+    stats: KMCStats = run.stats
     reached = run.observed
     record = {
         "time_reached": float(run.times[reached - 1]) if reached else 0.0,
         "status": run.status,
-        "events": int(stats["events"]),
-        "wall_time": float(stats.get("wall_time_total", stats["wall_time"])),
+        "events": int(stats.events),
+        "wall_time": float(stats.wall_time_total),
         "acceleration": run.metadata.get("acceleration"),
     }
     if record["acceleration"] is not None:
         last = reached - 1 if reached else None
         record.update(
-            stages=int(stats["stages"]),
-            guard_trips=int(stats["guard_trips"]),
-            final_scaling_min=None if last is None else float(stats["scaling_min"][last]),
-            final_scaling_median=None if last is None else float(stats["scaling_median"][last]),
-            final_scaled_bonds=None if last is None else float(stats["scaled_bonds"][last]),
+            stages=int(stats.stages),
+            guard_trips=int(stats.guard_trips),
+            final_scaling_min=None if last is None else float(stats.scaling_min[last]),
+            final_scaling_median=None if last is None else float(stats.scaling_median[last]),
+            final_scaled_bonds=None if last is None else float(stats.scaled_bonds[last]),
             **_scaling_error_record(stats, run.times, reached),
         )
     return record
 
 
-def _scaling_error_record(stats: Mapping, times: np.ndarray, reached: int) -> dict:
+def _scaling_error_record(stats: KMCStats, times: np.ndarray, reached: int) -> dict:
     """The scaling-error estimate (:mod:`kinetic.scaling_error`) at the times reached:
     per time, its largest value and where, the tolerance and the margin that meets it (None
     where not finite: not estimated, or no margin tried meets it)."""
-    if "scaling_error" not in stats:  # a result of an older version
-        return {}
-    error = np.asarray(stats["scaling_error"][:reached], dtype=float)
+    error = np.asarray(stats.scaling_error[:reached], dtype=float)
     known = np.isfinite(error)
     worst = int(np.argmax(np.where(known, error, -1.0))) if known.any() else None
-    margin = float(stats["scaling_error_margin"])
+    margin = float(stats.scaling_error_margin)
     return {
         "scaling_error": [float(v) if np.isfinite(v) else None for v in error],
         "scaling_error_max": None if worst is None else float(error[worst]),
         "scaling_error_max_time": None if worst is None else float(times[worst]),
-        "scaling_error_tolerance": float(stats["scaling_error_tolerance"]),
+        "scaling_error_tolerance": float(stats.scaling_error_tolerance),
         "scaling_error_margin": margin if math.isfinite(margin) else None,
     }
 
