@@ -30,6 +30,7 @@ nitpick_ignore = [
     ("py:class", "xarray.Dataset"),
     ("py:class", "xr.Dataset"),
     ("py:class", "enum.IntEnum"),
+    ("py:class", "collections.abc.Mapping"),
 ]
 extensions = [
     "myst_parser",

@@ -4,7 +4,9 @@
 :class:`~kinetic.LinearNoise` or a :class:`~kinetic.StationaryLaw` into a Dataset with named
 dimensions, coordinates, data variables (each with ``attrs["units"]`` and ``long_name``) and
 attributes; :func:`from_xarray` rebuilds the result from it exactly (the arrays with their
-dtypes and NaN rows, the status, the metadata, the statistics).  :func:`kinetic.save` writes
+dtypes and NaN rows, the status, the metadata, the statistics as the solver's type, e.g.
+:class:`~kinetic.KMCStats`; the model from its description where no user function is
+needed).  :func:`kinetic.save` writes
 such a Dataset to netCDF-4 and :func:`kinetic.load` reads it back.
 
 Trajectory layout

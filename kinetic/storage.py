@@ -74,8 +74,10 @@ def write_dataset(dataset: xr.Dataset, path: str | Path) -> Path:
 def load(path: str | Path) -> Trajectory | LinearNoise | StationaryLaw:
     """The result :func:`save` wrote to ``path``, bit for bit.
 
-    The model is recorded by its description (``metadata["model"]``): rebuild it with
-    :func:`load_model` (a general model's user functions must then be passed again).
+    The model is recorded by its description (``metadata["model"]``): a loaded Trajectory's
+    :attr:`~kinetic.Trajectory.model` is rebuilt from it for the built-in models, and is
+    ``None`` for a general model, whose user functions :func:`load_model` needs again.  Its
+    ``stats`` are the solver's type again (:class:`kinetic.KMCStats`, ...).
 
     Raises
     ------
