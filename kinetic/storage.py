@@ -74,8 +74,10 @@ def write_dataset(dataset: xr.Dataset, path: str | Path) -> Path:
 def load(path: str | Path) -> Trajectory | LinearNoise | StationaryLaw:
     """The result :func:`save` wrote to ``path``, bit for bit.
 
-    The model is recorded by its description (``metadata["model"]``): rebuild it with
-    :func:`load_model` (a general model's user functions must then be passed again).
+    The model is recorded by its description (``metadata["model"]``): a loaded Trajectory's
+    :attr:`~kinetic.Trajectory.model` is rebuilt from it for the built-in models, and is
+    ``None`` for a general model, whose user functions :func:`load_model` needs again.  Its
+    ``stats`` are the solver's type again (:class:`kinetic.KMCStats`, ...).
 
     Raises
     ------
@@ -109,7 +111,8 @@ def load_model(
     Parameters
     ----------
     source : path, Trajectory or mapping
-        A file of :func:`save` holding a Trajectory, a Trajectory, or ``metadata["model"]``.
+        A file of :func:`save` holding a Trajectory, a Trajectory (its
+        :attr:`~kinetic.Trajectory.model` when it holds one), or ``metadata["model"]``.
     functions : mapping, optional
         A general model's user functions, which files record by name and digest only:
         ``{"f": f, "g": g}`` (with ``"df"``, ``"dg"``, ``"log_f"``, ``"log_g"`` where the
@@ -121,6 +124,8 @@ def load_model(
     if isinstance(source, str | Path):
         source = load(source)
     if isinstance(source, Trajectory):
+        if source.model is not None and functions is None:
+            return source.model  # the model it holds (built in, or computed in this process)
         described = source.metadata.get("model") if isinstance(source.metadata, Mapping) else None
         if described is None:
             raise ValueError("source: the result records no model (metadata['model'])")
