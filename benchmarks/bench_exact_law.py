@@ -8,7 +8,7 @@ planes, L = 1000 sites, N = 1e4 grains (K N L = 1e9) at x = 0.5 and x = 1, and N
 median wall time of ``--repeats`` runs in one process (one core; the kernel compiles, or
 loads from Numba's cache, before the timings).
 
-    python benchmarks/bench_exact_law.py [--repeats 5]
+    python benchmarks/bench_exact_law.py [--repeats 5] [--markdown]
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ import platform
 import time
 
 import numpy as np
+from _table import print_table
 
 import kinetic
 
@@ -38,6 +39,7 @@ def wall_time(model: kinetic.Model, grains: int, capacity: int, ensemble: str) -
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5, help="runs per case (default 5)")
+    parser.add_argument("--markdown", action="store_true", help="print a markdown table")
     args = parser.parse_args()
     load = os.getloadavg()[0]
     print(f"# machine: {platform.machine()}, {os.cpu_count()} cpu(s), load {load:.1f}; one core")
@@ -45,17 +47,19 @@ def main() -> None:
     warm = kinetic.Model.monodisperse(5, 0.5)
     for ensemble in ("canonical", "grand"):
         kinetic.stationary_law(warm, 10, 10, ensemble=ensemble)
-    print(f"{'K':>5} {'L':>6} {'N':>7} {'x':>4} {'K N L':>8} {'canonical':>10} {'grand':>8}")
+    rows = []
     for n_planes, capacity, grains, x in CASES:
         model = kinetic.Model.monodisperse(n_planes, x, alpha=1.0)
         times = {"canonical": [], "grand": []}
         for r in range(args.repeats):  # alternate the two, order reversed every repeat
             for ensemble in ("canonical", "grand") if r % 2 == 0 else ("grand", "canonical"):
                 times[ensemble].append(wall_time(model, grains, capacity, ensemble))
-        print(
-            f"{n_planes:>5} {capacity:>6} {grains:>7} {x:>4} {n_planes * grains * capacity:>8.0e}"
-            f" {np.median(times['canonical']):>10.3f} {np.median(times['grand']):>8.4f}"
-        )
+        rows.append([
+            n_planes, capacity, grains, x, f"{n_planes * grains * capacity:.0e}",
+            f"{np.median(times['canonical']):.3f}", f"{np.median(times['grand']):.4f}",
+        ])  # fmt: skip
+    header = ("K", "L", "N", "x", "K N L", "canonical (s)", "grand (s)")
+    print_table(header, rows, args.markdown)
 
 
 if __name__ == "__main__":

@@ -12,6 +12,7 @@ per second.
 
     python benchmarks/bench_kmc.py            # full table (a few minutes)
     python benchmarks/bench_kmc.py --quick    # K = 100 and 1e4 only, fewer repeats
+    python benchmarks/bench_kmc.py --quick --markdown   # the table as markdown (the docs page)
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import platform
 import time
 
 import numpy as np
+from _table import print_table
 
 import kinetic
 from kinetic.rates import rate_tables
@@ -117,20 +119,21 @@ def call_overhead(repeats: int, n_times: int = 20_000) -> tuple[float, float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer sizes and repeats")
+    parser.add_argument("--repeats", type=int, default=None, help="runs per figure (3 / 5)")
+    parser.add_argument("--markdown", action="store_true", help="print a markdown table")
     args = parser.parse_args()
     sizes = (100, 10_000) if args.quick else (10, 100, 1_000, 10_000)
-    repeats = 3 if args.quick else 5
+    repeats = args.repeats or (3 if args.quick else 5)
     print(
         f"# machine: {platform.machine()}, {platform.processor() or 'cpu'}, "
         f"python {platform.python_version()}, numba kernels (cache)"
     )
     print(f"# L = {CAPACITY}, ~{TARGET_EVENTS:.0e} events per run, median of {repeats} runs")
     header = (
-        f"{'K':>6} {'model':>11} {'density':>7} {'1 worker':>11} {'tracked':>11} "
-        f"{'track cost':>10} {'2 workers':>11} {'speed-up':>8} {'numpy':>9} {'x numpy':>8} "
-        f"{'composition':>11} {'c/tree':>6}"
-    )
-    print(header)
+        "K", "model", "density", "1 worker", "tracked", "track cost", "2 workers", "speed-up",
+        "numpy", "x numpy", "composition", "c/tree",
+    )  # fmt: skip
+    rows = []
     # compile once outside the timings
     warm = kinetic.Model.monodisperse(10, 0.5)
     kinetic.simulate_kmc(warm, initial_state(warm, 0.5), [0.1], capacity=10, track_grains=True)
@@ -160,13 +163,15 @@ def main() -> None:
                     model, rho, track=False, workers=2, replicas=2, repeats=repeats
                 )
                 reference = numpy_gillespie(model, rho, 2000 if n_planes <= 1000 else 300)
-                print(
-                    f"{n_planes:>6} {kind:>11} {density:>7.1f} {one:>11.3e} {tracked:>11.3e} "
-                    f"{1 - tracked / one:>10.0%} {parallel:>11.3e} {parallel / serial:>8.2f} "
-                    f"{reference:>9.2e} {one / reference:>8.0f} {composition:>11.3e} "
-                    f"{composition / one:>6.2f}",
-                    flush=True,
-                )
+                rows.append([
+                    n_planes, kind, f"{density:.1f}", f"{one:.3e}", f"{tracked:.3e}",
+                    f"{1 - tracked / one:.0%}", f"{parallel:.3e}", f"{parallel / serial:.2f}",
+                    f"{reference:.2e}", f"{one / reference:.0f}", f"{composition:.3e}",
+                    f"{composition / one:.2f}",
+                ])  # fmt: skip
+                if not args.markdown:
+                    print(f"# done: K = {n_planes}, {kind}, density {density}", flush=True)
+    print_table(header, rows, args.markdown)
     calls, events = call_overhead(repeats)
     print(
         f"# kernel-call overhead (K = 10, L = 20, 20000 observation times): "

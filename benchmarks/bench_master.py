@@ -44,6 +44,7 @@ import time
 import warnings
 
 import numpy as np
+from _table import print_table
 from scipy.integrate import solve_ivp
 
 import kinetic
@@ -184,24 +185,26 @@ def main() -> None:
     parser.add_argument("--json", default=None, help="write every row and sample here")
     parser.add_argument("--scenario", choices=[*SCENARIOS, "all"], default="all")
     parser.add_argument("--model", choices=[*SIZES, "all"], default="all")
+    parser.add_argument("--markdown", action="store_true", help="print one markdown table")
     args = parser.parse_args()
     repeats = args.repeats or (1 if args.quick else 3)
     sizes = QUICK_SIZES if args.quick else SIZES
     scenarios = list(SCENARIOS) if args.scenario == "all" else [args.scenario]
     kinds = list(SIZES) if args.model == "all" else [args.model]
 
-    print(machine())
-    print(f"rtol = {RTOL:g}, atol = {ATOL:g}; {N_OUTPUTS} outputs; medians of {repeats} runs")
+    print(f"# {machine()}")
+    print(f"# rtol = {RTOL:g}, atol = {ATOL:g}; {N_OUTPUTS} outputs; medians of {repeats} runs")
     for kind in ("mono", "bidisperse"):  # compile / load the numba cache outside the timings
         run_master(*problem(kind, 5, 0.5), np.array([1.0]), "rodas4")
     header = (
         f"{'scenario':<9}{'model':<11}{'K':>6}{'method':>8}{'median [s]':>12}{'n':>3}"
         f"{'steps':>8}{'nfev':>9}{'max |err|':>11}{'vs best':>9}"
     )
-    print()
-    print(header)
-    print("-" * len(header))
-    every = []
+    if not args.markdown:
+        print()
+        print(header)
+        print("-" * len(header))
+    every, table = [], []
     start = time.perf_counter()
     for scenario in scenarios:
         for kind in kinds:
@@ -210,15 +213,26 @@ def main() -> None:
                 best = min(r["median_s"] for r in rows)
                 for r in rows:
                     steps = "-" if r["steps"] is None else str(r["steps"])
-                    print(
-                        f"{scenario:<9}{kind:<11}{n_planes:>6}{r['method']:>8}"
-                        f"{r['median_s']:>12.4f}{len(r['samples']):>3}{steps:>8}{r['nfev']:>9}"
-                        f"{r['max_error']:>11.1e}{r['median_s'] / best:>9.2f}",
-                        flush=True,
-                    )
+                    cells = [
+                        scenario, kind, n_planes, r["method"], f"{r['median_s']:.4f}",
+                        len(r["samples"]), steps, r["nfev"], f"{r['max_error']:.1e}",
+                        f"{r['median_s'] / best:.2f}",
+                    ]  # fmt: skip
+                    table.append(cells)
+                    if not args.markdown:
+                        print(
+                            f"{scenario:<9}{kind:<11}{n_planes:>6}{r['method']:>8}"
+                            f"{r['median_s']:>12.4f}{len(r['samples']):>3}{steps:>8}"
+                            f"{r['nfev']:>9}{r['max_error']:>11.1e}{r['median_s'] / best:>9.2f}",
+                            flush=True,
+                        )
                 every.extend(rows)
+    if args.markdown:
+        header = ("scenario", "model", "K", "method", "median s", "n", "steps", "nfev",
+                  "max err", "vs best")  # fmt: skip
+        print_table(header, table, markdown=True)
     print()
-    print(f"total {time.perf_counter() - start:.0f} s; {machine()}")
+    print(f"# total {time.perf_counter() - start:.0f} s; {machine()}")
     if args.json:
         with open(args.json, "w") as handle:
             json.dump({"machine": machine(), "rows": every}, handle, indent=1)

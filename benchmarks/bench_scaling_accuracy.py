@@ -18,6 +18,7 @@ the trajectory).  Each case is cheap (seconds to a minute on one core); run them
     python benchmarks/bench_scaling_accuracy.py --case x0.8 --per-bond  # the rule before
                                                          # the collective criterion
     python benchmarks/bench_scaling_accuracy.py --case x0.8 --margin 10 --per-bond
+    python benchmarks/bench_scaling_accuracy.py --case x0.1 --case x0.8 --markdown  # a table
 
 Each line also gives the scaling-error estimate (``stats["scaling_error*"]``,
 :mod:`kinetic.scaling_error`) against the measured difference d: its largest value, the worst
@@ -32,6 +33,7 @@ import time
 import warnings
 
 import numpy as np
+from _table import print_table
 
 import kinetic
 from kinetic import BondScaling, Model, Protocol, simulate_kmc
@@ -128,7 +130,7 @@ def compare(model, exact, accel):
     return worst
 
 
-def run_case(name, replicas, seed=2026, n_times=16, acceleration="bond-scaling"):
+def run_case(name, replicas, seed=2026, n_times=16, acceleration="bond-scaling", quiet=False):
     factory, start, capacity, t_end, protocol = CASES[name]
     model = factory()
     counts = _start(model, start, capacity)
@@ -145,16 +147,30 @@ def run_case(name, replicas, seed=2026, n_times=16, acceleration="bond-scaling")
     ev_e, ev_a = exact.stats["events"], accel.stats["events"]
     excess, coverage = calibration(model, exact, accel)
     est_wall = accel.stats["scaling_error_wall_time"]
-    print(
-        f"{name:16s} K={model.n_planes:3d} L={capacity:4d} |z|max={abs(z):6.2f} on {what:12s} "
-        f"at t={times[j]:8.3g} rel={rel:+.3%}  events acc/exact={ev_a / ev_e:.3f} "
-        f"trips={accel.stats['guard_trips']} wall {t1 - t0:.1f}+{t2 - t1:.1f} s | "
-        f"estimate max {np.nanmax(accel.stats['scaling_error']):.2g}, worst (|d| - 2 est)/se "
-        f"{excess:5.2f}, within 2 est + 2 se {coverage:.0%}, its wall {est_wall:.2f} s "
-        f"({est_wall / (t2 - t1):.1%} of the accelerated run)",
-        flush=True,
-    )
-    return abs(z), ev_a / ev_e
+    est_max = np.nanmax(accel.stats["scaling_error"])
+    if not quiet:
+        print(
+            f"{name:16s} K={model.n_planes:3d} L={capacity:4d} |z|max={abs(z):6.2f} on "
+            f"{what:12s} at t={times[j]:8.3g} rel={rel:+.3%}  events acc/exact="
+            f"{ev_a / ev_e:.3f} trips={accel.stats['guard_trips']} wall {t1 - t0:.1f}+"
+            f"{t2 - t1:.1f} s | estimate max {est_max:.2g}, worst (|d| - 2 est)/se "
+            f"{excess:5.2f}, within 2 est + 2 se {coverage:.0%}, its wall {est_wall:.2f} s "
+            f"({est_wall / (t2 - t1):.1%} of the accelerated run)",
+            flush=True,
+        )
+    return [
+        name, model.n_planes, capacity, f"{abs(z):.2f}", what, f"{times[j]:.3g}", f"{rel:+.3%}",
+        f"{ev_a / ev_e:.3f}", accel.stats["guard_trips"], f"{t1 - t0:.1f}", f"{t2 - t1:.1f}",
+        f"{est_max:.2g}", f"{excess:.2f}", f"{coverage:.0%}", f"{est_wall:.2f}",
+        f"{est_wall / (t2 - t1):.1%}",
+    ]  # fmt: skip
+
+
+HEADER = (
+    "case", "K", "L", "worst \\|z\\|", "on", "at t", "rel. error there", "events acc/exact",
+    "guard trips", "exact s", "accel s", "estimate max", "worst (\\|d\\| - 2 est)/se",
+    "within 2 est + 2 se", "estimate s", "estimate / accel",
+)  # fmt: skip
 
 
 def calibration(model, exact, accel):
@@ -193,14 +209,18 @@ def main():
         "--per-bond", action="store_true", help="BondScaling(collective=False): the old rule"
     )
     parser.add_argument("--margin", type=float, default=BondScaling.margin)
+    parser.add_argument("--markdown", action="store_true", help="print one markdown table")
     args = parser.parse_args()
     if args.list:
         print("\n".join(CASES))
         return
     names = list(CASES) if args.all else (args.case or ["x0.8"])
     acceleration = BondScaling(margin=args.margin, collective=not args.per_bond)
-    for name in names:
-        run_case(name, args.replicas, args.seed, acceleration=acceleration)
+    rows = [run_case(name, args.replicas, args.seed, acceleration=acceleration,
+                     quiet=args.markdown) for name in names]  # fmt: skip
+    if args.markdown:
+        print(f"# {args.replicas} replicas per ensemble, seed {args.seed}, {acceleration}")
+        print_table(HEADER, rows, markdown=True)
 
 
 if __name__ == "__main__":

@@ -37,6 +37,7 @@ average at the start and end.
     python benchmarks/bench_yardstick.py                 # K = 100, L = 1000, x = 0.5
     python benchmarks/bench_yardstick.py --repeats 9 --events 5e6 --density 0.8
     python benchmarks/bench_yardstick.py --old /tmp/old_kmc.py    # against an older kernel
+    python benchmarks/bench_yardstick.py --markdown               # the table as markdown
 """
 
 from __future__ import annotations
@@ -49,6 +50,7 @@ import sys
 import time
 
 import numpy as np
+from _table import print_table
 from numba import njit
 
 import kinetic
@@ -173,6 +175,7 @@ def main() -> None:
         "`git show REV:kinetic/_kernels/kmc.py > /tmp/old_kmc.py`): rows 'old exact', "
         "'old scaled'",
     )
+    parser.add_argument("--markdown", action="store_true", help="print a markdown table")
     args = parser.parse_args()
     model = kinetic.Model.monodisperse(args.planes, args.x, alpha=args.alpha)
     rho = np.zeros(args.planes)
@@ -224,15 +227,17 @@ def main() -> None:
         f"alternating runs; load average {load0[0]:.2f} -> {load1[0]:.2f}; same events and "
         f"final state for one seed: {same}"
     )
-    print(f"{'kernel':>15} {'events/s':>11} {'(cpu time)':>11} {'/ exact':>8} {'(cpu)':>6}")
+    rows = []
     for name in names:
         # the ratio is the median of the per-repeat ratios: one repeat runs all under one load
         ratio = np.median(np.array(wall[name]) / np.array(wall["exact"]))
         ratio_cpu = np.median(np.array(cpu[name]) / np.array(cpu["exact"]))
-        print(
-            f"{name:>15} {np.median(wall[name]):>11.4e} {np.median(cpu[name]):>11.4e} "
-            f"{ratio:>8.3f} {ratio_cpu:>6.3f}"
-        )
+        rows.append([
+            name, f"{np.median(wall[name]):.4e}", f"{np.median(cpu[name]):.4e}", f"{ratio:.3f}",
+            f"{ratio_cpu:.3f}",
+        ])  # fmt: skip
+    header = ("kernel", "events/s", "(cpu time)", "/ exact", "(cpu)")
+    print_table(header, rows, args.markdown)
 
 
 if __name__ == "__main__":
