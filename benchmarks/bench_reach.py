@@ -1,8 +1,11 @@
 """How far the KMC reaches: exact against bond-scaling acceleration, and the accuracy it keeps.
 
 The column of the long-run issue: K = 40 planes, M = 15 (uniform start rho = 0.375), alpha = 1.
-Four parts, each printing a table (``--quick`` shrinks them):
+Five parts, each printing a table (``--quick`` shrinks them):
 
+0. the exact chain alone: the physical time one replica reaches in a fixed wall-clock budget
+   (``--budget``, as in part 1), and its events per unit time at x = 0.1, L = 1000 between
+   t = 1e4 and 1e5;
 1. reach: for x = 0.3, 0.18, 0.1 and L = 100, 1000, the physical time one replica of the exact
    chain reaches in a fixed wall-clock budget, against the accelerated chain run to t = 1e12
    (median wall time of several one-replica runs, one core), and the accelerated ensemble's
@@ -27,6 +30,7 @@ Four parts, each printing a table (``--quick`` shrinks them):
 
     python benchmarks/bench_reach.py            # all parts (about 40 minutes on 2 cores)
     python benchmarks/bench_reach.py --quick    # smaller ensembles (a few minutes)
+    python benchmarks/bench_reach.py --quick --budget 10 --parts 013   # the README's table
 """
 
 from __future__ import annotations
@@ -37,6 +41,7 @@ import time
 import warnings
 
 import numpy as np
+from _table import format_table, print_table
 
 import kinetic
 from kinetic import BondScaling, Model, simulate_kmc, solve_master
@@ -135,39 +140,70 @@ def prototype_run(model, counts0, times, capacity, seed, target, stage_events=20
 
 
 # ------------------------------------------------------------------ the parts
-def reach_table(quick: bool) -> None:
-    budget = 2.0 if quick else 10.0
-    replicas = 16 if quick else 32
+def reach_table(
+    quick: bool, replicas: int | None = None, budget: float | None = None,
+    xs=(0.3, 0.18, 0.1), acceleration="bond-scaling",
+) -> None:  # fmt: skip
+    budget = budget or (2.0 if quick else 10.0)
+    replicas = replicas or (16 if quick else 32)
     repeats = 3 if quick else 5
     times = np.logspace(6, 12, 13)
     print(
         f"\n## 1. reach: exact for {budget:g} s of wall time vs accelerated to t = 1e12 (one "
         f"replica, one core, median of {repeats}); accuracy with {replicas} replicas"
     )
-    print(f"{'x':>5} {'L':>5} | {'exact: t reached':>16} {'t/s':>9} | {'accel: wall s':>13} "
-          f"{'events':>9} {'t/s':>9} | {'rel @1e12':>9} {'max|rel|':>8} {'max|z|':>6} "
-          f"{'bias':>8} {'z(R)':>5}")  # fmt: skip
-    for x in (0.3, 0.18, 0.1):
+    header = (
+        "x", "L", f"exact: t reached in {budget:g} s", "accel: wall s to 1e12", "events",
+        "t/s", "rel. dev. @1e12", "worst rel. dev.", "worst \\|z\\|", "bias (Richardson)",
+        "\\|z\\| extrapolated", "guard trips",
+    )  # fmt: skip
+    print(format_table(header, [], markdown=True), flush=True)  # then a row per case
+    for x in xs:
         for capacity in (100, 1000):
             model, counts = column(x, capacity)
             t_exact = _time_reached(model, counts, capacity, budget)
             wall, events = one_replica_wall(
-                model, counts, capacity, [1.0, T_END], "bond-scaling", repeats
+                model, counts, capacity, [1.0, T_END], acceleration, repeats
             )
             ode = ode_lowest(model, counts, capacity, times)
-            mean, sem, _ = ensemble(model, counts, capacity, times, replicas, 7, "bond-scaling")
+            mean, sem, run = ensemble(model, counts, capacity, times, replicas, 7, acceleration)
             half = capacity // 2
             _, counts_half = column(x, half)
-            mean_h, sem_h, _ = ensemble(model, counts_half, half, times, replicas, 8,
-                                        "bond-scaling")  # fmt: skip
+            mean_h, sem_h, run_h = ensemble(model, counts_half, half, times, replicas, 8,
+                                            acceleration)  # fmt: skip
             rel = mean / ode - 1.0
             z = (mean - ode) / sem
             z_richardson = (2 * mean - mean_h - ode) / np.hypot(2 * sem, sem_h)
             bias = np.mean((mean_h - mean) / ode)
-            print(f"{x:>5} {capacity:>5} | {t_exact:>16.3g} {t_exact / budget:>9.3g} | "
-                  f"{wall:>13.3f} {events:>9.3g} {T_END / wall:>9.3g} | {rel[-1]:>+9.4f} "
-                  f"{np.abs(rel).max():>8.4f} {np.abs(z).max():>6.1f} {bias:>+8.4f} "
-                  f"{np.abs(z_richardson).max():>5.1f}", flush=True)  # fmt: skip
+            trips = run.stats["guard_trips"] + run_h.stats["guard_trips"]
+            row = ([
+                x, capacity, f"{t_exact:.2g}", f"{wall:.3g}", f"{events:.2g}",
+                f"{T_END / wall:.2g}", f"{100 * rel[-1]:+.2f} %",
+                f"{100 * rel[np.argmax(np.abs(rel))]:+.2f} %", f"{np.abs(z).max():.1f}",
+                f"{100 * bias:+.2f} %", f"{np.abs(z_richardson).max():.1f}", trips,
+            ])  # fmt: skip
+            print("| " + " | ".join(str(c) for c in row) + " |", flush=True)
+
+
+def exact_reach(quick: bool, budget: float | None = None, xs=(0.3, 0.18, 0.1)) -> None:
+    """Part 0: the exact chain alone - how far one replica gets in the budget, and its events
+    per unit time at x = 0.1, L = 1000 between t = 1e4 and 1e5 (the surface's back-and-forth)."""
+    budget = budget or (2.0 if quick else 10.0)
+    print(f"\n## 0. the exact chain: t reached in {budget:g} s (one replica, one core)")
+    rows = []
+    for x in xs:
+        for capacity in (100, 1000):
+            model, counts = column(x, capacity)
+            t_exact = _time_reached(model, counts, capacity, budget)
+            rows.append([x, capacity, f"{t_exact:.2g}", f"{t_exact / budget:.2g}"])
+    print_table(("x", "L", f"t reached in {budget:g} s", "t/s"), rows, markdown=True)
+    model, counts = column(0.1, 1000)
+    # the same seed runs the same path: the run to 1e4 is the first part of the run to 1e5
+    events = [simulate_kmc(model, counts, times, capacity=1000, seed=3, workers=1).stats["events"]
+              for times in ([1e4], [1e4, 1e5])]  # fmt: skip
+    print(f"# x = 0.1, L = 1000, one exact replica: {events[0]:.3g} events to t = 1e4, "
+          f"{events[1]:.3g} to 1e5: {(events[1] - events[0]) / 9e4:.0f} events per time unit "
+          "for the whole column in between")  # fmt: skip
 
 
 def _time_reached(model, counts, capacity, budget) -> float:
@@ -175,7 +211,8 @@ def _time_reached(model, counts, capacity, budget) -> float:
     times = np.logspace(-2, 12, 141)
     run = simulate_kmc(model, counts, times, capacity=capacity, seed=2, workers=1,
                        max_wall_time=budget)  # fmt: skip
-    return float(run.times[-1]) if run.times.size else 0.0
+    # a stopped run keeps every requested row (NaN after the last reached): ``observed``
+    return float(run.times[run.observed - 1]) if run.observed else 0.0
 
 
 def accuracy_curve(quick: bool, xs=(0.1, 0.18)) -> None:
@@ -216,7 +253,7 @@ def accuracy_curve(quick: bool, xs=(0.1, 0.18)) -> None:
                   f"{wall:>9.3f}", flush=True)  # fmt: skip
 
 
-def big_column(quick: bool) -> None:
+def big_column(quick: bool, acceleration="bond-scaling") -> None:
     capacity, x = 10_000, 0.05
     model, counts = column(x, capacity, n_planes=80)
     times = np.array([1e8, 1e11, 1e14])
@@ -224,7 +261,7 @@ def big_column(quick: bool) -> None:
     print(f"\n## 3. big column: K = 80, L = {capacity}, x = {x}, to t = 1e14, "
           f"{replicas} replicas on {replicas} threads")  # fmt: skip
     ode = ode_lowest(model, counts, capacity, times)
-    mean, sem, run = ensemble(model, counts, capacity, times, replicas, 21, "bond-scaling")
+    mean, sem, run = ensemble(model, counts, capacity, times, replicas, 21, acceleration)
     per_replica = run.stats["wall_time"] * run.stats["workers"] / replicas
     deviation = np.round(mean / ode - 1.0, 4).tolist()
     print(
@@ -271,19 +308,39 @@ def exact_cost(quick: bool) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="smaller ensembles and grids")
-    parser.add_argument("--parts", default="1234", help="which parts to run, e.g. 13")
+    parser.add_argument("--parts", default="01234", help="which parts to run, e.g. 13")
     parser.add_argument("--accuracy-x", default="0.1,0.18", help="x values of part 2")
+    parser.add_argument("--replicas", type=int, default=None, help="of part 1 (16 / 32)")
+    parser.add_argument("--budget", type=float, default=None, help="part 1's exact s (2 / 10)")
+    parser.add_argument("--xs", default="0.3,0.18,0.1", help="x values of parts 0 and 1")
+    parser.add_argument("--per-bond", action="store_true",
+                        help="parts 1, 3: the per-bond rule (collective=False)")  # fmt: skip
     args = parser.parse_args()
     xs = tuple(float(v) for v in args.accuracy_x.split(","))
+    xs_reach = tuple(float(v) for v in args.xs.split(","))
+    acceleration = BondScaling(collective=False) if args.per_bond else "bond-scaling"
+    print(f"# acceleration: {acceleration}")
     print(f"# machine: {platform.machine()}, {platform.processor() or 'cpu'}, python "
           f"{platform.python_version()}, kinetic {kinetic.__version__}")  # fmt: skip
     model, counts = column(0.3, 50)
     for acceleration in (None, "bond-scaling"):  # compile outside the timings
         simulate_kmc(model, counts, [1.0, 1e4], capacity=50, seed=0, acceleration=acceleration)
     prototype_run(model, counts, [1e4], 50, 0, 30.0)
-    parts = {"1": reach_table, "2": accuracy_curve, "3": big_column, "4": exact_cost}
+    parts = {
+        "0": exact_reach,
+        "1": reach_table,
+        "2": accuracy_curve,
+        "3": big_column,
+        "4": exact_cost,
+    }
     for key in args.parts:
-        if key == "2":
+        if key == "0":
+            exact_reach(args.quick, args.budget, xs_reach)
+        elif key == "1":
+            reach_table(args.quick, args.replicas, args.budget, xs_reach, acceleration)
+        elif key == "3":
+            big_column(args.quick, acceleration)
+        elif key == "2":
             accuracy_curve(args.quick, xs)
         else:
             parts[key](args.quick)
