@@ -1,8 +1,10 @@
 """Bond-symmetric rate scaling: KMC runs that follow compaction over many decades of time.
 
 Why.  In a compacting column the dilute surface planes exchange grains back and forth about
-0.4 times per grain and time unit, while the dense planes below, which set the pace of
-compaction, move a few times per decade.  The exact chain spends nearly all its events on
+0.4 times per grain and time unit (every grain attempts a hop at rate 1, and a hop into a
+nearly empty plane succeeds with probability g(0) = D0 exp(-alpha), paper Eq. (2): 0.37 at
+alpha = 1), while the dense planes below, which set the pace of compaction, move a few times
+per decade.  The exact chain spends nearly all its events on
 the surface and stops decades before compaction does.
 
 What is scaled.  Every hop across bond (k, k+1) - up from plane k and down from plane k+1,
@@ -15,8 +17,9 @@ models) each stage's generator satisfies detailed balance with the exact finite-
 stationary law, the product measure of the particle chain.  Only the transient is
 approximated.  The one exception is the guard (below): it restarts the clock from the
 run's own hop counts, so the factors depend on the run's history after a trip; the law is
-exact as long as the guard does not trip (``Trajectory.stats["guard_trips"]``, 0 in every
-case of the validation in the guide's "Long runs" section).
+exact as long as the guard does not trip (``Trajectory.stats["guard_trips"]``: 0 in every
+case of the validation grid and in runs started at equilibrium, the guide's "Long runs"
+section).
 
 The rule.  After a quench - the start of the run, or a protocol switch - the column at age
 ``a`` (time since the quench) has relaxed every mode faster than about 1/a and changes on
@@ -39,8 +42,10 @@ that is slaved to the slow planes and may be slowed, in two steps.
 
 2. Collectively (:attr:`BondScaling.collective`, the default): bonds scaled in series relax
    together like a diffusive stretch, about n^2 times more slowly than one of n bonds, so
-   the per-bond rule alone lets a long run of them lag (5-30 % errors in loose columns at
-   x >= 0.8).  Each bond gets an allowance ``G_k >= 1`` per stage and
+   the per-bond rule alone lets a long run of them lag (in the validation grid of the
+   guide's "Long runs" section, errors of 7 to 32 % in loose columns from a uniform start at
+   x = 0.8 to 0.95, where the collective rule stays within 3 standard errors).  Each bond
+   gets an allowance ``G_k >= 1`` per stage and
 
        s_k = min(1, G_k(t) max_i sigma_i(U_k))   (max over the species on the bond),
 
@@ -61,7 +66,9 @@ front - are never scaled, and a run of scaled bonds stays ``collective_margin`` 
 than the age as a whole.  As the packing compacts ``Lambda(U_k)`` falls and the factor rises
 back towards 1 by itself.  A collapsing loose column (large x, early times) is not
 quasi-equilibrated and is not scaled: there the run is the exact chain (same events, measured
-in the same validation).  The cost grows like ``log(t)`` at small x.
+in the same validation).  At small x, once the surface bonds are scaled, every e-fold of the
+age costs about the same events (a scaled bond relaxes ``margin`` times per e-fold), so the
+cost grows like ``log(t)`` rather than like ``t``.
 
 The error this costs the transient is estimated in every result
 (:mod:`kinetic.scaling_error`: the master equation with these factors against the unscaled
@@ -89,7 +96,8 @@ Trans. Computer-Aided Design 2, 202 (1983)).  The kinetic Monte Carlo rules abov
 time scales from noisy firing counts and adapt to the run's history, so they keep the
 stationary law only approximately.  This chain's stationary law is known, so here a bond's
 rates are computed from it, the factor is a function of the bond's invariants and of time
-(the law is kept exactly), and the time-scale window is set by the age of the run.
+(the law is kept exactly while the guard does not trip), and the time-scale window is set by
+the age of the run.
 
 Bidisperse columns: one factor per bond, the least scaled species present setting it, each
 species' ``Lambda`` taken from a column of that species alone at the bond's occupied volume;
@@ -148,9 +156,10 @@ class BondScaling:
         Hops across a bond, >= 1, before its balance is judged.
     collective : bool
         True (the default): runs of scaled bonds in series are slowed only as far as their
-        collective relaxation (an RC-ladder bound on the mean-field column) stays ``margin``
-        times faster than the age; False: the per-bond rule alone, which lets a long run
-        of scaled bonds lag behind the exact chain (kept for comparison only).
+        collective relaxation (an RC-ladder bound on the mean-field column) stays
+        ``collective_margin`` times faster than the age; False: the per-bond rule alone,
+        which lets a long run of scaled bonds lag behind the exact chain (kept for
+        comparison only).
     collective_margin : float
         > 0: the Elmore delay of a run of scaled bonds (an upper bound of its slowest time
         constant, which it exceeds by about pi^2/2 for a uniform run) must stay this many
