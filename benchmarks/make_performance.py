@@ -356,6 +356,7 @@ def main(argv: list[str] | None = None) -> None:
     texts = []
     for section in SECTIONS:
         if section.name not in chosen:
+            texts.append(not_run_text(section, f"not selected (`--only`); `{section.command}`."))
             continue
         if args.canned is not None:
             output = (args.canned / f"{section.name}.txt").read_text()
