@@ -323,8 +323,8 @@ def main() -> None:
     print(f"# machine: {platform.machine()}, {platform.processor() or 'cpu'}, python "
           f"{platform.python_version()}, kinetic {kinetic.__version__}")  # fmt: skip
     model, counts = column(0.3, 50)
-    for acceleration in (None, "bond-scaling"):  # compile outside the timings
-        simulate_kmc(model, counts, [1.0, 1e4], capacity=50, seed=0, acceleration=acceleration)
+    for warm in (None, "bond-scaling"):  # compile outside the timings
+        simulate_kmc(model, counts, [1.0, 1e4], capacity=50, seed=0, acceleration=warm)
     prototype_run(model, counts, [1e4], 50, 0, 30.0)
     parts = {
         "0": exact_reach,
