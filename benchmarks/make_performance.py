@@ -352,7 +352,7 @@ def main(argv: list[str] | None = None) -> None:
     command = "python benchmarks/make_performance.py" + (
         f" --only {args.only}" if args.only else ""
     )
-    load_before, start = load(), time.perf_counter()
+    load_before, start, revision = load(), time.perf_counter(), commit()
     texts = []
     for section in SECTIONS:
         if section.name not in chosen:
@@ -368,7 +368,7 @@ def main(argv: list[str] | None = None) -> None:
             texts.append(section_text(run(section)))
     date = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
     page = assemble(texts, machine(), load_before, load(), time.perf_counter() - start,
-                    command, date, commit())  # fmt: skip
+                    command, date, revision)  # fmt: skip
     write_atomic(args.output, page)
     print(f"wrote {args.output}", file=sys.stderr)
 
