@@ -13,6 +13,13 @@ shrink with L; noise as z of order 1.
 
     python benchmarks/bench_bidisperse_scaling.py                   # x = 0.5, L = 10 20 40
     python benchmarks/bench_bidisperse_scaling.py --capacity 20 --replicas 64 --x 0.3
+
+``--long T`` instead measures the cost of the segregation study's long-time protocol
+(experiments/segregation.toml ``[long]``: K = 40, x = 0.15 for both species, L = 20, the
+mixed block rho^s = 0.3, rho^b = 0.15 on the lowest 12 planes, default bond scaling) run to
+time T with ``--replicas`` replicas on one worker: events, wall time and the scaled bonds.
+
+    python benchmarks/bench_bidisperse_scaling.py --long 1e12 --replicas 4
 """
 
 from __future__ import annotations
@@ -76,6 +83,30 @@ def measure(x: float, capacity: int, replicas: int, t_end: float, t_late: float,
         )
 
 
+def long_cost(t_end: float, replicas: int, seed: int) -> None:
+    """Events and wall time of the segregation study's accelerated long-time run to t_end."""
+    model = Model.bidisperse(40, 0.15, alpha=2.0)
+    capacity = 20
+    rho = np.zeros((2, model.n_planes))
+    rho[0, :12], rho[1, :12] = 0.3, 0.15
+    counts = kinetic.counts_from_density(model, rho, capacity)
+    times = np.logspace(-1, 12, 27)
+    times = times[times <= t_end * (1 + 1e-12)]
+    t0 = time.perf_counter()
+    run = simulate_kmc(model, counts, times, capacity=capacity, replicas=replicas, seed=seed,
+                       workers=1, acceleration="bond-scaling")  # fmt: skip
+    wall = time.perf_counter() - t0
+    index = segregation_index(model, run.replicas)
+    print(
+        f"long protocol to t = {times[-1]:.3g}, {replicas} replicas: {run.stats['events']} "
+        f"events ({run.stats['events'] / replicas:.4g} per replica), wall {wall:.1f} s, guard "
+        f"trips {run.stats['guard_trips']}, final index {index[:, -1].mean():.4f} +- "
+        f"{index[:, -1].std(ddof=1) / np.sqrt(replicas):.4f}, scaled bonds (median over "
+        f"replicas) at the last time {run.stats['scaled_bonds'][-1]:.1f}",
+        flush=True,
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--x", type=float, default=0.5)
@@ -84,7 +115,11 @@ def main() -> None:
     parser.add_argument("--t-end", type=float, default=1e6)
     parser.add_argument("--t-late", type=float, default=1e5)
     parser.add_argument("--seed", type=int, default=2026)
+    parser.add_argument("--long", type=float, default=None, metavar="T")
     args = parser.parse_args()
+    if args.long is not None:
+        long_cost(args.long, args.replicas, args.seed)
+        return
     for capacity in args.capacity or [10, 20, 40]:
         measure(args.x, capacity, args.replicas, args.t_end, args.t_late, args.seed)
 
