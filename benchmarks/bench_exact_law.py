@@ -31,7 +31,7 @@ CASES = (  # (K, L, N, x)
 
 def wall_time(model: kinetic.Model, grains: int, capacity: int, ensemble: str) -> float:
     start = time.perf_counter()
-    kinetic.stationary_law(model, grains, capacity, ensemble=ensemble)
+    kinetic.stationary_law(model, grains, capacity=capacity, ensemble=ensemble)
     return time.perf_counter() - start
 
 
@@ -44,7 +44,7 @@ def main() -> None:
     print(f"# median wall seconds of {args.repeats} runs")
     warm = kinetic.Model.monodisperse(5, 0.5)
     for ensemble in ("canonical", "grand"):
-        kinetic.stationary_law(warm, 10, 10, ensemble=ensemble)
+        kinetic.stationary_law(warm, 10, capacity=10, ensemble=ensemble)
     print(f"{'K':>5} {'L':>6} {'N':>7} {'x':>4} {'K N L':>8} {'canonical':>10} {'grand':>8}")
     for n_planes, capacity, grains, x in CASES:
         model = kinetic.Model.monodisperse(n_planes, x, alpha=1.0)

@@ -37,7 +37,7 @@ def run(x: float, start: str, replicas: int, t_end: float, capacity: int, seed: 
         rho = stationary_profile(model, mass)[0]
     else:
         rho = np.full(model.n_planes, mass / model.n_planes)
-    counts = counts_from_density(model, rho, capacity)
+    counts = counts_from_density(model, rho, capacity=capacity)
     times = np.logspace(0, np.log10(t_end), 9)
     begin = time.perf_counter()
     traj = simulate_kmc(

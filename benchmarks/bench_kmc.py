@@ -71,7 +71,7 @@ def events_per_second(model, rho, *, track, workers, replicas, repeats, algorith
 def numpy_gillespie(model, rho, n_events: int, seed: int = 0) -> float:
     """The same chain as a straightforward NumPy direct method; returns events per second."""
     tables = rate_tables(model, CAPACITY)
-    counts = kinetic.counts_from_density(model, rho, CAPACITY).T.copy()  # (K, S)
+    counts = kinetic.counts_from_density(model, rho, capacity=CAPACITY).T.copy()  # (K, S)
     occ = counts @ tables.sizes
     xs = model.x
     p_up, p_down = xs / (1 + xs), 1 / (1 + xs)

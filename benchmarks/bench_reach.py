@@ -49,7 +49,9 @@ T_END = 1e12
 
 def column(x: float, capacity: int, n_planes: int = K) -> tuple[Model, np.ndarray]:
     model = Model.monodisperse(n_planes, x, alpha=1.0)
-    return model, kinetic.counts_from_density(model, np.full(n_planes, M / n_planes), capacity)
+    return model, kinetic.counts_from_density(
+        model, np.full(n_planes, M / n_planes), capacity=capacity
+    )
 
 
 def lowest(density: np.ndarray) -> np.ndarray:
@@ -65,8 +67,8 @@ def ode_lowest(model, counts, capacity, times) -> np.ndarray:
 
 
 def ensemble(model, counts, capacity, times, replicas, seed, acceleration):
-    run = simulate_kmc(model, counts, times, capacity=capacity, replicas=replicas, seed=seed,
-                       acceleration=acceleration)  # fmt: skip
+    run = simulate_kmc(model, counts=counts, times=times, capacity=capacity, replicas=replicas,
+                       seed=seed, acceleration=acceleration)  # fmt: skip
     values = lowest(run.replicas)
     return values.mean(axis=0), kinetic.standard_error(values), run
 
@@ -74,8 +76,8 @@ def ensemble(model, counts, capacity, times, replicas, seed, acceleration):
 def one_replica_wall(model, counts, capacity, times, acceleration, repeats):
     walls, events = [], []
     for r in range(repeats):
-        run = simulate_kmc(model, counts, times, capacity=capacity, seed=100 + r, workers=1,
-                           acceleration=acceleration)  # fmt: skip
+        run = simulate_kmc(model, counts=counts, times=times, capacity=capacity, seed=100 + r,
+                           workers=1, acceleration=acceleration)  # fmt: skip
         walls.append(run.stats["wall_time"])
         events.append(run.stats["events"])
     return float(np.median(walls)), float(np.median(events))
@@ -173,7 +175,7 @@ def reach_table(quick: bool) -> None:
 def _time_reached(model, counts, capacity, budget) -> float:
     """Physical time one exact replica reaches in ``budget`` seconds (observed densely)."""
     times = np.logspace(-2, 12, 141)
-    run = simulate_kmc(model, counts, times, capacity=capacity, seed=2, workers=1,
+    run = simulate_kmc(model, counts=counts, times=times, capacity=capacity, seed=2, workers=1,
                        max_wall_time=budget)  # fmt: skip
     return float(run.times[-1]) if run.times.size else 0.0
 
@@ -243,11 +245,11 @@ def exact_cost(quick: bool) -> None:
         t_end = 3e6 / (100.0 * capacity / 1000)
         # the scaled chain does fewer events per unit time: double its horizon until it does
         # as many as the exact one (its events/s includes the stage changes' own work)
-        exact_events = simulate_kmc(model, counts, [t_end], capacity=capacity, seed=0,
+        exact_events = simulate_kmc(model, counts=counts, times=[t_end], capacity=capacity, seed=0,
                                     workers=1).stats["events"]  # fmt: skip
         t_scaled = t_end
         while True:
-            pilot = simulate_kmc(model, counts, [t_scaled], capacity=capacity, seed=0,
+            pilot = simulate_kmc(model, counts=counts, times=[t_scaled], capacity=capacity, seed=0,
                                  workers=1, acceleration="bond-scaling")  # fmt: skip
             if pilot.stats["events"] >= exact_events or t_scaled > 1e12:
                 break
@@ -256,7 +258,7 @@ def exact_cost(quick: bool) -> None:
         cases = (("None", None, t_end), ("bond-scaling", "bond-scaling", t_scaled))
         for r in range(repeats):
             for label, acceleration, t_stop in cases if r % 2 == 0 else cases[::-1]:
-                run = simulate_kmc(model, counts, [t_stop], capacity=capacity, seed=r,
+                run = simulate_kmc(model, counts=counts, times=[t_stop], capacity=capacity, seed=r,
                                    workers=1, acceleration=acceleration)  # fmt: skip
                 rates[label].append(run.stats["events_per_second"])
         none, scaled = (float(np.median(v)) for v in rates.values())
@@ -279,7 +281,9 @@ def main() -> None:
           f"{platform.python_version()}, kinetic {kinetic.__version__}")  # fmt: skip
     model, counts = column(0.3, 50)
     for acceleration in (None, "bond-scaling"):  # compile outside the timings
-        simulate_kmc(model, counts, [1.0, 1e4], capacity=50, seed=0, acceleration=acceleration)
+        simulate_kmc(
+            model, counts=counts, times=[1.0, 1e4], capacity=50, seed=0, acceleration=acceleration
+        )
     prototype_run(model, counts, [1e4], 50, 0, 30.0)
     parts = {"1": reach_table, "2": accuracy_curve, "3": big_column, "4": exact_cost}
     for key in args.parts:

@@ -67,7 +67,7 @@ def _start(model, kind, capacity, mass=15.0):
     if model.n_species == 2:  # bidisperse: half the volume in big grains, mixed
         size = model.species[1].size
         rho = np.stack([rho / 2.0, rho / (2.0 * size)])
-    return kinetic.counts_from_density(model, rho, capacity)
+    return kinetic.counts_from_density(model, rho, capacity=capacity)
 
 
 # name: (model factory, start, capacity, t_end, protocol or None)
@@ -137,9 +137,11 @@ def run_case(name, replicas, seed=2026, n_times=16, acceleration="bond-scaling")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         t0 = time.perf_counter()
-        exact = simulate_kmc(model, counts, times, seed=seed, **kw)
+        exact = simulate_kmc(model, counts=counts, times=times, seed=seed, **kw)
         t1 = time.perf_counter()
-        accel = simulate_kmc(model, counts, times, seed=seed + 1, acceleration=acceleration, **kw)
+        accel = simulate_kmc(
+            model, counts=counts, times=times, seed=seed + 1, acceleration=acceleration, **kw
+        )
         t2 = time.perf_counter()
     z, what, j, rel = compare(model, exact, accel)
     ev_e, ev_a = exact.stats["events"], accel.stats["events"]

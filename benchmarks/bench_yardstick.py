@@ -178,9 +178,9 @@ def main() -> None:
     rho = np.zeros(args.planes)
     rho[: max(1, int(0.6 * args.planes))] = args.density
     tables = rate_tables(model, args.capacity)
-    counts0 = np.ascontiguousarray(kinetic.counts_from_density(model, rho, args.capacity).T).astype(
-        np.int64
-    )
+    counts0 = np.ascontiguousarray(
+        kinetic.counts_from_density(model, rho, capacity=args.capacity).T
+    ).astype(np.int64)
     p_up = args.x / (1.0 + args.x)
     runs = {
         "yardstick": lambda t, seed: _yardstick_run(counts0, tables, p_up, t, seed),

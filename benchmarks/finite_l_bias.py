@@ -29,8 +29,8 @@ def main() -> None:
     for x in args.xs:
         model = Model.monodisperse(40, x, alpha=1.0)
         for capacity in args.capacities:
-            counts = counts_from_density(model, np.full(40, 15 / 40), capacity)
-            ln = linear_noise(model, counts, times, capacity=capacity)
+            counts = counts_from_density(model, np.full(40, 15 / 40), capacity=capacity)
+            ln = linear_noise(model, counts=counts, times=times, capacity=capacity)
             ode = 1.0 - ln.mean_field[:, 0, :10].mean(axis=-1)
             kmc = 1.0 - (ln.mean_field + ln.correction)[:, 0, :10].mean(axis=-1)
             row = "".join(f"{100 * (k / o - 1):+8.2f} % " for k, o in zip(kmc, ode, strict=True))

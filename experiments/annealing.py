@@ -150,7 +150,7 @@ def run(ctx: RunContext) -> None:
     model = cfg.model.build(x=float(levels[0]))
     kmc_cfg = cfg.kmc
     # the KMC starts from whole grains; the ODE and the stationary states from that state too
-    counts = counts_from_density(model, cfg.initial.build(model), kmc_cfg.capacity)
+    counts = counts_from_density(model, cfg.initial.build(model), capacity=kmc_cfg.capacity)
     rho0 = counts / kmc_cfg.capacity
     protocol: Protocol = cfg.protocol.build()
     # Observe at t = 0 and at the end of every dwell (a switch time belongs to the segment it
@@ -175,8 +175,9 @@ def run(ctx: RunContext) -> None:
         def batch(task=task, part=part, b=b):
             # each batch draws from its own stream, seeded by ("kmc", b)
             kmc = ctx.kmc(
-                task, model, counts, times, capacity=kmc_cfg.capacity, replicas=per_batch,
-                protocol=protocol, algorithm=kmc_cfg.algorithm, seed=ctx.seed_for("kmc", b),
+                task, model, counts=counts, times=times, capacity=kmc_cfg.capacity,
+                replicas=per_batch, protocol=protocol, algorithm=kmc_cfg.algorithm,
+                seed=ctx.seed_for("kmc", b),
             )  # fmt: skip
             if not kmc.success:
                 raise RuntimeError(f"KMC task {task} stopped early: {kmc.status}")

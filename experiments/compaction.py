@@ -158,7 +158,7 @@ def run(ctx: RunContext) -> None:
     capacity, algorithm = cfg.kmc.capacity, cfg.kmc.algorithm
     # the KMC starts from whole grains; every reference starts from exactly that state
     loose = cfg.initial.build(model)
-    counts = counts_from_density(model, loose, capacity)
+    counts = counts_from_density(model, loose, capacity=capacity)
     rho0 = counts / capacity
     times = cfg.times.build()
     lowest = cfg.fits.lowest_planes
@@ -205,8 +205,8 @@ def run(ctx: RunContext) -> None:
                          proto_model=proto_model, protocol=protocol, obs_times=obs_times,
                          track=track, settings_for=settings_for):  # fmt: skip
                 kmc = ctx.kmc(
-                    task, proto_model, counts, obs_times, protocol=protocol, capacity=capacity,
-                    algorithm=algorithm, track_grains=track, **settings_for,
+                    task, proto_model, counts=counts, times=obs_times, protocol=protocol,
+                    capacity=capacity, algorithm=algorithm, track_grains=track, **settings_for,
                 )  # fmt: skip
                 frame = _kmc_frame(name, solver, proto_model, kmc, lowest)
                 out = {part: _with_taps(frame, protocol)}
@@ -233,7 +233,7 @@ def _linear_noise_part(model, counts, times, capacity: int, lowest: int):
     """``<name>_linear_noise``: the observables linear in the densities (so their means are
     those of the mean) of :func:`kinetic.linear_noise`'s mean (ODE + its 1/L correction, the
     chain's mean to O(1/L^2)) at the KMC's capacity, from the KMC's start."""
-    theory = linear_noise(model, counts, times, capacity=capacity)
+    theory = linear_noise(model, counts=counts, times=times, capacity=capacity)
     mean = theory.mean
     frame = pd.DataFrame({
         "time": times,

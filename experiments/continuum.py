@@ -167,8 +167,8 @@ def run(ctx: RunContext) -> None:
     finest = s["eps"][-1]
     ctx.begin()
     pde = solve_continuum(
-        discrete_model(finest), u0, 2.0 * taus / finest**2, eps=finest, n_cells=s["cells"],
-        rtol=1e-12, atol=1e-14,
+        discrete_model(finest), u0, 2.0 * taus / finest**2, eps=finest, time_unit="t",
+        n_cells=s["cells"], rtol=1e-12, atol=1e-14,
     )  # fmt: skip
     if not pde.success:
         raise RuntimeError(f"continuum solver failed: {pde.status}")
@@ -184,7 +184,7 @@ def run(ctx: RunContext) -> None:
     for eps in s["eps"]:
         model = discrete_model(eps)
         # The PDE at this model's planes X = eps (k + 1/2) and times t = 2 tau / eps^2.
-        on_planes = continuum_on_planes(pde, model)
+        on_planes = continuum_on_planes(model, pde)
         X, u_pde = on_planes.coordinates, on_planes.density[:, 0, :]
         master = solve_master(
             model, u0(X), on_planes.times, rtol=1e-12, atol=1e-14, top_tolerance=1.0

@@ -2,8 +2,8 @@
 
 For each plane capacity L the ensemble mean of the particle chain is compared plane by plane
 with the ODE started from the KMC's own whole-grain state (``counts_from_density(model,
-rho0, L) / L``), ``z = (mean - ode) / sem``, and with the ODE plus its 1/L correction from the
-system-size expansion (:func:`kinetic.linear_noise`, started from the KMC's own integer
+rho0, capacity=L) / L``), ``z = (mean - ode) / sem``, and with the ODE plus its 1/L correction
+from the system-size expansion (:func:`kinetic.linear_noise`, started from the KMC's own grain
 counts), ``z_corrected``.  The replicas' spread is compared with the linear-noise standard
 deviation (``scaled_std = sqrt(L) std`` against ``theory_scaled_std``).  The ODE's discrepancy
 shrinks with L (noise ~ L^{-1/2}, bias ~ L^{-1}); its fitted exponent is written to
@@ -99,11 +99,13 @@ def run(ctx: RunContext) -> None:
     capacities, replicas, algorithm = cfg.kmc.capacities, cfg.kmc.replicas, cfg.kmc.algorithm
     # the KMC starts from whole grains; its references start from exactly that state (built
     # for every capacity before computing: a capacity too small is refused as bad input)
-    start = {capacity: counts_from_density(model, rho0, capacity) for capacity in capacities}
+    start = {
+        capacity: counts_from_density(model, rho0, capacity=capacity) for capacity in capacities
+    }
     tasks = [f"kmc_L{capacity}" for capacity in capacities]
     if cfg.fluctuations is not None and model.n_species == 1:
         for capacity in cfg.fluctuations.capacities:
-            counts_from_density(model, rho0, capacity)
+            counts_from_density(model, rho0, capacity=capacity)
             tasks.append(f"fluctuations_L{capacity}")
     ctx.plan(tasks)
 
@@ -114,7 +116,7 @@ def run(ctx: RunContext) -> None:
 
         def ensemble(task=task, part=part, capacity=capacity, counts=counts):
             kmc = ctx.kmc(
-                task, model, counts, times, capacity=capacity, replicas=replicas,
+                task, model, counts=counts, times=times, capacity=capacity, replicas=replicas,
                 algorithm=algorithm,
             )  # fmt: skip
             frame = kmc.to_frame().rename(columns={"density": "mean"})
@@ -129,7 +131,7 @@ def run(ctx: RunContext) -> None:
             model, counts / capacity, times, rtol=1e-10, atol=1e-14, top_tolerance=1.0
         )
         frame["ode"] = _tidy(ode.density)
-        theory = linear_noise(model, counts, times, capacity=capacity)
+        theory = linear_noise(model, counts=counts, times=times, capacity=capacity)
         frame["mean_field"] = _tidy(theory.mean_field)
         frame["correction"] = _tidy(theory.correction)
         frame["theory_std"] = _tidy(theory.std)
@@ -194,13 +196,13 @@ def _fluctuations(ctx: RunContext, model, rho0, table: FluctuationsTable, algori
     times = np.asarray(table.times, dtype=float)
     parts = []
     for capacity in capacities:
-        counts = counts_from_density(model, rho0, capacity)
+        counts = counts_from_density(model, rho0, capacity=capacity)
         grains = int(counts.sum())
         task, part = f"fluctuations_L{capacity}", f"parts/fluctuations_L{capacity}.csv"
 
         def sample(task=task, part=part, capacity=capacity, counts=counts):
             kmc = ctx.kmc(
-                task, model, counts, times, capacity=capacity, replicas=replicas,
+                task, model, counts=counts, times=times, capacity=capacity, replicas=replicas,
                 algorithm=algorithm,
             )  # fmt: skip
             # the observation times are far apart against the relaxation time: pool them
@@ -219,8 +221,8 @@ def _fluctuations(ctx: RunContext, model, rho0, table: FluctuationsTable, algori
             return {part: pd.concat(frames, ignore_index=True)}, record
 
         frame = ctx.task(task, sample)[part]
-        exact = stationary_law(model, grains, capacity)
-        grand = stationary_law(model, grains, capacity, ensemble="grand")
+        exact = stationary_law(model, grains, capacity=capacity)
+        grand = stationary_law(model, grains, capacity=capacity, ensemble="grand")
         gauss = linear_noise_stationary(model, grains / capacity, capacity=capacity)
         is_var = frame["quantity"] == "var"
         planes = frame["plane"].to_numpy()

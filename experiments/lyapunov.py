@@ -129,7 +129,7 @@ def run(ctx: RunContext) -> None:
     times = cfg.times.build()
     tolerances = {"rtol": cfg.ode.rtol, "atol": cfg.ode.atol}
     for capacity in cfg.kmc.capacities:  # a capacity too small is bad input: refused here
-        counts_from_density(model, rho0, capacity)
+        counts_from_density(model, rho0, capacity=capacity)
     ctx.plan(f"kmc_L{capacity}" for capacity in cfg.kmc.capacities)
     ctx.begin()
 
@@ -150,7 +150,7 @@ def run(ctx: RunContext) -> None:
     for capacity in capacities:
         task, part = f"kmc_L{capacity}", f"parts/free_energy_L{capacity}.csv"
         # the KMC starts from whole grains; its reference starts from exactly that state
-        counts = counts_from_density(model, rho0, capacity)
+        counts = counts_from_density(model, rho0, capacity=capacity)
         if np.array_equal(counts, rho0 * capacity):
             f_reference, final = f_ode, ode.final
         else:
@@ -159,7 +159,7 @@ def run(ctx: RunContext) -> None:
 
         def ensemble(task=task, part=part, capacity=capacity, counts=counts):
             kmc = ctx.kmc(
-                task, model, counts, kmc_times, capacity=capacity, replicas=replicas,
+                task, model, counts=counts, times=kmc_times, capacity=capacity, replicas=replicas,
                 algorithm=kmc_cfg.algorithm,
             )  # fmt: skip
             record = {"events": kmc.stats["events"], "wall_time": kmc.stats["wall_time"],

@@ -164,7 +164,7 @@ def run(ctx: RunContext) -> None:
     cfg: Config = ctx.settings
     model = cfg.model.build()
     # the KMC starts from whole grains; the ODE and the stationary state from that state too
-    counts = counts_from_density(model, cfg.initial.build(model), cfg.kmc.capacity)
+    counts = counts_from_density(model, cfg.initial.build(model), capacity=cfg.kmc.capacity)
     rho0 = counts / cfg.kmc.capacity
     masses = rho0.sum(axis=-1)
     times = cfg.times.build()
@@ -256,7 +256,7 @@ def _kmc_ensemble(ctx: RunContext, model: Model, counts: np.ndarray, times: np.n
         def ensemble(task=task, index_part=index_part, final_part=final_part, start=start,
                      size=size):  # fmt: skip
             kmc = ctx.kmc(
-                task, model, counts, times, capacity=capacity, replicas=int(size),
+                task, model, counts=counts, times=times, capacity=capacity, replicas=int(size),
                 algorithm=algorithm,
             )  # fmt: skip
             per_replica = kmc.replicas  # (R, T, S, K)
@@ -324,7 +324,7 @@ def _long_protocol(ctx: RunContext, cfg: Config) -> dict:
     table: LongTable = cfg.long
     model = cfg.model.build(x=table.x, x_big=None)
     capacity = table.capacity
-    counts = counts_from_density(model, cfg.initial.build(model), capacity)
+    counts = counts_from_density(model, cfg.initial.build(model), capacity=capacity)
     masses = (counts / capacity).sum(axis=-1)
     times = table.times.build()
     ode = solve_master(model, counts / capacity, times, rtol=cfg.ode.rtol, atol=cfg.ode.atol)
@@ -343,7 +343,7 @@ def _long_protocol(ctx: RunContext, cfg: Config) -> dict:
         part = f"parts/{task}.csv"
 
         def ensemble(task=task, part=part, solver=solver):
-            run = ctx.kmc(task, model, counts, times, capacity=capacity,
+            run = ctx.kmc(task, model, counts=counts, times=times, capacity=capacity,
                           algorithm=table.algorithm, **settings[task])  # fmt: skip
             return {part: _long_kmc_frame(solver, model, run)}, kmc_record(run)
 

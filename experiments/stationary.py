@@ -364,7 +364,7 @@ def run(ctx: RunContext) -> None:
     for x in settings["all_x"]:
         model = cfg.model.build(x=x)
         rho = stationary_profile(model, mass)[0]
-        step = step_profile(model.n_planes, mass)[0]
+        step = step_profile(model, mass)[0]
         lam, m_star = multiplier(model, rho)
         if x in profile_x:
             deep, tail = asymptotic_forms(model, m_star)

@@ -53,6 +53,8 @@ def real(
 
 def times(name: str, values: object) -> np.ndarray:
     """Observation times: a non-empty 1-D array of finite, non-negative, increasing floats."""
+    if values is None:
+        raise ValueError(f"{name} is required: a non-empty 1-D sequence of times >= 0")
     arr = np.asarray(values, dtype=float)
     if arr.ndim == 0:
         arr = arr.reshape(1)

@@ -61,6 +61,7 @@ with ``X = eps k`` only at O(eps).
 from __future__ import annotations
 
 import time as _time
+import warnings
 from collections.abc import Callable
 
 import numpy as np
@@ -143,6 +144,7 @@ def solve_continuum(
     beta: float | None = None,
     height: float | None = None,
     n_cells: int | None = None,
+    time_unit: str | None = None,
     rtol: float = 1e-8,
     atol: float = 1e-12,
     method: str = "BDF",
@@ -157,12 +159,17 @@ def solve_continuum(
 
     * ``eps`` (the continuum limit of a discrete model): ``model``'s ``x`` and ``n_planes`` fix
       ``beta = (2/eps) (1 - x)/(1 + x)`` (i.e. ``p_down - p_up = eps beta / 2``) and
-      ``height = eps n_planes``, and ``times`` are the discrete model's time t (one move
-      attempt per grain, as in :func:`kinetic.solve_master`), integrated in
-      ``tau = eps^2 t / 2``.  :func:`continuum_on_planes` then reads the result at the planes'
-      ``X = eps (k + 1/2)``, comparable with ``solve_master(model, ...).density``;
-    * ``beta`` and ``height`` (the PDE on its own): ``model`` supplies only f and g, and
-      ``times`` are the continuum time tau.
+      ``height = eps n_planes``; the equation is integrated in ``tau = eps^2 t / 2``.
+      :func:`continuum_on_planes` then reads the result at the planes' ``X = eps (k + 1/2)``,
+      comparable with ``solve_master(model, ...).density``;
+    * ``beta`` and ``height`` (the PDE on its own): ``model`` supplies only f and g.
+
+    One time variable per call, named by ``time_unit`` and recorded in the result's
+    ``metadata["time_unit"]``: ``times`` (given and returned) are the discrete model's time t
+    (one move attempt per grain, as in :func:`kinetic.solve_master`) with ``time_unit="t"``,
+    the default with ``eps``; the continuum time tau with ``time_unit="tau"``, the default and
+    the only choice without ``eps`` (no plane spacing relates tau to a t).  Either way the
+    continuum time of row i is ``metadata["tau_scale"] * times[i]``.
 
     Parameters
     ----------
@@ -176,8 +183,7 @@ def solve_continuum(
         the discrete model's plane densities (``solve_master``'s ``initial``), pass
         ``n_cells=n_planes``: one cell per plane.
     times : array_like
-        Strictly increasing observation times >= 0: the discrete time t with ``eps``, the
-        continuum time tau with ``beta`` and ``height``.
+        Strictly increasing observation times >= 0, in ``time_unit``.
     eps : float, optional
         Plane spacing > 0 of the discrete model that ``model`` describes.
     beta : float, optional
@@ -190,6 +196,9 @@ def solve_continuum(
         ``eps`` the default is ``5 n_planes``: an odd multiple of ``n_planes``, so every plane's
         ``X = eps (k + 1/2)`` is a cell centre, and the grid error (O((eps/5)^2)) is small next
         to the O(eps^2) distance between the discrete model and the PDE.
+    time_unit : {"t", "tau"}, optional
+        The time of ``times``: ``"t"``, the discrete model's (only with ``eps``; its default),
+        or ``"tau"``, the continuum equation's (the default without ``eps``).
     rtol, atol : float
         Tolerances of the integrator (``atol`` applies to u).
     method : {"BDF", "Radau"}
@@ -198,13 +207,14 @@ def solve_continuum(
     Returns
     -------
     Trajectory
-        ``times`` as given (t with ``eps``, tau without); ``density`` of shape
+        ``times`` as given, in ``metadata["time_unit"]``; ``density`` of shape
         (n_times, 1, n_cells): cell averages, clipped to [0, 1] (the largest excursion removed
         is ``stats["clipped"]``); ``coordinates`` holds the cell centres X, for plotting u(X).
-        ``status`` is ``"success"`` or ``"failed at t = ...: <integrator message>"`` (``tau``
-        without ``eps``; later rows are NaN).  ``metadata`` holds ``beta``, ``height``,
-        ``n_cells``, ``eps`` (``None`` without it) and ``tau_scale``: the continuum time of
-        every row is ``tau = tau_scale * times`` (``eps^2 / 2``, or 1 without ``eps``).
+        ``status`` is ``"success"`` or ``"failed at t = ...: <integrator message>"`` (``tau =``
+        with ``time_unit="tau"``; later rows are NaN).  ``metadata`` holds ``beta``,
+        ``height``, ``n_cells``, ``eps`` (``None`` without it), ``time_unit`` and
+        ``tau_scale``: the continuum time of every row is ``tau = tau_scale * times``
+        (``eps^2 / 2`` for times in t, 1 for times in tau).
         ``stats["mass_error"]`` is the largest relative deviation of ``h sum_j u_j`` from its
         initial value; ``stats`` also holds ``nfev``, ``njev``, ``nlu`` and ``wall_time``.
 
@@ -212,7 +222,8 @@ def solve_continuum(
     ------
     ValueError
         For a bidisperse ``model``; ``eps <= 0``, ``model.x = 0``, or ``beta`` or ``height``
-        given with ``eps``; without ``eps``, a missing ``beta``, ``height`` or ``n_cells``;
+        given with ``eps``; without ``eps``, a missing ``beta``, ``height`` or ``n_cells``, or
+        ``time_unit="t"``; a ``time_unit`` other than ``"t"`` or ``"tau"``;
         ``n_cells < 3``, ``height <= 0``, a non-finite ``beta``, an ``initial`` state with NaN
         or values outside [0, 1], non-increasing ``times``, or an unknown ``method``.
 
@@ -234,8 +245,8 @@ def solve_continuum(
     scheme = _ContinuumScheme(model, beta, height, n_cells)
     planes = None if eps is None else model.n_planes  # with eps, cells may be planes
     u0 = _initial_state(initial, scheme.centres, scheme.h, planes)
-    tau_scale = 1.0 if eps is None else 0.5 * eps**2
-    time_name = "tau" if eps is None else "t"
+    time_name = _time_unit(time_unit, eps)
+    tau_scale = 0.5 * eps**2 if time_name == "t" else 1.0
     taus = tau_scale * obs
 
     start = _time.perf_counter()
@@ -279,6 +290,7 @@ def solve_continuum(
         "beta": beta,
         "height": height,
         "n_cells": n_cells,
+        "time_unit": time_name,
         "tau_scale": tau_scale,
         "rtol": rtol,
         "atol": atol,
@@ -308,7 +320,7 @@ def solve_continuum(
     )
 
 
-def continuum_on_planes(pde: Trajectory, model: Model) -> Trajectory:
+def continuum_on_planes(model: Model, pde: Trajectory) -> Trajectory:
     """The continuum solution read at the planes of a discrete model: compare with solve_master.
 
     ``model`` has K = ``n_planes`` planes filling the PDE's column, so its spacing is
@@ -317,18 +329,20 @@ def continuum_on_planes(pde: Trajectory, model: Model) -> Trajectory:
     through the cell centres (exact, to round-off, where a plane's X is a centre: ``n_cells``
     an odd multiple of K, as by default in :func:`solve_continuum` with ``eps``).  So, with
     ``pde = solve_continuum(model, u0, times, eps=eps)``,
-    ``continuum_on_planes(pde, model).density`` is comparable, row by row, with
+    ``continuum_on_planes(model, pde).density`` is comparable, row by row, with
     ``solve_master(model, u0(X_k), times).density``; they agree to O(eps^2).
 
     Parameters
     ----------
-    pde : Trajectory
-        A result of :func:`solve_continuum` (either parameterisation).
     model : Model
         A one-species discrete model with the PDE's f and g and gravity: its x must give the
         PDE's ``beta = (2/eps) (1 - x)/(1 + x)`` (relative tolerance 1e-9), and
         ``n_planes <= n_cells`` (the grid must resolve the planes).  Its K may differ from the
         model the PDE was solved with: the result is then at that K's planes and time t.
+    pde : Trajectory
+        A result of :func:`solve_continuum` (either parameterisation, either ``time_unit``).
+        The old order ``continuum_on_planes(pde, model)`` still works, with a
+        ``DeprecationWarning``, for one release.
 
     Returns
     -------
@@ -336,7 +350,8 @@ def continuum_on_planes(pde: Trajectory, model: Model) -> Trajectory:
         ``times``: the discrete model's t of every row of ``pde``; ``density`` of shape
         (n_times, 1, n_planes) (NaN rows stay NaN); ``coordinates``: the planes'
         ``X = eps (k + 1/2)``; ``status`` and ``stats`` of ``pde``; ``metadata`` of ``pde``
-        with ``solver = "continuum_on_planes"``, the model and its ``eps`` and ``tau_scale``.
+        with ``solver = "continuum_on_planes"``, the model and its ``eps``, ``time_unit = "t"``
+        and ``tau_scale``.
 
     Raises
     ------
@@ -345,6 +360,14 @@ def continuum_on_planes(pde: Trajectory, model: Model) -> Trajectory:
         (its description, apart from ``n_planes`` and ``x``, differs), another gravity, or
         more planes than the PDE has cells.
     """
+    if isinstance(model, Trajectory) and isinstance(pde, Model):
+        warnings.warn(
+            "continuum_on_planes(pde, model) is deprecated and stops working in the next "
+            "release: write continuum_on_planes(model, pde)",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        model, pde = pde, model
     meta = pde.metadata if isinstance(pde, Trajectory) else {}
     if meta.get("solver") != "continuum" or pde.coordinates is None:
         raise ValueError("pde must be a Trajectory returned by kinetic.solve_continuum")
@@ -385,6 +408,7 @@ def continuum_on_planes(pde: Trajectory, model: Model) -> Trajectory:
         "solver": "continuum_on_planes",
         "model": model.describe(),
         "eps": eps,
+        "time_unit": "t",
         "tau_scale": tau_scale,
         "pde_tau_scale": meta["tau_scale"],
     }
@@ -475,8 +499,8 @@ def continuum_dissipation(
     -------
     float or ndarray
         ``<= 0``; a float for a single profile, else an array of the leading shape.  The rate
-        is per unit continuum time tau; a trajectory solved with ``eps`` has times t, and
-        ``dF/dt = metadata["tau_scale"] * dF/dtau``.
+        is per unit continuum time tau; per unit of a trajectory's own times (its
+        ``metadata["time_unit"]``) it is ``metadata["tau_scale"] * dF/dtau``.
     """
     _check_model(model)
     u, beta, height = _grid_of(u, beta, height)
@@ -596,6 +620,20 @@ def _scaling(
     n_cells = 5 * model.n_planes if n_cells is None else n_cells
     n_cells = _validate.integer("n_cells", n_cells, minimum=3)
     return 2.0 / eps * (1.0 - x) / (1.0 + x), eps * model.n_planes, n_cells, eps
+
+
+def _time_unit(time_unit: object, eps: float | None) -> str:
+    """The unit of :func:`solve_continuum`'s ``times``: ``time_unit``, or its default."""
+    if time_unit is None:
+        return "tau" if eps is None else "t"
+    if time_unit not in ("t", "tau"):
+        raise ValueError(f"time_unit must be 't' or 'tau', got {time_unit!r}")
+    if time_unit == "t" and eps is None:
+        raise ValueError(
+            "time_unit='t' needs eps (the plane spacing relating the discrete model's t to the "
+            "continuum tau = eps^2 t / 2): give eps, or times in tau with time_unit='tau'"
+        )
+    return time_unit
 
 
 def _grid_of(u, beta, height) -> tuple[np.ndarray, float, float]:

@@ -67,9 +67,10 @@ BLOCK_EVENTS = 1 << 22
 
 def simulate_kmc(
     model: Model,
-    initial,
-    times,
+    initial=None,
+    times=None,
     *,
+    counts=None,
     capacity: int,
     replicas: int = 1,
     seed: int | np.random.SeedSequence | None = None,
@@ -93,14 +94,18 @@ def simulate_kmc(
         Any model with whole-site grain sizes and mobilities ``g <= 1`` (acceptance
         probabilities).
     initial : array_like
-        Densities (float, shape (n_species, n_planes) or (n_planes,)), turned into counts by
-        :func:`counts_from_density`, or integer counts of the same shape (integer dtype).
-        When ``capacity * initial`` is not whole grains on every plane the chain starts from
-        the rounded counts, which differ from ``initial``: a :class:`FractionalGrainsWarning`
+        Densities (shape (n_species, n_planes) or (n_planes,)), turned into counts by
+        :func:`counts_from_density`; or None with ``counts``.  (An integer-dtype ``initial``
+        is still read as counts, with a ``DeprecationWarning``, for one release.)  When
+        ``capacity * initial`` is not whole grains on every plane the chain starts from the
+        rounded counts, which differ from ``initial``: a :class:`FractionalGrainsWarning`
         says so and names the grains used (an error with ``strict_grains``).  Start any
         reference (the master equation, linear noise) from ``counts / capacity``.
     times : array_like
         Strictly increasing observation times >= 0.
+    counts : array_like, optional
+        Instead of ``initial``: the grain counts to start from, whole numbers of the same
+        shape (for example :func:`counts_from_density`'s).
     capacity : int
         Sites per plane, L >= 1.
     replicas : int
@@ -227,7 +232,7 @@ def simulate_kmc(
     if cancel is not None and not callable(getattr(cancel, "is_set", None)):
         raise ValueError(f"cancel must be a threading.Event or None, got {cancel!r}")
     protocol = Protocol.resolve(protocol, model.x, model.n_species)
-    counts0 = initial_counts(model, initial, capacity)
+    counts0 = initial_counts(model, initial, capacity, counts)
     check_whole_grains(model, initial, counts0, capacity, strict_grains)
     tables = rate_tables(model, capacity)
     identity = all(isinstance(s.activity, Identity) for s in model.species)

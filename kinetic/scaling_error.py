@@ -370,9 +370,10 @@ def warn_if_over(stats: dict, times: np.ndarray, reached: int, settings: BondSca
 
 def estimate_scaling_error(
     model: Model,
-    initial,
-    times,
+    initial=None,
+    times=None,
     *,
+    counts=None,
     capacity: int,
     acceleration: str | BondScaling = "bond-scaling",
     protocol: Protocol | None = None,
@@ -388,10 +389,14 @@ def estimate_scaling_error(
     ----------
     model : Model
     initial : array_like
-        As for :func:`kinetic.simulate_kmc`: densities or integer counts; the estimate starts
-        from the whole grains ``counts_from_density(model, initial, capacity) / capacity``.
+        As for :func:`kinetic.simulate_kmc`: densities (or None with ``counts``); the estimate
+        starts from the whole grains ``counts_from_density(model, initial,
+        capacity=capacity) / capacity``.
     times : array_like
         Strictly increasing observation times >= 0.
+    counts : array_like, optional
+        Instead of ``initial``: grain counts (whole numbers), as for
+        :func:`kinetic.simulate_kmc`.
     capacity : int
         Sites per plane L (the rule's tables depend on it).
     acceleration : "bond-scaling" or BondScaling
@@ -426,7 +431,7 @@ def estimate_scaling_error(
     capacity = _validate.integer("capacity", capacity, minimum=1)
     obs = _validate.times("times", times)
     protocol = Protocol.resolve(protocol, model.x, model.n_species)
-    counts = initial_counts(model, initial, capacity)
+    counts = initial_counts(model, initial, capacity, counts)
     plan = plan_for(model, settings, counts / capacity, protocol, obs, capacity)
     return scaling_error_stats(model, counts / capacity, obs, protocol, plan, capacity)
 

@@ -8,6 +8,12 @@ import numpy as np
 from kinetic import Model
 
 
+def start_kwargs(state) -> dict:
+    """The keyword a start goes in by: ``{"counts": state}`` for integer grain counts,
+    ``{"initial": state}`` for densities (for helpers handed either)."""
+    return {"counts" if np.asarray(state).dtype.kind in "iu" else "initial": state}
+
+
 def loose(n_planes: int, filled: int, density: float = 0.5) -> np.ndarray:
     """A loose packing: ``density`` on the lowest ``filled`` planes, empty above."""
     rho = np.zeros(n_planes)

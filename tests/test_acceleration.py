@@ -158,7 +158,9 @@ def test_kernels_keep_every_factor_and_plane_rate_current(algorithm, kind, rng):
         else Model.bidisperse(n_planes, 0.3)
     )
     tables = rate_tables(model, capacity)
-    n0 = kmc_module.counts_from_density(model, np.full((model.n_species, n_planes), 0.2), capacity)
+    n0 = kmc_module.counts_from_density(
+        model, np.full((model.n_species, n_planes), 0.2), capacity=capacity
+    )
     counts = np.ascontiguousarray(n0.T).astype(np.int64)
     occ = counts @ tables.sizes
     p_up, p_down = model.x / (1 + model.x), 1 / (1 + model.x)
@@ -488,12 +490,12 @@ def test_the_exact_finite_L_stationary_law_is_kept(which):
     each plane's whole occupancy law (chi-square)."""
     model = Model.monodisperse(10, 0.5, alpha=1.0) if which == "monodisperse" else general_model(10)
     capacity, replicas = 10, 3000
-    counts = kmc_module.counts_from_density(model, loose(10, 10, 0.3), capacity)
+    counts = kmc_module.counts_from_density(model, loose(10, 10, 0.3), capacity=capacity)
     n_grains = int(counts.sum())
     mean, var, laws = rc.product_law_moments(model, n_grains, capacity, marginals=True)
     times = [1500.0, 1e6]
-    run = simulate_kmc(model, counts, times, capacity=capacity, replicas=replicas, seed=61,
-                       acceleration="bond-scaling")  # fmt: skip
+    run = simulate_kmc(model, counts=counts, times=times, capacity=capacity, replicas=replicas,
+                       seed=61, acceleration="bond-scaling")  # fmt: skip
     n = run.replicas[:, :, 0, :] * capacity  # (R, T, K) grain counts
     assert run.stats["scaled_bonds"][-1] > 0  # the law is kept while bonds are scaled
     limit = z_threshold(2 * len(times) * model.n_planes)
@@ -588,12 +590,15 @@ def test_long_run_follows_the_master_equation_to_1e12(x):
     stays within 1.5 % of the ODE."""
     model = Model.monodisperse(40, x)
     times = np.logspace(6, 12, 13)
-    counts = {L: kmc_module.counts_from_density(model, np.full(40, 0.375), L) for L in (500, 1000)}
+    counts = {
+        L: kmc_module.counts_from_density(model, np.full(40, 0.375), capacity=L)
+        for L in (500, 1000)
+    }
     ode = solve_master(model, counts[1000] / 1000, times, rtol=1e-8, atol=1e-12, top_tolerance=1.0)
     reference = {"lowest": lowest_planes(ode.density), "bulk": kinetic.bulk_density(model, ode)}
     samples = {}
     for L, seed in ((500, 91), (1000, 92)):
-        run = simulate_kmc(model, counts[L], times, capacity=L, replicas=32, seed=seed,
+        run = simulate_kmc(model, counts=counts[L], times=times, capacity=L, replicas=32, seed=seed,
                            acceleration="bond-scaling")  # fmt: skip
         assert run.success
         samples[L] = {
@@ -702,7 +707,7 @@ def test_collective_allowances_are_a_function_of_time_only():
     states get the same allowances at the same stage."""
     model = Model.monodisperse(20, 0.3)
     capacity = 50
-    counts = kmc_module.counts_from_density(model, loose(20, 10), capacity)
+    counts = kmc_module.counts_from_density(model, loose(20, 10), capacity=capacity)
     from kinetic.acceleration import ScalingClock, reference_column
 
     reference = reference_column(model, counts / capacity, Protocol.constant(0.3), 1e6)
@@ -771,11 +776,13 @@ def test_default_scaling_matches_the_exact_chain(regime):
     each, independent seeds; Bonferroni bound over all comparisons (at least 4)."""
     make_model, start, capacity, t_end, protocol = _REGIMES[regime]
     model = make_model()
-    counts = kmc_module.counts_from_density(model, start(), capacity)
+    counts = kmc_module.counts_from_density(model, start(), capacity=capacity)
     times = np.logspace(0, np.log10(t_end), 8)
     kwargs = dict(capacity=capacity, replicas=64, protocol=protocol)
-    exact = simulate_kmc(model, counts, times, seed=111, **kwargs)
-    fast = simulate_kmc(model, counts, times, seed=112, acceleration="bond-scaling", **kwargs)
+    exact = simulate_kmc(model, counts=counts, times=times, seed=111, **kwargs)
+    fast = simulate_kmc(
+        model, counts=counts, times=times, seed=112, acceleration="bond-scaling", **kwargs
+    )
     worst, n = _worst_z(model, fast, exact)
     assert worst < z_threshold(n), (regime, worst)
     assert fast.stats["events"] <= 1.05 * exact.stats["events"]  # never more than exact
@@ -787,12 +794,12 @@ def test_the_per_bond_rule_alone_lags_in_a_loose_column():
     is many standard errors off the exact chain."""
     make_model, start, capacity, t_end, protocol = _REGIMES["loose x=0.8"]
     model = make_model()
-    counts = kmc_module.counts_from_density(model, start(), capacity)
+    counts = kmc_module.counts_from_density(model, start(), capacity=capacity)
     times = np.logspace(0, np.log10(t_end), 8)
     kwargs = dict(capacity=capacity, replicas=64, protocol=protocol)
-    exact = simulate_kmc(model, counts, times, seed=111, **kwargs)
+    exact = simulate_kmc(model, counts=counts, times=times, seed=111, **kwargs)
     with pytest.warns(kinetic.ScalingErrorWarning, match="exceeds the tolerance"):
-        old = simulate_kmc(model, counts, times, seed=112,
+        old = simulate_kmc(model, counts=counts, times=times, seed=112,
                            acceleration=BondScaling(collective=False), **kwargs)  # fmt: skip
     worst, n = _worst_z(model, old, exact)
     assert worst > 2 * z_threshold(n), worst
@@ -826,11 +833,13 @@ def test_default_scaling_matches_the_exact_chain_on_the_grid(case):
         "fill": _block(40, 16.0, 0.6),
         "dense": _block(40, 16.0, 0.9),
     }[start]
-    counts = kmc_module.counts_from_density(model, rho, 10)
+    counts = kmc_module.counts_from_density(model, rho, capacity=10)
     times = np.logspace(0, 3, 8)
     kwargs = dict(capacity=10, replicas=64, protocol=protocol)
-    exact = simulate_kmc(model, counts, times, seed=121, **kwargs)
-    fast = simulate_kmc(model, counts, times, seed=122, acceleration="bond-scaling", **kwargs)
+    exact = simulate_kmc(model, counts=counts, times=times, seed=121, **kwargs)
+    fast = simulate_kmc(
+        model, counts=counts, times=times, seed=122, acceleration="bond-scaling", **kwargs
+    )
     worst, n = _worst_z(model, fast, exact)
     assert worst < z_threshold(n), (case, worst)
 

@@ -405,7 +405,7 @@ def test_one_line_comparison_with_solve_master_is_second_order():
         master = kinetic.solve_master(model, u0(_planes(model)), t, top_tolerance=1.0, **tol)
         assert pde.success and master.success
         assert pde.times.tolist() == t and pde.metadata["tau_scale"] == pytest.approx(eps**2 / 2)
-        errors.append(np.abs(continuum_on_planes(pde, model).density - master.density).max())
+        errors.append(np.abs(continuum_on_planes(model, pde).density - master.density).max())
     slope = _fitted_slope(eps_values, errors)
     # Measured: errors 7.2e-4, 1.9e-4, 4.7e-5, 1.2e-5 (the 2000-cell reference's, to 2 digits);
     # slope 1.98.  With tau = eps^2 t (no 1/2) the error is O(1) and does not fall.
@@ -437,7 +437,7 @@ def test_eps_parameterisation_is_the_beta_height_one_in_time_t():
 def test_on_planes_samples_the_centres_and_keeps_the_time():
     model = _discrete(0.2)
     pde = solve_continuum(model, _smooth(2.0), [0.0, 10.0, 50.0], eps=0.2, n_cells=30)
-    planes = continuum_on_planes(pde, model)
+    planes = continuum_on_planes(model, pde)
     # n_cells = 3 K: plane k is the centre of cell 3k + 1, where the spline is the cell value.
     np.testing.assert_allclose(planes.density, pde.density[:, :, 1::3], rtol=1e-14, atol=1e-15)
     np.testing.assert_allclose(planes.coordinates, _planes(model), rtol=1e-14)
@@ -452,13 +452,13 @@ def test_on_planes_of_another_spacing_converts_the_time():
     taus = np.array([0.0, 0.05, 0.4])
     pde = solve_continuum(fine, _smooth(2.0), 2 * taus / 0.05**2, eps=0.05, **tol)
     own = solve_continuum(coarse, _smooth(2.0), 2 * taus / 0.1**2, eps=0.1, **tol)
-    read = continuum_on_planes(pde, coarse)
+    read = continuum_on_planes(coarse, pde)
     np.testing.assert_allclose(read.times, own.times, rtol=1e-14)
-    np.testing.assert_allclose(read.density, continuum_on_planes(own, coarse).density, atol=1e-9)
+    np.testing.assert_allclose(read.density, continuum_on_planes(coarse, own).density, atol=1e-9)
     assert read.density.shape == (3, 1, 20)
     # The beta-height parameterisation (times tau) reads the same way.
     direct = solve_continuum(fine, _smooth(2.0), taus, beta=1.0, height=2.0, **tol)
-    np.testing.assert_allclose(continuum_on_planes(direct, coarse).times, own.times, rtol=1e-14)
+    np.testing.assert_allclose(continuum_on_planes(coarse, direct).times, own.times, rtol=1e-14)
 
 
 def test_failure_status_is_in_time_t_and_leaves_nan_rows(monkeypatch):
@@ -477,7 +477,7 @@ def test_failure_status_is_in_time_t_and_leaves_nan_rows(monkeypatch):
     assert not pde.success
     assert pde.status == "failed at t = 50: step size too small (forced)"
     assert np.isnan(pde.density[2]).all() and np.isfinite(pde.density[:2]).all()
-    planes = continuum_on_planes(pde, model)
+    planes = continuum_on_planes(model, pde)
     assert planes.status == pde.status
     assert np.isnan(planes.density[2]).all() and np.isfinite(planes.density[:2]).all()
     direct = solve_continuum(model, _smooth(2.0), [0.0, 0.5, 1.0], beta=1.0, height=2.0, n_cells=10)
@@ -527,7 +527,7 @@ def test_bad_models_for_the_limit_are_refused():
 def test_on_planes_refuses_a_model_of_another_pde(model, name):
     pde = solve_continuum(_discrete(0.1), _smooth(2.0), [0.0, 1.0], eps=0.1, n_cells=50)
     with pytest.raises(ValueError, match=name):
-        continuum_on_planes(pde, model)
+        continuum_on_planes(model, pde)
 
 
 def test_on_planes_refuses_a_discrete_trajectory():
@@ -536,7 +536,7 @@ def test_on_planes_refuses_a_discrete_trajectory():
         model, _smooth(2.0)(_planes(model)), [0.0, 1.0], top_tolerance=1.0
     )
     with pytest.raises(ValueError, match="pde"):
-        continuum_on_planes(master, model)
+        continuum_on_planes(model, master)
 
 
 # --------------------------------------------------------------------------- result object

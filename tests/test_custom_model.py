@@ -156,7 +156,9 @@ def test_kmc_and_linear_noise_run_the_hand_built_model():
     model = _custom(n_planes=8)
     counts = np.zeros((2, 8), dtype=np.int64)
     counts[0, :3], counts[1, :3] = 5, 2
-    traj = kinetic.simulate_kmc(model, counts, [0.0, 1.0, 5.0], capacity=10, replicas=20, seed=3)
+    traj = kinetic.simulate_kmc(
+        model, counts=counts, times=[0.0, 1.0, 5.0], capacity=10, replicas=20, seed=3
+    )
     totals = np.rint(traj.replicas.sum(axis=-1) * 10)
     assert np.all(totals == counts.sum(axis=-1))
     noise = kinetic.linear_noise_stationary(model, (1.5, 0.6), capacity=50)

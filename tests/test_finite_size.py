@@ -39,7 +39,7 @@ def _generator_moments(model, grains, capacity):
 )
 def test_exact_law_is_the_generators_stationary_vector(model, grains, capacity):
     mean, var, cov, occupancy = _generator_moments(model, grains, capacity)
-    law = stationary_law(model, grains, capacity, occupancy=True)
+    law = stationary_law(model, grains, capacity=capacity, occupancy=True)
     scale = capacity
     np.testing.assert_allclose(law.mean[0] * scale, mean, rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(law.var[0] * scale**2, var, rtol=1e-9, atol=1e-12)
@@ -54,7 +54,7 @@ def test_law_of_a_tall_column_keeps_the_grain_count_and_anticorrelates_neighbour
     """A product of log-concave weights conditioned on its sum is negatively associated
     (Joag-Dev & Proschan, Ann. Stat. 11, 286 (1983)): every covariance is <= 0."""
     model = Model.monodisperse(40, 0.7, 1.0)
-    law = stationary_law(model, 1200, 100, occupancy=True)
+    law = stationary_law(model, 1200, capacity=100, occupancy=True)
     assert np.isclose(law.mean.sum() * 100, 1200, rtol=1e-12)
     assert np.allclose(law.occupancy.sum(axis=-1), 1.0)
     assert np.all(law.var >= 0)
@@ -74,7 +74,7 @@ def test_exact_law_approaches_the_gaussian_limit_like_one_over_l():
     capacities = np.array([20, 40, 80, 160, 320, 640])
     var_gap, mean_gap = [], []
     for capacity in capacities:
-        law = stationary_law(model, int(mass * capacity), int(capacity))
+        law = stationary_law(model, int(mass * capacity), capacity=int(capacity))
         var_gap.append(np.max(np.abs(capacity * law.var[0] - sigma)))
         mean_gap.append(np.max(np.abs(capacity * (law.mean[0] - phi) - eps)))
     slope, stderr = loglog_slope(capacities, np.array(var_gap))
@@ -91,8 +91,8 @@ def test_grand_canonical_law_is_close_and_the_gap_closes_like_one_over_l():
     mean_gap, var_gap = [], []
     capacities = np.array([20, 80, 320])
     for capacity in capacities:
-        exact = stationary_law(model, 3 * int(capacity), int(capacity))
-        grand = stationary_law(model, 3 * int(capacity), int(capacity), ensemble="grand")
+        exact = stationary_law(model, 3 * int(capacity), capacity=int(capacity))
+        grand = stationary_law(model, 3 * int(capacity), capacity=int(capacity), ensemble="grand")
         assert grand.ensemble == "grand"
         assert np.isclose(grand.mean.sum() * capacity, 3 * capacity)
         finite_size = np.max(np.abs(exact.mean - stationary_profile(model, 3.0)))
@@ -108,10 +108,10 @@ def test_grand_canonical_law_is_close_and_the_gap_closes_like_one_over_l():
 
 def test_empty_and_full_columns_are_point_masses():
     model = Model.monodisperse(5, 0.5, 1.0)
-    empty = stationary_law(model, 0, 7, occupancy=True)
+    empty = stationary_law(model, 0, capacity=7, occupancy=True)
     assert np.all(empty.mean == 0) and np.all(empty.var == 0)
     assert np.all(empty.occupancy[0, :, 0] == 1)
-    full = stationary_law(model, 35, 7)
+    full = stationary_law(model, 35, capacity=7)
     assert np.all(full.mean == 1) and np.all(full.var == 0)
 
 
@@ -135,15 +135,15 @@ def test_bad_input_names_the_parameter(kwargs, match):
 
 def test_refuses_models_without_a_product_form():
     with pytest.raises(ValueError, match=r"one-species model.*bidisperse.*no exact product form"):
-        stationary_law(Model.bidisperse(5, 0.5, 2.0), 4, 8)
+        stationary_law(Model.bidisperse(5, 0.5, 2.0), 4, capacity=8)
     with pytest.raises(ValueError, match="x must be in"):
-        stationary_law(Model.monodisperse(5, 0.0, 1.0), 4, 8)
+        stationary_law(Model.monodisperse(5, 0.0, 1.0), 4, capacity=8)
     with pytest.raises(ValueError, match="model must be"):
-        stationary_law("mono", 4, 8)
+        stationary_law("mono", 4, capacity=8)
 
 
 def test_integral_floats_are_grain_counts():
     model = Model.monodisperse(5, 0.5, 1.0)
-    a = stationary_law(model, 10.0, 8)
-    b = stationary_law(model, np.int64(10), 8)
+    a = stationary_law(model, 10.0, capacity=8)
+    b = stationary_law(model, np.int64(10), capacity=8)
     np.testing.assert_array_equal(a.mean, b.mean)

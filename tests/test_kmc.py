@@ -125,8 +125,8 @@ def test_integer_conservation_in_every_replica(algorithm):
     counts = np.array([[5, 4, 3, 0, 0, 0], [2, 2, 1, 1, 0, 0]])
     kmc = simulate_kmc(
         model,
-        counts,
-        np.linspace(0.1, 30, 7),
+        counts=counts,
+        times=np.linspace(0.1, 30, 7),
         capacity=12,
         replicas=5,
         seed=1,
@@ -190,7 +190,9 @@ def test_dilute_tracer_msd_is_a_biased_random_walk():
     counts = np.zeros(n_planes, dtype=np.int64)
     counts[180:220] = 1
     t = 20.0
-    kmc = simulate_kmc(model, counts, [t], capacity=1000, replicas=100, seed=6, track_grains=True)
+    kmc = simulate_kmc(
+        model, counts=counts, times=[t], capacity=1000, replicas=100, seed=6, track_grains=True
+    )
     # a lone grain lands on an empty plane: g(0) = e^{-alpha} (density 1/L after the move
     # does not enter: the target's occupancy is read before the move)
     hop = np.exp(-alpha)
@@ -204,7 +206,7 @@ def test_dilute_tracer_msd_is_a_biased_random_walk():
 def test_counts_from_density_preserves_totals():
     model = Model.bidisperse(5, 0.5)
     rho = np.array([[0.33, 0.33, 0.34, 0.0, 0.0], [0.1, 0.05, 0.05, 0.0, 0.0]])
-    counts = kinetic.counts_from_density(model, rho, 10)
+    counts = kinetic.counts_from_density(model, rho, capacity=10)
     assert counts.sum(axis=1).tolist() == [10, 2]
     assert counts.dtype.kind == "i"
     assert np.all(np.abs(counts - rho * 10) < 1)
@@ -225,8 +227,8 @@ def test_counts_from_density_preserves_totals():
         ({"initial": np.full(6, np.nan)}, "initial"),
         ({"initial": np.full(6, -0.1)}, "initial"),
         ({"initial": np.full(5, 0.5)}, "initial"),
-        ({"initial": np.array([9, 0, 0, 0, 0, 0])}, "capacity"),
-        ({"initial": np.array([-1, 0, 0, 0, 0, 0])}, "initial"),
+        ({"counts": np.array([9, 0, 0, 0, 0, 0])}, "capacity"),
+        ({"counts": np.array([-1, 0, 0, 0, 0, 0])}, "counts"),
         ({"protocol": "taps"}, "protocol"),
     ],
 )
@@ -234,9 +236,10 @@ def test_bad_input_names_the_parameter(kwargs, match):
     model = Model.monodisperse(6, 0.5)
     args = {"initial": np.array([1.0, 1.0, 0.5, 0, 0, 0]), "times": [1.0], "capacity": 8}
     args.update(kwargs)
-    initial, times = args.pop("initial"), args.pop("times")
+    if "counts" in args:
+        del args["initial"]
     with pytest.raises(ValueError, match=match):
-        simulate_kmc(model, initial, times, **args)
+        simulate_kmc(model, **args)
 
 
 def test_acceptance_probability_above_one_is_refused():

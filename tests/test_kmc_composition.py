@@ -18,6 +18,7 @@ import pickle
 import numpy as np
 import pytest
 import reference_chain as rc
+from helpers import start_kwargs
 from scipy import stats
 
 import kinetic
@@ -101,8 +102,9 @@ def two_sample_z(a, b):
 
 def assert_same_law_as_tree(model, initial, times, capacity, replicas, seed, protocol=None):
     kwargs = {"capacity": capacity, "replicas": replicas, "protocol": protocol}
-    tree = simulate_kmc(model, initial, times, seed=seed, algorithm="tree", **kwargs)
-    comp = simulate_kmc(model, initial, times, seed=seed + 1, algorithm="composition", **kwargs)
+    kwargs.update(start_kwargs(initial))
+    tree = simulate_kmc(model, times=times, seed=seed, algorithm="tree", **kwargs)
+    comp = simulate_kmc(model, times=times, seed=seed + 1, algorithm="composition", **kwargs)
     a, b = comp.replicas * capacity, tree.replicas * capacity
     z_mean, z_var = two_sample_z(a, b)
     spread = (a.var(axis=0) + b.var(axis=0)) * replicas >= 10  # skip near-frozen planes
@@ -116,7 +118,8 @@ def assert_same_law_as_tree(model, initial, times, capacity, replicas, seed, pro
 # ============================================================================ white-box runs
 def replicas_of(model, initial, capacity, times, replicas, seed, protocol=None, track=False):
     """``_Replica`` objects built exactly as ``simulate_kmc`` builds them (not yet run)."""
-    counts0 = kmc_module.initial_counts(model, initial, capacity)
+    start = start_kwargs(initial)
+    counts0 = kmc_module.initial_counts(model, start.get("initial"), capacity, start.get("counts"))
     tables = rate_tables(model, capacity)
     protocol = Protocol.resolve(protocol, model.x, model.n_species)
     obs = np.asarray(times, dtype=float)
@@ -224,7 +227,7 @@ EXACT_CASES = {
 def test_white_box_runs_are_simulate_kmc():
     model, counts, capacity, times, protocol = EXACT_CASES["taps"]
     run = simulate_kmc(
-        model, np.array(counts), times, capacity=capacity, replicas=5, seed=3,
+        model, counts=np.array(counts), times=times, capacity=capacity, replicas=5, seed=3,
         algorithm="composition", protocol=protocol,
     )  # fmt: skip
     mine, _, events = run_white_box(model, np.array(counts), capacity, times, 5, 3, protocol)
@@ -286,7 +289,7 @@ def test_same_law_as_tree(kind):
         model = Model.bidisperse(8, 0.5, alpha=2.0)
         rho = np.zeros((2, 8))
         rho[0, :4], rho[1, :4] = 0.3, 0.15
-        rho = counts_from_density(model, rho, 30)  # 4.5 big grains per plane: whole grains
+        rho = counts_from_density(model, rho, capacity=30)  # 4.5 big grains per plane: whole grains
         times, protocol = [1.0, 10.0], None
     else:
         model = Model.monodisperse(8, 0.5, alpha=1.0)

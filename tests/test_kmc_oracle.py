@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 import reference_chain as rc
+from helpers import start_kwargs
 from scipy import stats
 
 import kinetic
@@ -427,12 +428,12 @@ def engine_counts(model, initial, capacity, times, replicas, seed, algorithm, **
     """Run the engine and return its per-replica integer counts, shape (R, T, S, K)."""
     traj = kinetic.simulate_kmc(
         model,
-        initial,
-        np.asarray(times, dtype=float),
+        times=np.asarray(times, dtype=float),
         capacity=capacity,
         replicas=replicas,
         seed=seed,
         algorithm=algorithm,
+        **start_kwargs(initial),
         **kw,
     )
     shape = (replicas, len(times), model.n_species, model.n_planes)

@@ -54,13 +54,13 @@ def test_exact_transient_law_approaches_the_expansion_like_one_over_l(model, rho
     capacities = np.array(capacities)
     mean_gap, cov_gap = [], []
     for capacity in capacities:
-        counts = counts_from_density(model, np.array(rho0), int(capacity))
+        counts = counts_from_density(model, np.array(rho0), capacity=int(capacity))
         states, probs = exact_transient(model, counts, int(capacity), times)
         rho = states.reshape(len(states), -1) / capacity  # species-major, as the covariance
         mean = probs @ rho  # (T, S K)
         dev = rho[None] - mean[:, None]
         cov = np.einsum("ts,tsk,tsl->tkl", probs, dev, dev)
-        expansion = linear_noise(model, counts, times, capacity=int(capacity))
+        expansion = linear_noise(model, counts=counts, times=times, capacity=int(capacity))
         phi = expansion.mean_field.reshape(len(times), -1)
         eps = capacity * expansion.correction.reshape(len(times), -1)
         mean_gap.append(np.max(np.abs(capacity * (mean - phi) - eps)))
@@ -246,9 +246,9 @@ def test_steps_match_an_independent_kronecker_solution_of_the_same_scheme(
     if stepper == "eigen":
         monkeypatch.setattr(ln_module, "_PRECISION", 1e-9)
     capacity = 40
-    counts = counts_from_density(model, initial, capacity)
+    counts = counts_from_density(model, initial, capacity=capacity)
     times = [1e-2, 0.3, 2.0, 30.0, 1e3, 1e5, 1e8]
-    expansion = linear_noise(model, counts, times, capacity=capacity)
+    expansion = linear_noise(model, counts=counts, times=times, capacity=capacity)
     low, high = expansion.stats["planes_stepped"]
     assert (low < high) == (model.n_planes == 12), expansion.stats
     if stepper == "default":
@@ -302,7 +302,7 @@ def test_refined_grid_and_mean_field_match_the_full_re_solves():
     that re-solved everything each round, and the same mean field there to the solve's
     tolerance (rtol = 1e-10)."""
     model = Model.monodisperse(12, 0.2, 1.0)
-    rho0 = counts_from_density(model, np.r_[np.full(8, 0.5), np.zeros(4)], 100) / 100
+    rho0 = counts_from_density(model, np.r_[np.full(8, 0.5), np.zeros(4)], capacity=100) / 100
     grid0 = ln_module._time_grid(np.array([0.5, 10.0, 1e4]), 24)
     grid, phi, phi_mid = ln_module._refined_mean_field(model, rho0, grid0, 0.01, 1e-10, 1e-14)
     want_grid, want_phi, want_mid = _old_refinement_loop(model, rho0, grid0)
@@ -330,9 +330,11 @@ def test_covariance_matches_kmc_replicas(model, initial, capacity, replicas):
     """Variances and neighbour covariances of the replicas within 4.5 of their standard errors
     of the expansion's, on every plane holding at least 2 grains on average."""
     times = [2.0, 20.0]
-    initial = counts_from_density(model, initial, capacity)  # whole grains, for both
-    theory = linear_noise(model, initial, times, capacity=capacity)
-    kmc = simulate_kmc(model, initial, times, capacity=capacity, replicas=replicas, seed=7)
+    initial = counts_from_density(model, initial, capacity=capacity)  # whole grains, for both
+    theory = linear_noise(model, counts=initial, times=times, capacity=capacity)
+    kmc = simulate_kmc(
+        model, counts=initial, times=times, capacity=capacity, replicas=replicas, seed=7
+    )
     var, var_se, cov, cov_se = _kmc_moments(kmc)
     busy = theory.mean_field * capacity >= 2.0
     z = (var - theory.var)[busy] / var_se[busy]
@@ -376,8 +378,8 @@ def test_corrected_mean_matches_large_kmc_ensembles(model):
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
-        ({"initial": np.array([3, 0, 0, 0, 0])}, "capacity = 2 is too small"),
-        ({"initial": np.array([-1, 0, 0, 0, 0])}, "initial counts must be >= 0"),
+        ({"counts": np.array([3, 0, 0, 0, 0])}, "capacity = 2 is too small"),
+        ({"counts": np.array([-1, 0, 0, 0, 0])}, "counts must be >= 0"),
         ({"capacity": 2.5}, "capacity must be an integer"),
         ({"capacity": 0}, "capacity must be an integer >= 1"),
         ({"times": [2.0, 1.0]}, "times must be strictly increasing"),
@@ -387,10 +389,12 @@ def test_corrected_mean_matches_large_kmc_ensembles(model):
     ],
 )
 def test_bad_input_names_the_parameter(kwargs, match):
-    args = {"initial": np.array([2, 1, 0, 0, 0]), "times": [1.0], "capacity": 2, **kwargs}
+    args = {"counts": np.array([2, 1, 0, 0, 0]), "times": [1.0], "capacity": 2, **kwargs}
+    if "initial" in kwargs:
+        del args["counts"]
     model = Model.monodisperse(5, 0.5, 1.0)
     with pytest.raises(ValueError, match=match):
-        linear_noise(model, args.pop("initial"), args.pop("times"), **args)
+        linear_noise(model, **args)
 
 
 def test_stationary_bad_input():

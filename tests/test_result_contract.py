@@ -58,8 +58,9 @@ def test_budget_stopped_kmc_keeps_every_time_with_nan_rows():
     model = Model.monodisperse(6, 0.3)
     counts = np.array([20, 10, 5, 0, 0, 0])
     times = np.array([0.0, 1.0, 2.0])
-    run = simulate_kmc(model, counts, times, capacity=20, seed=2, workers=1, track_grains=True,
-                       acceleration="bond-scaling", max_wall_time=1e-12)  # fmt: skip
+    run = simulate_kmc(model, counts=counts, times=times, capacity=20, seed=2, workers=1,
+                       track_grains=True, acceleration="bond-scaling",
+                       max_wall_time=1e-12)  # fmt: skip
     assert run.status.startswith("budget") and run.status_code == Trajectory.STATUS_BUDGET
     assert not run.success and run.observed == 1
     np.testing.assert_array_equal(run.times, times)
@@ -82,7 +83,7 @@ def test_budget_spent_at_once_still_gives_every_replica_its_first_rows():
     call) before the budget stops the first at t = 1; t = 1 is NaN for every replica."""
     model = Model.monodisperse(6, 0.3)
     counts = np.array([20, 10, 5, 0, 0, 0])
-    run = simulate_kmc(model, counts, [0.0, 1.0], capacity=20,
+    run = simulate_kmc(model, counts=counts, times=[0.0, 1.0], capacity=20,
                        replicas=3, seed=2, workers=1, max_wall_time=1e-12)  # fmt: skip
     assert run.status_code == Trajectory.STATUS_BUDGET and run.observed == 1
     assert run.times.size == 2 and run.replicas.shape == (3, 2, 1, 6)
@@ -141,9 +142,9 @@ def test_no_signal_handler_without_a_checkpoint(tmp_path, monkeypatch):
     real = signal.signal
     monkeypatch.setattr(signal, "signal", lambda s, h: calls.append(s) or real(s, h))
     model = Model.monodisperse(4, 0.5)
-    simulate_kmc(model, np.array([4, 2, 0, 0]), [1.0], capacity=8, seed=0, workers=1)
+    simulate_kmc(model, counts=np.array([4, 2, 0, 0]), times=[1.0], capacity=8, seed=0, workers=1)
     assert calls == []
-    simulate_kmc(model, np.array([4, 2, 0, 0]), [1.0], capacity=8, seed=0, workers=1,
+    simulate_kmc(model, counts=np.array([4, 2, 0, 0]), times=[1.0], capacity=8, seed=0, workers=1,
                  checkpoint=tmp_path / "run.pkl")  # fmt: skip
     assert set(calls) == {signal.SIGINT, signal.SIGTERM}  # installed, then restored
 

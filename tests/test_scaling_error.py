@@ -100,16 +100,16 @@ def assert_calibrated(model, fast, exact, label) -> None:
 def _ensembles(x, acceleration, *, start=None, n_planes=40, capacity=10, t_end=1e3):
     model = Model.monodisperse(n_planes, x)
     rho = np.full(n_planes, 0.4) if start is None else start
-    counts = kmc_module.counts_from_density(model, rho, capacity)
+    counts = kmc_module.counts_from_density(model, rho, capacity=capacity)
     times = np.logspace(0, np.log10(t_end), 8)
     kwargs = dict(capacity=capacity, replicas=REPLICAS)
-    exact = simulate_kmc(model, counts, times, seed=121, **kwargs)
+    exact = simulate_kmc(model, counts=counts, times=times, seed=121, **kwargs)
     runs = {}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ScalingErrorWarning)  # the aggressive runs warn
         for label, settings in acceleration.items():
-            runs[label] = simulate_kmc(model, counts, times, seed=122, acceleration=settings,
-                                       **kwargs)  # fmt: skip
+            runs[label] = simulate_kmc(model, counts=counts, times=times, seed=122,
+                                       acceleration=settings, **kwargs)  # fmt: skip
     return model, exact, runs
 
 
@@ -176,10 +176,10 @@ def test_the_estimate_is_zero_before_scaling_and_positive_after():
 
 def test_a_too_aggressive_run_warns_with_the_times_and_a_margin_that_meets_it():
     model = Model.monodisperse(40, 0.3)
-    counts = kmc_module.counts_from_density(model, np.full(40, 0.4), 10)
+    counts = kmc_module.counts_from_density(model, np.full(40, 0.4), capacity=10)
     times = np.logspace(0, 3, 8)
     with pytest.warns(ScalingErrorWarning, match="exceeds the tolerance 0.005") as caught:
-        run = simulate_kmc(model, counts, times, capacity=10, replicas=2, seed=5,
+        run = simulate_kmc(model, counts=counts, times=times, capacity=10, replicas=2, seed=5,
                            acceleration=AGGRESSIVE)  # fmt: skip
     error = run.stats["scaling_error"]
     over = times[error > 0.005]
@@ -190,14 +190,15 @@ def test_a_too_aggressive_run_warns_with_the_times_and_a_margin_that_meets_it():
     assert margin > AGGRESSIVE.margin and f"margin = {margin:g}" in message
     # the margin named meets the tolerance at every time, and half of it does not
     at = {m: kinetic.estimate_scaling_error(
-        model, counts, times, capacity=10, acceleration=BondScaling(margin=m, collective=False))
+        model, counts=counts, times=times, capacity=10,
+        acceleration=BondScaling(margin=m, collective=False))
         for m in (margin, margin / 2)}  # fmt: skip
     assert np.all(at[margin]["scaling_error"] <= 0.005)
     assert np.any(at[margin / 2]["scaling_error"] > 0.005)
     # a looser tolerance: the same run, no warning
     with warnings.catch_warnings():
         warnings.simplefilter("error", ScalingErrorWarning)
-        loose_run = simulate_kmc(model, counts, times, capacity=10, replicas=2, seed=5,
+        loose_run = simulate_kmc(model, counts=counts, times=times, capacity=10, replicas=2, seed=5,
                                  acceleration=BondScaling(margin=10.0, collective=False,
                                                           tolerance=1.0))  # fmt: skip
     assert np.array_equal(loose_run.replicas, run.replicas)
@@ -223,7 +224,7 @@ def test_the_tolerance_is_validated_and_is_not_part_of_the_checkpoint():
         with pytest.raises(ValueError, match=r"BondScaling\.tolerance must be"):
             BondScaling(tolerance=bad)
     model = Model.monodisperse(12, 0.3)
-    counts = kmc_module.counts_from_density(model, loose(12, 6), 20)
+    counts = kmc_module.counts_from_density(model, loose(12, 6), capacity=20)
     tables = kinetic.rates.rate_tables(model, 20)
     protocol = kinetic.Protocol.constant(0.3)
     root = np.random.SeedSequence(1)

@@ -110,7 +110,7 @@ BUILDERS = {
         _general(), np.full(6, 0.4), [0.0, 0.5, 2.0], top_tolerance=1.0
     ),
     "continuum": _continuum,
-    "continuum_on_planes": lambda: continuum_on_planes(_continuum(), MONO),
+    "continuum_on_planes": lambda: continuum_on_planes(MONO, _continuum()),
     "kmc_bidisperse": lambda: simulate_kmc(
         BI,
         np.full((2, 6), 0.2),
@@ -121,8 +121,8 @@ BUILDERS = {
     ),
     "linear_noise": lambda: linear_noise(MONO, RHO, [0.0, 0.5, 2.0], capacity=40),
     "linear_noise_stationary": lambda: linear_noise_stationary(BI, (0.6, 0.3), capacity=40),
-    "stationary_law": lambda: stationary_law(MONO, 30, 10, occupancy=True),
-    "stationary_law_grand": lambda: stationary_law(MONO, 30, 10, ensemble="grand"),
+    "stationary_law": lambda: stationary_law(MONO, 30, capacity=10, occupancy=True),
+    "stationary_law_grand": lambda: stationary_law(MONO, 30, capacity=10, ensemble="grand"),
 }
 
 

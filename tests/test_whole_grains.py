@@ -27,7 +27,7 @@ def test_fractional_densities_warn_naming_the_grains_used():
     # 3 x 0.5 x 5 = 7.5 grains asked for, 8 used (cumulative rounding)
     assert "starts from 8 grains (capacity x density: 7.5)" in message, message
     assert "on 5 plane(s)" in message and "capacity 3" in message
-    used = counts_from_density(MODEL, HALF, 3)
+    used = counts_from_density(MODEL, HALF, capacity=3)
     assert used.sum() == 8
     np.testing.assert_array_equal(run.density[0], used / 3)  # it says what it did
 
@@ -38,17 +38,17 @@ def test_strict_grains_refuses_instead():
 
 
 @pytest.mark.parametrize(
-    ("initial", "capacity"),
+    ("start", "capacity"),
     [
-        (counts_from_density(MODEL, HALF, 3), 3),  # integer counts
-        (counts_from_density(MODEL, HALF, 3) / 3, 3),  # whole grains as floats (round-off)
-        (HALF, 4),  # whole grains at L = 4
+        ({"counts": counts_from_density(MODEL, HALF, capacity=3)}, 3),  # grain counts
+        ({"initial": counts_from_density(MODEL, HALF, capacity=3) / 3}, 3),  # floats, round-off
+        ({"initial": HALF}, 4),  # whole grains at L = 4
     ],
 )
-def test_whole_grains_do_not_warn(initial, capacity):
+def test_whole_grains_do_not_warn(start, capacity):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        simulate_kmc(MODEL, initial, [0.0], capacity=capacity, seed=1, strict_grains=True)
+        simulate_kmc(MODEL, times=[0.0], capacity=capacity, seed=1, strict_grains=True, **start)
 
 
 def test_bidisperse_warning_names_each_species():
@@ -74,7 +74,7 @@ def test_kmc_vs_ode_references_start_from_the_kmc_state(tmp_path):
     start = profiles[profiles["time"] == 0.0]
     assert len(start) == 2 * 6
     for capacity, group in start.groupby("capacity"):
-        expected = counts_from_density(MODEL, np.array([0.5] * 3 + [0.0] * 3), capacity)[0]
+        expected = counts_from_density(MODEL, np.array([0.5] * 3 + [0.0] * 3), capacity=capacity)[0]
         np.testing.assert_allclose(group["mean"], expected / capacity, rtol=0, atol=1e-15)
         np.testing.assert_allclose(group["ode"], expected / capacity, rtol=0, atol=1e-15)
         np.testing.assert_allclose(group["mean_field"], expected / capacity, atol=1e-15)

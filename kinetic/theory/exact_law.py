@@ -31,6 +31,7 @@ import numpy as np
 
 from .. import _validate
 from .._kernels import product_law as _kernel
+from .._moved import keyword_only
 from ..activity_mobility import Identity
 from ..model import Model
 
@@ -74,6 +75,11 @@ class StationaryLaw:
     log_fugacity: float
 
     @property
+    def mass(self) -> float:
+        """The mass ``grains / capacity`` (densities summed over planes)."""
+        return self.grains / self.capacity
+
+    @property
     def std(self) -> np.ndarray:
         """``sqrt(var)``, shape (n_species, n_planes)."""
         return np.sqrt(self.var)
@@ -103,25 +109,35 @@ class StationaryLaw:
         return stationary_law_from_xarray(dataset, cls)
 
 
+@keyword_only("capacity")
 def stationary_law(
     model: Model,
-    grains: int,
-    capacity: int,
+    grains: int | None = None,
     *,
+    capacity: int,
+    mass: float | None = None,
     ensemble: str = "canonical",
     occupancy: bool = False,
 ) -> StationaryLaw:
     """The stationary law of ``grains`` grains in the chain of ``model`` at capacity L.
 
+    ``stationary_law(model, grains, capacity=L)`` or, in the densities x planes of
+    :func:`kinetic.stationary_profile`, ``stationary_law(model, mass=M, capacity=L)`` with
+    ``N = M L``.
+
     Parameters
     ----------
     model : Model
         A one-species model (:meth:`Model.monodisperse` or :meth:`Model.general`) with x > 0.
-    grains : int
+    grains : int, optional
         Number of grains N, ``0 <= N <= K n_max`` where ``n_max`` (= L for the built-in
         models) is the largest occupancy a plane can reach (``g((n-1)/L) > 0``).
     capacity : int
-        Sites per plane L >= 1.
+        Sites per plane L >= 1, keyword-only (by position it still works, with a
+        ``DeprecationWarning``, for one release).
+    mass : float, optional
+        Instead of ``grains``: the mass M = N / L (densities summed over planes, as in
+        :func:`kinetic.stationary_profile`); ``M L`` must be a whole number of grains.
     ensemble : {"canonical", "grand"}
         ``"canonical"`` (default): the exact law at fixed N.  Cost: two passes of cumulative
         convolutions over planes plus the marginals and the neighbour pairs, at most
@@ -149,8 +165,9 @@ def stationary_law(
     ------
     ValueError
         For a bidisperse model (its chain has no product form), x = 0, a non-integer or
-        negative grain count, more grains than the planes can hold, or an activity that
-        vanishes at a positive occupancy.
+        negative grain count, both or neither of ``grains`` and ``mass``, a ``mass`` that is
+        not whole grains at the capacity, more grains than the planes can hold, or an
+        activity that vanishes at a positive occupancy.
     """
     if not isinstance(model, Model):
         raise ValueError("model must be a kinetic.Model")
@@ -161,7 +178,7 @@ def stationary_law(
             f"product form; use kinetic.linear_noise_stationary for its Gaussian limit"
         )
     capacity = _validate.integer("capacity", capacity, minimum=1)
-    grains = _grain_count(grains)
+    grains = _grain_count(grains, mass, capacity)
     if ensemble not in _ENSEMBLES:
         raise ValueError(f"ensemble must be one of {_ENSEMBLES}, got {ensemble!r}")
     x = float(model.x[0])
@@ -220,7 +237,20 @@ def stationary_law(
     )
 
 
-def _grain_count(grains: object) -> int:
+def _grain_count(grains: object, mass: object, capacity: int) -> int:
+    if (grains is None) == (mass is None):
+        raise ValueError(
+            "give the grain count N as grains, or the mass M = N / capacity as mass=: exactly "
+            f"one of the two (got grains={grains!r}, mass={mass!r})"
+        )
+    if mass is not None:
+        mass = _validate.real("mass", mass, low=0.0)
+        grains = round(mass * capacity)
+        if abs(mass * capacity - grains) > 1e-9 * max(1.0, mass * capacity):
+            raise ValueError(
+                f"mass x capacity must be a whole number of grains, got mass = {mass!r} at "
+                f"capacity {capacity} ({mass * capacity!r} grains); pass grains= instead"
+            )
     if isinstance(grains, float | np.floating) and float(grains).is_integer():
         grains = int(grains)
     if isinstance(grains, bool) or not isinstance(grains, int | np.integer):

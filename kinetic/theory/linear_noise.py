@@ -198,9 +198,10 @@ class LinearNoise:
 # ---------------------------------------------------------------------------- public API
 def linear_noise(
     model: Model,
-    initial,
-    times,
+    initial=None,
+    times=None,
     *,
+    counts=None,
     capacity: int,
     steps_per_decade: int = 24,
     max_change: float = 0.01,
@@ -214,12 +215,15 @@ def linear_noise(
     model : Model
         Any model (monodisperse, general, bidisperse).
     initial : array_like
-        Densities (turned into counts by :func:`kinetic.counts_from_density`, exactly as
-        :func:`kinetic.simulate_kmc` does) or integer counts, shape (n_species, n_planes) or
-        (n_planes,).  The expansion starts from the counts divided by L (so it predicts the
-        KMC started from the same state): ``Sigma(0) = 0``, ``eps(0) = 0``.
+        Densities, shape (n_species, n_planes) or (n_planes,), turned into counts by
+        :func:`kinetic.counts_from_density`, exactly as :func:`kinetic.simulate_kmc` does; or
+        None with ``counts``.  The expansion starts from the counts divided by L (so it
+        predicts the KMC started from the same state): ``Sigma(0) = 0``, ``eps(0) = 0``.
     times : array_like
         Strictly increasing observation times >= 0.
+    counts : array_like, optional
+        Instead of ``initial``: grain counts (whole numbers), as for
+        :func:`kinetic.simulate_kmc`.
     capacity : int
         Sites per plane L >= 1 (the results are exact in 1/L to the stated order).
     steps_per_decade : int
@@ -248,7 +252,7 @@ def linear_noise(
     steps_per_decade = _validate.integer("steps_per_decade", steps_per_decade, minimum=1)
     max_change = _validate.real("max_change", max_change, low=0.0, low_open=True, high=1.0)
     start = _time.perf_counter()
-    counts = initial_counts(model, initial, capacity)
+    counts = initial_counts(model, initial, capacity, counts)
     rho0 = counts / float(capacity)
     system = _Expansion(model)
 

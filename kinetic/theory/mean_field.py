@@ -73,9 +73,25 @@ def stationary_profile(model: Model, mass: float | tuple[float, float]) -> np.nd
     return _several_species(model, masses)
 
 
-def step_profile(n_planes: int, mass: float) -> np.ndarray:
-    """The x -> 0 limit theta(M - k): full planes below M, the remainder on plane floor(M)."""
-    n_planes = _validate.integer("n_planes", n_planes, minimum=1)
+def step_profile(model: Model | int, mass: float) -> np.ndarray:
+    """The x -> 0 limit theta(M - k): full planes below M, the remainder on plane floor(M).
+
+    Parameters
+    ----------
+    model : Model or int
+        A one-species model, or its number of planes K >= 1.
+    mass : float
+        The mass M in [0, K] (densities summed over planes).
+
+    Returns
+    -------
+    ndarray, shape (1, n_planes)
+    """
+    if isinstance(model, Model):
+        if model.n_species != 1:
+            raise ValueError(f"model must have one species for step_profile, got {model.n_species}")
+        model = model.n_planes
+    n_planes = _validate.integer("n_planes", model, minimum=1)
     mass = _validate.real("mass", mass, low=0.0, high=n_planes)
     k = np.arange(n_planes)
     return np.clip(mass - k, 0.0, 1.0)[None, :]

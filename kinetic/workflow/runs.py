@@ -398,7 +398,7 @@ class RunContext:
         safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in task)
         return self.checkpoint_dir / f"{safe}.pkl"
 
-    def kmc(self, task: str, model, initial, times, **kwargs):
+    def kmc(self, task: str, model, initial=None, times=None, **kwargs):
         """:func:`kinetic.simulate_kmc` for ``task``: seeded from the task name, checkpointed
         to :meth:`checkpoint_path`, with the run's workers and progress setting.
 

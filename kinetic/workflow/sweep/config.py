@@ -70,7 +70,7 @@ class PointConfig(EnsembleConfig):
 
         super().validate()
         model = self.model.build()
-        counts_from_density(model, self.initial.build(model), self.kmc.capacity)
+        counts_from_density(model, self.initial.build(model), capacity=self.kmc.capacity)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -166,7 +166,7 @@ def kmc_inputs(config: PointConfig | Mapping):
     (a mapping is checked against :class:`PointConfig`).
 
     The initial densities are the KMC's whole-grain state, ``counts_from_density(model,
-    [initial], capacity) / capacity``, so the KMC and its master equation start alike.
+    [initial], capacity=capacity) / capacity``, so the KMC and its master equation start alike.
     """
     from ...whole_grains import counts_from_density
 
@@ -174,7 +174,7 @@ def kmc_inputs(config: PointConfig | Mapping):
         config = parse(PointConfig, config)
     model = config.model.build()
     capacity = config.kmc.capacity
-    start = counts_from_density(model, config.initial.build(model), capacity) / capacity
+    start = counts_from_density(model, config.initial.build(model), capacity=capacity) / capacity
     kwargs = {
         "capacity": config.kmc.capacity,
         "algorithm": config.kmc.algorithm,

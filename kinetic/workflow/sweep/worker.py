@@ -64,8 +64,8 @@ def warm_up_kernels(algorithms: Sequence[str] = ("tree",)) -> float:
                     f"got {variant!r}"
                 )
             simulate_kmc(
-                model, np.array([4, 2, 0]), [0.5, 1.0, 100.0], capacity=8, seed=0, workers=1,
-                algorithm=algorithm,
+                model, counts=np.array([4, 2, 0]), times=[0.5, 1.0, 100.0], capacity=8, seed=0,
+                workers=1, algorithm=algorithm,
                 acceleration=BondScaling(margin=1.0) if accelerated else None,
             )  # fmt: skip
     return time.perf_counter() - start
