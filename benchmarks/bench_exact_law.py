@@ -32,7 +32,7 @@ CASES = (  # (K, L, N, x)
 
 def wall_time(model: kinetic.Model, grains: int, capacity: int, ensemble: str) -> float:
     start = time.perf_counter()
-    kinetic.stationary_law(model, grains, capacity, ensemble=ensemble)
+    kinetic.stationary_law(model, grains, capacity=capacity, ensemble=ensemble)
     return time.perf_counter() - start
 
 
@@ -46,7 +46,7 @@ def main() -> None:
     print(f"# median wall seconds of {args.repeats} runs")
     warm = kinetic.Model.monodisperse(5, 0.5)
     for ensemble in ("canonical", "grand"):
-        kinetic.stationary_law(warm, 10, 10, ensemble=ensemble)
+        kinetic.stationary_law(warm, 10, capacity=10, ensemble=ensemble)
     rows = []
     for n_planes, capacity, grains, x in CASES:
         model = kinetic.Model.monodisperse(n_planes, x, alpha=1.0)

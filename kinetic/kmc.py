@@ -68,9 +68,10 @@ BLOCK_EVENTS = 1 << 22
 
 def simulate_kmc(
     model: Model,
-    initial,
-    times,
+    initial=None,
+    times=None,
     *,
+    counts=None,
     capacity: int,
     replicas: int = 1,
     seed: int | np.random.SeedSequence | None = None,
@@ -94,14 +95,18 @@ def simulate_kmc(
         Any model with whole-site grain sizes and mobilities ``g <= 1`` (acceptance
         probabilities).
     initial : array_like
-        Densities (float, shape (n_species, n_planes) or (n_planes,)), turned into counts by
-        :func:`counts_from_density`, or integer counts of the same shape (integer dtype).
-        When ``capacity * initial`` is not whole grains on every plane the chain starts from
-        the rounded counts, which differ from ``initial``: a :class:`FractionalGrainsWarning`
+        Densities (shape (n_species, n_planes) or (n_planes,)), turned into counts by
+        :func:`counts_from_density`; or None with ``counts``.  (An integer-dtype ``initial``
+        is still read as counts, with a ``DeprecationWarning``, for one release.)  When
+        ``capacity * initial`` is not whole grains on every plane the chain starts from the
+        rounded counts, which differ from ``initial``: a :class:`FractionalGrainsWarning`
         says so and names the grains used (an error with ``strict_grains``).  Start any
         reference (the master equation, linear noise) from ``counts / capacity``.
     times : array_like
         Strictly increasing observation times >= 0.
+    counts : array_like, optional
+        Instead of ``initial``: the grain counts to start from, whole numbers of the same
+        shape (for example :func:`counts_from_density`'s).
     capacity : int
         Sites per plane, L >= 1.
     replicas : int
@@ -214,7 +219,7 @@ def simulate_kmc(
         algorithm=algorithm, track_grains=track_grains, protocol=protocol, cancel=cancel,
         acceleration=acceleration,
     )  # fmt: skip
-    counts0 = initial_counts(model, initial, args.capacity)
+    counts0 = initial_counts(model, initial, args.capacity, counts)
     check_whole_grains(model, initial, counts0, args.capacity, strict_grains)
     plan = _plan(model, args, counts0)
     estimate = {}  # the scaling-error estimate, computed once the ensemble has run
