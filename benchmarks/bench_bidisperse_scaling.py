@@ -60,9 +60,11 @@ def measure(x: float, capacity: int, replicas: int, t_end: float, t_late: float,
     late = times >= t_late
     kw = dict(capacity=capacity, replicas=replicas, workers=1)
     t0 = time.perf_counter()
-    exact = simulate_kmc(model, counts, times, seed=seed, **kw)
+    exact = simulate_kmc(model, counts=counts, times=times, seed=seed, **kw)
     t1 = time.perf_counter()
-    fast = simulate_kmc(model, counts, times, seed=seed + 1, acceleration="bond-scaling", **kw)
+    fast = simulate_kmc(
+        model, counts=counts, times=times, seed=seed + 1, acceleration="bond-scaling", **kw
+    )
     t2 = time.perf_counter()
     e, a = late_means(model, exact, late), late_means(model, fast, late)
     print(
@@ -93,7 +95,7 @@ def long_cost(t_end: float, replicas: int, seed: int) -> None:
     times = np.logspace(-1, 12, 27)
     times = times[times <= t_end * (1 + 1e-12)]
     t0 = time.perf_counter()
-    run = simulate_kmc(model, counts, times, capacity=capacity, replicas=replicas, seed=seed,
+    run = simulate_kmc(model, counts=counts, times=times, capacity=capacity, replicas=replicas, seed=seed,
                        workers=1, acceleration="bond-scaling")  # fmt: skip
     wall = time.perf_counter() - t0
     index = segregation_index(model, run.replicas)

@@ -108,7 +108,7 @@ def test_stationary_result_has_no_time_axis_like_the_exact_law():
     the tidy frame keep that (one row at time inf); a trajectory keeps its time axis."""
     model = Model.monodisperse(10, 0.5, 1.0)
     gauss = linear_noise_stationary(model, 3.0, capacity=20)
-    law = stationary_law(model, 60, 20)
+    law = stationary_law(model, 60, capacity=20)
     assert gauss.stationary
     for name in ("mean", "var", "std", "neighbour_cov"):
         assert getattr(gauss, name).shape == getattr(law, name).shape, name
