@@ -95,8 +95,8 @@ def long_cost(t_end: float, replicas: int, seed: int) -> None:
     times = np.logspace(-1, 12, 27)
     times = times[times <= t_end * (1 + 1e-12)]
     t0 = time.perf_counter()
-    run = simulate_kmc(model, counts=counts, times=times, capacity=capacity, replicas=replicas, seed=seed,
-                       workers=1, acceleration="bond-scaling")  # fmt: skip
+    run = simulate_kmc(model, counts=counts, times=times, capacity=capacity, replicas=replicas,
+                       seed=seed, workers=1, acceleration="bond-scaling")  # fmt: skip
     wall = time.perf_counter() - t0
     index = segregation_index(model, run.replicas)
     print(
