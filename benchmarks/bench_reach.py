@@ -202,7 +202,9 @@ def exact_reach(quick: bool, budget: float | None = None, xs=(0.3, 0.18, 0.1)) -
     model, counts = column(0.1, 1000)
     # the same seed runs the same path: the run to 1e4 is the first part of the run to 1e5
     events = [
-        simulate_kmc(model, counts=counts, times=t, capacity=1000, seed=3, workers=1).stats["events"]
+        simulate_kmc(model, counts=counts, times=t, capacity=1000, seed=3, workers=1).stats[
+            "events"
+        ]
         for t in ([1e4], [1e4, 1e5])
     ]
     print(f"# x = 0.1, L = 1000, one exact replica: {events[0]:.3g} events to t = 1e4, "
