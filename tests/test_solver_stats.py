@@ -48,7 +48,7 @@ def runs():
         ),
         "master": solve_master(MONO, RHO, [0.0, 0.5], top_tolerance=1.0),
         "continuum": pde,
-        "continuum_on_planes": continuum_on_planes(pde, MONO),
+        "continuum_on_planes": continuum_on_planes(MONO, pde),
     }
 
 
