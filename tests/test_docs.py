@@ -140,3 +140,33 @@ def test_every_csv_column_is_described_on_the_study_page(study, smoke_run):
         columns = pd.read_csv(csv, nrows=0).columns
         missing += [f"{relative}: {c}" for c in columns if not _is_documented(c, names, text)]
     assert not missing, "\n".join(missing)
+
+
+def _budgets(table: dict, prefix: str = "") -> dict[str, float]:
+    """Every ``budget`` key of a study config, by its dotted table path."""
+    found = {}
+    for key, value in table.items():
+        if isinstance(value, dict):
+            found.update(_budgets(value, f"{prefix}{key}."))
+        elif key == "budget":
+            found[prefix + key] = float(value)
+    return found
+
+
+@pytest.mark.parametrize("study", experiments.STUDIES)
+def test_every_study_page_gives_its_measured_wall_time_and_its_real_budgets(study):
+    """A user planning a run reads its cost on the study page: a ``**Wall time**`` paragraph
+    with the full and the ``--smoke`` run's measured time, and every wall-clock budget the
+    config sets (full and smoke) stated with the value the config really has."""
+    import tomllib
+
+    text = (REPO / "docs" / "studies" / f"{study}.md").read_text()
+    paragraph = re.search(r"\*\*Wall time\.?\*\*(.*?)(?:\n\n|\Z)", text, re.S)
+    assert paragraph, f"{study}.md has no **Wall time** paragraph"
+    said = " ".join(paragraph[1].split())
+    assert re.search(r"full\b.*?[\d.]+ (?:s|min)", said), said
+    assert re.search(r"`--smoke` [\d.]+ (?:s|min)", said), said
+    config = tomllib.loads(experiments.config_path(study).read_text())
+    flat = " ".join(text.split())
+    for key, value in _budgets(config).items():
+        assert f"{value:g} s" in flat, f"{study}.md does not state {key} = {value:g} s"
