@@ -362,14 +362,7 @@ class Model:
         A 1-D array is accepted for a one-species model.  Densities must be finite, >= 0, and
         the occupied volume fraction of every plane must not exceed 1.
         """
-        arr = np.array(density, dtype=float)
-        if arr.ndim == 1 and self.n_species == 1:
-            arr = arr[None, :]
-        if arr.shape != (self.n_species, self.n_planes):
-            raise ValueError(
-                f"{name} must have shape (n_species, n_planes) = "
-                f"({self.n_species}, {self.n_planes}), got {np.shape(density)}"
-            )
+        arr = self.column_shaped(np.array(density, dtype=float), name)
         if not np.all(np.isfinite(arr)):
             raise ValueError(f"{name} must be finite (no NaN or inf)")
         if np.any(arr < 0):
@@ -382,6 +375,18 @@ class Model:
                 f"plane {k} has {volume[k]:.6g}"
             )
         return arr
+
+    def column_shaped(self, values: np.ndarray, name: str) -> np.ndarray:
+        """``values`` (densities or grain counts) with shape ``(n_species, n_planes)``: a 1-D
+        array of a one-species model gains its species axis; any other shape raises
+        ``ValueError`` naming ``name`` and the shape expected."""
+        shaped = values[None, :] if values.ndim == 1 and self.n_species == 1 else values
+        if shaped.shape != (self.n_species, self.n_planes):
+            raise ValueError(
+                f"{name} must have shape (n_species, n_planes) = "
+                f"({self.n_species}, {self.n_planes}), got {values.shape}"
+            )
+        return shaped
 
     def volume_fraction(self, density: np.ndarray) -> np.ndarray:
         """``u_k = sum_i s_i rho^i_k``; species on axis -2."""

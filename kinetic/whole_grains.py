@@ -109,14 +109,7 @@ def _checked_counts(model: Model, counts, capacity: int) -> np.ndarray:
             f"counts must be whole numbers of grains >= 0, got {float(arr[bad].flat[0]):g} (and "
             f"{int(bad.sum()) - 1} more)"
         )
-    out = arr.astype(np.int64)
-    if out.ndim == 1 and model.n_species == 1:
-        out = out[None, :]
-    if out.shape != (model.n_species, model.n_planes):
-        raise ValueError(
-            f"counts must have shape (n_species, n_planes) = "
-            f"({model.n_species}, {model.n_planes}), got {arr.shape}"
-        )
+    out = model.column_shaped(arr.astype(np.int64), "counts")
     if np.any(out < 0):
         raise ValueError("counts must be >= 0")
     check_capacity(model, out, capacity)
