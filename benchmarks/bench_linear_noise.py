@@ -54,6 +54,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+from _table import print_table
 
 from kinetic import Model, counts_from_density
 from kinetic.theory import linear_noise as new_module
@@ -105,7 +106,7 @@ def problem(k: int, capacity: int, t_end: float = 1e12):
     model = Model.monodisperse(k, 0.1, 1.0)
     rho = np.zeros(k)
     rho[: int(0.6 * k)] = 0.5
-    counts = counts_from_density(model, rho, capacity)
+    counts = counts_from_density(model, rho, capacity=capacity)
     count = 1 + round(float(10 * np.log10(t_end / 1e-3)))  # 10 per decade, 151 to 1e12
     return model, counts, np.geomspace(1e-3, t_end, count)
 
@@ -144,19 +145,6 @@ def steppers(stats: dict) -> str:
     return (
         f"{stats['steps']} steps: {stats['eigen_steps']} eigen, "
         f"{stats['propagator_steps']} propagator, {stats['rk4_steps']} rk4"
-    )
-
-
-def table(header, rows, markdown: bool) -> str:
-    """Markdown (``| a | b |``) or aligned columns."""
-    cells = [[str(c) for c in row] for row in rows]
-    if markdown:
-        lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
-        return "\n".join(lines + ["| " + " | ".join(row) + " |" for row in cells])
-    widths = [max(len(h), *(len(row[i]) for row in cells)) for i, h in enumerate(header)]
-    return "\n".join(
-        "  ".join(c.rjust(w) for c, w in zip(row, widths, strict=True))
-        for row in [list(header), *cells]
     )
 
 
@@ -226,7 +214,7 @@ def main() -> None:
             print(f"    [{steppers(stats)}]", flush=True)
     header = ["K", "planes stepped", "steps", "new s", "old s", "speed-up"]
     header += [f"diff {name}" for name in QUANTITIES] + ["first t > 1e-8"]
-    print(table(header, rows, args.markdown), flush=True)
+    print_table(header, rows, args.markdown)
     say(
         f"medians of {args.repeats} interleaved runs; diff: max over the output times of "
         "max|new - old| / max|old| at that time; load average "
