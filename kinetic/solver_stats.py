@@ -101,7 +101,7 @@ def from_record(solver: object, values: Mapping) -> Mapping:
     return values
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, repr=False)
 class KMCStats(SolverStats):
     """Statistics of :func:`kinetic.simulate_kmc`.
 
@@ -198,7 +198,7 @@ class KMCStats(SolverStats):
         return self.stages is not None
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, repr=False)
 class MasterStats(SolverStats):
     """Statistics of :func:`kinetic.solve_master`.
 
@@ -237,7 +237,7 @@ class MasterStats(SolverStats):
     method: str
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, repr=False)
 class ContinuumStats(SolverStats):
     """Statistics of :func:`kinetic.solve_continuum` (and of :func:`kinetic.continuum_on_planes`,
     which keeps those of the PDE it samples).

@@ -104,6 +104,13 @@ def test_a_plain_mapping_of_a_solvers_keys_becomes_its_type_and_others_stay_as_t
                                   "extra": 1})  # fmt: skip
 
 
+def test_stats_print_their_arrays_by_shape(runs):
+    text = repr(runs["accelerated"].stats)
+    assert text.startswith("KMCStats(events=")
+    assert f"bond_factors=<array (2, {MONO.n_planes - 1})>" in text and "array([" not in text
+    assert "stages=" in text and "stages=" not in repr(runs["kmc"].stats)  # keys, not fields
+
+
 def test_stats_compare_by_value_nan_equal_to_nan(runs):
     stats = runs["accelerated"].stats
     copy = dataclasses.replace(stats, scaling_min=stats.scaling_min.copy())
