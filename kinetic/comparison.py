@@ -51,10 +51,14 @@ Two rules keep z to what it can mean:
 
 from __future__ import annotations
 
+import warnings
+from collections.abc import Mapping
+
 import numpy as np
 import pandas as pd
 from numpy.typing import ArrayLike
 
+from . import _validate
 from .trajectory import Trajectory
 
 __all__ = [
@@ -166,17 +170,30 @@ def z_score(
     return pd.Series(z, index=index) if index is not None else z
 
 
-def compare(ensemble: Trajectory, reference) -> pd.DataFrame:
+def compare(
+    ensemble: Trajectory,
+    reference: Trajectory | ArrayLike,
+    *,
+    capacity: int | None = None,
+    replicas: int | None = None,
+) -> pd.DataFrame:
     """One tidy frame comparing a KMC ensemble with a reference, plane by plane.
 
     Parameters
     ----------
     ensemble : Trajectory
-        From :func:`kinetic.simulate_kmc` (its ``sem`` and ``metadata`` capacity and
-        replicas give the resolution of :func:`z_score`).
+        From :func:`kinetic.simulate_kmc`: its ``sem``, and the ``capacity`` and ``replicas``
+        of its ``stats`` (a :class:`kinetic.KMCStats`), which give the resolution and the
+        replica count of :func:`z_score`.
     reference : Trajectory or array_like
         A reference at the same times (e.g. :func:`kinetic.solve_master`), or densities of
         shape ``ensemble.density.shape``.
+    capacity, replicas : int, optional
+        Plane capacity L >= 1 and number of replicas >= 1 behind ``ensemble``, for a
+        trajectory whose ``stats`` do not hold them (a hand-made one); given, they are used
+        instead of the stats' fields.  Where neither gives them the count is unknown:
+        resolution 0 and z NaN.  (A trajectory that keeps them only in ``metadata``, the
+        spelling before typed stats, still gives them, with a ``DeprecationWarning``.)
 
     Returns
     -------
@@ -194,8 +211,7 @@ def compare(ensemble: Trajectory, reference) -> pd.DataFrame:
         raise ValueError(
             f"reference must have the ensemble's shape {ensemble.density.shape}, got {values.shape}"
         )
-    capacity = ensemble.metadata.get("capacity")
-    replicas = ensemble.metadata.get("replicas")
+    capacity, replicas = _ensemble_size(ensemble, capacity, replicas)
     resolution = 1.0 / (capacity * replicas) if capacity and replicas else 0.0
     frame = ensemble.to_frame().rename(columns={"density": "mean"})
     frame["reference"] = np.transpose(values, (1, 0, 2)).ravel()
@@ -204,3 +220,29 @@ def compare(ensemble: Trajectory, reference) -> pd.DataFrame:
         replicas=replicas if replicas else 0,
     )  # fmt: skip
     return frame
+
+
+def _ensemble_size(
+    ensemble: Trajectory, capacity: int | None, replicas: int | None
+) -> tuple[int | None, int | None]:
+    """The plane capacity and replica count behind ``ensemble``: given, else its typed stats'
+    fields, else (deprecated) its metadata's keys; None where unknown."""
+    given = {"capacity": capacity, "replicas": replicas}
+    sizes = {}
+    for name, value in given.items():
+        if value is not None:
+            sizes[name] = _validate.integer(name, value, minimum=1)
+        else:
+            sizes[name] = getattr(ensemble.stats, name, None)  # a typed field, not a free key
+    metadata = ensemble.metadata if isinstance(ensemble.metadata, Mapping) else {}
+    old = [name for name, value in sizes.items() if value is None and metadata.get(name)]
+    if old:
+        warnings.warn(
+            f"compare: reading {' and '.join(old)} from the ensemble's metadata is deprecated "
+            "(its stats hold no such field); pass "
+            f"{', '.join(f'{name}=' for name in old)} to compare",
+            DeprecationWarning,
+            stacklevel=3,
+        )
+        sizes.update({name: metadata[name] for name in old})
+    return sizes["capacity"], sizes["replicas"]

@@ -473,6 +473,8 @@ def _stats(plan: _Plan, outcome, results, reached: int, wall: float, estimate: d
         events_per_second=session_events / wall if wall > 0 else float("nan"),
         workers=plan.args.workers,
         replicas_observed=[int(res.observed) for res in results],
+        capacity=plan.args.capacity,
+        replicas=plan.args.replicas,
         **scaling,
     )
 

@@ -21,9 +21,17 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-__all__ = ["ContinuumStats", "KMCStats", "MasterStats", "SolverStats"]
+__all__ = [
+    "ContinuumStats",
+    "KMCStats",
+    "MasterStats",
+    "SolverStats",
+]
 
 _OPTIONAL = {"optional": True}
+#: fields that records of an earlier version kept in the metadata only (``metadata["capacity"]``,
+#: ``metadata["replicas"]``): read from there once, when such a record is loaded
+_FROM_METADATA = ("capacity", "replicas")
 
 
 @dataclass(frozen=True, eq=False)
@@ -86,18 +94,29 @@ class SolverStats(Mapping):
         return cls(**values)
 
 
-def from_record(solver: object, values: Mapping) -> Mapping:
-    """``values`` as the statistics type of ``solver`` (``metadata["solver"]``), or unchanged
-    when no type is that solver's or its keys do not fit one (a hand-made trajectory, a file
-    of an earlier version): such a file still loads, with its statistics as a plain dict."""
-    if isinstance(values, SolverStats):
+def from_record(solver: object, values: Mapping, metadata: Mapping | None = None) -> Mapping:
+    """``values`` as the statistics type of ``solver`` (``metadata["solver"]``): the first of
+    that solver's types whose fields the keys fit, or ``values`` unchanged when none does (a
+    hand-made trajectory, a file of an earlier version whose keys fit no type: it still
+    loads, with its statistics as a plain dict).
+
+    A record of an earlier version that lacks ``capacity`` or ``replicas`` takes them from
+    ``metadata``, where that version kept them."""
+    if isinstance(values, SolverStats) or not isinstance(values, Mapping):
         return values
-    for cls in (KMCStats, MasterStats, ContinuumStats):
-        if solver in cls.SOLVERS:
-            try:
-                return cls.from_mapping(values)
-            except (ValueError, TypeError):
-                return values
+    for cls in _TYPES:
+        if solver not in cls.SOLVERS:
+            continue
+        record = dict(values)
+        names = {f.name for f in fields(cls)}
+        for key in _FROM_METADATA:
+            if key in names and key not in record and isinstance(metadata, Mapping):
+                if key in metadata:
+                    record[key] = metadata[key]
+        try:
+            return cls.from_mapping(record)
+        except (ValueError, TypeError):
+            continue
     return values
 
 
@@ -129,6 +148,13 @@ class KMCStats(SolverStats):
         Threads that ran the replicas.
     replicas_observed : list of int
         For each replica (length n_replicas), how many leading observation times it reached.
+    capacity : int
+        Sites per plane L of the run (``simulate_kmc(capacity=...)``): one grain moves a
+        replica's density by 1/L (grains per site).
+    replicas : int
+        Replicas of the ensemble (``simulate_kmc(replicas=...)``; the first dimension of
+        :attr:`kinetic.Trajectory.replicas`): with ``capacity``, the resolution
+        ``1 / (capacity * replicas)`` of the mean density (:func:`kinetic.z_score`).
     bond_factors : ndarray, shape (n_times, n_planes - 1), optional
         Median over replicas of each bond's scaling factor (dimensionless, in (0, 1]) at each
         observation time.
@@ -176,6 +202,8 @@ class KMCStats(SolverStats):
     events_per_second: float
     workers: int
     replicas_observed: list[int]
+    capacity: int
+    replicas: int
     bond_factors: np.ndarray | None = field(default=None, metadata=_OPTIONAL)
     scaling_min: np.ndarray | None = field(default=None, metadata=_OPTIONAL)
     scaling_median: np.ndarray | None = field(default=None, metadata=_OPTIONAL)
@@ -274,6 +302,14 @@ class ContinuumStats(SolverStats):
     clipped: float
     clipped_below: float
     clipped_above: float
+
+
+#: the types :func:`from_record` tries, in turn, for a record of their solver
+_TYPES: tuple[type[SolverStats], ...] = (
+    KMCStats,
+    MasterStats,
+    ContinuumStats,
+)
 
 
 def _same(a: object, b: object) -> bool:

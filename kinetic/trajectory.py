@@ -135,7 +135,7 @@ class Trajectory:
             object.__setattr__(self, "model", _model_from_metadata(self.metadata))
         elif not isinstance(self.model, Model):
             raise ValueError(f"model must be a kinetic.Model or None, got {self.model!r}")
-        object.__setattr__(self, "stats", from_record(self._solver(), self.stats))
+        object.__setattr__(self, "stats", from_record(self._solver(), self.stats, self.metadata))
         if self.status_code is None:  # a hand-made trajectory: inferred from the message
             ok = self.status in (None, "success")
             object.__setattr__(self, "status_code", Status.SUCCESS if ok else Status.FAILED)
@@ -207,7 +207,7 @@ class Trajectory:
             self.__dict__["observed"] = self._leading_finite_rows()
         if "model" not in state:  # pickled before the trajectory held its model
             self.__dict__["model"] = _model_from_metadata(self.metadata)
-        self.__dict__["stats"] = from_record(self._solver(), self.stats)
+        self.__dict__["stats"] = from_record(self._solver(), self.stats, self.metadata)
 
     def _solver(self) -> object:
         return self.metadata.get("solver") if isinstance(self.metadata, Mapping) else None

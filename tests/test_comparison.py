@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import re
 
 import numpy as np
@@ -77,6 +78,30 @@ def test_compare_defines_z_on_every_plane_of_a_real_run():
     assert frame["z"].abs().max() < 6.0  # no gross outlier among 80 planes and times
 
 
+def test_compare_reads_the_ensembles_size_from_its_typed_stats_not_its_metadata():
+    """capacity and replicas come from the run's KMCStats: a trajectory whose metadata lacks
+    them (or holds other values) compares exactly as the run does, without a warning."""
+    model = kinetic.Model.monodisperse(8, 0.5)
+    rho0 = np.array([0.5] * 4 + [0.0] * 4)
+    times = [0.0, 1.0, 5.0]
+    kmc = kinetic.simulate_kmc(model, rho0, times, capacity=20, replicas=8, seed=4)
+    ode = kinetic.solve_master(model, rho0, times, top_tolerance=1.0)
+    assert (kmc.stats.capacity, kmc.stats.replicas) == (20, 8)
+    frame = compare(kmc, ode)
+    assert (frame["sem"] == 0).any() and np.isfinite(frame["z"]).all()  # the resolution is used
+    for metadata in (
+        {k: v for k, v in kmc.metadata.items() if k not in ("capacity", "replicas")},
+        {**kmc.metadata, "capacity": 1, "replicas": 2},  # a count the stats contradict
+    ):
+        stripped = dataclasses.replace(kmc, metadata=metadata)
+        pd.testing.assert_frame_equal(compare(stripped, ode), frame)
+    # given explicitly, they are used instead (here: too few replicas, z NaN)
+    assert compare(kmc, ode, replicas=4)["z"].isna().all()
+    for name in ("capacity", "replicas"):
+        with pytest.raises(ValueError, match=f"{name} must be an integer >= 1"):
+            compare(kmc, ode, **{name: 0})
+
+
 def test_compare_refuses_a_mismatched_reference():
     model = kinetic.Model.monodisperse(6, 0.5)
     rho0 = np.array([0.5, 0.5, 0.5, 0.0, 0.0, 0.0])
@@ -132,12 +157,19 @@ def test_z_of_replicas_equal_to_round_off_uses_the_resolution_not_the_round_off(
     samples = _replicas_equal_to_round_off(values, R)[:, None, None, :]  # (R, T, S, K)
     kmc = kinetic.Trajectory(
         times=np.array([1.0]), density=samples.mean(axis=0), species=("grain",),
-        metadata={"capacity": L, "replicas": R}, sem=standard_error(samples), replicas=samples,
+        sem=standard_error(samples), replicas=samples,
     )  # fmt: skip
     reference = values + np.array([0.5, 0.0, 0.0]) / L  # half a grain more in plane 0
-    frame = compare(kmc, reference[None, None, :])
+    frame = compare(kmc, reference[None, None, :], capacity=L, replicas=R)
     expected = -0.5 / L / np.sqrt(reference[0] / (L * R))  # the Poisson error of 1/(L R)
     np.testing.assert_allclose(frame["z"], [expected, 0.0, 0.0], atol=1e-12)
+    # a hand-made ensemble that keeps its size in metadata (before the typed stats): the same
+    # frame, with a DeprecationWarning
+    old = dataclasses.replace(kmc, metadata={"capacity": L, "replicas": R})
+    with pytest.warns(DeprecationWarning, match="capacity and replicas from the ensemble"):
+        pd.testing.assert_frame_equal(compare(old, reference[None, None, :]), frame)
+    # neither: an unknown count, z NaN (the rule of too few replicas)
+    assert compare(kmc, reference[None, None, :])["z"].isna().all()
 
 
 def test_z_is_nan_from_fewer_than_the_minimum_number_of_replicas():

@@ -104,6 +104,13 @@ def test_a_plain_mapping_of_a_solvers_keys_becomes_its_type_and_others_stay_as_t
                                   "extra": 1})  # fmt: skip
 
 
+def test_a_kmc_runs_stats_hold_its_capacity_and_replicas(runs):
+    for name in ("kmc", "accelerated"):
+        stats = runs[name].stats
+        assert (stats.capacity, stats.replicas) == (10, 2)
+        assert stats.replicas == runs[name].replicas.shape[0] == len(stats.replicas_observed)
+
+
 def test_stats_print_their_arrays_by_shape(runs):
     text = repr(runs["accelerated"].stats)
     assert text.startswith("KMCStats(events=")
@@ -150,7 +157,8 @@ def test_a_trajectory_pickled_before_it_held_its_model_loads_with_it_rebuilt(run
     run = runs["kmc"]
     state = dict(run.__dict__)
     del state["model"]
-    state["stats"] = dict(run.stats)  # free keys, as before the typed stats
+    # free keys, as before the typed stats, and before they held capacity and replicas
+    state["stats"] = {k: v for k, v in run.stats.items() if k not in ("capacity", "replicas")}
     old = Trajectory.__new__(Trajectory)
     old.__setstate__(state)
     assert old.model.describe() == MONO.describe()
