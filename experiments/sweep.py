@@ -59,7 +59,7 @@ def point_reducer(ctx: RunContext, sweep: Sweep):
         for frame in (profiles, observables):
             for i, key in enumerate(keys):
                 frame.insert(i, key, _cell(point["values"][key]))
-            frame["replicas"] = kmc.metadata["replicas"]
+            frame["replicas"] = kmc.stats.replicas
         ctx.write_csv(f"points/{point['slug']}.observables.csv", observables)
         ctx.write_csv(f"points/{point['slug']}.csv", profiles)
         ctx.write_dataset(f"points/{point['slug']}.nc", kmc)  # per-replica observables
@@ -95,7 +95,7 @@ def _cell(value):
 
 
 def _profiles(kmc: Trajectory, ode: np.ndarray) -> pd.DataFrame:
-    mean, sem = kmc.density, kmc.sem
+    mean, sem, stats = kmc.density, kmc.sem, kmc.stats  # stats: a kinetic.SweepPointStats
     index = pd.MultiIndex.from_product(
         [kmc.times, list(kmc.species), np.arange(mean.shape[-1])],
         names=["time", "species", "plane"],
@@ -104,18 +104,17 @@ def _profiles(kmc: Trajectory, ode: np.ndarray) -> pd.DataFrame:
     frame["mean"] = mean.ravel()
     frame["sem"] = sem.ravel()
     frame["ode"] = ode.ravel()
-    resolution = 1.0 / (kmc.metadata["capacity"] * kmc.metadata["replicas"])  # one grain
+    resolution = 1.0 / (stats.capacity * stats.replicas)  # one grain
     frame["z"] = z_score(
-        frame["mean"], frame["ode"], frame["sem"], resolution=resolution,
-        replicas=kmc.metadata["replicas"],
-    )  # fmt: skip
+        frame["mean"], frame["ode"], frame["sem"], resolution=resolution, replicas=stats.replicas
+    )
     return frame
 
 
 def _observables(kmc: Trajectory, ode: dict, model) -> pd.DataFrame:
     """Mean and sem of the per-replica observables; the same observables of the ODE profile."""
     parts = []
-    for name, per_replica in kmc.stats["replica_observables"].items():
+    for name, per_replica in kmc.stats.replica_observables.items():
         samples = per_replica.reshape(*per_replica.shape[:2], -1)  # (R, T, columns)
         exact = ode[name].reshape(*ode[name].shape[:2], -1)[0]  # (T, columns)
         stats = Moments.of(samples)
@@ -127,7 +126,7 @@ def _observables(kmc: Trajectory, ode: dict, model) -> pd.DataFrame:
             }))  # fmt: skip
     frame = pd.concat(parts, ignore_index=True)
     # sem = 0 (every replica alike): the resolution of one grain, as for the profiles
-    resolution = 1.0 / (kmc.metadata["capacity"] * stats.n)
+    resolution = 1.0 / (kmc.stats.capacity * stats.n)
     frame["z"] = z_score(
         frame["kmc"], frame["ode"], frame["kmc_sem"], resolution=resolution, replicas=stats.n
     )

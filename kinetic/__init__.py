@@ -38,7 +38,13 @@ from .observables import (
 )
 from .protocol import Protocol
 from .scaling_error import ScalingErrorWarning, estimate_scaling_error
-from .solver_stats import ContinuumStats, KMCStats, MasterStats, SolverStats
+from .solver_stats import (
+    ContinuumStats,
+    KMCStats,
+    MasterStats,
+    SolverStats,
+    SweepPointStats,
+)
 from .storage import Run, load, load_model, open_run, save
 from .theory.exact_law import StationaryLaw, stationary_law
 from .theory.linear_noise import LinearNoise, linear_noise, linear_noise_stationary
@@ -67,6 +73,7 @@ __all__ = [
     "Species",
     "StationaryLaw",
     "Status",
+    "SweepPointStats",
     "Trajectory",
     "UserFunction",
     "__version__",

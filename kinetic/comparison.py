@@ -182,9 +182,10 @@ def compare(
     Parameters
     ----------
     ensemble : Trajectory
-        From :func:`kinetic.simulate_kmc`: its ``sem``, and the ``capacity`` and ``replicas``
-        of its ``stats`` (a :class:`kinetic.KMCStats`), which give the resolution and the
-        replica count of :func:`z_score`.
+        From :func:`kinetic.simulate_kmc` or a sweep's point: its ``sem``, and the
+        ``capacity`` and ``replicas`` of its ``stats`` (a :class:`kinetic.KMCStats` or
+        :class:`kinetic.SweepPointStats`), which give the resolution and the replica count of
+        :func:`z_score`.
     reference : Trajectory or array_like
         A reference at the same times (e.g. :func:`kinetic.solve_master`), or densities of
         shape ``ensemble.density.shape``.

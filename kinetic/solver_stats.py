@@ -1,6 +1,7 @@
 """What each solver reports about its own run: one documented type per solver.
 
 :attr:`kinetic.Trajectory.stats` holds a :class:`KMCStats` (:func:`kinetic.simulate_kmc`), a
+:class:`SweepPointStats` (a point of a parameter sweep, the ``sweep`` study), a
 :class:`MasterStats` (:func:`kinetic.solve_master`) or a :class:`ContinuumStats`
 (:func:`kinetic.solve_continuum`, :func:`kinetic.continuum_on_planes`).  Each is a frozen
 dataclass whose fields are documented with their meaning, unit and shape; read them as
@@ -26,6 +27,7 @@ __all__ = [
     "KMCStats",
     "MasterStats",
     "SolverStats",
+    "SweepPointStats",
 ]
 
 _OPTIONAL = {"optional": True}
@@ -227,6 +229,40 @@ class KMCStats(SolverStats):
 
 
 @dataclass(frozen=True, eq=False, repr=False)
+class SweepPointStats(SolverStats):
+    """Statistics of a point of a parameter sweep (the ``sweep`` study: the KMC ensemble of
+    one grid point, run in blocks of replicas and combined in block order).
+
+    The blocks keep moments of the densities, not per-replica densities, so the trajectory
+    has no ``replicas`` array: ``replicas`` here counts them, and ``replica_observables``
+    holds the observables of each one.  Timings and which worker ran which block are not
+    statistics of the result (they differ between executors) and are not kept here.
+
+    Attributes
+    ----------
+    events : int
+        Grain moves executed, summed over every replica of every block (events).
+    capacity : int
+        Sites per plane L of the point's runs (the point's ``kmc.capacity``).
+    replicas : int
+        Replicas of the point, summed over its blocks: with ``capacity``, the resolution
+        ``1 / (capacity * replicas)`` of the mean density (:func:`kinetic.z_score`).
+    replica_observables : dict of str to ndarray
+        Per-replica observables of every block, concatenated in block order:
+        ``bulk_density`` (occupied volume fraction, dimensionless), shape (replicas,
+        n_times); ``centre_of_mass`` (planes), shape (replicas, n_times, n_species); and, for
+        two species, ``segregation_index`` (dimensionless), shape (replicas, n_times).
+    """
+
+    SOLVERS: ClassVar[tuple[str, ...]] = ("kmc",)
+
+    events: int
+    capacity: int
+    replicas: int
+    replica_observables: dict[str, np.ndarray]
+
+
+@dataclass(frozen=True, eq=False, repr=False)
 class MasterStats(SolverStats):
     """Statistics of :func:`kinetic.solve_master`.
 
@@ -307,12 +343,15 @@ class ContinuumStats(SolverStats):
 #: the types :func:`from_record` tries, in turn, for a record of their solver
 _TYPES: tuple[type[SolverStats], ...] = (
     KMCStats,
+    SweepPointStats,
     MasterStats,
     ContinuumStats,
 )
 
 
 def _same(a: object, b: object) -> bool:
+    if isinstance(a, Mapping) and isinstance(b, Mapping):
+        return list(a) == list(b) and all(_same(a[key], b[key]) for key in a)
     if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
         a, b = np.asarray(a), np.asarray(b)
         if a.shape != b.shape:
@@ -326,4 +365,6 @@ def _same(a: object, b: object) -> bool:
 def _short(value: object) -> str:
     if isinstance(value, np.ndarray):
         return f"<array {value.shape}>"
+    if isinstance(value, Mapping):
+        return "{" + ", ".join(f"{key!r}: {_short(item)}" for key, item in value.items()) + "}"
     return repr(value)

@@ -80,10 +80,11 @@ class Trajectory:
     replicas : ndarray or None
         Per-replica densities, shape (n_replicas, n_times, n_species, n_planes).
     stats : mapping
-        Solver statistics: a :class:`kinetic.KMCStats`, :class:`kinetic.MasterStats` or
-        :class:`kinetic.ContinuumStats` (fields documented there, read as attributes or as
-        keys, ``stats.events`` or ``stats["events"]``); any mapping for a hand-made
-        trajectory (a plain mapping of a solver's keys becomes its type).
+        Solver statistics: a :class:`kinetic.KMCStats`, :class:`kinetic.SweepPointStats` (a
+        sweep's point), :class:`kinetic.MasterStats` or :class:`kinetic.ContinuumStats`
+        (fields documented there, read as attributes or as keys, ``stats.events`` or
+        ``stats["events"]``); any mapping for a hand-made trajectory (a plain mapping of a
+        solver's keys becomes its type).
     tracers : mapping or None
         Tracer observables of tracked grains (KMC with ``track_grains``): arrays of shape
         (n_times, n_species) named ``msd``, ``mean_height`` and their ``*_sem``.

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ...comparison import standard_error_of_moments
+from ...solver_stats import SweepPointStats
 from ...trajectory import Trajectory
 from .grid import SweepPoint
 
@@ -119,10 +120,11 @@ class PointResult:
         moments, not per-replica densities).  ``metadata`` holds the model, protocol and KMC
         settings as ``simulate_kmc``'s does (``replicas`` the number of replicas) and
         ``metadata["sweep"]`` the point: ``values`` (dotted key -> value), ``slug``,
-        ``config`` (the point's full config) and ``blocks`` (their number).  ``stats`` holds
-        ``events`` and ``replica_observables``, the per-replica observables of every block
-        in block order (:func:`replica_observables`: arrays (n_replicas, n_times[,
-        n_species])).
+        ``config`` (the point's full config) and ``blocks`` (their number).  ``model`` is the
+        point's model; ``stats`` a :class:`kinetic.SweepPointStats`: ``events``,
+        ``capacity``, ``replicas`` and ``replica_observables``, the per-replica observables
+        of every block in block order (:func:`replica_observables`: arrays (n_replicas,
+        n_times[, n_species])).
         """
         from ...protocol import Protocol
 
@@ -145,7 +147,12 @@ class PointResult:
                 "blocks": len(self.blocks),
             },
         }
-        stats = {"events": self.events, "replica_observables": dict(self.observables)}
+        stats = SweepPointStats(
+            events=self.events,
+            capacity=settings.kmc.capacity,
+            replicas=self.replicas,
+            replica_observables=dict(self.observables),
+        )
         return Trajectory(
             self.times,
             self.density.mean,
@@ -154,6 +161,7 @@ class PointResult:
             metadata,
             sem=self.density.sem,
             stats=stats,
+            model=model,
         )
 
     @classmethod
