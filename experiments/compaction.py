@@ -232,7 +232,7 @@ def _linear_noise_part(model, counts, times, capacity: int, lowest: int):
         "lowest_planes_density_linear_noise": lowest_planes_density(model, mean, lowest),
         "energy_linear_noise": energy(model, mean),
     })  # fmt: skip
-    record = {"wall_time": theory.stats["wall_time"], "steps": theory.stats["steps"]}
+    record = {"wall_time": theory.stats.wall_time, "steps": theory.stats.steps}
     return {"parts/linear_noise_fixed_x.csv": frame}, record
 
 

@@ -41,6 +41,7 @@ from .scaling_error import ScalingErrorWarning, estimate_scaling_error
 from .solver_stats import (
     ContinuumStats,
     KMCStats,
+    LinearNoiseStats,
     MasterStats,
     SolverStats,
     SweepPointStats,
@@ -63,6 +64,7 @@ __all__ = [
     "Interrupted",
     "KMCStats",
     "LinearNoise",
+    "LinearNoiseStats",
     "MasterStats",
     "Model",
     "NegativeDensityWarning",

@@ -3,7 +3,9 @@
 :attr:`kinetic.Trajectory.stats` holds a :class:`KMCStats` (:func:`kinetic.simulate_kmc`), a
 :class:`SweepPointStats` (a point of a parameter sweep, the ``sweep`` study), a
 :class:`MasterStats` (:func:`kinetic.solve_master`) or a :class:`ContinuumStats`
-(:func:`kinetic.solve_continuum`, :func:`kinetic.continuum_on_planes`).  Each is a frozen
+(:func:`kinetic.solve_continuum`, :func:`kinetic.continuum_on_planes`);
+:attr:`kinetic.LinearNoise.stats` a :class:`LinearNoiseStats` (:func:`kinetic.linear_noise`,
+:func:`kinetic.linear_noise_stationary`).  Each is a frozen
 dataclass whose fields are documented with their meaning, unit and shape; read them as
 attributes (``traj.stats.events``).  Each is also a read-only mapping of its field names
 (``traj.stats["events"]``, ``dict(traj.stats)``), in which the optional fields a run did not
@@ -25,6 +27,7 @@ import numpy as np
 __all__ = [
     "ContinuumStats",
     "KMCStats",
+    "LinearNoiseStats",
     "MasterStats",
     "SolverStats",
     "SweepPointStats",
@@ -45,7 +48,8 @@ class SolverStats(Mapping):
     values (arrays compared element by element, NaN equal to NaN).
     """
 
-    #: the ``metadata["solver"]`` values whose trajectories carry this type
+    #: the ``metadata["solver"]`` values whose trajectories carry this type (``"linear_noise"``
+    #: for the stats of a :class:`kinetic.LinearNoise`, which has no metadata)
     SOLVERS: ClassVar[tuple[str, ...]] = ()
 
     def _keys(self) -> list[str]:
@@ -97,10 +101,10 @@ class SolverStats(Mapping):
 
 
 def from_record(solver: object, values: Mapping, metadata: Mapping | None = None) -> Mapping:
-    """``values`` as the statistics type of ``solver`` (``metadata["solver"]``): the first of
-    that solver's types whose fields the keys fit, or ``values`` unchanged when none does (a
-    hand-made trajectory, a file of an earlier version whose keys fit no type: it still
-    loads, with its statistics as a plain dict).
+    """``values`` as the statistics type of ``solver`` (``metadata["solver"]``, or
+    ``"linear_noise"``): the first of that solver's types whose fields the keys fit, or
+    ``values`` unchanged when none does (a hand-made trajectory, a file of an earlier
+    version whose keys fit no type: it still loads, with its statistics as a plain dict).
 
     A record of an earlier version that lacks ``capacity`` or ``replicas`` takes them from
     ``metadata``, where that version kept them."""
@@ -340,12 +344,53 @@ class ContinuumStats(SolverStats):
     clipped_above: float
 
 
+@dataclass(frozen=True, eq=False, repr=False)
+class LinearNoiseStats(SolverStats):
+    """Statistics of :func:`kinetic.linear_noise` (and of :func:`kinetic.linear_noise_stationary`,
+    which fills ``planes_kept`` only: the stepping fields are ``None`` there, and then not
+    among the mapping's keys).
+
+    Attributes
+    ----------
+    planes_kept : int
+        Planes the expansion works on: the lowest ones up to one empty plane above the last
+        plane that holds a volume fraction >= 1e-12 at some time (the planes above it have
+        zero correction and covariance).
+    steps : int, optional
+        Integration steps of the time grid (steps).
+    eigen_steps : int, optional
+        Steps taken with the exact frozen-Jacobian exponential in the eigenbasis (steps).
+    propagator_steps : int, optional
+        Steps taken with the same exact step by scaling and squaring (steps).
+    rk4_steps : int, optional
+        Steps taken with classical Runge-Kutta substeps (steps).
+    rk4_substeps : int, optional
+        Runge-Kutta substeps, summed over those steps (substeps).
+    planes_stepped : list of int, optional
+        ``[fewest, most]``: the fewest and most planes a step worked on (planes).
+    wall_time : float, optional
+        Wall-clock time of the call (seconds).
+    """
+
+    SOLVERS: ClassVar[tuple[str, ...]] = ("linear_noise",)
+
+    planes_kept: int
+    steps: int | None = field(default=None, metadata=_OPTIONAL)
+    eigen_steps: int | None = field(default=None, metadata=_OPTIONAL)
+    propagator_steps: int | None = field(default=None, metadata=_OPTIONAL)
+    rk4_steps: int | None = field(default=None, metadata=_OPTIONAL)
+    rk4_substeps: int | None = field(default=None, metadata=_OPTIONAL)
+    planes_stepped: list[int] | None = field(default=None, metadata=_OPTIONAL)
+    wall_time: float | None = field(default=None, metadata=_OPTIONAL)
+
+
 #: the types :func:`from_record` tries, in turn, for a record of their solver
 _TYPES: tuple[type[SolverStats], ...] = (
     KMCStats,
     SweepPointStats,
     MasterStats,
     ContinuumStats,
+    LinearNoiseStats,
 )
 
 

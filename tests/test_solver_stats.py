@@ -16,10 +16,14 @@ from kinetic import (
     BondScaling,
     ContinuumStats,
     KMCStats,
+    LinearNoise,
+    LinearNoiseStats,
     MasterStats,
     Model,
     Trajectory,
     continuum_on_planes,
+    linear_noise,
+    linear_noise_stationary,
     simulate_kmc,
     solve_continuum,
     solve_master,
@@ -182,3 +186,51 @@ def test_a_trajectory_refuses_a_model_that_is_not_one(runs):
     run = runs["master"]
     with pytest.raises(ValueError, match=r"model must be a kinetic\.Model or None"):
         Trajectory(run.times, run.density, run.species, model=MONO.describe())
+
+
+# ---------------------------------------------------------------------------- linear noise
+@pytest.fixture(scope="module")
+def expansions():
+    return {
+        "linear_noise": linear_noise(MONO, RHO, [0.5, 2.0], capacity=40),
+        "stationary": linear_noise_stationary(MONO, 4.0, capacity=40),
+    }
+
+
+def test_linear_noise_returns_its_documented_stats_type(expansions):
+    run, stationary = expansions["linear_noise"], expansions["stationary"]
+    for theory in (run, stationary):
+        stats = theory.stats
+        assert type(stats) is LinearNoiseStats
+        for key in stats:
+            assert getattr(stats, key) is stats[key]
+            assert f"{key} :" in LinearNoiseStats.__doc__, key
+        assert 2 <= stats.planes_kept <= MONO.n_planes
+    every = [f.name for f in dataclasses.fields(LinearNoiseStats)]
+    assert list(run.stats) == every  # a time-dependent run fills every field
+    assert list(stationary.stats) == ["planes_kept"] and stationary.stats.steps is None
+    lo, hi = run.stats.planes_stepped
+    assert lo <= hi <= run.stats.planes_kept
+    kinds = run.stats.eigen_steps + run.stats.propagator_steps + run.stats.rk4_steps
+    assert run.stats.steps == kinds > 0 and run.stats.wall_time > 0.0
+
+
+@pytest.mark.parametrize("name", ["linear_noise", "stationary"])
+def test_linear_noise_stats_round_trip_through_xarray_a_file_and_a_pickle(
+    expansions, name, tmp_path
+):
+    theory = expansions[name]
+    for back in (
+        LinearNoise.from_xarray(theory.to_xarray()),
+        kinetic.load(kinetic.save(theory, tmp_path / f"{name}.nc")),
+        pickle.loads(pickle.dumps(theory)),
+    ):
+        assert type(back.stats) is LinearNoiseStats and back.stats == theory.stats
+
+
+def test_linear_noise_stats_of_an_earlier_version_become_typed_and_odd_ones_stay(expansions):
+    theory = expansions["linear_noise"]
+    plain = dataclasses.replace(theory, stats=dict(theory.stats))  # a file of an earlier version
+    assert type(plain.stats) is LinearNoiseStats and plain.stats == theory.stats
+    odd = dataclasses.replace(theory, stats={"steps": 3})  # no planes_kept: not the type's keys
+    assert odd.stats == {"steps": 3}

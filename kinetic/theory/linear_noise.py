@@ -96,6 +96,7 @@ from .._kernels import linear_noise as _taylor
 from ..activity_mobility import Function
 from ..master import _MasterSystem, solve_master
 from ..model import Model
+from ..solver_stats import LinearNoiseStats, from_record
 from ..whole_grains import initial_counts
 from .mean_field import stationary_profile
 
@@ -127,9 +128,11 @@ class LinearNoise:
     capacity : int
         The plane capacity L.
     species : tuple of str
-    stats : mapping
-        Steps, eigendecompositions of each kind, planes kept (``planes_kept``; the fewest and
-        most planes a step worked on, ``planes_stepped``), wall time.
+    stats : LinearNoiseStats
+        Steps of each kind, planes kept (``planes_kept``; the fewest and most planes a step
+        worked on, ``planes_stepped``), wall time: a :class:`kinetic.LinearNoiseStats`
+        (fields and units documented there; a plain mapping of its keys becomes one, any
+        other mapping is kept as given).
     """
 
     times: np.ndarray
@@ -138,9 +141,10 @@ class LinearNoise:
     covariance: np.ndarray
     capacity: int
     species: tuple[str, ...]
-    stats: dict = field(default_factory=dict)
+    stats: LinearNoiseStats | dict = field(default_factory=dict)
 
     def __post_init__(self):
+        object.__setattr__(self, "stats", from_record("linear_noise", self.stats))
         # a stationary result read back from its one-row Dataset (:meth:`from_xarray`)
         if self.stationary and np.ndim(self.mean_field) == 3:
             for name in ("mean_field", "correction", "covariance"):
@@ -337,16 +341,16 @@ def linear_noise(
     rows = np.searchsorted(grid, obs)
     mean_field = phi[rows]
     correction, covariance = system.expand(out_eps, out_sigma, capacity)
-    stats = {
-        "steps": int(grid.size - 1),
-        "eigen_steps": used["eigen"],
-        "propagator_steps": used["propagator"],
-        "rk4_steps": used["rk4"],
-        "rk4_substeps": used["rk4_substeps"],
-        "planes_kept": int(active),
-        "planes_stepped": [int(plan.min()), int(plan.max())] if plan.size else [active, active],
-        "wall_time": _time.perf_counter() - start,
-    }
+    stats = LinearNoiseStats(
+        steps=int(grid.size - 1),
+        eigen_steps=used["eigen"],
+        propagator_steps=used["propagator"],
+        rk4_steps=used["rk4"],
+        rk4_substeps=used["rk4_substeps"],
+        planes_kept=int(active),
+        planes_stepped=[int(plan.min()), int(plan.max())] if plan.size else [active, active],
+        wall_time=_time.perf_counter() - start,
+    )
     return LinearNoise(
         obs, mean_field, correction, covariance, capacity, model.species_names, stats
     )
@@ -396,7 +400,7 @@ def linear_noise_stationary(model: Model, mass, *, capacity: int) -> LinearNoise
         covariance[0],
         capacity,
         model.species_names,
-        {"planes_kept": system.planes},
+        LinearNoiseStats(planes_kept=int(system.planes)),
     )
 
 
