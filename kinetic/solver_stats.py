@@ -1,8 +1,11 @@
 """What each solver reports about its own run: one documented type per solver.
 
 :attr:`kinetic.Trajectory.stats` holds a :class:`KMCStats` (:func:`kinetic.simulate_kmc`), a
+:class:`SweepPointStats` (a point of a parameter sweep, the ``sweep`` study), a
 :class:`MasterStats` (:func:`kinetic.solve_master`) or a :class:`ContinuumStats`
-(:func:`kinetic.solve_continuum`, :func:`kinetic.continuum_on_planes`).  Each is a frozen
+(:func:`kinetic.solve_continuum`, :func:`kinetic.continuum_on_planes`);
+:attr:`kinetic.LinearNoise.stats` a :class:`LinearNoiseStats` (:func:`kinetic.linear_noise`,
+:func:`kinetic.linear_noise_stationary`).  Each is a frozen
 dataclass whose fields are documented with their meaning, unit and shape; read them as
 attributes (``traj.stats.events``).  Each is also a read-only mapping of its field names
 (``traj.stats["events"]``, ``dict(traj.stats)``), in which the optional fields a run did not
@@ -21,9 +24,19 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-__all__ = ["ContinuumStats", "KMCStats", "MasterStats", "SolverStats"]
+__all__ = [
+    "ContinuumStats",
+    "KMCStats",
+    "LinearNoiseStats",
+    "MasterStats",
+    "SolverStats",
+    "SweepPointStats",
+]
 
 _OPTIONAL = {"optional": True}
+#: fields that records of an earlier version kept in the metadata only (``metadata["capacity"]``,
+#: ``metadata["replicas"]``): read from there once, when such a record is loaded
+_FROM_METADATA = ("capacity", "replicas")
 
 
 @dataclass(frozen=True, eq=False)
@@ -35,7 +48,8 @@ class SolverStats(Mapping):
     values (arrays compared element by element, NaN equal to NaN).
     """
 
-    #: the ``metadata["solver"]`` values whose trajectories carry this type
+    #: the ``metadata["solver"]`` values whose trajectories carry this type (``"linear_noise"``
+    #: for the stats of a :class:`kinetic.LinearNoise`, which has no metadata)
     SOLVERS: ClassVar[tuple[str, ...]] = ()
 
     def _keys(self) -> list[str]:
@@ -86,22 +100,33 @@ class SolverStats(Mapping):
         return cls(**values)
 
 
-def from_record(solver: object, values: Mapping) -> Mapping:
-    """``values`` as the statistics type of ``solver`` (``metadata["solver"]``), or unchanged
-    when no type is that solver's or its keys do not fit one (a hand-made trajectory, a file
-    of an earlier version): such a file still loads, with its statistics as a plain dict."""
-    if isinstance(values, SolverStats):
+def from_record(solver: object, values: Mapping, metadata: Mapping | None = None) -> Mapping:
+    """``values`` as the statistics type of ``solver`` (``metadata["solver"]``, or
+    ``"linear_noise"``): the first of that solver's types whose fields the keys fit, or
+    ``values`` unchanged when none does (a hand-made trajectory, a file of an earlier
+    version whose keys fit no type: it still loads, with its statistics as a plain dict).
+
+    A record of an earlier version that lacks ``capacity`` or ``replicas`` takes them from
+    ``metadata``, where that version kept them."""
+    if isinstance(values, SolverStats) or not isinstance(values, Mapping):
         return values
-    for cls in (KMCStats, MasterStats, ContinuumStats):
-        if solver in cls.SOLVERS:
-            try:
-                return cls.from_mapping(values)
-            except (ValueError, TypeError):
-                return values
+    for cls in _TYPES:
+        if solver not in cls.SOLVERS:
+            continue
+        record = dict(values)
+        names = {f.name for f in fields(cls)}
+        for key in _FROM_METADATA:
+            if key in names and key not in record and isinstance(metadata, Mapping):
+                if key in metadata:
+                    record[key] = metadata[key]
+        try:
+            return cls.from_mapping(record)
+        except (ValueError, TypeError):
+            continue
     return values
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, repr=False)
 class KMCStats(SolverStats):
     """Statistics of :func:`kinetic.simulate_kmc`.
 
@@ -129,6 +154,13 @@ class KMCStats(SolverStats):
         Threads that ran the replicas.
     replicas_observed : list of int
         For each replica (length n_replicas), how many leading observation times it reached.
+    capacity : int
+        Sites per plane L of the run (``simulate_kmc(capacity=...)``): one grain moves a
+        replica's density by 1/L (grains per site).
+    replicas : int
+        Replicas of the ensemble (``simulate_kmc(replicas=...)``; the first dimension of
+        :attr:`kinetic.Trajectory.replicas`): with ``capacity``, the resolution
+        ``1 / (capacity * replicas)`` of the mean density (:func:`kinetic.z_score`).
     bond_factors : ndarray, shape (n_times, n_planes - 1), optional
         Median over replicas of each bond's scaling factor (dimensionless, in (0, 1]) at each
         observation time.
@@ -176,6 +208,8 @@ class KMCStats(SolverStats):
     events_per_second: float
     workers: int
     replicas_observed: list[int]
+    capacity: int
+    replicas: int
     bond_factors: np.ndarray | None = field(default=None, metadata=_OPTIONAL)
     scaling_min: np.ndarray | None = field(default=None, metadata=_OPTIONAL)
     scaling_median: np.ndarray | None = field(default=None, metadata=_OPTIONAL)
@@ -198,7 +232,41 @@ class KMCStats(SolverStats):
         return self.stages is not None
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, repr=False)
+class SweepPointStats(SolverStats):
+    """Statistics of a point of a parameter sweep (the ``sweep`` study: the KMC ensemble of
+    one grid point, run in blocks of replicas and combined in block order).
+
+    The blocks keep moments of the densities, not per-replica densities, so the trajectory
+    has no ``replicas`` array: ``replicas`` here counts them, and ``replica_observables``
+    holds the observables of each one.  Timings and which worker ran which block are not
+    statistics of the result (they differ between executors) and are not kept here.
+
+    Attributes
+    ----------
+    events : int
+        Grain moves executed, summed over every replica of every block (events).
+    capacity : int
+        Sites per plane L of the point's runs (the point's ``kmc.capacity``).
+    replicas : int
+        Replicas of the point, summed over its blocks: with ``capacity``, the resolution
+        ``1 / (capacity * replicas)`` of the mean density (:func:`kinetic.z_score`).
+    replica_observables : dict of str to ndarray
+        Per-replica observables of every block, concatenated in block order:
+        ``bulk_density`` (occupied volume fraction, dimensionless), shape (replicas,
+        n_times); ``centre_of_mass`` (planes), shape (replicas, n_times, n_species); and, for
+        two species, ``segregation_index`` (dimensionless), shape (replicas, n_times).
+    """
+
+    SOLVERS: ClassVar[tuple[str, ...]] = ("kmc",)
+
+    events: int
+    capacity: int
+    replicas: int
+    replica_observables: dict[str, np.ndarray]
+
+
+@dataclass(frozen=True, eq=False, repr=False)
 class MasterStats(SolverStats):
     """Statistics of :func:`kinetic.solve_master`.
 
@@ -237,7 +305,7 @@ class MasterStats(SolverStats):
     method: str
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, repr=False)
 class ContinuumStats(SolverStats):
     """Statistics of :func:`kinetic.solve_continuum` (and of :func:`kinetic.continuum_on_planes`,
     which keeps those of the PDE it samples).
@@ -276,7 +344,59 @@ class ContinuumStats(SolverStats):
     clipped_above: float
 
 
+@dataclass(frozen=True, eq=False, repr=False)
+class LinearNoiseStats(SolverStats):
+    """Statistics of :func:`kinetic.linear_noise` (and of :func:`kinetic.linear_noise_stationary`,
+    which fills ``planes_kept`` only: the stepping fields are ``None`` there, and then not
+    among the mapping's keys).
+
+    Attributes
+    ----------
+    planes_kept : int
+        Planes the expansion works on: the lowest ones up to one empty plane above the last
+        plane that holds a volume fraction >= 1e-12 at some time (the planes above it have
+        zero correction and covariance).
+    steps : int, optional
+        Integration steps of the time grid (steps).
+    eigen_steps : int, optional
+        Steps taken with the exact frozen-Jacobian exponential in the eigenbasis (steps).
+    propagator_steps : int, optional
+        Steps taken with the same exact step by scaling and squaring (steps).
+    rk4_steps : int, optional
+        Steps taken with classical Runge-Kutta substeps (steps).
+    rk4_substeps : int, optional
+        Runge-Kutta substeps, summed over those steps (substeps).
+    planes_stepped : list of int, optional
+        ``[fewest, most]``: the fewest and most planes a step worked on (planes).
+    wall_time : float, optional
+        Wall-clock time of the call (seconds).
+    """
+
+    SOLVERS: ClassVar[tuple[str, ...]] = ("linear_noise",)
+
+    planes_kept: int
+    steps: int | None = field(default=None, metadata=_OPTIONAL)
+    eigen_steps: int | None = field(default=None, metadata=_OPTIONAL)
+    propagator_steps: int | None = field(default=None, metadata=_OPTIONAL)
+    rk4_steps: int | None = field(default=None, metadata=_OPTIONAL)
+    rk4_substeps: int | None = field(default=None, metadata=_OPTIONAL)
+    planes_stepped: list[int] | None = field(default=None, metadata=_OPTIONAL)
+    wall_time: float | None = field(default=None, metadata=_OPTIONAL)
+
+
+#: the types :func:`from_record` tries, in turn, for a record of their solver
+_TYPES: tuple[type[SolverStats], ...] = (
+    KMCStats,
+    SweepPointStats,
+    MasterStats,
+    ContinuumStats,
+    LinearNoiseStats,
+)
+
+
 def _same(a: object, b: object) -> bool:
+    if isinstance(a, Mapping) and isinstance(b, Mapping):
+        return list(a) == list(b) and all(_same(a[key], b[key]) for key in a)
     if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
         a, b = np.asarray(a), np.asarray(b)
         if a.shape != b.shape:
@@ -290,4 +410,6 @@ def _same(a: object, b: object) -> bool:
 def _short(value: object) -> str:
     if isinstance(value, np.ndarray):
         return f"<array {value.shape}>"
+    if isinstance(value, Mapping):
+        return "{" + ", ".join(f"{key!r}: {_short(item)}" for key, item in value.items()) + "}"
     return repr(value)

@@ -80,10 +80,11 @@ class Trajectory:
     replicas : ndarray or None
         Per-replica densities, shape (n_replicas, n_times, n_species, n_planes).
     stats : mapping
-        Solver statistics: a :class:`kinetic.KMCStats`, :class:`kinetic.MasterStats` or
-        :class:`kinetic.ContinuumStats` (fields documented there, read as attributes or as
-        keys, ``stats.events`` or ``stats["events"]``); any mapping for a hand-made
-        trajectory (a plain mapping of a solver's keys becomes its type).
+        Solver statistics: a :class:`kinetic.KMCStats`, :class:`kinetic.SweepPointStats` (a
+        sweep's point), :class:`kinetic.MasterStats` or :class:`kinetic.ContinuumStats`
+        (fields documented there, read as attributes or as keys, ``stats.events`` or
+        ``stats["events"]``); any mapping for a hand-made trajectory (a plain mapping of a
+        solver's keys becomes its type).
     tracers : mapping or None
         Tracer observables of tracked grains (KMC with ``track_grains``): arrays of shape
         (n_times, n_species) named ``msd``, ``mean_height`` and their ``*_sem``.
@@ -135,7 +136,7 @@ class Trajectory:
             object.__setattr__(self, "model", _model_from_metadata(self.metadata))
         elif not isinstance(self.model, Model):
             raise ValueError(f"model must be a kinetic.Model or None, got {self.model!r}")
-        object.__setattr__(self, "stats", from_record(self._solver(), self.stats))
+        object.__setattr__(self, "stats", from_record(self._solver(), self.stats, self.metadata))
         if self.status_code is None:  # a hand-made trajectory: inferred from the message
             ok = self.status in (None, "success")
             object.__setattr__(self, "status_code", Status.SUCCESS if ok else Status.FAILED)
@@ -207,7 +208,7 @@ class Trajectory:
             self.__dict__["observed"] = self._leading_finite_rows()
         if "model" not in state:  # pickled before the trajectory held its model
             self.__dict__["model"] = _model_from_metadata(self.metadata)
-        self.__dict__["stats"] = from_record(self._solver(), self.stats)
+        self.__dict__["stats"] = from_record(self._solver(), self.stats, self.metadata)
 
     def _solver(self) -> object:
         return self.metadata.get("solver") if isinstance(self.metadata, Mapping) else None
