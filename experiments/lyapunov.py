@@ -54,6 +54,7 @@ from kinetic import (
     standard_error,
     stationary_profile,
 )
+from kinetic.comparison import standard_error_of_moments
 from kinetic.workflow.config import (
     Algorithm,
     EnsembleConfig,
@@ -214,7 +215,12 @@ def _kmc_free_energy(model: Model, times, replicas: np.ndarray, capacity: int) -
     rate_loo = np.gradient(f_loo, times, axis=1)
 
     def jackknife(samples):
-        return np.sqrt((n_rep - 1) / n_rep * ((samples - samples.mean(axis=0)) ** 2).sum(axis=0))
+        # sqrt((n - 1)/n sum (s - mean)^2) is n - 1 times the samples' standard error; taken
+        # through standard_error_of_moments, leave-one-out values equal to round-off (every
+        # replica in one state) give exactly 0, not a few ulps
+        mean = samples.mean(axis=0)
+        m2 = ((samples - mean) ** 2).sum(axis=0)
+        return (n_rep - 1) * standard_error_of_moments(n_rep, m2, mean)
 
     return pd.DataFrame({
         "source": "kmc", "capacity": capacity, "time": times,

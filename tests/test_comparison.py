@@ -178,3 +178,37 @@ def test_no_round_off_z_in_any_csv_of_a_smoke_run(smoke_run, study):
             assert not (values > 1e3).any(), (path, column, frame.loc[values > 1e3])
     if study in {"kmc_vs_ode", "compaction", "segregation", "sweep"}:  # they write z columns
         assert worst and any(np.isfinite(list(worst.values()))), worst
+
+
+def _sem_columns(frame: pd.DataFrame) -> list[tuple[str, str]]:
+    """(standard error, its mean) column pairs: ``<name>_sem`` and ``<name>_se`` with ``<name>``,
+    ``sem`` with ``mean``."""
+    pairs = []
+    for column in frame.columns:
+        match = re.fullmatch(r"(.*?)_?(sem|se)", column)
+        if match:
+            mean = match.group(1) or "mean"
+            if mean in frame.columns:
+                pairs.append((column, mean))
+    return pairs
+
+
+@pytest.mark.parametrize("study", experiments.STUDIES)
+def test_no_standard_error_of_round_off_in_any_csv_of_a_smoke_run(smoke_run, study):
+    """Where every replica holds the same value a written standard error is exactly 0, never
+    a few ulps: no ``sem`` of any CSV lies in (0, 2^-30 |mean|].  One grain in one of R
+    replicas at capacity L gives a standard error of about 1/(L R), above 2^-30 of a density
+    <= 1 for every L R below 1e9, so a standard error there is round-off.  (The z test above
+    sees round-off only through rows of >= 8 replicas; this one sees every row, the smoke
+    runs' 2-replica rows included.)"""
+    checked = 0
+    for path in sorted(smoke_run(study).rglob("*.csv")):
+        frame = pd.read_csv(path)
+        for sem_column, mean_column in _sem_columns(frame):
+            sem = pd.to_numeric(frame[sem_column], errors="coerce")
+            mean = pd.to_numeric(frame[mean_column], errors="coerce").abs()
+            tiny = (sem > 0) & (sem <= 2.0**-30 * mean)
+            assert not tiny.any(), (path, sem_column, frame.loc[tiny, [mean_column, sem_column]])
+            checked += int(sem.notna().sum())
+    if study in {"kmc_vs_ode", "compaction", "segregation", "sweep"}:  # they write sem columns
+        assert checked > 0
