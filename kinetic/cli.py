@@ -407,12 +407,13 @@ def _prepare_outdir(outdir: Path, study: str, fingerprint: str, args) -> _Folder
         raise ValueError(f"-o {outdir}: exists and is not a directory")
     if not any(outdir.iterdir()):
         return _Folder(outdir, created=False, resume=False)
-    meta, progress = outdir / "meta.json", outdir / "progress.json"
-    if not (meta.is_file() or progress.is_file()):
+    record = _run_record(outdir)
+    if record is None:  # never touched, even with --overwrite
         raise ValueError(
-            f"-o {outdir}: the folder is not empty and holds no kinetic run; choose another"
+            f"-o {outdir}: the folder is not empty and holds no kinetic run "
+            f"({_no_record(outdir)}); choose another"
         )
-    there = _describe_run(meta, progress)
+    there = _describe_run(record)
     running = _running_elsewhere(there["info"])
     if running:
         raise ValueError(f"-o {outdir}: {running}; wait for it, or stop it first")
@@ -440,24 +441,17 @@ def _prepare_outdir(outdir: Path, study: str, fingerprint: str, args) -> _Folder
     return _Folder(outdir, created=False, resume=True)
 
 
-def _describe_run(meta: Path, progress: Path) -> dict:
-    """The fingerprint of the run in a folder, its meta.json and a few words on what it is."""
+def _describe_run(record: tuple[dict, dict]) -> dict:
+    """The fingerprint of the run of ``record`` (:func:`_run_record`), its meta.json and a few
+    words on what it is."""
     from kinetic.workflow.runs import run_fingerprint
 
-    info: dict = {}
-    if meta.is_file():
-        try:
-            info = json.loads(meta.read_text())
-        except (OSError, ValueError):
-            info = {}
+    info, saved = record
     fingerprint = info.get("fingerprint")
     if fingerprint is None and {"study", "config", "seed"} <= set(info):
         fingerprint = run_fingerprint(info["study"], info["config"], info["seed"])
-    if fingerprint is None and progress.is_file():
-        try:
-            fingerprint = json.loads(progress.read_text()).get("fingerprint")
-        except (OSError, ValueError):
-            fingerprint = None
+    if fingerprint is None:
+        fingerprint = saved.get("fingerprint")
     study = info.get("study", "unknown")
     state = "a finished" if info.get("complete") else "an unfinished"
     smoke = " smoke" if info.get("smoke") else ""
@@ -469,10 +463,38 @@ def _describe_run(meta: Path, progress: Path) -> dict:
 
 
 def _read_json(path: Path) -> dict:
+    """The JSON object in ``path``; {} for a missing or unreadable file, or other JSON."""
     try:
-        return json.loads(path.read_text()) if path.is_file() else {}
+        data = json.loads(path.read_text()) if path.is_file() else {}
     except (OSError, ValueError):
         return {}
+    return data if isinstance(data, dict) else {}
+
+
+def _run_record(outdir: Path) -> tuple[dict, dict] | None:
+    """(meta.json, progress.json) of the kinetic run in ``outdir``, {} for a file that is
+    missing or no kinetic record; None when neither is one.  A kinetic record is a JSON
+    object with the run's ``fingerprint`` (meta.json: its ``study`` and its ``fingerprint``, or
+    an older kinetic's ``config`` and ``seed``), so a folder holding
+    another program's meta.json is never taken for a run (nor replaced by --overwrite)."""
+    info = _read_json(outdir / "meta.json")
+    saved = _read_json(outdir / "progress.json")
+    kinetic = "study" in info and ("fingerprint" in info or {"config", "seed"} <= set(info))
+    info = info if kinetic else {}
+    saved = saved if "fingerprint" in saved else {}
+    return (info, saved) if info or saved else None
+
+
+def _no_record(outdir: Path) -> str:
+    """Why ``outdir`` holds no kinetic run, in a few words."""
+    if not outdir.exists():
+        return "no such folder"
+    if not outdir.is_dir():
+        return "not a folder"
+    there = [name for name in ("meta.json", "progress.json") if (outdir / name).is_file()]
+    if not there:
+        return "no meta.json or progress.json"
+    return f"its {' and '.join(there)} {'is' if len(there) == 1 else 'are'} not kinetic's"
 
 
 def _running_elsewhere(info: dict) -> str | None:
@@ -561,10 +583,10 @@ def _short_digest(fingerprint) -> str:
 
 def _status(outdir: Path) -> int:
     """Print where the run in ``outdir`` stands, from its files alone."""
-    meta, progress = outdir / "meta.json", outdir / "progress.json"
-    if not (meta.is_file() or progress.is_file()):
-        raise ValueError(f"{outdir} holds no kinetic run (no meta.json or progress.json)")
-    info, saved = _read_json(meta), _read_json(progress)
+    record = _run_record(outdir)
+    if record is None:
+        raise ValueError(f"{outdir} holds no kinetic run ({_no_record(outdir)})")
+    info, saved = record
     fingerprint = _short_digest(info.get("fingerprint") or saved.get("fingerprint"))
     smoke = " (smoke size)" if info.get("smoke") else ""
     seed = f", seed {info['seed']}" if "seed" in info else ""
@@ -627,10 +649,11 @@ def _draw(name: str, outdir: Path) -> list[Path]:
 
 
 def _plot(outdir: Path) -> int:
-    meta = outdir / "meta.json"
-    if not meta.is_file():
-        raise ValueError(f"{outdir} holds no finished run (no meta.json)")
-    info = json.loads(meta.read_text())
+    record = _run_record(outdir)
+    info = record[0] if record is not None else {}
+    if not info:
+        why = "its meta.json is missing or unreadable" if record else _no_record(outdir)
+        raise ValueError(f"{outdir} holds no finished run ({why})")
     name = info["study"]
     if not info.get("complete", False):
         raise ValueError(

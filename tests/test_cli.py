@@ -175,6 +175,34 @@ def test_a_folder_that_holds_no_run_is_never_used(tmp_path, tiny, capsys):
     assert "not both" in _one_error_line(capsys)
 
 
+def test_a_folder_with_another_programs_meta_json_is_no_run(tmp_path, tiny, capsys):
+    """Any meta.json used to make a folder "an unfinished 'unknown' run": status gave it a
+    state and a --resume line (exit 0), and --overwrite, which the refusal offered, deleted
+    the folder's files.  A kinetic record has a fingerprint: without one the folder is
+    never used, never replaced, and status and plot say why."""
+    folder = tmp_path / "data"
+    folder.mkdir()
+    (folder / "meta.json").write_text(json.dumps({"dataset": "my measurements"}))
+    (folder / "precious.csv").write_text("1,2,3\n")
+    before = _snapshot(folder)
+    args = ["run", str(tiny[0]), "-o", str(folder), "--no-progress", "--no-plot"]
+    for extra in ([], ["--resume"], ["--overwrite"]):
+        assert main([*args, *extra]) == 2
+        line = _one_error_line(capsys)
+        assert "holds no kinetic run (its meta.json is not kinetic's)" in line, line
+    assert main(["status", str(folder)]) == 2
+    assert "holds no kinetic run (its meta.json is not kinetic's)" in _one_error_line(capsys)
+    assert main(["plot", str(folder)]) == 2
+    assert "holds no finished run" in _one_error_line(capsys)
+    (folder / "progress.json").write_text("[1, 2]")  # JSON, but no object
+    assert main(["status", str(folder)]) == 2
+    assert "its meta.json and progress.json are not kinetic's" in _one_error_line(capsys)
+    (folder / "progress.json").unlink()
+    assert _snapshot(folder) == before
+    assert main(["status", str(tmp_path / "nowhere")]) == 2
+    assert "holds no kinetic run (no such folder)" in _one_error_line(capsys)
+
+
 def test_a_run_refused_by_validation_creates_nothing(tmp_path, capsys):
     config = tmp_path / "bad.toml"
     config.write_text(TINY.replace("x = 0.5", "x = 2.0"))
