@@ -609,9 +609,17 @@ def _status(outdir: Path) -> int:
     sessions = info.get("sessions") or []
     if sessions:
         outcomes = ", ".join(str(x.get("outcome")) for x in sessions)
-        wall = sum(float(x.get("wall_time", 0.0)) for x in sessions)
-        print(f"sessions: {len(sessions)} ({outcomes}), {_progress_duration(wall)} of wall time")
-    if not info.get("complete"):
+        ended = [x for x in sessions if x.get("outcome") != "running"]
+        wall = sum(float(x.get("wall_time", 0.0)) for x in ended)
+        # a running session (or one killed without a word) records its wall time at its end
+        uncounted = (
+            "" if len(ended) == len(sessions) else " (a session marked running: not counted)"
+        )
+        print(
+            f"sessions: {len(sessions)} ({outcomes}), {_progress_duration(wall)} of wall time"
+            f"{uncounted}"
+        )
+    if not info.get("complete") and _running_elsewhere(info) is None:  # not while it runs
         print(f"continue with: {_resume_command(info, outdir)}")
     return 0
 

@@ -539,3 +539,9 @@ def test_a_run_another_process_holds_is_refused_and_a_killed_one_is_named(tmp_pa
         for extra in ([], ["--resume"]) if pid == os.getppid() else ([],):
             assert main(["run", config, *quick, *extra]) == 2
             assert expected in _one_error_line(capsys)
+        # status: no "continue with --resume" while the run runs (it would be refused), and
+        # the running session's wall time, recorded at its end, is said not to be counted
+        assert main(["status", str(out)]) == 0
+        text = capsys.readouterr().out
+        assert ("continue with:" in text) is (pid != os.getppid()), text
+        assert "sessions: 1 (running), 0 s of wall time (a session marked running" in text
