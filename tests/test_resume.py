@@ -161,17 +161,21 @@ def test_resume_refuses_a_checkpoint_from_another_run(tmp_path):
     assert "different run" in stderr and "Traceback" not in stderr
 
 
-def test_a_wall_budget_is_for_the_whole_run_across_resumes(tmp_path):
+def test_a_wall_budget_is_for_the_whole_run_across_resumes(tmp_path, monkeypatch):
     """Cancelled part-way, then resumed: the resumed call only gets what is left of the
     budget (the spent time is stored in the checkpoint), and the totals add up."""
     import threading
 
     from kinetic import Cancelled, Model, simulate_kmc
+    from kinetic import kmc as kmc_module
 
     model = Model.monodisperse(40, 0.1)
     rho = np.full(40, 0.375)
-    # A cancel or a budget takes effect at the next pause point (every BLOCK_EVENTS events,
-    # ~0.5 s on one core, more on a loaded machine): the margins below allow 1 s of that.
+    # A cancel or a budget takes effect at the next pause point, every BLOCK_EVENTS events:
+    # at the default (4M events, ~1 s on one core) a loaded machine took 2.1 s to stop (spent
+    # 3.6 s of a 3 s budget in a full suite at load 10); at 20 000 a pause comes every few
+    # ms, well inside the margins below (1 s)
+    monkeypatch.setattr(kmc_module, "BLOCK_EVENTS", 20_000)
     budget, path = 3.0, tmp_path / "ensemble.pkl"
     kwargs = dict(capacity=1000, replicas=2, workers=2, seed=3, max_wall_time=budget,
                   checkpoint=path, checkpoint_interval=100.0)  # fmt: skip
