@@ -6,7 +6,12 @@ lines: one when the work starts, a status line every ``interval`` seconds (the t
 chain time its replicas reached, events per second over the last interval and an estimate of
 the wall time left) and one when it ends.  The estimate assumes the chain keeps its current
 pace in chain time per wall second; a compacting column usually speeds up in chain time, so
-it tends to overestimate what is left.
+it tends to overestimate what is left, and a run observed at log-spaced times with bond
+scaling (whose pace in chain time grows by decades) would be told years.  So the steps done
+(chunks) give a second estimate, the pace in steps; where the two differ more than tenfold
+the line gives both, ``about A to B left (the paces in steps and in chain time disagree)``:
+an exact chain observed at log-spaced times is nearer the larger, an accelerated one nearer
+the smaller.
 
 A study's :class:`kinetic.workflow.runs.RunContext` names the current task with
 :func:`task_label` (and sets the interval with :func:`reporting`): a KMC ensemble started
@@ -151,7 +156,7 @@ class Reporter:
         clock=time.perf_counter,
     ):
         self.label, self.total, self.unit = label, int(total), unit
-        self.done = int(initial)
+        self.done = self._initial = int(initial)
         self.interval = current_interval() if interval is None else float(interval)
         self.stream = sys.stderr if stream is None else stream
         self._replicas: list = []
@@ -262,6 +267,19 @@ class Reporter:
             elapsed = now - self._start
             eta = elapsed * (self.total - self.done) / self.done
         budget = math.inf if self._budget is None else self._budget - (now - self._start)
+        steps = self.done - self._initial
+        if times and math.isfinite(eta) and eta > 0 and steps > 0:
+            by_steps = (now - self._start) * (self.total - self.done) / steps
+            if not eta / 10 <= by_steps <= 10 * eta:
+                low, high = sorted((by_steps, eta))
+                if budget >= low:
+                    upper = "the wall budget" if budget < high else duration(high)
+                    parts.append(
+                        f"about {duration(low)} to {upper} left (the paces in {self.unit}s "
+                        "and in chain time disagree)"
+                    )
+                    return ", ".join(parts)
+                eta = low
         if budget < eta or (budget < math.inf and not math.isfinite(eta)):
             pace = f"; the end at this pace in {duration(eta)}" if math.isfinite(eta) else ""
             parts.append(f"about {duration(max(budget, 0.0))} left (the wall budget{pace})")

@@ -156,3 +156,32 @@ def test_the_time_left_under_a_wall_budget_is_what_is_left_of_it():
         "at this pace in 115.7 d)"
     )
     reporter.close()
+
+
+def test_paces_in_chunks_and_in_chain_time_that_disagree_give_both_estimates():
+    """An accelerated run observed at log-spaced times to 1e12 was told 'about 2823795.7 d
+    left' from its chain-time pace, seconds before it ended: where the pace in chunks says
+    otherwise by more than tenfold, the line gives both."""
+    import io
+
+    from kinetic._progress import Reporter
+
+    clock = _Clock()
+    reporter = Reporter("r", 10, replicas=1, interval=1e6, stream=io.StringIO(), clock=clock)
+    replica = reporter.watch(_Replica(final=1e12))
+    clock.now, replica.t, replica.events = 10.0, 1e3, 5000
+    reporter.update(5)  # half the chunks in 10 s: 10 s more at that pace; 1e10 s in chain time
+    assert reporter.status() == (
+        "t = 1000 of 1e+12, 5 of 10 chunks, 500 events/s, about 10 s to 115740.7 d left "
+        "(the paces in chunks and in chain time disagree)"
+    )
+    budgeted = Reporter("r", 10, replicas=1, budget=60.0, interval=1e6, stream=io.StringIO(),
+                        clock=clock)  # fmt: skip
+    replica = budgeted.watch(_Replica(final=1e12))
+    clock.now, replica.t, replica.events = 20.0, 1e3, 5000
+    budgeted.update(5)
+    assert budgeted.status() == (
+        "t = 1000 of 1e+12, 5 of 10 chunks, 500 events/s, about 10 s to the wall budget left "
+        "(the paces in chunks and in chain time disagree)"
+    )
+    reporter.close(), budgeted.close()
