@@ -102,7 +102,11 @@ the age of the run.
 Bidisperse columns: one factor per bond, the least scaled species present setting it, each
 species' ``Lambda`` taken from a column of that species alone at the bond's occupied volume;
 the collective allowance is the largest of the species' (each species' ladder on the
-reference column's occupied volume).
+reference column's occupied volume) over the species that can relax on the reference bond:
+a species with no rate there (a big grain of 2 sites on a bond holding one occupied site)
+has no ladder on it and does not keep it unscaled.  (Before, it did: the top bond of a
+packing, which big grains visit, stayed unscaled for the whole run, and in the segregation
+study's long run it took 91 % of the events from t = 1e9 to 1e10.)
 Their chain is reversible only up to O(1/L), so there the stationary law is kept only to
 that order; measure the error with the margin.
 """
@@ -279,7 +283,8 @@ class ScalingPlan:
         """Every bond's allowance (>= 1, inf: not scaled) for a stage starting at time ``t``
         at age ``age``: the largest over species of
         :func:`~kinetic._kernels.bond_scaling.stretch_allowances` on the reference column
-        at time t.  All ones without the collective criterion."""
+        at time t, over the species with a positive rate on the reference bond (inf where
+        none has).  All ones without the collective criterion."""
         if not self.settings.collective:
             return np.ones(n_planes - 1)
         out = np.full(n_planes - 1, np.inf)
@@ -293,12 +298,20 @@ class ScalingPlan:
         rate, fire, cap = self._tables(p_up, p_down)
         out[:] = 0.0
         tmp = np.empty(n_planes - 1)
+        # a species that cannot relax on the reference bond (rate 0: none of it fits in its
+        # occupied sites, e.g. a big grain on a bond holding one site) has no ladder there,
+        # and its inf (not scaled) must not outvote the species that do; a bond no species
+        # relaxes on keeps inf (one species: its own ladder's allowances, as before)
+        seen = np.zeros(n_planes - 1, dtype=bool)
         for i in range(rate.shape[0]):
             _kernel.stretch_allowances(
                 rate[i, bonds], fire[i, bonds], cap[i, bonds], age, self.settings.margin,
                 self.settings.collective_margin, tmp,
             )  # fmt: skip
-            np.maximum(out, tmp, out=out)
+            relaxes = rate[i, bonds] > 0.0
+            np.maximum(out, np.where(relaxes, tmp, 0.0), out=out)
+            seen |= relaxes
+        out[~seen] = np.inf
         # a bond the reference column leaves empty (under half a grain) holds a stray grain at
         # most: nothing in series to charge, the per-bond rule alone
         out[bonds == 0] = 1.0
