@@ -14,10 +14,14 @@ shrink with L; noise as z of order 1.
     python benchmarks/bench_bidisperse_scaling.py                   # x = 0.5, L = 10 20 40
     python benchmarks/bench_bidisperse_scaling.py --capacity 20 --replicas 64 --x 0.3
 
+Both modes run the study's bond-scaling settings (``[long.accelerated.bond_scaling]``:
+margin 100, collective_margin 400) unless ``--margin`` / ``--collective-margin`` say otherwise.
+
 ``--long T`` instead measures the cost of the segregation study's long-time protocol
 (experiments/segregation.toml ``[long]``: K = 40, x = 0.15 for both species, L = 20, the
-mixed block rho^s = 0.3, rho^b = 0.15 on the lowest 12 planes, default bond scaling) run to
-time T with ``--replicas`` replicas on one worker: events, wall time and the scaled bonds.
+mixed block rho^s = 0.3, rho^b = 0.15 on the lowest 12 planes) run to time T with
+``--replicas`` replicas on one worker: events, wall time, the scaled bonds and the run's own
+scaling-error estimate.
 
     python benchmarks/bench_bidisperse_scaling.py --long 1e12 --replicas 4
 """
@@ -30,7 +34,7 @@ import time
 import numpy as np
 
 import kinetic
-from kinetic import Model, centre_of_mass, segregation_index, simulate_kmc
+from kinetic import BondScaling, Model, centre_of_mass, segregation_index, simulate_kmc
 
 
 def start(model: Model, capacity: int) -> np.ndarray:
@@ -38,7 +42,7 @@ def start(model: Model, capacity: int) -> np.ndarray:
     rho = np.zeros((2, model.n_planes))
     fill = round(0.3 * model.n_planes)
     rho[0, :fill], rho[1, :fill] = 0.3, 0.1
-    return kinetic.counts_from_density(model, rho, capacity)
+    return kinetic.counts_from_density(model, rho, capacity=capacity)
 
 
 def late_means(model: Model, run, late: np.ndarray) -> dict[str, np.ndarray]:
@@ -53,7 +57,9 @@ def late_means(model: Model, run, late: np.ndarray) -> dict[str, np.ndarray]:
     return {key: value.mean(axis=1) for key, value in values.items()}
 
 
-def measure(x: float, capacity: int, replicas: int, t_end: float, t_late: float, seed: int):
+def measure(
+    x: float, capacity: int, replicas: int, t_end: float, t_late: float, seed: int, settings
+):
     model = Model.bidisperse(30, x, alpha=2.0)
     counts = start(model, capacity)
     times = np.logspace(0, np.log10(t_end), 25)
@@ -63,7 +69,7 @@ def measure(x: float, capacity: int, replicas: int, t_end: float, t_late: float,
     exact = simulate_kmc(model, counts=counts, times=times, seed=seed, **kw)
     t1 = time.perf_counter()
     fast = simulate_kmc(
-        model, counts=counts, times=times, seed=seed + 1, acceleration="bond-scaling", **kw
+        model, counts=counts, times=times, seed=seed + 1, acceleration=settings, **kw
     )
     t2 = time.perf_counter()
     e, a = late_means(model, exact, late), late_means(model, fast, late)
@@ -85,18 +91,18 @@ def measure(x: float, capacity: int, replicas: int, t_end: float, t_late: float,
         )
 
 
-def long_cost(t_end: float, replicas: int, seed: int) -> None:
+def long_cost(t_end: float, replicas: int, seed: int, settings) -> None:
     """Events and wall time of the segregation study's accelerated long-time run to t_end."""
     model = Model.bidisperse(40, 0.15, alpha=2.0)
     capacity = 20
     rho = np.zeros((2, model.n_planes))
     rho[0, :12], rho[1, :12] = 0.3, 0.15
-    counts = kinetic.counts_from_density(model, rho, capacity)
+    counts = kinetic.counts_from_density(model, rho, capacity=capacity)
     times = np.logspace(-1, 12, 27)
     times = times[times <= t_end * (1 + 1e-12)]
     t0 = time.perf_counter()
     run = simulate_kmc(model, counts=counts, times=times, capacity=capacity, replicas=replicas,
-                       seed=seed, workers=1, acceleration="bond-scaling")  # fmt: skip
+                       seed=seed, workers=1, acceleration=settings)  # fmt: skip
     wall = time.perf_counter() - t0
     index = segregation_index(model, run.replicas)
     print(
@@ -104,7 +110,9 @@ def long_cost(t_end: float, replicas: int, seed: int) -> None:
         f"events ({run.stats['events'] / replicas:.4g} per replica), wall {wall:.1f} s, guard "
         f"trips {run.stats['guard_trips']}, final index {index[:, -1].mean():.4f} +- "
         f"{index[:, -1].std(ddof=1) / np.sqrt(replicas):.4f}, scaled bonds (median over "
-        f"replicas) at the last time {run.stats['scaled_bonds'][-1]:.1f}",
+        f"replicas) at the last time {run.stats['scaled_bonds'][-1]:.1f}; estimated scaling "
+        f"error: largest {np.nanmax(run.stats['scaling_error']):.4f} (tolerance "
+        f"{settings.tolerance:g})",
         flush=True,
     )
 
@@ -118,12 +126,15 @@ def main() -> None:
     parser.add_argument("--t-late", type=float, default=1e5)
     parser.add_argument("--seed", type=int, default=2026)
     parser.add_argument("--long", type=float, default=None, metavar="T")
+    parser.add_argument("--margin", type=float, default=100.0)
+    parser.add_argument("--collective-margin", type=float, default=400.0)
     args = parser.parse_args()
+    settings = BondScaling(margin=args.margin, collective_margin=args.collective_margin)
     if args.long is not None:
-        long_cost(args.long, args.replicas, args.seed)
+        long_cost(args.long, args.replicas, args.seed, settings)
         return
     for capacity in args.capacity or [10, 20, 40]:
-        measure(args.x, capacity, args.replicas, args.t_end, args.t_late, args.seed)
+        measure(args.x, capacity, args.replicas, args.t_end, args.t_late, args.seed, settings)
 
 
 if __name__ == "__main__":

@@ -83,10 +83,14 @@ def test_the_sweep_defaults_to_the_exact_chain():
 
 @pytest.mark.parametrize(("study", "dotted"), TABLES[1:], ids=IDS[1:])
 def test_shipped_configs_use_the_new_spelling(study, dotted):
-    """The shipped full and smoke configs run bond scaling at margin 100, the rest defaults."""
+    """The shipped full and smoke configs run bond scaling at margin 100, the rest defaults
+    (but the segregation study's full long run: collective_margin 400, its study page)."""
     for smoke in (False, True):
         settings = load_settings(config_path(study), study_module(study).Config, smoke=smoke)
-        assert table_of(settings, dotted).acceleration_settings() == BondScaling(margin=100.0)
+        expected = BondScaling(margin=100.0)
+        if study == "segregation" and not smoke:
+            expected = BondScaling(margin=100.0, collective_margin=400.0)
+        assert table_of(settings, dotted).acceleration_settings() == expected
 
 
 @pytest.mark.parametrize(("study", "dotted"), TABLES, ids=IDS)

@@ -11,7 +11,8 @@ x_b = 0.2) to +0.68 (x_s = 0.2, x_b = 0.8).
 Long-time protocol (smoke): x = 0.15, L = 20; ODE stationary from t ~ 1e8 (index 0.425,
 centres 1.38 small, 4.17 big); the chain's stationary mean at L = 20 (linear_noise_stationary)
 index 0.389, centres 1.42 and 3.87; the exact chain reached t = 3e5 in its 1 s budget, the
-accelerated one 1e12 (1.4e8 events, 8 replicas); accelerated - exact there |z| <= 1.9.
+accelerated one 1e12 (1.4e8 events, 8 replicas; its estimated scaling error at most 0.00095);
+accelerated - exact there |z| <= 1.9.
 """
 
 from __future__ import annotations
@@ -130,7 +131,7 @@ def test_kmc_z_is_the_discrepancy_from_the_ode_in_standard_errors(outdir, summar
 
 # ---------------------------------------------------------------- the small-x protocol
 # Smoke: x = 0.15 for both species, L = 20, the exact chain for 1 s of wall clock (8
-# replicas), the accelerated chain (8 replicas, margin 100) to t = 1e12.
+# replicas), the accelerated chain (8 replicas, margin 100, collective_margin 10) to t = 1e12.
 LONG_OBSERVABLES = ("segregation_index", "centre_small", "centre_big")
 # The chain's mean at capacity L differs from the ODE (L -> infinity) by eps / L: at the
 # smoke parameters kinetic.linear_noise gives |eps| <= 6 planes for the centres of mass
@@ -168,6 +169,20 @@ def test_long_protocol_columns_and_reach(long_time, reach, summary):
     assert summary["long_accelerated_time_reached"] == fast["time_reached"]
     assert summary["long_kmc_time_reached"] == exact["time_reached"]
     assert exact["events"] > 0 and fast["events"] > 0
+
+
+def test_long_accelerated_settings_and_scaling_error_estimate(outdir, reach):
+    """The accelerated run records the settings its config gives (the smoke block keeps the
+    default collective_margin 10; the full run's 400, see the study page) and its own
+    scaling-error estimate stays within its tolerance at the smoke size (measured 0.00095)."""
+    import json
+
+    fast = reach.loc["kmc_accelerated"]
+    assert fast["bond_scaling_margin"] == 100.0
+    assert fast["bond_scaling_collective_margin"] == 10.0
+    task = json.loads((outdir / "meta.json").read_text())["tasks"]["long_kmc_accelerated"]
+    assert task["scaling_error_tolerance"] == fast["bond_scaling_tolerance"]
+    assert 0.0 < task["scaling_error_max"] <= task["scaling_error_tolerance"]
 
 
 def test_long_kmc_follows_the_ode_over_all_decades(long_time, summary):
