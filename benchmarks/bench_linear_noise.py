@@ -4,8 +4,9 @@ code of an earlier revision, and how far apart are their answers?
 Problem: ``Model.monodisperse(K, x=0.1, alpha=1)``, density 0.5 on the lowest 60 % of the
 planes (``experiments/compaction.toml``), 151 outputs log-spaced from 1e-3 to 1e12, L = 1000.
 
-The earlier code (``--old``, a git revision; default e099a3a, the code before issue 19's
-part 4) is loaded from ``git show <rev>:kinetic/theory/linear_noise.py``
+The earlier code (``--old``, a git revision; default 35a8c91, the code before the envelope
+doublings and the RK4 kernel; e099a3a is the code before issue 19's part 4) is loaded from
+``git show <rev>:kinetic/theory/linear_noise.py``
 (``kinetic/system_size.py`` before the module moved) as a module of the installed package,
 with that revision's Numba kernels (``kinetic/_kernels/linear_noise.py``) where it has them, so
 both run in the same process on the same machine, each at its own default tolerances, after
@@ -16,11 +17,14 @@ largest difference of the answers per quantity, ``max_t max|new - old| / max|old
 (normwise per output time), with the first output time at which some quantity differs by more
 than 1e-8.  The old code is run only up to ``--old-max-k`` planes.
 
-What the differences mean.  Both codes take the same steps (the same grid, the same exact
-frozen-Jacobian step by scaling and squaring; the new one builds the banded Jacobian without a
-sparse matrix, bit for bit the same), so their answers differ by the mean field they are built
-on (the master equation at rtol 1e-8 now, 1e-10 before) and by round-off.  Two floors bound
-what "the same" can mean late in the run, both printed for the smallest K:
+What the differences mean.  Against 35a8c91 both codes take the same steps (the same grid, the
+same choice of stepper, the same exact frozen-Jacobian step by scaling and squaring, the same
+RK4 substeps); from 120 variables up the new one runs the doublings on the matrices' envelopes
+(entries below 1e-20 of each matrix's largest dropped) and the RK4 stages and the projection in
+Numba passes, which changes the answers by round-off only, and up to 120 variables (K = 40) it
+is the same code, bit for bit.  (Against e099a3a the mean field differs too: the master
+equation at rtol 1e-8 now, 1e-10 before.)  Two floors bound what "the same" can mean late in
+the run, both printed for the smallest K:
 
 * ``--floor``: the round-off of the late steps, measured as the same scheme with one doubling
   more per long step (``_TAYLOR_NORM`` 1 instead of 2): the doublings of a step at t ~ 1e11
@@ -36,6 +40,8 @@ Usage::
 
     nice env OPENBLAS_NUM_THREADS=1 python benchmarks/bench_linear_noise.py
     ... --sizes 40 200 --repeats 3 --floor --conditioning
+    ... --sizes 1000 --old-max-k 0 --repeats 3       # the new code alone at K = 1000
+    ... --sizes 1000 --old-max-k 1000 --t-end 1e2    # old and new at K = 1000, to t = 1e2
     ... --markdown                          # tables for docs/performance.md (notes: '# ')
     ... --sizes 1000 --old-max-k 0 --t-end 1e3   # the new code alone, a shorter run
 """
@@ -166,7 +172,7 @@ def main() -> None:
     parser.add_argument("--sizes", type=int, nargs="+", default=[40, 200])
     parser.add_argument("--capacity", type=int, default=1000)
     parser.add_argument("--repeats", type=int, default=1)
-    parser.add_argument("--old", default="e099a3a", help="git revision of the old code")
+    parser.add_argument("--old", default="35a8c91", help="git revision of the old code")
     parser.add_argument("--old-max-k", type=int, default=200)
     parser.add_argument("--t-end", type=float, default=1e12, help="last output time")
     parser.add_argument("--conditioning", action="store_true")

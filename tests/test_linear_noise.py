@@ -265,24 +265,28 @@ def _frozen_midpoint_reference(model, counts, times, capacity):
     ],
     ids=["mono", "mono-small-x", "bidisperse", "general", "mono-resized"],
 )
-@pytest.mark.parametrize("stepper", ["default", "eigen"])
+@pytest.mark.parametrize("stepper", ["default", "eigen", "envelope"])
 def test_steps_match_an_independent_kronecker_solution_of_the_same_scheme(
     model, initial, stepper, monkeypatch
 ):
     """linear_noise against the same discretisation done by brute force (the original
     refinement loop, scipy.linalg.expm of the vectorised system): the same answers to 1e-8
     of each quantity's largest entry, at every observation time from 1e-2 to 1e8; by default
-    (the scaling-and-squaring propagator on every step) and with the eigenbasis steps allowed
-    where their estimated round-off is below 1e-9 (these small columns are nearly normal)."""
+    (the scaling-and-squaring propagator on every step, dense at these sizes), with the
+    doublings on envelopes (and the one-pass projection) as large columns take them, and with
+    the eigenbasis steps allowed where their estimated round-off is below 1e-9 (these small
+    columns are nearly normal)."""
     if stepper == "eigen":
         monkeypatch.setattr(ln_module, "_PRECISION", 1e-9)
+    if stepper == "envelope":
+        monkeypatch.setattr(ln_module, "_ENVELOPE_MIN", 1)
     capacity = 40
     counts = counts_from_density(model, initial, capacity=capacity)
     times = [1e-2, 0.3, 2.0, 30.0, 1e3, 1e5, 1e8]
     expansion = linear_noise(model, counts=counts, times=times, capacity=capacity)
     low, high = expansion.stats["planes_stepped"]
     assert (low < high) == (model.n_planes == 12), expansion.stats
-    if stepper == "default":
+    if stepper in ("default", "envelope"):
         assert expansion.stats["propagator_steps"] == expansion.stats["steps"]
     elif model.n_species == 1:
         assert expansion.stats["eigen_steps"] > 0
@@ -294,14 +298,16 @@ def test_steps_match_an_independent_kronecker_solution_of_the_same_scheme(
             np.testing.assert_allclose(got[t], want[t], rtol=0, atol=1e-8 * scale)
 
 
+@pytest.mark.parametrize("envelope", [False, True], ids=["dense", "envelope"])
 @pytest.mark.parametrize("theta", [0.05, 1.0, 2.0, 40.0, 3e3])
-def test_propagators_match_matrix_exponentials(theta):
+def test_propagators_match_matrix_exponentials(theta, envelope):
     """The frozen-Jacobian propagators over a step h with ``h ||J||_1 = theta`` against
     scipy.linalg.expm: ``E = e^{hJ}``, the noise integral for B linear in time (the vectorised
     Lyapunov system augmented with ``(1, t)``) and ``Phi0 c1 - Phi1 (c1 - c0) / h`` (J augmented
     likewise), to 1e-11 of each one's largest entry (the doublings, 11 at theta = 3e3, grow the
     round-off like 2^m).  Short steps take a base series of a few terms summed on its band,
-    theta = 2 the full 24, longer ones doublings."""
+    theta = 2 the full 24, longer ones doublings; dense products or on envelopes (E then an
+    envelope, applied to a vector and to a symmetric matrix as the steps do)."""
     model = Model.monodisperse(8, 0.3, 1.0)
     system = ln_module._Expansion(model)
     rho0 = np.array([0.9, 0.8, 0.7, 0.5, 0.3, 0.1, 0.01, 0.0])
@@ -310,10 +316,18 @@ def test_propagators_match_matrix_exponentials(theta):
     jac = system.jacobian(0.5 * (y0 + y1))
     h = theta / ln_module._gershgorin(jac)
     b0, b1 = system.noise(y0), system.noise(y1)
-    decay, noise, phi_times = ln_module._propagators(jac, h, b0, b1)
+    decay, noise, phi_times = ln_module._propagators(jac, h, b0, b1, envelope=envelope)
     dense = jac.toarray()
     n = dense.shape[0]
     want = scipy.linalg.expm(h * dense)
+    if envelope:
+        rng = np.random.default_rng(3)
+        v, x = rng.normal(size=n), rng.normal(size=(n, n))
+        x = x + x.T
+        np.testing.assert_allclose(decay @ v, want @ v, rtol=0, atol=1e-11 * np.max(np.abs(v)))
+        got, sandwich = decay.sandwich(x).toarray(), want @ x @ want.T
+        np.testing.assert_allclose(got, sandwich, rtol=0, atol=1e-11 * np.max(np.abs(sandwich)))
+        decay = decay.toarray()
     np.testing.assert_allclose(decay, want, rtol=0, atol=1e-11 * np.max(np.abs(want)))
     kron = np.kron(np.eye(n), dense) + np.kron(dense, np.eye(n))
     zero = np.zeros(n * n)
@@ -354,6 +368,73 @@ def test_banded_jacobian_is_the_sparse_one_entry_for_entry(model):
     columns = np.repeat(np.arange(jac.shape[1]), np.diff(jac.indptr))
     bound = np.max(np.bincount(columns, weights=np.abs(jac.data), minlength=jac.shape[1]))
     assert band.column_norm() == bound > 0
+
+
+@pytest.mark.parametrize(
+    "model",
+    [Model.monodisperse(9, 0.3, 1.0), Model.bidisperse(7, 0.5, 2.0)],
+    ids=["mono", "bidisperse"],
+)
+def test_rk4_substeps_are_plain_rk4_of_the_equations(model):
+    """The RK4 substeps (a Numba pass per stage on the banded J) against classical RK4 written
+    out with dense matrices, on the same re-solved mean field, the noise and the source:
+    the same Sigma and eps to 1e-12 of their size after three substeps from a random state."""
+    system = ln_module._Expansion(model)
+    rho0 = np.zeros((model.n_species, model.n_planes))
+    rho0[:, :4] = 0.3 if model.n_species == 1 else [[0.3], [0.1]]
+    n = system.size
+    rng = np.random.default_rng(11)
+    root = rng.normal(size=(n, n)) * 1e-2
+    sigma0 = system.project_matrix(root @ root.T)
+    eps0 = system.project_vector(rng.normal(size=n) * 1e-2)
+    y0 = system.pack(rho0)
+    state = ln_module._State(sigma0, eps0, system.noise(y0), system.source(y0, sigma0))
+    h, m = 0.6, 3
+    sigma, eps, _, _ = ln_module._rk4_substeps(system, state, rho0, h, m, 1e-10, 1e-14)
+    dt = h / m
+    sub = np.arange(2 * m + 1) * (0.5 * dt)
+    traj = solve_master(model, rho0, sub, rtol=1e-10, atol=1e-14, top_tolerance=1.0)
+    ys = [system.pack(d) for d in traj.density]
+    jacs = [system.jacobian(y).toarray() for y in ys]
+
+    def rhs(j, s, e):
+        return (
+            jacs[j] @ s + s @ jacs[j].T + system.noise(ys[j]),
+            jacs[j] @ e + system.source(ys[j], s),
+        )
+
+    want_s, want_e = sigma0, eps0
+    for i in range(m):
+        a, b, c = 2 * i, 2 * i + 1, 2 * i + 2
+        k1 = rhs(a, want_s, want_e)
+        k2 = rhs(b, want_s + 0.5 * dt * k1[0], want_e + 0.5 * dt * k1[1])
+        k3 = rhs(b, want_s + 0.5 * dt * k2[0], want_e + 0.5 * dt * k2[1])
+        k4 = rhs(c, want_s + dt * k3[0], want_e + dt * k3[1])
+        want_s = want_s + (dt / 6.0) * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0])
+        want_e = want_e + (dt / 6.0) * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1])
+        cons = system.constraints
+        left = want_s - cons @ (cons.T @ want_s) / system.planes
+        want_s = left - (left @ cons) @ cons.T / system.planes
+        want_s = 0.5 * (want_s + want_s.T)
+    assert np.max(np.abs(want_s - sigma0)) > 1e-3 * np.max(np.abs(sigma0))  # it moved
+    np.testing.assert_allclose(sigma, want_s, rtol=0, atol=1e-12 * np.max(np.abs(want_s)))
+    np.testing.assert_allclose(eps, want_e, rtol=0, atol=1e-12 * np.max(np.abs(want_e)))
+
+
+@pytest.mark.parametrize("model", [Model.monodisperse(9, 0.3, 1.0), Model.bidisperse(7, 0.5, 2.0)])
+def test_one_pass_projection_is_the_projector_sandwich(model, monkeypatch):
+    """The projection of large columns (one Numba pass) equals ``sym(P m P)`` built from the
+    constraint matrix, and keeps every species' mass fixed."""
+    system = ln_module._Expansion(model)
+    m = np.random.default_rng(2).normal(size=(system.size, system.size))
+    cons = system.constraints
+    p = np.eye(system.size) - cons @ cons.T / system.planes
+    want = p @ m @ p.T
+    want = 0.5 * (want + want.T)
+    monkeypatch.setattr(ln_module, "_ENVELOPE_MIN", 1)
+    got = system.project_matrix(m)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(cons.T @ got, 0.0, atol=1e-13)
 
 
 def test_refined_grid_and_mean_field_match_the_full_re_solves():

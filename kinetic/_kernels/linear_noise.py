@@ -21,21 +21,29 @@ TINY = 1e-250
 
 
 @njit(cache=True)
+def _band_row(band, width, x, i, f, lo, hi, reach):
+    """``f[c] += (J x)[i, c]`` for the columns ``lo <= c < hi``, row i of the product of the
+    banded J and an x that is 0 wherever ``|row - column| > reach``."""
+    n = x.shape[0]
+    for o in range(-width, width + 1):
+        j = i + o
+        if j < 0 or j >= n:
+            continue
+        a = band[width + o, i]
+        if a == 0.0:
+            continue
+        for c in range(max(lo, j - reach), min(hi, j + reach + 1)):
+            f[c] += a * x[j, c]
+
+
+@njit(cache=True)
 def _band_product(band, width, x, out):
     """out = J x for the banded J and a dense x with n rows (tiny entries flushed)."""
     n, cols = x.shape
     for i in range(n):
         for c in range(cols):
             out[i, c] = 0.0
-        for o in range(-width, width + 1):
-            j = i + o
-            if j < 0 or j >= n:
-                continue
-            a = band[width + o, i]
-            if a == 0.0:
-                continue
-            for c in range(cols):
-                out[i, c] += a * x[j, c]
+        _band_row(band, width, x, i, out[i], 0, cols, n + cols)
         for c in range(cols):
             if abs(out[i, c]) < TINY:
                 out[i, c] = 0.0
@@ -52,15 +60,7 @@ def _band_square(band, width, x, reach, out):
         lo, hi = max(0, i - new), min(n, i + new + 1)
         for c in range(lo, hi):
             out[i, c] = 0.0
-        for o in range(-width, width + 1):
-            j = i + o
-            if j < 0 or j >= n:
-                continue
-            a = band[width + o, i]
-            if a == 0.0:
-                continue
-            for c in range(max(lo, j - reach), min(hi, j + reach + 1)):
-                out[i, c] += a * x[j, c]
+        _band_row(band, width, x, i, out[i], lo, hi, reach)
         for c in range(lo, hi):
             if abs(out[i, c]) < TINY:
                 out[i, c] = 0.0
@@ -168,3 +168,184 @@ def flush(a):
         for c in range(m):
             if abs(a[i, c]) < TINY:
                 a[i, c] = 0.0
+
+
+# ---------------------------------------------------------------------------- envelopes
+# A matrix "on its envelope": a dense array that is 0 outside the columns [lo[i], hi[i]) of
+# each row i (lo[i] == hi[i] for an empty row).  The propagators of a compacting column are
+# such matrices with narrow rows in the slow bulk and a dense corner at the fast, dilute top,
+# so their products cost a small fraction of dense ones.
+
+
+@njit(cache=True)
+def trim(a, lo, hi, tol):
+    """Shrink the envelope of a in place: entries below ``tol`` times the largest in magnitude
+    (and below ``TINY``) are set to 0, and each row's ``[lo, hi)`` narrowed to the entries
+    kept.  Returns the largest magnitude."""
+    n = a.shape[0]
+    top = 0.0
+    for i in range(n):
+        for c in range(lo[i], hi[i]):
+            v = abs(a[i, c])
+            if v > top:
+                top = v
+    cut = max(tol * top, TINY)
+    for i in range(n):
+        first, last = hi[i], lo[i] - 1
+        for c in range(lo[i], hi[i]):
+            if abs(a[i, c]) < cut:
+                a[i, c] = 0.0
+            else:
+                if first == hi[i]:
+                    first = c
+                last = c
+        if last < first:
+            lo[i], hi[i] = 0, 0
+        else:
+            lo[i], hi[i] = first, last + 1
+    return top
+
+
+@njit(cache=True)
+def envelope_product(a, alo, ahi, b, blo, bhi, out, olo, ohi):
+    """``out = a @ b`` for a, b on their envelopes; out (zero on entry) gets the envelope of
+    the product (the union of the rows of b that each row of a reaches)."""
+    n = a.shape[0]
+    for i in range(n):
+        first, last = b.shape[1], 0
+        for j in range(alo[i], ahi[i]):
+            if a[i, j] != 0.0 and blo[j] < bhi[j]:
+                first = min(first, blo[j])
+                last = max(last, bhi[j])
+        if last <= first:
+            olo[i], ohi[i] = 0, 0
+            continue
+        olo[i], ohi[i] = first, last
+        for j in range(alo[i], ahi[i]):
+            x = a[i, j]
+            if x == 0.0:
+                continue
+            for c in range(blo[j], bhi[j]):
+                out[i, c] += x * b[j, c]
+
+
+@njit(cache=True)
+def envelope_transpose(a, lo, hi, out, tlo, thi):
+    """``out = a^T`` (zero on entry) with its envelope."""
+    n, m = a.shape
+    for c in range(m):
+        tlo[c], thi[c] = n, 0
+    for i in range(n):
+        for c in range(lo[i], hi[i]):
+            out[c, i] = a[i, c]
+            if i < tlo[c]:
+                tlo[c] = i
+            thi[c] = i + 1
+    for c in range(m):
+        if thi[c] <= tlo[c]:
+            tlo[c], thi[c] = 0, 0
+
+
+@njit(cache=True)
+def envelope_add(a, alo, ahi, b, blo, bhi, beta, out, olo, ohi):
+    """``out = a + beta b`` (zero on entry) on the union of the envelopes."""
+    n = a.shape[0]
+    for i in range(n):
+        if alo[i] == ahi[i]:
+            first, last = blo[i], bhi[i]
+        elif blo[i] == bhi[i]:
+            first, last = alo[i], ahi[i]
+        else:
+            first, last = min(alo[i], blo[i]), max(ahi[i], bhi[i])
+        olo[i], ohi[i] = first, last
+        for c in range(alo[i], ahi[i]):
+            out[i, c] = a[i, c]
+        for c in range(blo[i], bhi[i]):
+            out[i, c] += beta * b[i, c]
+
+
+# ---------------------------------------------------------------------------- RK4 substeps
+@njit(cache=True)
+def _lyapunov_pass(band, width, x, lo, hi, rate, base, coef, weight, nxt, acc):
+    """One stage of RK4 on ``S' = J S + S J^T + B``: with ``F = J x + x J^T + B`` (B = sum of
+    ``rate (e_lo - e_hi)(e_lo - e_hi)^T``), ``nxt = base + coef F`` (if coef != 0) and
+    ``acc += weight F``."""
+    n = x.shape[0]
+    f = np.empty(n)
+    for i in range(n):
+        for c in range(n):
+            f[c] = 0.0
+        _band_row(band, width, x, i, f, 0, n, 2 * n)
+        for o in range(-width, width + 1):  # (x J^T)[i, c] = sum_o x[i, c + o] J[c, c + o]
+            w = band[width + o]
+            lo_c, hi_c = max(0, -o), min(n, n - o)
+            for c in range(lo_c, hi_c):
+                f[c] += x[i, c + o] * w[c]
+        if coef != 0.0:
+            for c in range(n):
+                nxt[i, c] = base[i, c] + coef * f[c]
+        for c in range(n):
+            acc[i, c] += weight * f[c]
+    # the noise, on its few entries
+    for b in range(lo.size):
+        p, q, r = lo[b], hi[b], rate[b]
+        if coef != 0.0:
+            nxt[p, p] += coef * r
+            nxt[q, q] += coef * r
+            nxt[p, q] -= coef * r
+            nxt[q, p] -= coef * r
+        acc[p, p] += weight * r
+        acc[q, q] += weight * r
+        acc[p, q] -= weight * r
+        acc[q, p] -= weight * r
+
+
+@njit(cache=True)
+def rk4_sigma(sigma, bands, width, lo, hi, rates, dt, x2, x3, x4, out):
+    """One classical RK4 substep of ``S' = J S + S J^T + B`` with J and B at the substep's
+    start, midpoint and end (``bands[0..2]``, ``rates[0..2]``): the stage states x2, x3, x4
+    (for the source of the correction) and ``out = S(dt)``."""
+    n = sigma.shape[0]
+    for i in range(n):
+        for c in range(n):
+            out[i, c] = 0.0
+    _lyapunov_pass(bands[0], width, sigma, lo, hi, rates[0], sigma, 0.5 * dt, 1.0, x2, out)
+    _lyapunov_pass(bands[1], width, x2, lo, hi, rates[1], sigma, 0.5 * dt, 2.0, x3, out)
+    _lyapunov_pass(bands[1], width, x3, lo, hi, rates[1], sigma, dt, 2.0, x4, out)
+    _lyapunov_pass(bands[2], width, x4, lo, hi, rates[2], sigma, 0.0, 1.0, x4, out)
+    for i in range(n):
+        for c in range(n):
+            out[i, c] = sigma[i, c] + (dt / 6.0) * out[i, c]
+
+
+@njit(cache=True)
+def project(m, species, n_species, planes, out):
+    """``out = sym(P m P)`` with P removing each species' total (``P = I - sum_i c_i c_i^T /
+    planes``, ``c_i`` the indicator of species i; ``species[a]`` the species of variable a):
+    ``(P m P)[a, b] = m[a, b] - C[s(a), b] / K - R[a, s(b)] / K + T[s(a), s(b)] / K^2`` with
+    the column sums C, row sums R and block totals T of m over each species."""
+    n = m.shape[0]
+    cols = np.zeros((n_species, n))
+    rows = np.zeros((n, n_species))
+    for a in range(n):
+        s = species[a]
+        for b in range(n):
+            cols[s, b] += m[a, b]
+    for a in range(n):
+        for b in range(n):
+            rows[a, species[b]] += m[a, b]
+    total = np.zeros((n_species, n_species))
+    for a in range(n):
+        for t in range(n_species):
+            total[species[a], t] += rows[a, t]
+    k = float(planes)
+    # corr[a, b] = C[s(a), b] + R[a, s(b)] (a symmetric correction once averaged)
+    for a in range(n):
+        s = species[a]
+        for b in range(a, n):
+            t = species[b]
+            both = m[a, b] + m[b, a]
+            corr = cols[s, b] + rows[a, t] + cols[t, a] + rows[b, s]
+            v = 0.5 * (both - corr / k + (total[s, t] + total[t, s]) / (k * k))
+            out[a, b] = v
+            out[b, a] = v

@@ -42,11 +42,18 @@ first whenever at most 8 of them cover the step: they are then the cheapest):
   (``_precise``) is not a bound, so this step is used only when ``_PRECISION`` is raised;
 * the same exact step by scaling and squaring (robust for any J, no eigenvectors): a Taylor
   series on ``h / 2^m`` with ``||h J|| / 2^m <= 2``, its terms products with the banded J
-  (``O(n^2)`` each), then ``m ~ log2(h |J|)`` doublings of five dense ``n x n`` products each
+  (``O(n^2)`` each), then ``m ~ log2(h |J|)`` doublings of five ``n x n`` products each
   (the exponential, the noise integral and its first moment in time); used up to
-  ``_DENSE_LIMIT`` = 320 variables, and above that where it costs less than the RK4 substeps;
+  ``_DENSE_LIMIT`` = 320 variables, and above that where it costs less than the RK4 substeps.
+  From ``_ENVELOPE_MIN`` = 120 variables up the products run on the matrices' envelopes (per
+  row, the columns holding entries above ``_ENVELOPE_TOL`` = 1e-20 of the matrix's largest;
+  the rest, which moves the results by less than n 1e-20 of their size, dropped): in a
+  compacting column these are a few entries per row in the slow bulk and a dense corner at the
+  fast dilute top, 2-25 % of the matrix over the doublings of a late step, which then costs
+  about a quarter of the dense one (330 variables);
 * classical fourth-order Runge-Kutta substeps with ``h |J| <= 0.7`` (``|J|`` the largest column
-  sum), each ``O(n^2)`` with the banded J (large columns at short steps).
+  sum), each stage one ``O(width n^2)`` pass over Sigma with the banded J (large columns at
+  short steps).
 
 All three give the same answers to round-off (the test suite checks them against the scheme done
 by matrix exponentials of the vectorised system, to 1e-8 at every output time).  Late in a long
@@ -67,10 +74,10 @@ above the last holding 1e-12 at its start, midpoint or end (a compacting column 
 half its starting height), and the variances and corrections cut or added with a plane are
 below that scale.  Costs: the doublings dominate long runs, ``~5 m n^3`` multiply-adds per
 step (n the variables of that step) with ~24 steps per decade, more where the mean field is
-refined, so a run to t = 1e12 costs ``O(n^3)`` per step times ``log(t)``; the base series and
-the rest of a step cost ``O(n^2)``.  The Performance page gives the cost at the compaction
-study's start (x = 0.1, 0.5 on 60 % of the planes, to t = 1e12) at several column heights
-against an earlier revision.
+refined, so a run to t = 1e12 costs ``O(n^3)`` per step times ``log(t)`` (on envelopes a
+fraction of that); the base series and the rest of a step cost ``O(n^2)``.  The Performance
+page gives the cost at the compaction study's start (x = 0.1, 0.5 on 60 % of the planes, to
+t = 1e12) at several column heights against an earlier revision.
 
 The stationary covariance has a closed form (:func:`linear_noise_stationary`): where every bond
 is balanced species by species, ``J = -(Bn/2) H`` with ``H`` the Hessian of the Lyapunov
@@ -451,7 +458,11 @@ def _advance(system, state, rho0, rho_mid, rho1, h, rtol, atol) -> str:
         kind = "eigen"
     elif not cheap and (not large or _propagator_cheaper(system.size, band, h, substeps)):
         decay, noise, phi_times = _propagators(band, h, state.noise, b_next)
-        sigma = system.project_matrix(decay @ state.sigma @ decay.T + noise)
+        if isinstance(decay, _Envelope):
+            carried = decay.sandwich(state.sigma).a
+        else:
+            carried = decay @ state.sigma @ decay.T
+        sigma = system.project_matrix(carried + noise)
         c_next = system.source(y1, sigma)
         p0, p1 = phi_times(np.column_stack([c_next, (c_next - state.source) / h]))
         eps = decay @ state.eps + p0[:, 0] - p1[:, 1]
@@ -499,32 +510,39 @@ def _rk4_count(system, band_mid, rho0, h) -> int:
 
 def _rk4_substeps(system, state, rho0, h, m, rtol, atol):
     """Classical RK4 on ``(Sigma, eps)`` over [0, h] in m substeps, with the mean field
-    re-solved on them; J is banded, so each stage costs a sparse-dense product."""
+    re-solved on them; J is banded, so each stage costs ``O(width n^2)``
+    (:func:`kinetic._kernels.linear_noise.rk4_sigma` for Sigma)."""
     dt = h / m
     sub = np.arange(2 * m + 1) * (0.5 * dt)
     traj = solve_master(system.model, rho0, sub, rtol=rtol, atol=atol, top_tolerance=1.0)
     if not traj.success:
         raise RuntimeError(f"the master equation failed: {traj.status}")
     ys = [system.pack(traj.density[j]) for j in range(sub.size)]
-    jacs = [system.jacobian(y).tocsr() for y in ys]
-    noises = [system.noise(y) for y in ys]
+    bands = [system.banded(y) for y in ys]
+    width = bands[0].width
+    bands = np.stack([band.band for band in bands])
+    bonds = [system._bond_vectors(y) for y in ys]
+    lo, hi = bonds[0][0], bonds[0][1]
+    rates = np.stack([bond[2] for bond in bonds])
+    n = system.size
+    x2, x3, x4, out = (np.empty((n, n)) for _ in range(4))
+    work = np.empty((n, 1))
 
-    def rhs(j, sigma, eps):
-        product = jacs[j] @ sigma
-        d_sigma = product + product.T + noises[j]
-        d_eps = jacs[j] @ eps + system.source(ys[j], sigma)
-        return d_sigma, d_eps
+    def d_eps(j, sigma, eps):
+        _taylor._band_product(bands[j], width, np.ascontiguousarray(eps[:, None]), work)
+        return work[:, 0] + system.source(ys[j], sigma)
 
-    sigma, eps = state.sigma, state.eps
+    sigma, eps = np.ascontiguousarray(state.sigma), state.eps
     for i in range(m):
         a, b, c = 2 * i, 2 * i + 1, 2 * i + 2
-        k1s, k1e = rhs(a, sigma, eps)
-        k2s, k2e = rhs(b, sigma + 0.5 * dt * k1s, eps + 0.5 * dt * k1e)
-        k3s, k3e = rhs(b, sigma + 0.5 * dt * k2s, eps + 0.5 * dt * k2e)
-        k4s, k4e = rhs(c, sigma + dt * k3s, eps + dt * k3e)
-        sigma = sigma + (dt / 6.0) * (k1s + 2.0 * (k2s + k3s) + k4s)
+        stages = [a, b, c]
+        _taylor.rk4_sigma(sigma, bands[stages], width, lo, hi, rates[stages], dt, x2, x3, x4, out)
+        k1e = d_eps(a, sigma, eps)
+        k2e = d_eps(b, x2, eps + 0.5 * dt * k1e)
+        k3e = d_eps(b, x3, eps + 0.5 * dt * k2e)
+        k4e = d_eps(c, x4, eps + dt * k3e)
         eps = eps + (dt / 6.0) * (k1e + 2.0 * (k2e + k3e) + k4e)
-        sigma = system.project_matrix(sigma)
+        sigma = system.project_matrix(out)
     return sigma, eps, system.source(ys[-1], sigma), m
 
 
@@ -655,6 +673,13 @@ class _Expansion:
         return v - cons @ (cons.T @ v) / self.planes
 
     def project_matrix(self, m: np.ndarray) -> np.ndarray:
+        """``P m P`` symmetrised, P removing each species' total (from ``_ENVELOPE_MIN``
+        variables up by one pass of :func:`kinetic._kernels.linear_noise.project`)."""
+        if self.size >= _ENVELOPE_MIN:
+            out = np.empty_like(m)
+            species = np.arange(self.size) % self.n_species
+            _taylor.project(np.ascontiguousarray(m), species, self.n_species, self.planes, out)
+            return out
         cons = self.constraints
         left = m - cons @ (cons.T @ m) / self.planes
         out = left - (left @ cons) @ cons.T / self.planes
@@ -741,7 +766,7 @@ def _taylor_order(theta: float) -> int:
     return _TAYLOR_ORDER
 
 
-def _propagators(jac: sp.spmatrix, h: float, b0: np.ndarray, b1: np.ndarray):
+def _propagators(jac: sp.spmatrix, h: float, b0: np.ndarray, b1: np.ndarray, envelope=None):
     """Frozen-J propagators over a step h, by scaling and squaring (no eigenvectors needed).
 
     Returns ``E = e^{hJ}``, the noise integral ``int_0^h e^{Jt} B(h - t) e^{J^T t} dt`` for B
@@ -752,12 +777,22 @@ def _propagators(jac: sp.spmatrix, h: float, b0: np.ndarray, b1: np.ndarray):
     built by products with the banded J (each on its band only), then m doublings ``E(2s) =
     E(s)^2``, ``I0(2s) = I0(s) + E I0(s) E^T`` for ``I0 = int_0^s e^{Jt} dB e^{J^T t} dt`` (``dB
     = b1 - b0``) and ``Q(2s) = Q(s) + E (Q(s) - (s/h) I0(s)) E^T`` for the noise integral Q
-    itself (``int_0^s e^{Jt} (b1 - (t/h) dB) e^{J^T t} dt``): five dense products per doubling.
+    itself (``int_0^s e^{Jt} (b1 - (t/h) dB) e^{J^T t} dt``): five products per doubling.
     ``Phi0 v`` and ``Phi1 v`` double by matrix-vector products through the stored ``E(s)``.
     Every term decays, so long stiff steps are as stable as the exponential itself.
+
+    The products are dense (BLAS) unless ``envelope`` is True (by default from ``_ENVELOPE_MIN``
+    variables up): then every matrix is kept on its envelope (per row, the columns holding
+    entries above ``_ENVELOPE_TOL`` of its largest; the rest set to 0) and the products run on
+    the envelopes (:class:`_Envelope`).  In a compacting column these are narrow rows in the slow
+    bulk and a dense corner at the fast top, a few per cent of the matrix over most doublings,
+    so a long step costs a small fraction of the dense one; E is then returned as an
+    :class:`_Envelope`.
     """
     band = jac if isinstance(jac, _Banded) else _Banded.from_sparse(jac)
     n = band.n
+    if envelope is None:
+        envelope = n >= _ENVELOPE_MIN
     norm = band.column_norm() * h
     m = int(np.ceil(np.log2(norm / _TAYLOR_NORM))) if norm > _TAYLOR_NORM else 0
     s = h / 2.0**m
@@ -770,15 +805,28 @@ def _propagators(jac: sp.spmatrix, h: float, b0: np.ndarray, b1: np.ndarray):
     )  # fmt: skip
     base_s = s
     stored = []
-    for _ in range(m):
-        stored.append((e, s))
-        # one product E [E, Q - (s/h) I0, I0], one [E (Q - (s/h) I0); E I0] E^T
-        left = e @ np.hstack([e, q - (s / h) * i0, i0])
-        both = np.vstack([left[:, n : 2 * n], left[:, 2 * n :]]) @ e.T
-        q = _flush(q + both[:n])
-        i0 = _flush(i0 + both[n:])
-        e = _flush(np.ascontiguousarray(left[:, :n]))
-        s *= 2.0
+    if envelope:
+        e, q, i0 = _Envelope.trimmed(e), _Envelope.trimmed(q), _Envelope.trimmed(i0)
+        for _ in range(m):
+            stored.append((e, s))
+            # E X E^T as E (E X)^T for the symmetric X = Q - (s/h) I0 and I0
+            x = q.plus(i0, -(s / h))
+            q = q.plus(e.sandwich(x), 1.0, trim=True)
+            i0 = i0.plus(e.sandwich(i0), 1.0, trim=True)
+            e = (e @ e).trim()
+            s *= 2.0
+    else:
+        for _ in range(m):
+            stored.append((e, s))
+            # one product E [E, Q - (s/h) I0, I0], one [E (Q - (s/h) I0); E I0] E^T
+            left = e @ np.hstack([e, q - (s / h) * i0, i0])
+            both = np.vstack([left[:, n : 2 * n], left[:, 2 * n :]]) @ e.T
+            q = _flush(q + both[:n])
+            i0 = _flush(i0 + both[n:])
+            e = _flush(np.ascontiguousarray(left[:, :n]))
+            s *= 2.0
+    noise = q.a if envelope else q
+    noise = 0.5 * (noise + noise.T)
 
     def phi_times(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         v = np.ascontiguousarray(v, dtype=float)
@@ -789,7 +837,73 @@ def _propagators(jac: sp.spmatrix, h: float, b0: np.ndarray, b1: np.ndarray):
             p0 = p0 + e_j @ p0
         return p0, p1
 
-    return e, 0.5 * (q + q.T), phi_times
+    return e, noise, phi_times
+
+
+_ENVELOPE_MIN = 120  # from this many variables the propagators run on envelopes
+_ENVELOPE_TOL = 1e-20  # entries below this fraction of a matrix's largest are dropped
+
+
+class _Envelope:
+    """A square matrix on its envelope (:mod:`kinetic._kernels.linear_noise`): the dense array
+    ``a``, 0 outside the columns ``[lo[i], hi[i])`` of each row i."""
+
+    def __init__(self, a: np.ndarray, lo: np.ndarray, hi: np.ndarray):
+        self.a, self.lo, self.hi = a, lo, hi
+
+    @classmethod
+    def full(cls, a: np.ndarray) -> _Envelope:
+        n, m = a.shape
+        return cls(np.ascontiguousarray(a), np.zeros(n, np.int64), np.full(n, m, np.int64))
+
+    @classmethod
+    def trimmed(cls, a: np.ndarray) -> _Envelope:
+        return cls.full(a).trim()
+
+    def trim(self) -> _Envelope:
+        """Drop the entries below ``_ENVELOPE_TOL`` of the largest (in place)."""
+        _taylor.trim(self.a, self.lo, self.hi, _ENVELOPE_TOL)
+        return self
+
+    def _empty(self, cols: int):
+        n = self.a.shape[0]
+        return np.zeros((n, cols)), np.empty(n, np.int64), np.empty(n, np.int64)
+
+    def __matmul__(self, other):
+        """``self @ other`` for an envelope (an envelope) or an array (an array)."""
+        dense = not isinstance(other, _Envelope)
+        if dense:
+            vector = np.ndim(other) == 1
+            other = _Envelope.full(np.asarray(other, dtype=float).reshape(len(other), -1))
+        out, lo, hi = self._empty(other.a.shape[1])
+        _taylor.envelope_product(self.a, self.lo, self.hi, other.a, other.lo, other.hi, out, lo, hi)
+        if dense:
+            return out[:, 0] if vector else out
+        return _Envelope(out, lo, hi)
+
+    @property
+    def T(self) -> _Envelope:
+        out, lo, hi = self._empty(self.a.shape[0])
+        _taylor.envelope_transpose(self.a, self.lo, self.hi, out, lo, hi)
+        return _Envelope(out, lo, hi)
+
+    def plus(self, other: _Envelope, beta: float, trim: bool = False) -> _Envelope:
+        """``self + beta other``."""
+        out, lo, hi = self._empty(self.a.shape[1])
+        _taylor.envelope_add(
+            self.a, self.lo, self.hi, other.a, other.lo, other.hi, beta, out, lo, hi
+        )
+        result = _Envelope(out, lo, hi)
+        return result.trim() if trim else result
+
+    def sandwich(self, x) -> _Envelope:
+        """``E x E^T`` for a symmetric x (an envelope or an array), as ``E (E x)^T``."""
+        if not isinstance(x, _Envelope):
+            x = _Envelope.full(x)
+        return self @ (self @ x).trim().T
+
+    def toarray(self) -> np.ndarray:
+        return self.a
 
 
 class _Banded:
