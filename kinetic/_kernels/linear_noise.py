@@ -171,10 +171,11 @@ def flush(a):
 
 
 # ---------------------------------------------------------------------------- envelopes
-# A matrix "on its envelope": a dense array that is 0 outside the columns [lo[i], hi[i]) of
-# each row i (lo[i] == hi[i] for an empty row).  The propagators of a compacting column are
-# such matrices with narrow rows in the slow bulk and a dense corner at the fast, dilute top,
-# so their products cost a small fraction of dense ones.
+# A matrix "on its envelope": a dense array whose row i is read only on the columns
+# [lo[i], hi[i]) (lo[i] == hi[i] for an empty row); what lies outside is undefined until
+# ``clear_outside`` sets it to 0, so the kernels need no zeroed output arrays.  The
+# propagators of a compacting column are such matrices with narrow rows in the slow bulk and a
+# dense corner at the fast, dilute top, so their products cost a small fraction of dense ones.
 
 
 @njit(cache=True)
@@ -208,8 +209,8 @@ def trim(a, lo, hi, tol):
 
 @njit(cache=True)
 def envelope_product(a, alo, ahi, b, blo, bhi, out, olo, ohi):
-    """``out = a @ b`` for a, b on their envelopes; out (zero on entry) gets the envelope of
-    the product (the union of the rows of b that each row of a reaches)."""
+    """``out = a @ b`` for a, b on their envelopes; out gets the envelope of the product (the
+    union of the rows of b that each row of a reaches)."""
     n = a.shape[0]
     for i in range(n):
         first, last = b.shape[1], 0
@@ -221,6 +222,8 @@ def envelope_product(a, alo, ahi, b, blo, bhi, out, olo, ohi):
             olo[i], ohi[i] = 0, 0
             continue
         olo[i], ohi[i] = first, last
+        for c in range(first, last):
+            out[i, c] = 0.0
         for j in range(alo[i], ahi[i]):
             x = a[i, j]
             if x == 0.0:
@@ -231,24 +234,28 @@ def envelope_product(a, alo, ahi, b, blo, bhi, out, olo, ohi):
 
 @njit(cache=True)
 def envelope_transpose(a, lo, hi, out, tlo, thi):
-    """``out = a^T`` (zero on entry) with its envelope."""
+    """``out = a^T`` with its envelope."""
     n, m = a.shape
     for c in range(m):
         tlo[c], thi[c] = n, 0
     for i in range(n):
         for c in range(lo[i], hi[i]):
-            out[c, i] = a[i, c]
             if i < tlo[c]:
                 tlo[c] = i
             thi[c] = i + 1
     for c in range(m):
         if thi[c] <= tlo[c]:
             tlo[c], thi[c] = 0, 0
+        for i in range(tlo[c], thi[c]):
+            out[c, i] = 0.0
+    for i in range(n):
+        for c in range(lo[i], hi[i]):
+            out[c, i] = a[i, c]
 
 
 @njit(cache=True)
 def envelope_add(a, alo, ahi, b, blo, bhi, beta, out, olo, ohi):
-    """``out = a + beta b`` (zero on entry) on the union of the envelopes."""
+    """``out = a + beta b`` on the union of the envelopes."""
     n = a.shape[0]
     for i in range(n):
         if alo[i] == ahi[i]:
@@ -258,10 +265,23 @@ def envelope_add(a, alo, ahi, b, blo, bhi, beta, out, olo, ohi):
         else:
             first, last = min(alo[i], blo[i]), max(ahi[i], bhi[i])
         olo[i], ohi[i] = first, last
+        for c in range(first, last):
+            out[i, c] = 0.0
         for c in range(alo[i], ahi[i]):
             out[i, c] = a[i, c]
         for c in range(blo[i], bhi[i]):
             out[i, c] += beta * b[i, c]
+
+
+@njit(cache=True)
+def clear_outside(a, lo, hi):
+    """Set a to 0 outside its envelope (in place)."""
+    n, m = a.shape
+    for i in range(n):
+        for c in range(0, lo[i]):
+            a[i, c] = 0.0
+        for c in range(hi[i], m):
+            a[i, c] = 0.0
 
 
 # ---------------------------------------------------------------------------- RK4 substeps

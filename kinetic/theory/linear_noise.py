@@ -459,7 +459,7 @@ def _advance(system, state, rho0, rho_mid, rho1, h, rtol, atol) -> str:
     elif not cheap and (not large or _propagator_cheaper(system.size, band, h, substeps)):
         decay, noise, phi_times = _propagators(band, h, state.noise, b_next)
         if isinstance(decay, _Envelope):
-            carried = decay.sandwich(state.sigma).a
+            carried = decay.sandwich(state.sigma).toarray()
         else:
             carried = decay @ state.sigma @ decay.T
         sigma = system.project_matrix(carried + noise)
@@ -825,7 +825,7 @@ def _propagators(jac: sp.spmatrix, h: float, b0: np.ndarray, b1: np.ndarray, env
             i0 = _flush(i0 + both[n:])
             e = _flush(np.ascontiguousarray(left[:, :n]))
             s *= 2.0
-    noise = q.a if envelope else q
+    noise = q.toarray() if envelope else q
     noise = 0.5 * (noise + noise.T)
 
     def phi_times(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -845,8 +845,9 @@ _ENVELOPE_TOL = 1e-20  # entries below this fraction of a matrix's largest are d
 
 
 class _Envelope:
-    """A square matrix on its envelope (:mod:`kinetic._kernels.linear_noise`): the dense array
-    ``a``, 0 outside the columns ``[lo[i], hi[i])`` of each row i."""
+    """A square matrix on its envelope (:mod:`kinetic._kernels.linear_noise`): the array
+    ``a`` read only on the columns ``[lo[i], hi[i])`` of each row i (:meth:`toarray`: 0
+    elsewhere)."""
 
     def __init__(self, a: np.ndarray, lo: np.ndarray, hi: np.ndarray):
         self.a, self.lo, self.hi = a, lo, hi
@@ -867,7 +868,7 @@ class _Envelope:
 
     def _empty(self, cols: int):
         n = self.a.shape[0]
-        return np.zeros((n, cols)), np.empty(n, np.int64), np.empty(n, np.int64)
+        return np.empty((n, cols)), np.empty(n, np.int64), np.empty(n, np.int64)
 
     def __matmul__(self, other):
         """``self @ other`` for an envelope (an envelope) or an array (an array)."""
@@ -878,6 +879,7 @@ class _Envelope:
         out, lo, hi = self._empty(other.a.shape[1])
         _taylor.envelope_product(self.a, self.lo, self.hi, other.a, other.lo, other.hi, out, lo, hi)
         if dense:
+            _taylor.clear_outside(out, lo, hi)
             return out[:, 0] if vector else out
         return _Envelope(out, lo, hi)
 
@@ -903,6 +905,8 @@ class _Envelope:
         return self @ (self @ x).trim().T
 
     def toarray(self) -> np.ndarray:
+        """The dense matrix (``a`` with 0 set outside the envelope, in place)."""
+        _taylor.clear_outside(self.a, self.lo, self.hi)
         return self.a
 
 
