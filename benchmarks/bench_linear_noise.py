@@ -4,9 +4,10 @@ code of an earlier revision, and how far apart are their answers?
 Problem: ``Model.monodisperse(K, x=0.1, alpha=1)``, density 0.5 on the lowest 60 % of the
 planes (``experiments/compaction.toml``), 151 outputs log-spaced from 1e-3 to 1e12, L = 1000.
 
-The earlier code (``--old``, a git revision; default 35a8c91, the code before the envelope
-doublings and the RK4 kernel; e099a3a is the code before issue 19's part 4) is loaded from
-``git show <rev>:kinetic/theory/linear_noise.py``
+The earlier code (``--old``, a git revision; default b94ac8b, the code before the one-pass
+carried covariance and the banded base series, whose stepper above 320 variables also took RK4
+substeps; 35a8c91 is the code before the envelope doublings, e099a3a the code before issue 19's
+part 4) is loaded from ``git show <rev>:kinetic/theory/linear_noise.py``
 (``kinetic/system_size.py`` before the module moved) as a module of the installed package,
 with that revision's Numba kernels (``kinetic/_kernels/linear_noise.py``) where it has them, so
 both run in the same process on the same machine, each at its own default tolerances, after
@@ -17,14 +18,16 @@ largest difference of the answers per quantity, ``max_t max|new - old| / max|old
 (normwise per output time), with the first output time at which some quantity differs by more
 than 1e-8.  The old code is run only up to ``--old-max-k`` planes.
 
-What the differences mean.  Against 35a8c91 both codes take the same steps (the same grid, the
-same choice of stepper, the same exact frozen-Jacobian step by scaling and squaring, the same
-RK4 substeps); from 120 variables up the new one runs the doublings on the matrices' envelopes
-(entries below 1e-20 of each matrix's largest dropped) and the RK4 stages and the projection in
-Numba passes, which changes the answers by round-off only, and up to 120 variables (K = 40) it
-is the same code, bit for bit.  (Against e099a3a the mean field differs too: the master
-equation at rtol 1e-8 now, 1e-10 before.)  Two floors bound what "the same" can mean late in
-the run, both printed for the smallest K:
+What the differences mean.  Up to 320 variables old and new take the same steps (the same
+grid, the same exact frozen-Jacobian step by scaling and squaring); the new one sums the base
+series on its bands (bit for bit the dense sums) and carries the covariance in one fused pass
+(round-off), and up to 120 variables (K = 40) it is the same code.  Above 320 variables the
+old code took RK4 substeps of the ODEs themselves wherever its operation count found them
+cheaper, which differ from the frozen-Jacobian scheme by the scheme's second-order error;
+``--old-frozen`` switches them off in the old code, so that both take the scheme's own step
+everywhere and differ by round-off only.  (Against e099a3a the mean field differs too: the
+master equation at rtol 1e-8 now, 1e-10 before.)  Two floors bound what "the same" can mean
+late in the run, both printed for the smallest K:
 
 * ``--floor``: the round-off of the late steps, measured as the same scheme with one doubling
   more per long step (``_TAYLOR_NORM`` 1 instead of 2): the doublings of a step at t ~ 1e11
@@ -41,7 +44,8 @@ Usage::
     nice env OPENBLAS_NUM_THREADS=1 python benchmarks/bench_linear_noise.py
     ... --sizes 40 200 --repeats 3 --floor --conditioning
     ... --sizes 1000 --old-max-k 0 --repeats 3       # the new code alone at K = 1000
-    ... --sizes 1000 --old-max-k 1000 --t-end 1e2    # old and new at K = 1000, to t = 1e2
+    ... --sizes 40 200 1000 --old-max-k 1000 --old-frozen   # the same scheme, old and new
+    ... --sizes 1000 --old-max-k 1000 --t-end 1e4    # against the old RK4 substeps
     ... --markdown                          # tables for docs/performance.md (notes: '# ')
     ... --sizes 1000 --old-max-k 0 --t-end 1e3   # the new code alone, a shorter run
 """
@@ -172,8 +176,15 @@ def main() -> None:
     parser.add_argument("--sizes", type=int, nargs="+", default=[40, 200])
     parser.add_argument("--capacity", type=int, default=1000)
     parser.add_argument("--repeats", type=int, default=1)
-    parser.add_argument("--old", default="35a8c91", help="git revision of the old code")
+    parser.add_argument("--old", default="b94ac8b", help="git revision of the old code")
     parser.add_argument("--old-max-k", type=int, default=200)
+    parser.add_argument(
+        "--old-frozen",
+        action="store_true",
+        help="run the old code with its RK4 substeps off (_DENSE_LIMIT raised): the "
+        "frozen-Jacobian step at every size, the scheme the new code takes",
+    )
+    parser.add_argument("--save", help="save each K's new and old answers to SAVE_K<k>.npz")
     parser.add_argument("--t-end", type=float, default=1e12, help="last output time")
     parser.add_argument("--conditioning", action="store_true")
     parser.add_argument("--floor", action="store_true", help="measure the round-off floor")
@@ -181,6 +192,8 @@ def main() -> None:
     args = parser.parse_args()
     warnings.simplefilter("ignore")
     old = old_module(args.old) if args.old_max_k > 0 else None
+    if old is not None and args.old_frozen:
+        old._DENSE_LIMIT = 10**9
     say = print if not args.markdown else (lambda text, **kw: print("# " + text, **kw))
     say(
         f"linear_noise, x = 0.1, 0.5 on 60 % of the planes, {problem(2, 1, args.t_end)[2].size} "
@@ -204,6 +217,13 @@ def main() -> None:
                 walls[label].append(wall)
                 if not args.markdown:
                     print(f"  K = {k} {label}: {wall:.1f} s", flush=True)
+        if args.save:
+            np.savez(
+                f"{args.save}_K{k}.npz",
+                times=times,
+                **{f"{label}_{name}": getattr(result, name)
+                   for label, result in results.items() for name in QUANTITIES},
+            )  # fmt: skip
         stats = results["new"].stats
         lo, hi = stats["planes_stepped"]
         row = [k, f"{lo}-{hi}", stats["steps"], f"{statistics.median(walls['new']):.1f}"]

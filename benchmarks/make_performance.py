@@ -134,13 +134,44 @@ SECTIONS = (
     Section(
         "linear_noise",
         "Linear noise",
-        ("benchmarks/bench_linear_noise.py", "--markdown"),
+        (
+            "benchmarks/bench_linear_noise.py",
+            "--sizes",
+            "40",
+            "200",
+            "1000",
+            "--old-max-k",
+            "1000",
+            "--old-frozen",
+            "--markdown",
+        ),
         "Wall seconds of `kinetic.linear_noise` at the compaction study's start (x = 0.1, "
         "density 0.5 on the lowest 60 % of the planes, outputs to t = 1e12, L = 1000) at "
-        "several column heights.",
+        "three column heights, against the code of an earlier revision taking the same "
+        "frozen-Jacobian step on every step (`--old-frozen`: at K = 1000 that revision's "
+        "default took RK4 substeps of the ODEs themselves on most steps instead).",
         "`--old REV` times an earlier revision beside it and prints how far apart the answers "
         "are; `--conditioning` how much the answer moves when only the master equation's "
         "`rtol` changes.",
+    ),
+    Section(
+        "linear_noise_rk4",
+        "Linear noise against the earlier RK4 substeps",
+        (
+            "benchmarks/bench_linear_noise.py",
+            "--sizes",
+            "1000",
+            "--old-max-k",
+            "1000",
+            "--t-end",
+            "1e4",
+            "--markdown",
+        ),
+        "The K = 1000 run of the section above to t = 1e4 against the earlier revision at its "
+        "default, which took RK4 substeps of the ODEs themselves (not the frozen-Jacobian "
+        "step) on most steps above 320 variables.",
+        "The difference is the frozen-Jacobian scheme's own error, second order in the step, "
+        "which the RK4 substeps did not make: the scheme the package now takes at every size.",
     ),
 )
 

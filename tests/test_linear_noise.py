@@ -14,6 +14,7 @@ import scipy.linalg
 from helpers import general_model
 from reference_chain import exact_transient
 
+import kinetic._kernels.linear_noise as kernels
 import kinetic.theory.linear_noise as ln_module
 from kinetic import (
     LinearNoise,
@@ -159,7 +160,7 @@ def test_the_three_steppers_agree_and_converge_at_second_order(monkeypatch):
             # the eigenbasis: always trusted (a 10-plane column is mildly non-normal) or never
             m.setattr(ln_module, "_PRECISION", 1.0 if stepper == "eigen" else 0.0)
             if stepper == "rk4":
-                m.setattr(ln_module, "_DENSE_LIMIT", 0)
+                m.setattr(ln_module, "_RK4_ABOVE", 0)
             out = linear_noise(
                 model, rho0, times, capacity=10, steps_per_decade=steps, max_change=1.0
             )
@@ -327,7 +328,10 @@ def test_propagators_match_matrix_exponentials(theta, envelope):
         np.testing.assert_allclose(decay @ v, want @ v, rtol=0, atol=1e-11 * np.max(np.abs(v)))
         got, sandwich = decay.sandwich(x).toarray(), want @ x @ want.T
         np.testing.assert_allclose(got, sandwich, rtol=0, atol=1e-11 * np.max(np.abs(sandwich)))
-        decay = decay.toarray()
+        got = decay.sandwich_symmetric(x)
+        assert np.array_equal(got, got.T)
+        np.testing.assert_allclose(got, sandwich, rtol=0, atol=1e-11 * np.max(np.abs(sandwich)))
+        decay, noise = decay.toarray(), noise.toarray()
     np.testing.assert_allclose(decay, want, rtol=0, atol=1e-11 * np.max(np.abs(want)))
     kron = np.kron(np.eye(n), dense) + np.kron(dense, np.eye(n))
     zero = np.zeros(n * n)
@@ -433,6 +437,7 @@ def test_one_pass_projection_is_the_projector_sandwich(model, monkeypatch):
     want = 0.5 * (want + want.T)
     monkeypatch.setattr(ln_module, "_ENVELOPE_MIN", 1)
     got = system.project_matrix(m)
+    assert np.array_equal(got, got.T)
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-14)
     np.testing.assert_allclose(cons.T @ got, 0.0, atol=1e-13)
 
@@ -565,3 +570,78 @@ def test_general_model_without_derivatives_matches_the_identical_monodisperse_mo
     np.testing.assert_allclose(got.correction, expected.correction, rtol=0, atol=1e-7 * scale)
     cov_scale = np.abs(expected.covariance).max()
     np.testing.assert_allclose(got.covariance, expected.covariance, rtol=0, atol=1e-7 * cov_scale)
+
+
+@pytest.mark.parametrize(
+    "model",
+    [Model.monodisperse(30, 0.1, 1.0), Model.bidisperse(12, 0.5, 2.0)],
+    ids=["mono", "bidisperse"],
+)
+@pytest.mark.parametrize("theta", [0.01, 1.0, 2.0])
+def test_base_series_on_diagonal_storage_are_the_dense_sums(model, theta):
+    """The base series summed on diagonal storage against the same sums of dense numpy matrix
+    products, term by term, to 1e-14 of each sum's largest entry; 0 outside the envelope it
+    reports (the band of its last term)."""
+    system = ln_module._Expansion(model)
+    k, s = model.n_planes, model.n_species
+    rho = np.zeros((s, k))
+    rho[:, : 2 * k // 3] = 0.3 / s
+    rho[:, 2 * k // 3 :] = 0.02 / s
+    band = system.banded(system.pack(rho))
+    jac = system.jacobian(system.pack(rho)).toarray()
+    b0, b1 = system.noise(system.pack(rho)), system.noise(system.pack(1.02 * rho))
+    h = theta / band.column_norm()
+    order = ln_module._taylor_order(theta)
+    n = system.size
+    got = [np.full((n, n), np.nan) for _ in range(3)]
+    lo, hi = np.empty(n, np.int64), np.empty(n, np.int64)
+    kernels.taylor_base_band(band.band, band.width, h, 1 / h, b0, b1, s, order, *got, lo, hi)
+    for a in got:
+        assert not np.isnan(a[np.arange(n), np.arange(n)]).any()
+        kernels.clear_outside(a, lo, hi)
+    power, y1, yd = np.eye(n), b1.copy(), b1 - b0
+    want_e, want_q, want_i = np.eye(n), h * b1 - 0.5 * h * yd, h * yd
+    factorial = 1.0
+    for p in range(1, order + 1):
+        factorial *= p
+        power = jac @ power
+        y1, yd = jac @ y1 + y1 @ jac.T, jac @ yd + yd @ jac.T
+        want_e += h**p / factorial * power
+        want_q += (
+            h ** (p + 1) / (factorial * (p + 1)) * y1 - h ** (p + 1) / (factorial * (p + 2)) * yd
+        )
+        want_i += h ** (p + 1) / (factorial * (p + 1)) * yd
+    for a, want in zip(got, (want_e, want_q, want_i), strict=True):
+        np.testing.assert_allclose(a, want, rtol=0, atol=1e-14 * np.max(np.abs(want)))
+
+
+def test_the_carried_covariance_handles_a_dense_corner_and_empty_rows():
+    """``E S E^T`` in one fused pass: exactly symmetric and equal to the dense products for an
+    envelope with a band, a dense block at the top, rows reaching past the band, empty rows."""
+    rng = np.random.default_rng(7)
+    n = 90
+    e = np.zeros((n, n))
+    for i in range(n):
+        e[i, max(0, i - 3) : i + 5] = rng.random(min(n, i + 5) - max(0, i - 3))
+    e[-10:, -10:] = rng.random((10, 10))
+    e[5, 60] = 0.3  # a row reaching far past the band
+    e[20] = 0.0  # an empty row
+    x = rng.normal(size=(n, n))
+    x = x + x.T
+    got = ln_module._Envelope.trimmed(e.copy()).sandwich_symmetric(x)
+    assert np.array_equal(got, got.T)
+    want = e @ x @ e.T
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-13 * np.max(np.abs(want)))
+
+
+def test_large_columns_take_the_frozen_jacobian_step_not_rk4():
+    """Above 320 variables every step is the scheme's own (the propagator), as at every other
+    size: until this revision short steps there were RK4 substeps of the ODEs, whose answers
+    differ from the scheme by its second-order error."""
+    model = Model.monodisperse(600, 0.1, 1.0)
+    rho = np.zeros(600)
+    rho[:360] = 0.5
+    out = linear_noise(model, rho, [0.5, 2.0], capacity=100)
+    assert out.stats.planes_stepped[1] > 320
+    assert out.stats.rk4_steps == 0
+    assert out.stats.propagator_steps == out.stats.steps

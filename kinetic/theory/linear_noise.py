@@ -24,9 +24,8 @@ Integrator.  The mean field comes from :func:`kinetic.solve_master`, on a grid o
 trajectory, then per round of refinement one solve across the halved steps only).  Each step
 ``[t0, t1]`` is exact for the Jacobian frozen at the midpoint ``J(phi((t0 + t1)/2))`` and for
 ``Bn`` and the second-order source linear in time (an exponential integrator, second order in
-the step, stiff-proof: the quasi-stationary fast modes are exact at any step), taken by the
-first of three methods that applies (except that above 320 variables the RK4 substeps come
-first whenever at most 8 of them cover the step: they are then the cheapest):
+the step, stiff-proof: the quasi-stationary fast modes are exact at any step), at every column
+size the same scheme, taken by one of two methods:
 
 * (off by default, see ``_PRECISION``) in the eigenbasis ``J = V diag(lambda) V^-1``
 
@@ -40,23 +39,27 @@ first whenever at most 8 of them cover the step: they are then the cheapest):
   e^37 (a drifting loose block; jammed planes under a dilute top): J is far from normal and
   the round trip through its eigenbasis loses every digit, and the estimate of that loss
   (``_precise``) is not a bound, so this step is used only when ``_PRECISION`` is raised;
-* the same exact step by scaling and squaring (robust for any J, no eigenvectors): a Taylor
-  series on ``h / 2^m`` with ``||h J|| / 2^m <= 2``, its terms products with the banded J
-  (``O(n^2)`` each), then ``m ~ log2(h |J|)`` doublings of five ``n x n`` products each
-  (the exponential, the noise integral and its first moment in time); used up to
-  ``_DENSE_LIMIT`` = 320 variables, and above that where it costs less than the RK4 substeps.
-  From ``_ENVELOPE_MIN`` = 120 variables up the products run on the matrices' envelopes (per
-  row, the columns holding entries above ``_ENVELOPE_TOL`` = 1e-20 of the matrix's largest;
-  the rest, which moves the results by less than n 1e-20 of their size, dropped): in a
-  compacting column these are a few entries per row in the slow bulk and a dense corner at the
-  fast dilute top, 2-25 % of the matrix over the doublings of a late step, which then costs
-  about a quarter of the dense one (330 variables);
-* classical fourth-order Runge-Kutta substeps with ``h |J| <= 0.7`` (``|J|`` the largest column
-  sum), each stage one ``O(width n^2)`` pass over Sigma with the banded J (large columns at
-  short steps).
+* the same exact step by scaling and squaring (robust for any J, no eigenvectors), the
+  default: a Taylor series on ``h / 2^m`` with ``||h J|| / 2^m <= 2``, its terms products with
+  the banded J summed on their bands (``O(order^2 n)``), then ``m ~ log2(h |J|)`` doublings of
+  five products each (the exponential, the noise integral and its first moment in time), and
+  the covariance carried over the step as ``E Sigma E^T``.  From ``_ENVELOPE_MIN`` = 120
+  variables up the products run on the matrices' envelopes (per row, the columns holding
+  entries above ``_ENVELOPE_TOL`` = 1e-20 of the matrix's largest; the rest, which moves the
+  results by less than n 1e-20 of their size, dropped): in a compacting column these are a few
+  entries per row in the slow bulk and a dense corner at the fast dilute top, so a step costs
+  about ``w n^2`` multiply-adds for E of w columns per row (the carried covariance, one fused
+  pass, :meth:`_Envelope.sandwich_symmetric`) instead of the ``n^3`` of dense products.
 
-All three give the same answers to round-off (the test suite checks them against the scheme done
-by matrix exponentials of the vectorised system, to 1e-8 at every output time).  Late in a long
+The two give the same answers to round-off (the test suite checks the scheme against matrix
+exponentials of the vectorised system, to 1e-8 at every output time).  Classical fourth-order
+Runge-Kutta substeps of the ODEs themselves (``h |J| <= 0.7``) remain as a check of the
+scheme, used only when ``_RK4_ABOVE`` is set (the tests): they differ from it by its
+second-order error, up to 2.7e-3 of the correction's size on the compaction study's start at
+K = 1000 to t = 1e4 (until this revision the default above 320 variables, where they cost
+less than the propagator by an operation count; at K = 1000 they took 6323 of the 7411 steps
+and 96 % of a 70-minute run).  Late in a long
+run two limits makeLate in a long
 run two limits make "the same" coarser than 1e-8, both measured on the compaction study's
 start (x = 0.1, to t = 1e12; the linear-noise benchmark's ``--floor`` and ``--conditioning``,
 Performance page).  Round-off: the doublings of a late step (m ~ 35 at t = 1e12) grow the
@@ -72,12 +75,15 @@ Planes whose volume fraction stays below 1e-12 (the scale of the mean-field solv
 tolerance) are left out, step by step: each step works on the planes up to one empty plane
 above the last holding 1e-12 at its start, midpoint or end (a compacting column ends on about
 half its starting height), and the variances and corrections cut or added with a plane are
-below that scale.  Costs: the doublings dominate long runs, ``~5 m n^3`` multiply-adds per
-step (n the variables of that step) with ~24 steps per decade, more where the mean field is
-refined, so a run to t = 1e12 costs ``O(n^3)`` per step times ``log(t)`` (on envelopes a
-fraction of that); the base series and the rest of a step cost ``O(n^2)``.  The Performance
-page gives the cost at the compaction study's start (x = 0.1, 0.5 on 60 % of the planes, to
-t = 1e12) at several column heights against an earlier revision.
+below that scale.  Costs: a step costs the base series (``O(order^2 n)`` on its bands), m
+doublings of the envelopes (narrow rows in the slow bulk, a dense corner at the fast top) and
+the carried covariance ``E Sigma E^T`` (``~w n^2`` for E of w columns per row: at most
+``2 order width + 1``, 49 for one species at order 24, on a step without doublings, more
+after them), with ~24 steps per decade, more where the mean field is
+refined; the mean field itself is one ``O(K)``-per-step master-equation solve and its
+refinements.  At the compaction study's start (x = 0.1, 0.5 on 60 % of the planes, to t =
+1e12) the Performance page gives the wall time at K = 40, 200 and 1000 against an earlier
+revision, with the largest difference of the answers.
 
 The stationary covariance has a closed form (:func:`linear_noise_stationary`): where every bond
 is balanced species by species, ``J = -(Bn/2) H`` with ``H`` the Hessian of the Lyapunov
@@ -412,13 +418,15 @@ def linear_noise_stationary(model: Model, mass, *, capacity: int) -> LinearNoise
 
 
 # ---------------------------------------------------------------------------- stepping
-_DENSE_LIMIT = 320  # up to this many variables a non-symmetrisable step uses the propagator
 # Largest (estimated worst-case) relative error accepted from the eigenbasis round trip.  Off
 # (0): the estimate is not a bound - at 1e-4 it accepted late steps of the compaction study's
 # start (K = 80, x = 0.1, t > 1e10) whose corrections came out wrong by several times their
 # size (benchmarks/bench_linear_noise.py against the propagator of the same revision).
 _PRECISION = 0.0
-_CHEAP_SUBSTEPS = 8  # above _DENSE_LIMIT, this many RK4 substeps cost less than an eigenbasis
+# Above this many variables the steps are RK4 substeps of the ODEs themselves instead of the
+# frozen-Jacobian step.  None (never) by default: every size takes the same scheme; the tests
+# set it to 0 to check that scheme against the ODEs.
+_RK4_ABOVE: int | None = None
 
 
 @dataclass
@@ -434,23 +442,27 @@ def _advance(system, state, rho0, rho_mid, rho1, h, rtol, atol) -> str:
 
     ``"eigen"``: the exact frozen-J exponential in the eigenbasis of the symmetrised
     tridiagonal J (one species), when the round trip through that basis keeps the relative
-    precision ``_PRECISION`` on every variance (it does not when a long uniform block drifts:
-    the symmetrising scaling then spans many orders of magnitude while the variances do not).
-    ``"propagator"``: the same exact step by scaling and squaring, robust, ``O(n^3 log(h |J|))``,
-    for up to ``_DENSE_LIMIT`` variables.  Otherwise ``"rk4<m>"``: m classical Runge-Kutta
-    substeps of the coupled (Sigma, eps) equations with ``h |J| <= 0.7`` (where the
-    quasi-stationary fast modes are reproduced exactly and their transients decay), each
-    ``O(n^2)`` with the banded J; above ``_DENSE_LIMIT`` variables they are also preferred
-    whenever at most ``_CHEAP_SUBSTEPS`` of them do (they then cost less than an eigenbasis).
+    precision ``_PRECISION`` on every variance (off by default: it does not when a long uniform
+    block drifts, the symmetrising scaling then spanning many orders of magnitude while the
+    variances do not).  ``"propagator"``: the same exact step by scaling and squaring, robust,
+    at every size (on envelopes from ``_ENVELOPE_MIN`` variables up).  ``"rk4<m>"``, only above
+    ``_RK4_ABOVE`` variables (never by default): m classical Runge-Kutta substeps of the coupled
+    (Sigma, eps) equations with ``h |J| <= 0.7``, each ``O(n^2)`` with the banded J, which
+    integrate the ODEs themselves rather than the frozen-J scheme (the two differ by the
+    scheme's second-order error).
     """
     y1 = system.pack(rho1)
     ym = system.pack(rho_mid)
     b_next = system.noise(y1)
     band = system.banded(ym)
-    large = system.size > _DENSE_LIMIT
-    substeps = _rk4_count(system, band, rho0, h) if large else 0
-    cheap = large and substeps <= _CHEAP_SUBSTEPS
-    eigen_off = cheap or system.n_species != 1 or _PRECISION <= 0.0
+    if _RK4_ABOVE is not None and system.size > _RK4_ABOVE:
+        substeps = _rk4_count(system, band, rho0, h)
+        sigma, eps, c_next, m = _rk4_substeps(system, state, rho0, h, substeps, rtol, atol)
+        kind = f"rk4{m}"
+        state.sigma, state.eps = sigma, system.project_vector(eps)
+        state.noise, state.source = b_next, c_next
+        return kind
+    eigen_off = system.n_species != 1 or _PRECISION <= 0.0
     sym = None if eigen_off else _symmetriser(system.jacobian(ym))
     if sym is not None and _precise(sym[2], state.sigma, state.noise, b_next, h):
         lam, vec, inv = _eigen(*sym)
@@ -460,33 +472,26 @@ def _advance(system, state, rho0, rho_mid, rho1, h, rtol, atol) -> str:
         c_next = system.source(y1, sigma)
         eps = _linear_step(state.eps, state.source, c_next, lam, vec, inv, h)
         kind = "eigen"
-    elif not cheap and (not large or _propagator_cheaper(system.size, band, h, substeps)):
-        decay, noise, phi_times = _propagators(band, h, state.noise, b_next)
+    else:
+        decay, noise, phi_times = _propagators(
+            band, h, state.noise, b_next, noise_reach=system.n_species
+        )
         if isinstance(decay, _Envelope):
-            carried = decay.sandwich(state.sigma).toarray()
+            carried = decay.sandwich_symmetric(state.sigma)
+            noise.add_to(carried)
         else:
-            carried = decay @ state.sigma @ decay.T
-        sigma = system.project_matrix(carried + noise)
+            carried = decay @ state.sigma @ decay.T + noise
+        sigma = system.project_matrix(carried)
         c_next = system.source(y1, sigma)
         p0, p1 = phi_times(np.column_stack([c_next, (c_next - state.source) / h]))
-        eps = decay @ state.eps + p0[:, 0] - p1[:, 1]
+        carry = decay.times_columns if isinstance(decay, _Envelope) else decay.__matmul__
+        eps = carry(state.eps) + p0[:, 0] - p1[:, 1]
         kind = "propagator"
-    else:
-        sigma, eps, c_next, m = _rk4_substeps(system, state, rho0, h, substeps, rtol, atol)
-        kind = f"rk4{m}"
     state.sigma = sigma
     state.eps = system.project_vector(eps)
     state.noise = b_next
     state.source = c_next
     return kind
-
-
-def _propagator_cheaper(n: int, band: _Banded, h: float, substeps: int) -> bool:
-    """Above ``_DENSE_LIMIT`` variables: do the doublings of :func:`_propagators` (five
-    ``2 n^3`` products each) cost less than ``substeps`` RK4 substeps (about ``40 n^2`` each)?"""
-    norm = band.column_norm() * h
-    doublings = int(np.ceil(np.log2(norm / _TAYLOR_NORM))) if norm > _TAYLOR_NORM else 0
-    return 10.0 * max(doublings, 1) * n**3 < 40.0 * substeps * n**2
 
 
 def _precise(log_d, sigma, b0, b1, h) -> bool:
@@ -770,7 +775,9 @@ def _taylor_order(theta: float) -> int:
     return _TAYLOR_ORDER
 
 
-def _propagators(jac: sp.spmatrix, h: float, b0: np.ndarray, b1: np.ndarray, envelope=None):
+def _propagators(
+    jac: sp.spmatrix, h: float, b0: np.ndarray, b1: np.ndarray, envelope=None, noise_reach=None
+):
     """Frozen-J propagators over a step h, by scaling and squaring (no eigenvectors needed).
 
     Returns ``E = e^{hJ}``, the noise integral ``int_0^h e^{Jt} B(h - t) e^{J^T t} dt`` for B
@@ -784,14 +791,15 @@ def _propagators(jac: sp.spmatrix, h: float, b0: np.ndarray, b1: np.ndarray, env
     itself (``int_0^s e^{Jt} (b1 - (t/h) dB) e^{J^T t} dt``): five products per doubling.
     ``Phi0 v`` and ``Phi1 v`` double by matrix-vector products through the stored ``E(s)``.
     Every term decays, so long stiff steps are as stable as the exponential itself.
+    ``noise_reach``: the noise matrices' largest ``|row - column|`` if known (found otherwise).
 
     The products are dense (BLAS) unless ``envelope`` is True (by default from ``_ENVELOPE_MIN``
     variables up): then every matrix is kept on its envelope (per row, the columns holding
     entries above ``_ENVELOPE_TOL`` of its largest; the rest set to 0) and the products run on
     the envelopes (:class:`_Envelope`).  In a compacting column these are narrow rows in the slow
     bulk and a dense corner at the fast top, a few per cent of the matrix over most doublings,
-    so a long step costs a small fraction of the dense one; E is then returned as an
-    :class:`_Envelope`.
+    so a long step costs a small fraction of the dense one; E and the noise integral are then
+    returned as :class:`_Envelope` (the noise integral symmetric to round-off, not exactly).
     """
     band = jac if isinstance(jac, _Banded) else _Banded.from_sparse(jac)
     n = band.n
@@ -801,16 +809,22 @@ def _propagators(jac: sp.spmatrix, h: float, b0: np.ndarray, b1: np.ndarray, env
     m = int(np.ceil(np.log2(norm / _TAYLOR_NORM))) if norm > _TAYLOR_NORM else 0
     s = h / 2.0**m
     order = _taylor_order(norm / 2.0**m)
-    delta = b1 - b0
     e, q, i0 = np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
-    _taylor.taylor_base(
-        band.band, band.width, s, 1.0 / h, np.ascontiguousarray(b1), delta, order,
-        e, q, i0,
-    )  # fmt: skip
+    b0, b1 = np.ascontiguousarray(b0), np.ascontiguousarray(b1)
+    lo, hi = np.empty(n, np.int64), np.empty(n, np.int64)
+    if noise_reach is None:
+        noise_reach = _taylor.noise_reach(b1, b1 - b0)
+    _taylor.taylor_base_band(
+        band.band, band.width, s, 1.0 / h, b0, b1, noise_reach, order, e, q, i0, lo, hi
+    )
+    if envelope:
+        e, q, i0 = (_Envelope(a, lo.copy(), hi.copy()).trim() for a in (e, q, i0))
+    else:
+        for a in (e, q, i0):
+            _taylor.clear_outside(a, lo, hi)
     base_s = s
     stored = []
     if envelope:
-        e, q, i0 = _Envelope.trimmed(e), _Envelope.trimmed(q), _Envelope.trimmed(i0)
         for _ in range(m):
             stored.append((e, s))
             # E X E^T as E (E X)^T for the symmetric X = Q - (s/h) I0 and I0
@@ -829,13 +843,20 @@ def _propagators(jac: sp.spmatrix, h: float, b0: np.ndarray, b1: np.ndarray, env
             i0 = _flush(i0 + both[n:])
             e = _flush(np.ascontiguousarray(left[:, :n]))
             s *= 2.0
-    noise = q.toarray() if envelope else q
-    noise = 0.5 * (noise + noise.T)
+    # on envelopes Q stays one (symmetrised with the rest of the step by project_matrix)
+    noise = q if envelope else 0.5 * (q + q.T)
 
     def phi_times(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         v = np.ascontiguousarray(v, dtype=float)
         p0, p1 = np.empty_like(v), np.empty_like(v)
         _taylor.phi_base(band.band, band.width, base_s, v, order, p0, p1)
+        if envelope:  # both products of a doubling in one pass over E(s)
+            cols = v.shape[1]
+            for e_j, s_j in stored:
+                both = e_j.times_columns(np.hstack([p1 + s_j * p0, p0]))
+                p1 = p1 + both[:, :cols]
+                p0 = p0 + both[:, cols:]
+            return p0, p1
         for e_j, s_j in stored:
             p1 = p1 + e_j @ (p1 + s_j * p0)
             p0 = p0 + e_j @ p0
@@ -887,6 +908,14 @@ class _Envelope:
             return out[:, 0] if vector else out
         return _Envelope(out, lo, hi)
 
+    def times_columns(self, v: np.ndarray) -> np.ndarray:
+        """``self @ v`` for a vector or a few dense columns (one pass over the envelope)."""
+        v = np.asarray(v, dtype=float)
+        columns = np.ascontiguousarray(v.reshape(len(v), -1))
+        out = np.empty_like(columns)
+        _taylor.envelope_matvec(self.a, self.lo, self.hi, columns, out)
+        return out[:, 0] if v.ndim == 1 else out
+
     @property
     def T(self) -> _Envelope:
         out, lo, hi = self._empty(self.a.shape[0])
@@ -907,6 +936,18 @@ class _Envelope:
         if not isinstance(x, _Envelope):
             x = _Envelope.full(x)
         return self @ (self @ x).trim().T
+
+    def sandwich_symmetric(self, x: np.ndarray) -> np.ndarray:
+        """``E x E^T`` for a dense symmetric x, as a dense, exactly symmetric array (one fused
+        pass, :func:`kinetic._kernels.linear_noise.sandwich_symmetric`)."""
+        x = np.ascontiguousarray(x, dtype=float)
+        y, w, out = np.empty_like(x), np.empty_like(x), np.empty_like(x)
+        _taylor.sandwich_symmetric(self.a, self.lo, self.hi, x, y, w, out)
+        return out
+
+    def add_to(self, out: np.ndarray) -> None:
+        """``out += self`` for a dense out (in place, on the envelope only)."""
+        _taylor.add_envelope(out, self.a, self.lo, self.hi)
 
     def toarray(self) -> np.ndarray:
         """The dense matrix (``a`` with 0 set outside the envelope, in place)."""
