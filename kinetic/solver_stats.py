@@ -363,7 +363,9 @@ class LinearNoiseStats(SolverStats):
     propagator_steps : int, optional
         Steps taken with the same exact step by scaling and squaring (steps).
     rk4_steps : int, optional
-        Steps taken with classical Runge-Kutta substeps (steps).
+        Steps taken with classical Runge-Kutta substeps of the ODEs themselves (steps): 0 by
+        default, where every step is the frozen-Jacobian scheme's (they remain as a check of
+        that scheme in the test suite).
     rk4_substeps : int, optional
         Runge-Kutta substeps, summed over those steps (substeps).
     planes_stepped : list of int, optional

@@ -53,23 +53,21 @@ size the same scheme, taken by one of two methods:
 
 The two give the same answers to round-off (the test suite checks the scheme against matrix
 exponentials of the vectorised system, to 1e-8 at every output time).  Classical fourth-order
-Runge-Kutta substeps of the ODEs themselves (``h |J| <= 0.7``) remain as a check of the
-scheme, used only when ``_RK4_ABOVE`` is set (the tests): they differ from it by its
-second-order error, up to 2.7e-3 of the correction's size on the compaction study's start at
-K = 1000 to t = 1e4 (until this revision the default above 320 variables, where they cost
-less than the propagator by an operation count; at K = 1000 they took 6323 of the 7411 steps
-and 96 % of a 70-minute run).  Late in a long
-run two limits makeLate in a long
-run two limits make "the same" coarser than 1e-8, both measured on the compaction study's
-start (x = 0.1, to t = 1e12; the linear-noise benchmark's ``--floor`` and ``--conditioning``,
-Performance page).  Round-off: the doublings of a late step (m ~ 35 at t = 1e12) grow the
-rounding of the slow modes like ``2^m eps``, and one more or one fewer of them (``_TAYLOR_NORM``
-1 or 0.5 instead of 2) changes the covariance by up to 1.4e-6 and the correction by up to 5e-6
-of their sizes (normwise per time) at t ~ 3e11-8e11 on the K = 40 column, by less than 1e-8
-before t ~ 1.6e9.  The mean field: near jammed planes the mobility ``exp(-alpha / (1 - u))``
-amplifies its relative error; tightening the master equation from the default rtol 1e-8, atol
-1e-12 to 1e-10, 1e-14 moves the answers by at most 8e-9 of their size up to t = 8e6 (K = 40
-and 200) and later by about as much as the round-off (1e-6 to 3e-6).
+Runge-Kutta substeps of the ODEs themselves (``h |J| <= 0.7``) remain as a check of the scheme,
+used only when ``_RK4_ABOVE`` is set (the tests): they differ from it by its second-order
+error, up to 2.7e-3 of the correction's size on the compaction study's start at K = 1000 to t =
+1e4 (until this revision the default above 320 variables, where they cost less than the
+propagator by an operation count; at K = 1000 they took 6323 of the 7411 steps and 96 % of a
+70-minute profiled run).  Late in a long run two limits make "the same" coarser than 1e-8, both
+measured on the compaction study's start (x = 0.1, to t = 1e12; the linear-noise benchmark's
+``--floor`` and ``--conditioning``, Performance page).  Round-off: the doublings of a late step
+(m ~ 35 at t = 1e12) grow the rounding of the slow modes like ``2^m eps``, and one more or one
+fewer of them (``_TAYLOR_NORM`` 1 or 0.5 instead of 2) changes the covariance by up to 1.4e-6
+and the correction by up to 5e-6 of their sizes (normwise per time) at t ~ 3e11-8e11 on the K =
+40 column, by less than 1e-8 before t ~ 1.6e9.  The mean field: near jammed planes the mobility
+``exp(-alpha / (1 - u))`` amplifies its relative error; tightening the master equation from the
+default rtol 1e-8, atol 1e-12 to 1e-10, 1e-14 moves the answers by at most 8e-9 of their size
+up to t = 8e6 (K = 40 and 200) and later by about as much as the round-off (1e-6 to 3e-6).
 
 Planes whose volume fraction stays below 1e-12 (the scale of the mean-field solve's absolute
 tolerance) are left out, step by step: each step works on the planes up to one empty plane
@@ -285,8 +283,13 @@ def linear_noise(
         where the mean field changes by more than ``max_change`` over a step.
     max_change : float
         Largest change of any density over one step.  The error of the covariance and the
-        correction is second order in the step, about 1e-3 of their size at the defaults
-        (the test suite measures the order).
+        correction is close to second order in the step (the test suite measures the
+        order): at the defaults, on the compaction study's start (x = 0.1, 0.5 on 60 % of the
+        planes, K = 40 to t = 1e5), up to 8e-3 of the correction's size and 5e-3 of the
+        covariance's at t ~ 1e3 (at K = 1000 to t = 1e4 2.7e-3), against RK4 substeps of the
+        ODEs themselves; ``steps_per_decade=96`` brings it to 2e-3 for twice the steps,
+        ``max_change`` buys less (Performance page, the linear-noise benchmark's
+        ``--accuracy``).
     rtol, atol : float
         Tolerances of the master-equation solve for the mean field, by default those of
         :func:`kinetic.solve_master`: on the compaction study's start (x = 0.1, K = 40 and
