@@ -37,7 +37,11 @@ late in the run, both printed for the smallest K:
 
 The scheme itself is checked against an independent solution of the same discretisation (the
 matrix exponential of the vectorised Lyapunov system on every step) to 1e-8 at every output
-time in tests/test_linear_noise.py.
+time in tests/test_linear_noise.py.  How far that discretisation is from the ODEs themselves,
+``--accuracy T_END`` (no timings): the new code at the smallest K, at its default grid and
+three refined ones, against classical RK4 substeps of the ODEs (J and the noise re-evaluated
+at every stage, ``h |J| <= 0.7``: too slow beyond t ~ 1e6), whose own convergence it prints
+(RK4 again on a grid twice as fine).
 
 Usage::
 
@@ -48,6 +52,7 @@ Usage::
     ... --sizes 1000 --old-max-k 1000 --t-end 1e4    # against the old RK4 substeps
     ... --markdown                          # tables for docs/performance.md (notes: '# ')
     ... --sizes 1000 --old-max-k 0 --t-end 1e3   # the new code alone, a shorter run
+    ... --sizes 40 --accuracy 1e5         # the scheme's own error, against RK4 substeps
 """
 
 from __future__ import annotations
@@ -171,6 +176,63 @@ def floor(model, counts, times, capacity):
     return base, other
 
 
+# (steps_per_decade, max_change): the defaults, then the base grid refined, then the refinement
+GRIDS = ((24, 0.01), (48, 0.01), (96, 0.01), (24, 0.0025))
+
+
+def rk4_reference(model, counts, times, capacity, steps_per_decade=24, max_change=0.01):
+    """The same expansion by classical RK4 substeps of the ODEs themselves (``h |J| <= 0.7``,
+    J and the noise re-evaluated on the mean field at every stage), on the given grid."""
+    saved = new_module._RK4_ABOVE
+    new_module._RK4_ABOVE = 0
+    try:
+        return run(
+            new_module, model, counts, times, capacity,
+            steps_per_decade=steps_per_decade, max_change=max_change,
+        )  # fmt: skip
+    finally:
+        new_module._RK4_ABOVE = saved
+
+
+def accuracy(k: int, capacity: int, t_end: float, markdown: bool) -> None:
+    """The frozen-Jacobian scheme's own error at its default grid and three refined ones, against
+    RK4 substeps (converged: the same on a grid twice as fine, which the last note prints)."""
+    if not 0 < t_end <= 1e6:
+        raise SystemExit("error: --accuracy T_END must be in (0, 1e6] (RK4 substeps: h |J| <= 0.7)")
+    model, counts, times = problem(k, capacity, t_end)
+    say = print if not markdown else (lambda text, **kw: print("# " + text, **kw))
+    say(
+        f"linear_noise, K = {k}, x = 0.1, 0.5 on 60 % of the planes, {times.size} outputs to "
+        f"t = {t_end:g}, L = {capacity}: the scheme against RK4 substeps; load average "
+        f"{os.getloadavg()[0]:.1f} at the start"
+    )
+    run(new_module, *problem(6, capacity, 1.0), capacity)  # compile
+    ref_wall, reference = rk4_reference(model, counts, times, capacity)
+    rows = []
+    for steps, change in GRIDS:
+        wall, out = run(
+            new_module, model, counts, times, capacity,
+            steps_per_decade=steps, max_change=change,
+        )  # fmt: skip
+        worst = gaps(out, reference)
+        row = [steps, change, out.stats["steps"], f"{wall:.1f}"]
+        for name in ("correction", "covariance"):
+            at = int(np.argmax(worst[name]))
+            row += [f"{worst[name][at]:.1e} (t = {times[at]:.2g})"]
+        rows.append(row)
+    header = ["steps_per_decade", "max_change", "steps", "wall s"]
+    header += ["error correction", "error covariance"]
+    print_table(header, rows, markdown)
+    _, finer = rk4_reference(model, counts, times, capacity, 48, 0.005)
+    check = difference(finer, reference)
+    say(
+        "error: max over the output times of max|scheme - rk4| / max|rk4| at that time; the "
+        f"RK4 reference ({ref_wall:.1f} s) against RK4 on the grid 48, 0.005: "
+        + ", ".join(f"{name} {value:.1e}" for name, value in check.items())
+        + f"; load average {os.getloadavg()[0]:.1f} at the end"
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[40, 200])
@@ -188,9 +250,19 @@ def main() -> None:
     parser.add_argument("--t-end", type=float, default=1e12, help="last output time")
     parser.add_argument("--conditioning", action="store_true")
     parser.add_argument("--floor", action="store_true", help="measure the round-off floor")
+    parser.add_argument(
+        "--accuracy",
+        type=float,
+        metavar="T_END",
+        help="instead of the timings: the scheme's own error at the smallest K to T_END "
+        "(<= 1e6), at its default grid and three refined ones, against RK4 substeps",
+    )
     parser.add_argument("--markdown", action="store_true", help="print markdown tables")
     args = parser.parse_args()
     warnings.simplefilter("ignore")
+    if args.accuracy is not None:
+        accuracy(min(args.sizes), args.capacity, args.accuracy, args.markdown)
+        return
     old = old_module(args.old) if args.old_max_k > 0 else None
     if old is not None and args.old_frozen:
         old._DENSE_LIMIT = 10**9

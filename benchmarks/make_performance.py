@@ -173,6 +173,20 @@ SECTIONS = (
         "The difference is the frozen-Jacobian scheme's own error, second order in the step, "
         "which the RK4 substeps did not make: the scheme the package now takes at every size.",
     ),
+    Section(
+        "linear_noise_accuracy",
+        "Linear noise: the scheme's own error",
+        ("benchmarks/bench_linear_noise.py", "--sizes", "40", "--accuracy", "1e5", "--markdown"),
+        "The frozen-Jacobian scheme on the compaction study's start at K = 40 to t = 1e5, at "
+        "`linear_noise`'s default grid (`steps_per_decade`, `max_change`) and three refined ones, "
+        "against classical RK4 substeps of the ODEs themselves (J and the noise re-evaluated "
+        "at every stage; too slow for a long run, and converged: the note gives how far they "
+        "move on a grid twice as fine).",
+        "The first row is the accuracy of the correction and the covariance that "
+        "`linear_noise` returns by default; the next two refine the geometric grid "
+        "(`steps_per_decade`), the last the halving of steps over which the mean field moves "
+        "(`max_change`), each at the cost the steps and wall seconds show.",
+    ),
 )
 
 INTRO = """\
