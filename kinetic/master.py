@@ -172,7 +172,12 @@ def solve_master(
         timings are on the Performance page): rodas4 up to 1400 planes for one species and
         700 for two, then BDF (one species) or LSODA (two); for user functions BDF up to 100
         planes and Radau above, where BDF and LSODA also lose accuracy.  The chosen method is
-        in ``stats["method"]``.
+        in ``stats["method"]``.  An activity of infinite slope at 0 (``f = r**a``, a < 1)
+        makes the equation non-Lipschitz where a plane empties: BDF handles the test suite's
+        case of it (a = 0.5, planes filling from empty) in under 2e4 evaluations; Radau and
+        LSODA can grind there, their nearly empty top plane chattering across 0 below
+        ``atol`` (LSODA: 2.7e5 evaluations and 260 s on that case on a 2-core AMD EPYC host,
+        in under 2e4 on an earlier one).
     top_tolerance : float
         A :class:`ColumnTooShortWarning` is issued if the top plane's occupied volume fraction
         exceeds this at the last observation time, or at any observation time when the exact
