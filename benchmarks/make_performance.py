@@ -134,13 +134,58 @@ SECTIONS = (
     Section(
         "linear_noise",
         "Linear noise",
-        ("benchmarks/bench_linear_noise.py", "--markdown"),
+        (
+            "benchmarks/bench_linear_noise.py",
+            "--sizes",
+            "40",
+            "200",
+            "1000",
+            "--old-max-k",
+            "1000",
+            "--old-frozen",
+            "--markdown",
+        ),
         "Wall seconds of `kinetic.linear_noise` at the compaction study's start (x = 0.1, "
         "density 0.5 on the lowest 60 % of the planes, outputs to t = 1e12, L = 1000) at "
-        "several column heights.",
+        "three column heights, against the code of an earlier revision taking the same "
+        "frozen-Jacobian step on every step (`--old-frozen`: at K = 1000 that revision's "
+        "default took RK4 substeps of the ODEs themselves on most steps instead).",
         "`--old REV` times an earlier revision beside it and prints how far apart the answers "
         "are; `--conditioning` how much the answer moves when only the master equation's "
         "`rtol` changes.",
+    ),
+    Section(
+        "linear_noise_rk4",
+        "Linear noise against the earlier RK4 substeps",
+        (
+            "benchmarks/bench_linear_noise.py",
+            "--sizes",
+            "1000",
+            "--old-max-k",
+            "1000",
+            "--t-end",
+            "1e4",
+            "--markdown",
+        ),
+        "The K = 1000 run of the section above to t = 1e4 against the earlier revision at its "
+        "default, which took RK4 substeps of the ODEs themselves (not the frozen-Jacobian "
+        "step) on most steps above 320 variables.",
+        "The difference is the frozen-Jacobian scheme's own error, second order in the step, "
+        "which the RK4 substeps did not make: the scheme the package now takes at every size.",
+    ),
+    Section(
+        "linear_noise_accuracy",
+        "Linear noise: the scheme's own error",
+        ("benchmarks/bench_linear_noise.py", "--sizes", "40", "--accuracy", "1e5", "--markdown"),
+        "The frozen-Jacobian scheme on the compaction study's start at K = 40 to t = 1e5, at "
+        "`linear_noise`'s default grid (`steps_per_decade`, `max_change`) and three refined ones, "
+        "against classical RK4 substeps of the ODEs themselves (J and the noise re-evaluated "
+        "at every stage; too slow for a long run, and converged: the note gives how far they "
+        "move on a grid twice as fine).",
+        "The first row is the accuracy of the correction and the covariance that "
+        "`linear_noise` returns by default; the next two refine the geometric grid "
+        "(`steps_per_decade`), the last the halving of steps over which the mean field moves "
+        "(`max_change`), each at the cost the steps and wall seconds show.",
     ),
 )
 
