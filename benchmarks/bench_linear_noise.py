@@ -58,6 +58,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib.util
 import os
 import statistics
@@ -163,16 +164,23 @@ def steppers(stats: dict) -> str:
     )
 
 
+@contextlib.contextmanager
+def setting(name: str, value):
+    """The new module's constant ``name`` set to ``value`` inside the block."""
+    saved = getattr(new_module, name)
+    setattr(new_module, name, value)
+    try:
+        yield
+    finally:
+        setattr(new_module, name, saved)
+
+
 def floor(model, counts, times, capacity):
     """The round-off floor: the default run and the same scheme with one doubling more per
     long step (the base series on ``||s J|| <= 1`` instead of 2)."""
     _, base = run(new_module, model, counts, times, capacity)
-    saved = new_module._TAYLOR_NORM
-    new_module._TAYLOR_NORM = 1.0
-    try:
+    with setting("_TAYLOR_NORM", 1.0):
         _, other = run(new_module, model, counts, times, capacity)
-    finally:
-        new_module._TAYLOR_NORM = saved
     return base, other
 
 
@@ -183,15 +191,11 @@ GRIDS = ((24, 0.01), (48, 0.01), (96, 0.01), (24, 0.0025))
 def rk4_reference(model, counts, times, capacity, steps_per_decade=24, max_change=0.01):
     """The same expansion by classical RK4 substeps of the ODEs themselves (``h |J| <= 0.7``,
     J and the noise re-evaluated on the mean field at every stage), on the given grid."""
-    saved = new_module._RK4_ABOVE
-    new_module._RK4_ABOVE = 0
-    try:
+    with setting("_RK4_ABOVE", 0):
         return run(
             new_module, model, counts, times, capacity,
             steps_per_decade=steps_per_decade, max_change=max_change,
         )  # fmt: skip
-    finally:
-        new_module._RK4_ABOVE = saved
 
 
 def accuracy(k: int, capacity: int, t_end: float, markdown: bool) -> None:

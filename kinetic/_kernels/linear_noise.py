@@ -22,9 +22,8 @@ TINY = 1e-250
 
 
 @njit(cache=True)
-def _band_row(band, width, x, i, f, lo, hi, reach):
-    """``f[c] += (J x)[i, c]`` for the columns ``lo <= c < hi``, row i of the product of the
-    banded J and an x that is 0 wherever ``|row - column| > reach``."""
+def _band_row(band, width, x, i, f):
+    """``f += (J x)[i]``: row i of the product of the banded J and a dense square x."""
     n = x.shape[0]
     for o in range(-width, width + 1):
         j = i + o
@@ -33,21 +32,26 @@ def _band_row(band, width, x, i, f, lo, hi, reach):
         a = band[width + o, i]
         if a == 0.0:
             continue
-        for c in range(max(lo, j - reach), min(hi, j + reach + 1)):
+        for c in range(n):
             f[c] += a * x[j, c]
 
 
 @njit(cache=True)
 def _band_product(band, width, x, out):
-    """out = J x for the banded J and a dense x with n rows (tiny entries flushed)."""
+    """out = J x for the banded J and a dense x with n rows, each entry summed over the
+    offsets of J in increasing order (tiny entries flushed)."""
     n, cols = x.shape
     for i in range(n):
         for c in range(cols):
-            out[i, c] = 0.0
-        _band_row(band, width, x, i, out[i], 0, cols, n + cols)
-        for c in range(cols):
-            if abs(out[i, c]) < TINY:
-                out[i, c] = 0.0
+            acc = 0.0
+            for o in range(-width, width + 1):
+                j = i + o
+                if j < 0 or j >= n:
+                    continue
+                a = band[width + o, i]
+                if a != 0.0:
+                    acc += a * x[j, c]
+            out[i, c] = acc if abs(acc) >= TINY else 0.0
 
 
 @njit(cache=True)
@@ -187,8 +191,8 @@ def taylor_base_band(band, width, s, inv_h, b0, b1, reach_b, order, e, q, i0, lo
 @njit(cache=True)
 def phi_base(band, width, s, v, order, p0, p1):
     """``p0 = sum_p s^{p+1} / (p+1)! J^p v`` and ``p1 = sum_p s^{p+2} / (p! (p+2)) J^p v`` for
-    the columns of v (n x m), up to the term ``p = order`` (each ``J term`` summed over the
-    offsets of J in increasing order, as :func:`_band_product` does)."""
+    the columns of v (n x m), up to the term ``p = order`` (each ``J term`` by
+    :func:`_band_product`)."""
     n, cols = v.shape
     term = v.copy()
     work = np.empty((n, cols))
@@ -199,17 +203,7 @@ def phi_base(band, width, s, v, order, p0, p1):
     factorial = 1.0
     for p in range(1, order + 1):
         factorial *= p
-        for i in range(n):
-            for c in range(cols):
-                acc = 0.0
-                for o in range(-width, width + 1):
-                    j = i + o
-                    if j < 0 or j >= n:
-                        continue
-                    a = band[width + o, i]
-                    if a != 0.0:
-                        acc += a * term[j, c]
-                work[i, c] = acc if abs(acc) >= TINY else 0.0
+        _band_product(band, width, term, work)
         term[:, :] = work
         c0 = s ** (p + 1) / (factorial * (p + 1))
         c1 = s ** (p + 2) / (factorial * (p + 2))
@@ -382,7 +376,7 @@ def _lyapunov_pass(band, width, x, lo, hi, rate, base, coef, weight, nxt, acc):
     for i in range(n):
         for c in range(n):
             f[c] = 0.0
-        _band_row(band, width, x, i, f, 0, n, 2 * n)
+        _band_row(band, width, x, i, f)
         for o in range(-width, width + 1):  # (x J^T)[i, c] = sum_o x[i, c + o] J[c, c + o]
             w = band[width + o]
             lo_c, hi_c = max(0, -o), min(n, n - o)

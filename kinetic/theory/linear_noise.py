@@ -487,8 +487,7 @@ def _advance(system, state, rho0, rho_mid, rho1, h, rtol, atol) -> str:
         sigma = system.project_matrix(carried)
         c_next = system.source(y1, sigma)
         p0, p1 = phi_times(np.column_stack([c_next, (c_next - state.source) / h]))
-        carry = decay.times_columns if isinstance(decay, _Envelope) else decay.__matmul__
-        eps = carry(state.eps) + p0[:, 0] - p1[:, 1]
+        eps = decay @ state.eps + p0[:, 0] - p1[:, 1]
         kind = "propagator"
     state.sigma = sigma
     state.eps = system.project_vector(eps)
@@ -856,7 +855,7 @@ def _propagators(
         if envelope:  # both products of a doubling in one pass over E(s)
             cols = v.shape[1]
             for e_j, s_j in stored:
-                both = e_j.times_columns(np.hstack([p1 + s_j * p0, p0]))
+                both = e_j @ np.hstack([p1 + s_j * p0, p0])
                 p1 = p1 + both[:, :cols]
                 p0 = p0 + both[:, cols:]
             return p0, p1
@@ -899,16 +898,12 @@ class _Envelope:
         return np.empty((n, cols)), np.empty(n, np.int64), np.empty(n, np.int64)
 
     def __matmul__(self, other):
-        """``self @ other`` for an envelope (an envelope) or an array (an array)."""
-        dense = not isinstance(other, _Envelope)
-        if dense:
-            vector = np.ndim(other) == 1
-            other = _Envelope.full(np.asarray(other, dtype=float).reshape(len(other), -1))
+        """``self @ other`` for an envelope (an envelope) or an array (an array,
+        :meth:`times_columns`)."""
+        if not isinstance(other, _Envelope):
+            return self.times_columns(other)
         out, lo, hi = self._empty(other.a.shape[1])
         _taylor.envelope_product(self.a, self.lo, self.hi, other.a, other.lo, other.hi, out, lo, hi)
-        if dense:
-            _taylor.clear_outside(out, lo, hi)
-            return out[:, 0] if vector else out
         return _Envelope(out, lo, hi)
 
     def times_columns(self, v: np.ndarray) -> np.ndarray:
